@@ -1,0 +1,5 @@
+import sys
+
+from equicycle.cli import main
+
+sys.exit(main())

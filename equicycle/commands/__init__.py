@@ -1,0 +1,1 @@
+"""CLI command modules, one per pipeline stage; each defines ``register(app)``."""

@@ -1,0 +1,70 @@
+"""``equicycle cycles list|plot|show`` and ``equicycle measures``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from equicycle.output import console, emit_json, table
+from tasks.cycles import catalog, library_cycle, resolve_cycle
+from tasks.measures import measure
+from tasks.plots import plot_cycle
+from tasks.vehicle import load_vehicle
+
+JSON = typer.Option(False, "--json", help="machine-readable output on stdout")
+VEHICLE = typer.Option("paper-d", "--vehicle", help="preset name (paper-d, passat-2009) or a YAML/JSON file")
+
+cycles_app = typer.Typer(help="The standard cycle library.", no_args_is_help=True)
+
+
+@cycles_app.command("list")
+def cycles_list(json_out: bool = JSON) -> None:
+    """List the library cycles with duration, distance and source."""
+    rows = []
+    for name, entry in catalog().items():
+        c = library_cycle(name)
+        rows.append({"name": name, "duration_s": c.duration_s, "samples": len(c), "distance_m": c.distance_m,
+                     "max_speed_kmh": float(c.speed_mps.max() * 3.6), "source": entry["source"],
+                     "licence": entry["licence"]})
+    if json_out:
+        emit_json(rows)
+    else:
+        console.print(table(rows, ["name", "duration_s", "distance_m", "max_speed_kmh", "licence"],
+                            title="cycle library", fmt={"distance_m": ".0f", "max_speed_kmh": ".1f"}))
+
+
+@cycles_app.command("plot")
+def cycles_plot(cycle: str = typer.Argument(..., help="library name or CSV/Parquet file"),
+                out: Path = typer.Option(..., "--out", help="output image (.png or .svg)"),
+                vehicle: str = VEHICLE, json_out: bool = JSON) -> None:
+    """Plot speed over time with the traction regions marked."""
+    c = resolve_cycle(cycle)
+    veh = load_vehicle(vehicle)
+    p = plot_cycle(c.t_s, c.speed_mps, veh, out, title=c.name, dt_s=c.dt_s)
+    if json_out:
+        emit_json({"cycle": c.name, "out": str(p)})
+    else:
+        console.print(f"wrote {p}")
+
+
+def measures_cmd(cycle: str = typer.Argument(..., help="library name or CSV/Parquet file"),
+                 vehicle: str = VEHICLE,
+                 speed_unit: Optional[str] = typer.Option(None, "--speed-unit",
+                                                          help="unit of a file's speed column (mps, kmh, mph)"),
+                 json_out: bool = JSON) -> None:
+    """Measures of a cycle: α, β, γ, MTF components, power, E_recup and statistics."""
+    c = resolve_cycle(cycle, speed_unit=speed_unit)
+    veh = load_vehicle(vehicle)
+    m = {"cycle": c.name, "vehicle": veh.name, **measure(veh, c.speed_mps, c.dt_s, where=c.name)}
+    if json_out:
+        emit_json(m)
+    else:
+        rows = [{"measure": k, "value": v} for k, v in m.items() if k not in ("cycle", "vehicle")]
+        console.print(table(rows, title=f"{c.name} with {veh.name}"))
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(cycles_app, name="cycles")
+    app.command("measures")(measures_cmd)

@@ -1,0 +1,78 @@
+"""Output for the CLI: JSON for machines (``--json``), rich tables and progress bars for people."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Iterable, Iterator
+
+import numpy as np
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+#: human output goes to stderr when --json is on, so stdout stays pure JSON
+console = Console(stderr=False)
+err_console = Console(stderr=True)
+
+
+def jsonable(obj: Any) -> Any:
+    """Numpy scalars/arrays, paths, NaN → plain JSON values (NaN/inf → null)."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return jsonable(obj.item())
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def emit_json(obj: Any) -> None:
+    sys.stdout.write(json.dumps(jsonable(obj), indent=2) + "\n")
+    sys.stdout.flush()
+
+
+def table(rows: list[dict[str, Any]], columns: list[str] | None = None, title: str | None = None,
+          fmt: dict[str, str] | None = None) -> Table:
+    columns = columns or (list(rows[0]) if rows else [])
+    fmt = fmt or {}
+    t = Table(title=title, show_lines=False)
+    for c in columns:
+        t.add_column(c, justify="right" if rows and isinstance(rows[0].get(c), (int, float)) else "left")
+    for r in rows:
+        cells = []
+        for c in columns:
+            v = r.get(c)
+            if isinstance(v, float):
+                cells.append(format(v, fmt.get(c, ".4g")))
+            else:
+                cells.append("" if v is None else str(v))
+        t.add_row(*cells)
+    return t
+
+
+@contextmanager
+def progress(enabled: bool = True) -> Iterator[Progress]:
+    """A rich progress bar on stderr (silent when ``enabled`` is False, e.g. under ``--json``)."""
+    p = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                 TimeElapsedColumn(), TimeRemainingColumn(), console=err_console, disable=not enabled,
+                 transient=False)
+    with p:
+        yield p
+
+
+def track(it: Iterable[Any], total: int | None, description: str, enabled: bool = True) -> Iterator[Any]:
+    with progress(enabled) as p:
+        task = p.add_task(description, total=total)
+        for x in it:
+            yield x
+            p.advance(task)

@@ -1,0 +1,222 @@
+"""Driving cycles: the in-memory type, the standard cycle library, and cycle file I/O.
+
+A cycle is a uniformly sampled speed trace: ``speed_mps`` [m/s] at t = t0 + k Δt.
+Files: CSV or Parquet with columns ``t_s`` and ``speed_mps``; a speed column named
+``speed_kmh`` or ``speed_mph`` is converted, or the unit is given explicitly with
+``speed_unit``. Written files are Parquet with :data:`schemas.cycle.CYCLE_SCHEMA`.
+
+A file whose time stamps are strictly increasing but not uniform is resampled by linear
+interpolation onto the median step (the result records ``resampled=True``); time that does
+not increase is an error.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from equicycle.errors import CycleError, UnitError, UnknownCycleError
+from equicycle.paths import CYCLES_DIR
+from schemas.cycle import CYCLE_SCHEMA
+
+#: speed unit → factor to m/s
+SPEED_UNITS = {"mps": 1.0, "m/s": 1.0, "kmh": 1.0 / 3.6, "km/h": 1.0 / 3.6, "kph": 1.0 / 3.6,
+               "mph": 0.44704}
+#: time unit → factor to s
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9, "min": 60.0, "h": 3600.0}
+
+CATALOG_FILE = "catalog.json"
+
+
+def speed_factor(unit: str) -> float:
+    """Factor that converts a speed in ``unit`` to m/s."""
+    try:
+        return SPEED_UNITS[unit.strip().lower()]
+    except KeyError:
+        raise UnitError(f"unknown speed unit {unit!r}; use one of {sorted(SPEED_UNITS)}", unit=unit) from None
+
+
+def time_factor(unit: str) -> float:
+    """Factor that converts a time in ``unit`` to s."""
+    try:
+        return TIME_UNITS[unit.strip().lower()]
+    except KeyError:
+        raise UnitError(f"unknown time unit {unit!r}; use one of {sorted(TIME_UNITS)}", unit=unit) from None
+
+
+@dataclass
+class Cycle:
+    """A uniformly sampled speed trace.
+
+    Parameters
+    ----------
+    name : library name or file stem.
+    speed_mps : speed at every sample. [m/s]
+    dt_s : sample time Δt. [s]
+    t0_s : time of the first sample. [s]
+    source : provenance (repository, file, licence) or file path.
+    """
+
+    name: str
+    speed_mps: npt.NDArray[np.float64]
+    dt_s: float = 1.0
+    t0_s: float = 0.0
+    source: str = ""
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        from tasks.measures import check_speed
+
+        self.speed_mps = check_speed(np.asarray(self.speed_mps, dtype=float).reshape(-1), self.dt_s, self.name)
+
+    @property
+    def t_s(self) -> npt.NDArray[np.float64]:
+        return self.t0_s + self.dt_s * np.arange(self.speed_mps.size)
+
+    @property
+    def duration_s(self) -> float:
+        """n Δt: every sample stands for one interval (the convention of the measures). [s]"""
+        return self.speed_mps.size * self.dt_s
+
+    @property
+    def distance_m(self) -> float:
+        return float(self.speed_mps.sum() * self.dt_s)
+
+    def __len__(self) -> int:
+        return int(self.speed_mps.size)
+
+
+# ---------------------------------------------------------------------------------------
+# library
+# ---------------------------------------------------------------------------------------
+@lru_cache(maxsize=1)
+def catalog(cycles_dir: str | None = None) -> dict[str, dict[str, Any]]:
+    """The library's catalogue: name → {file, source, licence, notes}."""
+    d = Path(cycles_dir) if cycles_dir else CYCLES_DIR
+    return json.loads((d / CATALOG_FILE).read_text())
+
+
+def library_names() -> list[str]:
+    return list(catalog())
+
+
+def library_cycle(name: str) -> Cycle:
+    """A standard cycle by its library name (``nedc``, ``nedc-1220``, ``ftp75``, ...)."""
+    cat = catalog()
+    if name not in cat:
+        raise UnknownCycleError(f"unknown cycle {name!r}; library cycles: {', '.join(cat)}", cycle=name)
+    entry = cat[name]
+    c = read_cycle(CYCLES_DIR / entry["file"], name=name)
+    c.source = entry["source"]
+    c.meta.update({k: v for k, v in entry.items() if k not in ("file", "source")})
+    return c
+
+
+def resolve_cycle(spec: "str | Path | Cycle", speed_unit: str | None = None) -> Cycle:
+    """A library name or a CSV/Parquet file path → Cycle."""
+    if isinstance(spec, Cycle):
+        return spec
+    s = str(spec)
+    if s in catalog():
+        return library_cycle(s)
+    p = Path(s)
+    if p.is_file():
+        return read_cycle(p, speed_unit=speed_unit)
+    raise UnknownCycleError(f"cycle {s!r} is neither a library cycle ({', '.join(catalog())}) nor an existing file",
+                            cycle=s)
+
+
+# ---------------------------------------------------------------------------------------
+# file I/O
+# ---------------------------------------------------------------------------------------
+def _speed_column(columns: list[str], speed_column: str | None, speed_unit: str | None) -> tuple[str, float]:
+    if speed_column is not None:
+        if speed_column not in columns:
+            raise CycleError(f"speed column {speed_column!r} not found; columns: {columns}")
+        return speed_column, speed_factor(speed_unit or "mps")
+    for col, unit in (("speed_mps", "mps"), ("speed_kmh", "kmh"), ("speed_mph", "mph")):
+        if col in columns:
+            return col, speed_factor(speed_unit or unit)
+    if "speed" in columns and speed_unit:
+        return "speed", speed_factor(speed_unit)
+    raise CycleError(f"no speed column: expected 'speed_mps', 'speed_kmh' or 'speed_mph' "
+                     f"(or name one and give its unit); columns: {columns}")
+
+
+def cycle_from_arrays(name: str, t_s: npt.ArrayLike, speed_mps: npt.ArrayLike, source: str = "") -> Cycle:
+    """Build a Cycle from time [s] and speed [m/s] arrays, checking and resampling time."""
+    t = np.asarray(t_s, dtype=float)
+    v = np.asarray(speed_mps, dtype=float)
+    if v.size == 0:
+        raise CycleError(f"{name}: the speed trace is empty")
+    if t.shape != v.shape:
+        raise CycleError(f"{name}: {t.size} time stamps but {v.size} speeds")
+    if not np.all(np.isfinite(t)):
+        raise CycleError(f"{name}: time is NaN or infinite at sample {int(np.flatnonzero(~np.isfinite(t))[0])}")
+    if v.size == 1:
+        return Cycle(name, v, 1.0, float(t[0]), source)
+    dts = np.diff(t)
+    if np.any(dts <= 0):
+        k = int(np.flatnonzero(dts <= 0)[0])
+        raise CycleError(f"{name}: time is not strictly increasing at sample {k + 1} "
+                         f"(t={t[k]:.6g} s then t={t[k + 1]:.6g} s)", sample=k + 1)
+    dt = float(np.median(dts))
+    meta: dict[str, Any] = {}
+    if np.max(np.abs(dts - dt)) > 1e-6 * max(dt, 1.0):
+        tn = t[0] + dt * np.arange(int(np.floor((t[-1] - t[0]) / dt + 1e-9)) + 1)
+        v = np.interp(tn, t, v)
+        meta["resampled"] = True
+    c = Cycle(name, v, round(dt, 9), float(t[0]), source, meta)
+    return c
+
+
+def read_cycle(path: str | Path, name: str | None = None, speed_unit: str | None = None,
+               speed_column: str | None = None, time_column: str = "t_s", time_unit: str = "s") -> Cycle:
+    """Read a cycle from CSV or Parquet (see the module docstring for the columns)."""
+    p = Path(path)
+    name = name or p.stem
+    if not p.is_file():
+        raise CycleError(f"cycle file {p} does not exist")
+    try:
+        if p.suffix.lower() == ".parquet":
+            tab = pq.read_table(p)
+        elif p.suffix.lower() in (".csv", ".txt"):
+            import pyarrow.csv as pacsv
+
+            tab = pacsv.read_csv(p)
+        else:
+            raise CycleError(f"{p}: unknown cycle file type {p.suffix!r}; use .csv or .parquet")
+    except CycleError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any reader error becomes one clear message
+        raise CycleError(f"{p}: cannot read cycle file: {exc}") from None
+    cols = tab.column_names
+    scol, sfac = _speed_column(cols, speed_column, speed_unit)
+    v = np.asarray(tab.column(scol).to_numpy(zero_copy_only=False), dtype=float) * sfac
+    if time_column in cols:
+        t = np.asarray(tab.column(time_column).to_numpy(zero_copy_only=False), dtype=float) * time_factor(time_unit)
+    else:
+        t = np.arange(v.size, dtype=float)
+    return cycle_from_arrays(name, t, v, source=str(p))
+
+
+def write_cycle(cycle: Cycle, path: str | Path, metadata: dict[str, str] | None = None) -> Path:
+    """Write a cycle as Parquet with the units in the schema's field metadata."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    md = dict(CYCLE_SCHEMA.metadata or {})
+    md.update({b"equicycle.name": cycle.name.encode(), b"equicycle.dt_s": str(cycle.dt_s).encode(),
+               b"equicycle.source": cycle.source.encode()})
+    for k, v in (metadata or {}).items():
+        md[k.encode()] = str(v).encode()
+    tab = pa.table({"t_s": cycle.t_s, "speed_mps": cycle.speed_mps}, schema=CYCLE_SCHEMA.with_metadata(md))
+    pq.write_table(tab, p)
+    return p

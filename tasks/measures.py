@@ -1,0 +1,177 @@
+"""Cycle measures: α, β, γ, mean tractive force components, power, recuperable energy, statistics.
+
+All functions work along the last axis, so a 2-D array (n_cycles × n_samples) is a batch of
+cycles of equal length; shorter cycles may be padded with trailing zeros (idle), which leaves
+α, β, γ, the MTF components, P_max and E_recup unchanged (only duration-based statistics see the
+padding, so pass unpadded cycles to :func:`statistics`).
+
+Definitions (METHOD §3, paper C §2, paper D §2.3–2.4), with x_tot = Σ v_i Δt and the traction
+set T of :func:`tasks.vehicle.modes`::
+
+    α = Σ_{i∈T} v_i³ Δt / x_tot          F̄_air  = ½ ρ_a c_d A_f α     [N]
+    β = Σ_{i∈T} v_i  Δt / x_tot          F̄_roll = m g c_r β           [N]
+    γ = Σ_{i∈T} (v_i² − v_{i−1}²)/2 / x_tot   F̄_m = m γ               [N]
+
+γ is the kinetic energy gained during traction per metre: summed over one traction run the
+terms telescope to [v²/2] from the speed before the run to its last speed. The form is
+separable per sample, which keeps the transformation's Hessian banded.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from equicycle.errors import CycleError
+from tasks.vehicle import (
+    BRAKING,
+    IDLE,
+    TRACTION,
+    Vehicle,
+    acceleration,
+    modes,
+    power_w,
+    previous,
+)
+
+FloatArray = npt.NDArray[np.float64]
+
+#: |a| at or below this is cruising in the descriptive statistics [m/s²]
+CRUISE_ACCEL_MPS2 = 0.1
+
+MTF_KEYS = ("alpha", "beta", "gamma", "mtf_air_n", "mtf_roll_n", "mtf_m_n", "mtf_total_n")
+
+
+def check_speed(v: npt.ArrayLike, dt: float = 1.0, where: str = "cycle") -> FloatArray:
+    """Validate a speed array [m/s]: non-empty, finite, non-negative; Δt positive."""
+    arr = np.asarray(v, dtype=float)
+    if arr.size == 0 or arr.shape[-1] == 0:
+        raise CycleError(f"{where}: the speed trace is empty", where=where)
+    if not np.isfinite(dt) or dt <= 0:
+        raise CycleError(f"{where}: sample time Δt={dt!r} s must be positive", where=where)
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        idx = int(np.flatnonzero(bad.reshape(-1))[0]) % arr.shape[-1]
+        raise CycleError(f"{where}: speed is NaN or infinite at sample {idx} ({int(bad.sum())} such samples)",
+                         where=where, sample=idx)
+    neg = arr < 0
+    if neg.any():
+        idx = int(np.flatnonzero(neg.reshape(-1))[0]) % arr.shape[-1]
+        raise CycleError(f"{where}: speed is negative ({arr.reshape(-1)[np.flatnonzero(neg.reshape(-1))[0]]:.4g} m/s) "
+                         f"at sample {idx}; speeds must be ≥ 0", where=where, sample=idx)
+    return arr
+
+
+def abg(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0, mode: Any = None) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(α [m²/s²], β [-], γ [m/s²]) along the last axis; ``mode`` may be passed if known."""
+    v = np.asarray(v, dtype=float)
+    m = modes(veh, v, dt) if mode is None else mode
+    trac = m == TRACTION
+    x_tot = v.sum(axis=-1) * dt
+    with np.errstate(invalid="ignore", divide="ignore"):
+        alpha = np.where(trac, v**3, 0.0).sum(axis=-1) * dt / x_tot
+        beta = np.where(trac, v, 0.0).sum(axis=-1) * dt / x_tot
+        vp = previous(v)
+        gamma = np.where(trac, 0.5 * (v**2 - vp**2), 0.0).sum(axis=-1) / x_tot
+    return alpha, beta, gamma
+
+
+def mtf(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0) -> dict[str, Any]:
+    """α, β, γ and the mean tractive force components and total [N] (= J/m)."""
+    alpha, beta, gamma = abg(veh, v, dt)
+    air = veh.k_air * alpha
+    roll = veh.f_roll_n * beta
+    mass = veh.mass_kg * gamma
+    return {"alpha": alpha, "beta": beta, "gamma": gamma, "mtf_air_n": air, "mtf_roll_n": roll,
+            "mtf_m_n": mass, "mtf_total_n": air + roll + mass}
+
+
+def power_measures(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0) -> dict[str, Any]:
+    """P_avg [W] over the whole cycle, P_max [W], E_recup [J] (energy lost in braking)."""
+    v = np.asarray(v, dtype=float)
+    p = power_w(veh, v, dt)
+    m = modes(veh, v, dt)
+    n = v.shape[-1]
+    duration = n * dt
+    return {
+        "p_avg_w": p.sum(axis=-1) * dt / duration,
+        "p_max_w": p.max(axis=-1),
+        "e_recup_j": -np.where(m == BRAKING, p, 0.0).sum(axis=-1) * dt,
+    }
+
+
+def statistics(v: npt.ArrayLike, dt: float = 1.0) -> dict[str, Any]:
+    """Descriptive statistics of one or a batch of unpadded cycles (METHOD §3)."""
+    v = np.asarray(v, dtype=float)
+    a = acceleration(v, dt)
+    n = v.shape[-1]
+    moving = v > 0
+    x_tot = v.sum(axis=-1) * dt
+    idle = ~moving
+    acc = moving & (a > CRUISE_ACCEL_MPS2)
+    dec = a < -CRUISE_ACCEL_MPS2
+    cru = moving & ~acc & ~dec
+    pos_a = a > 0
+    # stops: moving → idle transitions
+    stops = (moving[..., :-1] & idle[..., 1:]).sum(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_pos_speed = np.where(moving, v, 0.0).sum(axis=-1) / moving.sum(axis=-1)
+        mean_pos_accel = np.where(pos_a, a, 0.0).sum(axis=-1) / pos_a.sum(axis=-1)
+        stops_per_km = stops / (x_tot / 1000.0)
+        rpa = np.where(pos_a, v * a, 0.0).sum(axis=-1) * dt / x_tot
+    return {
+        "duration_s": np.full(v.shape[:-1], n * dt) if v.ndim > 1 else float(n * dt),
+        "distance_m": x_tot,
+        "mean_speed_mps": v.mean(axis=-1),
+        "mean_pos_speed_mps": np.nan_to_num(mean_pos_speed),
+        "std_speed_mps": v.std(axis=-1),
+        "mean_pos_accel_mps2": np.nan_to_num(mean_pos_accel),
+        "std_accel_mps2": a.std(axis=-1),
+        "idle_share": idle.mean(axis=-1),
+        "accel_share": acc.mean(axis=-1),
+        "cruise_share": cru.mean(axis=-1),
+        "decel_share": dec.mean(axis=-1),
+        "max_speed_mps": v.max(axis=-1),
+        "max_accel_mps2": a.max(axis=-1),
+        "min_accel_mps2": a.min(axis=-1),
+        "stops": stops,
+        "stops_per_km": np.nan_to_num(stops_per_km),
+        "rpa_mps2": np.nan_to_num(rpa),
+    }
+
+
+def measure(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0, where: str = "cycle") -> dict[str, Any]:
+    """Every measure of one cycle (or a batch): MTF, power and statistics.
+
+    Raises :class:`~equicycle.errors.CycleError` on an empty trace, NaN/negative speed,
+    or a cycle that never moves (α, β, γ are undefined when x_tot = 0).
+    """
+    v = check_speed(v, dt, where)
+    if np.any(v.sum(axis=-1) == 0):
+        raise CycleError(f"{where}: the vehicle never moves (distance 0), so α, β, γ are undefined", where=where)
+    out: dict[str, Any] = {}
+    out.update(mtf(veh, v, dt))
+    out.update(power_measures(veh, v, dt))
+    out.update(statistics(v, dt))
+    m = modes(veh, v, dt)
+    out["traction_share"] = (m == TRACTION).mean(axis=-1)
+    out["idle_samples"] = (m == IDLE).sum(axis=-1)
+    return _to_python(out) if v.ndim == 1 else out
+
+
+def _to_python(d: dict[str, Any]) -> dict[str, Any]:
+    out = {}
+    for k, val in d.items():
+        a = np.asarray(val)
+        out[k] = a.item() if a.ndim == 0 else a.tolist()
+        if isinstance(out[k], (np.integer,)):
+            out[k] = int(out[k])
+    return out
+
+
+def rel_dev(achieved: dict[str, float], target: dict[str, float]) -> dict[str, float]:
+    """Relative deviation achieved/target − 1 for every key of ``target``."""
+    return {k: float(achieved[k]) / float(t) - 1.0 if t != 0 else float(achieved[k]) - 0.0
+            for k, t in target.items()}

@@ -1,0 +1,58 @@
+"""Plots shared by the stages (matplotlib, Agg backend): speed traces with modes marked."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from tasks.vehicle import BRAKING, TRACTION, Vehicle, modes  # noqa: E402
+
+KMH = 3.6
+
+
+def _shade(ax, t, mask, color, label):
+    """Shade the time spans where ``mask`` is true (one span per run)."""
+    if not mask.any():
+        return
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(int), [0]])))
+    first = True
+    dt = t[1] - t[0] if t.size > 1 else 1.0
+    for s, e in zip(edges[::2], edges[1::2]):
+        ax.axvspan(t[s] - dt, t[e - 1], color=color, alpha=0.25, lw=0, label=label if first else None)
+        first = False
+
+
+def plot_cycle(t_s: np.ndarray, speed_mps: np.ndarray, veh: Vehicle, out: str | Path, title: str = "",
+               dt_s: float = 1.0, overlays: Sequence[tuple[str, np.ndarray, np.ndarray]] = ()) -> Path:
+    """Speed [km/h] over time with traction (and braking) regions shaded, as in paper D's figures.
+
+    ``overlays`` are extra (label, t_s, speed_mps) traces drawn on top (e.g. original vs
+    transformed).
+    """
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    m = modes(veh, speed_mps, dt_s)
+    fig, ax = plt.subplots(figsize=(11, 3.6), dpi=110)
+    _shade(ax, t_s, m == TRACTION, "tab:green", "traction")
+    _shade(ax, t_s, m == BRAKING, "tab:red", "braking")
+    ax.plot(t_s, speed_mps * KMH, color="black", lw=1.0, label=title or "speed")
+    for label, t2, v2 in overlays:
+        ax.plot(t2, np.asarray(v2) * KMH, lw=1.0, label=label)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("speed [km/h]")
+    ax.set_xlim(t_s[0], t_s[-1])
+    ax.set_ylim(bottom=0)
+    if title:
+        ax.set_title(title)
+    ax.legend(loc="upper left", fontsize=8, ncol=4)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+    return out
