@@ -1,0 +1,361 @@
+"""Transition probability matrix (TPM) of the speed–acceleration Markov chain (METHOD §5).
+
+State
+-----
+Every 1-Hz sample k of a drive is a state x_k = (v_k, a_k) with the *forward-difference*
+acceleration (the acceleration the vehicle is about to apply)::
+
+    a_k = (v_{k+1} − v_k) / Δt      for k < n−1,      a_{n−1} = 0 (the drive's last sample)
+
+Transitions are counted k → k+1 for k = 0 … n−2 inside each drive, never across drives, so a
+set of drives with N samples in total and D drives gives exactly N − D transitions.
+
+Binning (round to the nearest grid value, so every state value is its bin's centre)
+-------------------------------------------------------------------------------------
+With w = speed bin [m/s] (default 1 km/h = 1/3.6 m/s) and b = acceleration bin [m/s²]
+(default 0.2)::
+
+    speed bin   i = floor(v / w + ½)                 bin i holds [(i − ½) w, (i + ½) w),
+                                                     value speed_of = i · w
+    accel bin   j = floor(a / b + ½) − m0            bin j holds [accel_min + j b, accel_min + (j+1) b),
+                                                     value accel_of = (m0 + j) · b
+    state       s = i · n_accel + j
+
+``accel_min_mps2 = (m0 − ½) b`` is the lower edge of acceleration bin 0; m0 is the smallest
+rounded acceleration seen in the data. Speed bin 0 holds [0, w/2) (speeds are ≥ 0) and its value
+is exactly 0: **speed bin 0 is standstill**, and the state (0, 0) — ``tpm.idle_state`` — is the
+idle state the generator starts from. ``n_speed`` and ``n_accel`` are the smallest grid covering
+every observed sample.
+
+Playback (how a state sequence becomes a speed trace)
+-----------------------------------------------------
+A state sequence s_0, s_1, … is played back as the speed trace ``v_n = speed_of(s_n)``
+(:meth:`TransitionMatrix.trace`). The acceleration component is the chain's memory: in the data
+``accel_of(s_n)·Δt`` equals ``v_{n+1} − v_n`` to within one acceleration bin, so the next state's
+speed follows v_{n+1} ≈ v_n + a_n Δt up to binning (|error| ≤ w + b Δt / 2). A drive's own state
+sequence (:func:`drive_states`) therefore reproduces the drive to within w/2 at every sample.
+
+Dead ends
+---------
+A state with no outgoing transitions (typically a state seen only as some drive's last sample)
+is a *dead end*; its row in ``counts``/``probs`` is empty and it is never a source. Policy
+``"reroute-same-speed"`` (recorded in ``meta["dead_end_policy"]``): a generator that lands in a
+dead end continues from :meth:`TransitionMatrix.reroute` of it — the live state (one with
+outgoing transitions) in the **same speed bin** with the nearest acceleration (ties → the smaller
+|a|); if that speed bin has no live state, the nearest speed bin that has one (ties → the lower
+speed), again with the nearest acceleration. Speed is kept, so the played-back trace stays
+continuous; only the acceleration memory is replaced. The stored counts stay the observed ones.
+
+Storage
+-------
+:meth:`TransitionMatrix.save` writes a sparse Parquet file: one row per observed (from, to)
+pair, columns ``state_from``, ``state_to``, ``count``, sorted; binning and ``meta`` go into the
+schema metadata under ``equicycle.tpm`` as JSON. :meth:`TransitionMatrix.load` reads it back
+exactly.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+import numpy.typing as npt
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from equicycle.errors import CycleError, InputError
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+KMH = 1.0 / 3.6
+DEAD_END_POLICY = "reroute-same-speed"
+META_KEY = b"equicycle.tpm"
+FORMAT_VERSION = 1
+
+
+def _bin(x: npt.ArrayLike, width: float) -> IntArray:
+    """Nearest grid index floor(x/width + ½) (half-way values go up, deterministically)."""
+    return np.floor(np.asarray(x, dtype=float) / width + 0.5).astype(np.int64)
+
+
+@dataclass(frozen=True, eq=False)
+class TransitionMatrix:
+    """Sparse (CSR) transition counts between (speed, acceleration) states.
+
+    speed_bin_mps : speed bin width w. [m/s]
+    accel_bin_mps2 : acceleration bin width b. [m/s²]
+    n_speed : number of speed bins (bin i has value i·w; bin 0 is standstill).
+    accel_min_mps2 : lower edge of acceleration bin 0. [m/s²]
+    n_accel : number of acceleration bins.
+    indptr : CSR row pointers over states, int64, length n_states + 1.
+    indices : next-state ids, sorted within each row.
+    counts : observed transitions, int64, aligned with ``indices``.
+    meta : category, dataset_version, n_drives, n_transitions, bins, tpm_id, dead_end_policy…
+    """
+
+    speed_bin_mps: float
+    accel_bin_mps2: float
+    n_speed: int
+    accel_min_mps2: float
+    n_accel: int
+    indptr: IntArray
+    indices: IntArray
+    counts: IntArray
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    # ---------------------------------------------------------------- grid
+    @property
+    def n_states(self) -> int:
+        """Size of the state grid n_speed · n_accel (most states are never visited)."""
+        return int(self.n_speed * self.n_accel)
+
+    @property
+    def accel_offset(self) -> int:
+        """m0: accel bin j has value (m0 + j)·b."""
+        return int(round(self.accel_min_mps2 / self.accel_bin_mps2 + 0.5))
+
+    @property
+    def idle_state(self) -> int:
+        """The standstill state (v, a) = (0, 0); raises if 0 m/s² is outside the grid."""
+        return int(self.state_of(0.0, 0.0))
+
+    def state_of(self, v_mps: npt.ArrayLike, a_mps2: npt.ArrayLike, clip: bool = False) -> IntArray:
+        """State id(s) of speed(s) [m/s] and acceleration(s) [m/s²].
+
+        Values outside the grid raise :class:`InputError` unless ``clip=True`` (then they map to
+        the nearest edge bin).
+        """
+        i = _bin(v_mps, self.speed_bin_mps)
+        j = _bin(a_mps2, self.accel_bin_mps2) - self.accel_offset
+        if clip:
+            i = np.clip(i, 0, self.n_speed - 1)
+            j = np.clip(j, 0, self.n_accel - 1)
+        else:
+            bad = (i < 0) | (i >= self.n_speed) | (j < 0) | (j >= self.n_accel)
+            if np.any(bad):
+                raise InputError(
+                    f"TPM state_of: (v, a) outside the TPM grid (speed 0…{(self.n_speed - 0.5) * self.speed_bin_mps:.3f}"
+                    f" m/s, accel {self.accel_min_mps2:.3f}…{self.accel_min_mps2 + self.n_accel * self.accel_bin_mps2:.3f}"
+                    f" m/s²) for {int(np.sum(bad))} value(s); pass clip=True to map them to the edge bins",
+                    where="TransitionMatrix.state_of")
+        s = i * self.n_accel + j
+        return s if s.ndim else np.int64(s)
+
+    def speed_bin_of(self, state: npt.ArrayLike) -> IntArray:
+        return np.asarray(state, dtype=np.int64) // self.n_accel
+
+    def accel_bin_of(self, state: npt.ArrayLike) -> IntArray:
+        return np.asarray(state, dtype=np.int64) % self.n_accel
+
+    def speed_of(self, state: npt.ArrayLike) -> FloatArray:
+        """Speed value (bin centre) of state(s) [m/s]; speed bin 0 is exactly 0."""
+        return self.speed_bin_of(state) * self.speed_bin_mps
+
+    def accel_of(self, state: npt.ArrayLike) -> FloatArray:
+        """Acceleration value (bin centre) of state(s) [m/s²]."""
+        return (self.accel_bin_of(state) + self.accel_offset) * self.accel_bin_mps2
+
+    def trace(self, states: npt.ArrayLike) -> FloatArray:
+        """Played-back speed trace of a state sequence: v_n = speed_of(s_n) [m/s]."""
+        return self.speed_of(states).astype(float)
+
+    # ---------------------------------------------------------------- rows
+    def row_sums(self) -> IntArray:
+        """Outgoing transitions per state (= samples in that state that have a successor)."""
+        c = np.concatenate([[0], np.cumsum(self.counts)])
+        return c[self.indptr[1:]] - c[self.indptr[:-1]]
+
+    def probs(self) -> FloatArray:
+        """Transition probabilities aligned with ``indices`` (counts / row sums) [-]."""
+        rs = np.repeat(self.row_sums(), np.diff(self.indptr))
+        return self.counts / rs
+
+    def successors(self, state: int) -> tuple[IntArray, FloatArray]:
+        """(next states, probabilities) of one state; empty for a dead end."""
+        lo, hi = int(self.indptr[state]), int(self.indptr[state + 1])
+        c = self.counts[lo:hi]
+        return self.indices[lo:hi], c / c.sum() if hi > lo else c.astype(float)
+
+    def to_scipy(self):
+        """The counts as a ``scipy.sparse.csr_matrix`` (n_states × n_states)."""
+        from scipy.sparse import csr_matrix
+
+        return csr_matrix((self.counts, self.indices, self.indptr), shape=(self.n_states, self.n_states))
+
+    def occupancy(self) -> IntArray:
+        """Samples per state, counting every sample that has a successor (row sums)."""
+        return self.row_sums()
+
+    def live_states(self) -> IntArray:
+        """States with at least one outgoing transition."""
+        return np.flatnonzero(np.diff(self.indptr) > 0)
+
+    def dead_ends(self) -> IntArray:
+        """Visited states (targets of some transition) without outgoing transitions."""
+        visited = np.zeros(self.n_states, dtype=bool)
+        visited[self.indices] = True
+        return np.flatnonzero(visited & (np.diff(self.indptr) == 0))
+
+    def reroute(self, state: npt.ArrayLike) -> IntArray:
+        """Dead-end policy ``reroute-same-speed`` (module docstring); live states map to themselves."""
+        s = np.atleast_1d(np.asarray(state, dtype=np.int64))
+        live = np.diff(self.indptr) > 0
+        if not live.any():
+            raise InputError("TPM has no transitions at all; nothing to reroute to", where="TransitionMatrix.reroute")
+        out = s.copy()
+        need = ~live[s]
+        if need.any():
+            grid = live.reshape(self.n_speed, self.n_accel)
+            speed_live = np.flatnonzero(grid.any(axis=1))
+            acc_val = (np.arange(self.n_accel) + self.accel_offset) * self.accel_bin_mps2
+            for k in np.flatnonzero(need):
+                i, j = divmod(int(s[k]), self.n_accel)
+                # nearest live speed bin (ties → lower speed)
+                ii = int(speed_live[np.lexsort((speed_live, np.abs(speed_live - i)))[0]])
+                cand = np.flatnonzero(grid[ii])
+                # nearest acceleration, ties → smaller |a| (then the lower a)
+                order = np.lexsort((cand, np.abs(acc_val[cand]), np.abs(cand - j)))
+                out[k] = ii * self.n_accel + int(cand[order[0]])
+        return out if np.ndim(state) else out[0]
+
+    # ---------------------------------------------------------------- comparison / io
+    def equals(self, other: "TransitionMatrix", meta: bool = False) -> bool:
+        """Same grid and same counts (and, with ``meta=True``, the same metadata)."""
+        same = (self.speed_bin_mps == other.speed_bin_mps and self.accel_bin_mps2 == other.accel_bin_mps2
+                and self.n_speed == other.n_speed and self.n_accel == other.n_accel
+                and self.accel_min_mps2 == other.accel_min_mps2
+                and np.array_equal(self.indptr, other.indptr) and np.array_equal(self.indices, other.indices)
+                and np.array_equal(self.counts, other.counts))
+        return same and (not meta or self.meta == other.meta)
+
+    def header(self) -> dict[str, Any]:
+        return {"format_version": FORMAT_VERSION, "speed_bin_mps": self.speed_bin_mps,
+                "accel_bin_mps2": self.accel_bin_mps2, "n_speed": self.n_speed,
+                "accel_min_mps2": self.accel_min_mps2, "n_accel": self.n_accel, "meta": self.meta}
+
+    def save(self, path: str | Path) -> Path:
+        """Write the sparse Parquet file (see module docstring); returns the path."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        src = np.repeat(np.arange(self.n_states, dtype=np.int64), np.diff(self.indptr))
+        schema = pa.schema(
+            [pa.field("state_from", pa.int64(), nullable=False, metadata={"unit": "", "doc": "source state id"}),
+             pa.field("state_to", pa.int64(), nullable=False, metadata={"unit": "", "doc": "next state id"}),
+             pa.field("count", pa.int64(), nullable=False, metadata={"unit": "", "doc": "observed transitions"})],
+            metadata={META_KEY: json.dumps(self.header(), sort_keys=True).encode(), b"equicycle.kind": b"tpm"})
+        tbl = pa.table({"state_from": src, "state_to": self.indices.astype(np.int64), "count": self.counts},
+                       schema=schema)
+        tmp = path.with_name(path.name + ".tmp")
+        pq.write_table(tbl, tmp)
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "TransitionMatrix":
+        path = Path(path)
+        if not path.exists():
+            raise InputError(f"TPM file {path} does not exist; build it with `equicycle tpm build`", where=str(path))
+        try:
+            tbl = pq.read_table(path)
+            hdr = json.loads(tbl.schema.metadata[META_KEY])
+        except (KeyError, TypeError, ValueError, pa.ArrowException) as exc:
+            raise InputError(f"{path} is not an equicycle TPM file ({exc})", where=str(path)) from None
+        n_states = int(hdr["n_speed"]) * int(hdr["n_accel"])
+        src = tbl.column("state_from").to_numpy()
+        indptr = np.zeros(n_states + 1, dtype=np.int64)
+        np.cumsum(np.bincount(src, minlength=n_states), out=indptr[1:])
+        return cls(speed_bin_mps=float(hdr["speed_bin_mps"]), accel_bin_mps2=float(hdr["accel_bin_mps2"]),
+                   n_speed=int(hdr["n_speed"]), accel_min_mps2=float(hdr["accel_min_mps2"]),
+                   n_accel=int(hdr["n_accel"]), indptr=indptr,
+                   indices=tbl.column("state_to").to_numpy().astype(np.int64),
+                   counts=tbl.column("count").to_numpy().astype(np.int64), meta=dict(hdr["meta"]))
+
+
+# ------------------------------------------------------------------------------------- build
+def forward_accel(v: npt.ArrayLike, dt_s: float = 1.0) -> FloatArray:
+    """a_k = (v_{k+1} − v_k)/Δt, with a_{n−1} = 0 for the last sample [m/s²]."""
+    v = np.asarray(v, dtype=float)
+    a = np.zeros_like(v)
+    a[:-1] = np.diff(v) / dt_s
+    return a
+
+
+def _concat(drives: Iterable[np.ndarray], where: str) -> tuple[FloatArray, IntArray]:
+    parts, lengths = [], []
+    for n, d in enumerate(drives):
+        arr = np.asarray(d, dtype=float).reshape(-1)
+        if arr.size == 0:
+            continue
+        if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+            raise CycleError(f"{where}: drive #{n} has NaN, infinite or negative speeds; "
+                             "speeds must be finite and ≥ 0 m/s", where=where, drive=n)
+        parts.append(arr)
+        lengths.append(arr.size)
+    if not parts:
+        raise InputError(f"{where}: no drives (or only empty ones) to build a TPM from; "
+                         "check the category and dataset version", where=where)
+    return np.concatenate(parts), np.asarray(lengths, dtype=np.int64)
+
+
+def build_tpm(drives: Iterable[np.ndarray], dt_s: float = 1.0, speed_bin_kmh: float = 1.0,
+              accel_bin_mps2: float = 0.2, **meta: Any) -> TransitionMatrix:
+    """Count every within-drive transition of the speed traces ``drives`` [m/s, one array per drive].
+
+    dt_s : sample time of the traces. [s]
+    speed_bin_kmh : speed bin width. [km/h]
+    accel_bin_mps2 : acceleration bin width. [m/s²]
+    meta : stored as ``meta`` (category, dataset_version, tpm_id…); n_drives, n_samples,
+        n_transitions, n_states_visited, n_states_live, bins and dead_end_policy are added.
+
+    Vectorised: one concatenation, one sort-based ``np.unique`` over int64 transition keys.
+    """
+    if not (np.isfinite(speed_bin_kmh) and speed_bin_kmh > 0 and np.isfinite(accel_bin_mps2) and accel_bin_mps2 > 0):
+        raise InputError(f"build_tpm: bin widths must be positive (speed {speed_bin_kmh!r} km/h, "
+                         f"accel {accel_bin_mps2!r} m/s²)", where="build_tpm")
+    if not (np.isfinite(dt_s) and dt_s > 0):
+        raise InputError(f"build_tpm: sample time dt_s={dt_s!r} s must be positive", where="build_tpm")
+    v, lengths = _concat(drives, "build_tpm")
+    w = speed_bin_kmh * KMH
+    ends = np.cumsum(lengths) - 1  # index of each drive's last sample
+    a = np.empty_like(v)
+    a[:-1] = np.diff(v) / dt_s
+    a[ends] = 0.0
+    i = _bin(v, w)
+    jr = _bin(a, accel_bin_mps2)
+    m0 = int(jr.min())
+    j = jr - m0
+    n_speed = int(i.max()) + 1
+    n_accel = int(j.max()) + 1
+    s = i * n_accel + j
+    n_states = n_speed * n_accel
+    has_next = np.ones(v.size, dtype=bool)
+    has_next[ends] = False
+    src = s[has_next]
+    dst = s[1:][has_next[:-1]]
+    keys, cnt = np.unique(src * n_states + dst, return_counts=True)
+    rows = keys // n_states
+    indptr = np.zeros(n_states + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=n_states), out=indptr[1:])
+    visited = np.unique(s)
+    info = dict(meta)
+    info.update({
+        "n_drives": int(lengths.size), "n_samples": int(v.size), "n_transitions": int(src.size),
+        "n_states_visited": int(visited.size), "n_states_live": int(np.count_nonzero(np.diff(indptr))),
+        "speed_bin_kmh": float(speed_bin_kmh), "accel_bin_mps2": float(accel_bin_mps2), "dt_s": float(dt_s),
+        "dead_end_policy": DEAD_END_POLICY, "accel_definition": "forward difference, last sample 0",
+        "binning": "round to nearest: speed i*w, accel (m0+j)*b; speed bin 0 = standstill",
+    })
+    return TransitionMatrix(speed_bin_mps=float(w), accel_bin_mps2=float(accel_bin_mps2), n_speed=n_speed,
+                            accel_min_mps2=float((m0 - 0.5) * accel_bin_mps2), n_accel=n_accel,
+                            indptr=indptr, indices=(keys % n_states).astype(np.int64), counts=cnt.astype(np.int64),
+                            meta=info)
+
+
+def drive_states(tpm: TransitionMatrix, v: npt.ArrayLike, dt_s: float = 1.0, clip: bool = False) -> IntArray:
+    """State sequence of one drive on the grid of ``tpm`` (same accel definition as :func:`build_tpm`)."""
+    v = np.asarray(v, dtype=float)
+    return np.atleast_1d(tpm.state_of(v, forward_accel(v, dt_s), clip=clip))
