@@ -1,0 +1,294 @@
+"""Cycle orders: what a customer asks for, as a pydantic model, and its validation.
+
+An order names the fleet data to learn from (a category, or filter rules), optionally pins a
+dataset version, names the vehicle (a preset or parameters), the equivalence targets (a
+reference cycle and/or explicit α, β, γ, P_avg, E_recup, P_max), the selection thresholds ψ,
+how many cycles of what duration to deliver, the seed, segments to insert, the rig and the
+outputs. Its JSON Schema is ``schemas/order.json`` (exported from :class:`Order` by
+:func:`order_json_schema`; a test checks the committed file equals the export).
+
+:func:`validate_order` checks an order *before any work starts* and reports **every** problem
+at once in one :class:`~equicycle.errors.OrderError` (``problems`` is the list): the schema
+errors pydantic finds plus semantic checks that need the product's registries (library
+cycles, vehicle presets, vehicle parameters, insert placement, rig address, and, given a
+warehouse, the dataset version).
+
+Units: SI inside (``duration_s``, ``p_avg_w``); an insert may be given in km/h
+(``speed_kmh``) because that is how segments are specified in practice, and is converted here.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from equicycle.errors import EquicycleError, OrderError
+
+KMH = 1.0 / 3.6
+
+#: measures a reference cycle can lend to the targets
+MATCHABLE = ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j", "p_max_w")
+#: measures the transformation keeps equal (P_max is an upper bound there)
+EQUALITY_TARGETS = ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j")
+
+_ID_RE = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Targets(_Strict):
+    """Equivalence targets: a reference cycle's measures and/or explicit values (SI)."""
+
+    reference: str | None = Field(None, description="library cycle name (e.g. nedc-1220) or a CSV/Parquet file")
+    match: list[Literal["alpha", "beta", "gamma", "p_avg_w", "e_recup_j", "p_max_w"]] = Field(
+        default_factory=lambda: ["alpha", "beta", "gamma"],
+        description="measures of the reference to match (alpha, beta, gamma by default)")
+    alpha: float | None = Field(None, gt=0, description="α [m²/s²]; overrides the reference's")
+    beta: float | None = Field(None, gt=0, le=1, description="β [-]; overrides the reference's")
+    gamma: float | None = Field(None, gt=0, description="γ [m/s²]; overrides the reference's")
+    p_avg_w: float | None = Field(None, description="average tractive power P_avg [W] (equality)")
+    e_recup_j: float | None = Field(None, ge=0, description="recuperable braking energy E_recup [J] (equality)")
+    p_max_w: float | None = Field(None, gt=0, description="upper bound on tractive power P_max [W]")
+
+
+class Psi(_Strict):
+    """Candidate selection thresholds |1 − θ(v)/θ′| ≤ ψ_θ (paper C §5.3)."""
+
+    alpha: float = Field(0.06, gt=0, le=1)
+    beta: float = Field(0.04, gt=0, le=1)
+    gamma: float = Field(0.24, gt=0, le=1)
+
+
+class Insert(_Strict):
+    """A speed segment v_spec on τ_spec = [t_start_s, t_start_s + (len − 1) Δt] kept fixed."""
+
+    t_start_s: float = Field(..., ge=0, description="time of the first sample of the segment [s]")
+    speed_kmh: list[float] | None = Field(None, min_length=1, description="segment speeds [km/h], 1 Hz")
+    speed_mps: list[float] | None = Field(None, min_length=1, description="segment speeds [m/s], 1 Hz")
+
+    def speeds_mps(self) -> np.ndarray:
+        if self.speed_mps is not None:
+            return np.asarray(self.speed_mps, dtype=float)
+        return np.asarray(self.speed_kmh or [], dtype=float) * KMH
+
+    def times_s(self, dt_s: float = 1.0) -> np.ndarray:
+        return self.t_start_s + dt_s * np.arange(self.speeds_mps().size)
+
+
+class RigSpec(_Strict):
+    """Where the cycles are driven: ``simulated``, ``udp://host:port``, or ``none`` (skip)."""
+
+    target: str = Field("simulated", description="simulated | udp://host:port | none")
+    params: dict[str, Any] = Field(default_factory=dict, description="rig parameters passed to the rig stage")
+
+
+class Outputs(_Strict):
+    """What is delivered to ``out/<order_id>/``."""
+
+    formats: list[Literal["parquet", "csv"]] = Field(default_factory=lambda: ["parquet"], min_length=1)
+    report: bool = Field(True, description="write the validation report (HTML + report.json)")
+    candidates: bool = Field(True, description="also deliver the untransformed candidates")
+
+
+class Order(_Strict):
+    """A cycle order (see the module docstring)."""
+
+    order_id: str = Field(..., pattern=_ID_RE, description="identifier, also the output folder name")
+    category: str | None = Field(None, description="fleet category (e.g. urban, mixed, highway, short...)")
+    filters: dict[str, Any] | None = Field(None, description="category rules passed to the categorise stage")
+    dataset_version: int | None = Field(None, ge=0, description="warehouse dataset version; default: current")
+    vehicle: str | dict[str, Any] = Field("paper-d", description="preset name or parameter mapping (base: PRESET ok)")
+    targets: Targets
+    psi: Psi = Field(default_factory=Psi)
+    n_cycles: int = Field(3, ge=1, le=1000)
+    duration_s: float = Field(1220.0, gt=0, le=86400, description="target duration of the generated cycles [s]")
+    seed: int = Field(0, ge=0, le=2**63 - 1)
+    max_tries: int = Field(200_000, ge=1, description="generated cycles allowed per delivered candidate")
+    transform_method: str = Field("nlp", description="transformation method (nlp or iterative)")
+    inserts: list[Insert] = Field(default_factory=list)
+    rig: RigSpec = Field(default_factory=RigSpec)
+    outputs: Outputs = Field(default_factory=Outputs)
+    notes: str = ""
+
+    @model_validator(mode="after")
+    def _category_or_filters(self) -> "Order":
+        if self.category is None and self.filters is None:
+            raise ValueError("give a 'category' or 'filters' (category rules)")
+        return self
+
+    # -- convenience ---------------------------------------------------------------
+    def vehicle_obj(self):
+        from tasks.vehicle import load_vehicle
+
+        return load_vehicle(self.vehicle)
+
+    def category_label(self) -> str:
+        return self.category or "custom"
+
+    def inserts_arrays(self, dt_s: float = 1.0) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Inserts as the transformation stage takes them: ``[(speeds_mps, t_s), ...]``."""
+        return [(ins.speeds_mps(), ins.times_s(dt_s)) for ins in self.inserts]
+
+
+def order_json_schema() -> dict[str, Any]:
+    """The JSON Schema of :class:`Order` (committed as ``schemas/order.json``)."""
+    schema = Order.model_json_schema()
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    schema["$id"] = "https://equicycle.example/schemas/order.json"
+    return schema
+
+
+def _loc(loc: tuple[Any, ...]) -> str:
+    return ".".join(str(x) for x in loc) or "order"
+
+
+def _pydantic_problems(exc: ValidationError) -> list[str]:
+    out = []
+    for e in exc.errors(include_url=False):
+        msg = e["msg"]
+        if e.get("type") == "extra_forbidden":
+            msg = "unknown field (typo?)"
+        inp = e.get("input")
+        shown = "" if e.get("type") in ("missing", "extra_forbidden") or isinstance(inp, dict) else f" (got {inp!r})"
+        out.append(f"{_loc(e['loc'])}: {msg}{shown}")
+    return out
+
+
+def _semantic_problems(data: dict[str, Any], warehouse: Any = None) -> list[str]:
+    """Checks that need the product's registries, on the raw mapping (best effort per field)."""
+    from tasks.cycles import catalog, resolve_cycle
+    from tasks.vehicle import PRESETS, load_vehicle
+
+    problems: list[str] = []
+    veh = data.get("vehicle", "paper-d")
+    if isinstance(veh, str):
+        if veh not in PRESETS and not Path(veh).is_file():
+            problems.append(f"vehicle: unknown preset {veh!r}; presets: {', '.join(sorted(PRESETS))} "
+                            "(or give a parameter mapping / an existing YAML/JSON file)")
+    elif isinstance(veh, dict):
+        try:
+            load_vehicle(veh)
+        except EquicycleError as exc:
+            problems.append(f"vehicle: {exc}")
+    targets = data.get("targets")
+    if isinstance(targets, dict):
+        ref = targets.get("reference")
+        if isinstance(ref, str):
+            try:
+                resolve_cycle(ref)
+            except EquicycleError:
+                problems.append(f"targets.reference: unknown cycle {ref!r}; library cycles: "
+                                f"{', '.join(catalog())} (or an existing CSV/Parquet file)")
+        elif ref is None:
+            missing = [k for k in ("alpha", "beta", "gamma") if targets.get(k) is None]
+            if missing:
+                problems.append(f"targets: without a reference cycle give alpha, beta and gamma explicitly "
+                                f"(missing {', '.join(missing)})")
+    dur = data.get("duration_s", 1220.0)
+    inserts = data.get("inserts") or []
+    if isinstance(inserts, list):
+        for i, ins in enumerate(inserts):
+            if not isinstance(ins, dict):
+                continue
+            has_kmh, has_mps = ins.get("speed_kmh") is not None, ins.get("speed_mps") is not None
+            if has_kmh == has_mps:
+                problems.append(f"inserts.{i}: give exactly one of speed_kmh or speed_mps")
+                continue
+            sp = ins.get("speed_kmh") if has_kmh else ins.get("speed_mps")
+            t0 = ins.get("t_start_s")
+            if isinstance(sp, list) and all(isinstance(x, (int, float)) for x in sp):
+                if any(x < 0 for x in sp):
+                    problems.append(f"inserts.{i}: speeds must be ≥ 0")
+                if isinstance(t0, (int, float)) and isinstance(dur, (int, float)) and t0 + len(sp) > dur:
+                    problems.append(f"inserts.{i}: segment [{t0}, {t0 + len(sp) - 1}] s does not fit in "
+                                    f"duration_s={dur} s")
+    rig = data.get("rig")
+    if isinstance(rig, dict) and isinstance(rig.get("target"), str):
+        tgt = rig["target"]
+        if tgt not in ("simulated", "none") and not re.fullmatch(r"udp://[^:/\s]+:\d{1,5}", tgt):
+            problems.append(f"rig.target: {tgt!r} is not 'simulated', 'none' or 'udp://host:port'")
+    method = data.get("transform_method", "nlp")
+    if isinstance(method, str) and method not in ("nlp", "iterative"):
+        problems.append(f"transform_method: {method!r} is not 'nlp' or 'iterative'")
+    version = data.get("dataset_version")
+    if warehouse is not None and isinstance(version, int) and not isinstance(version, bool):
+        cur = warehouse.version()
+        if cur is None:
+            problems.append(f"dataset_version: {version} asked but the warehouse {getattr(warehouse, 'path', '')} "
+                            "is empty; run `equicycle refresh` (or ingest) first")
+        elif version > cur:
+            problems.append(f"dataset_version: {version} does not exist yet (current version is {cur})")
+    return problems
+
+
+def load_order_data(order: "Order | dict[str, Any] | str | Path") -> dict[str, Any]:
+    """An order as a mapping: a dict, an :class:`Order`, a JSON file path, or a JSON string."""
+    if isinstance(order, Order):
+        return order.model_dump(mode="json")
+    if isinstance(order, dict):
+        return order
+    s = str(order)
+    if s.lstrip().startswith("{"):
+        text, where = s, "order"
+    else:
+        p = Path(s)
+        if not p.is_file():
+            raise OrderError(f"order file {s} does not exist", problems=[f"order: file {s} does not exist"])
+        text, where = p.read_text(), str(p)
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise OrderError(f"{where}: not valid JSON: {exc}", problems=[f"order: not valid JSON: {exc}"]) from None
+    if not isinstance(data, dict):
+        raise OrderError(f"{where}: an order is a JSON object, got {type(data).__name__}",
+                         problems=["order: expected a JSON object"])
+    return data
+
+
+def validate_order(order: "Order | dict[str, Any] | str | Path", warehouse: Any = None) -> Order:
+    """Parse and check an order; raise one :class:`OrderError` listing every problem.
+
+    ``warehouse`` (a :class:`tasks.ingest.warehouse.Warehouse`), when given, lets the check
+    include the dataset version.
+    """
+    data = load_order_data(order)
+    problems: list[str] = []
+    model: Order | None = None
+    try:
+        model = Order.model_validate(data)
+    except ValidationError as exc:
+        problems.extend(_pydantic_problems(exc))
+    problems.extend(_semantic_problems(data, warehouse))
+    if problems:
+        oid = data.get("order_id", "?")
+        msg = (f"order {oid!r} has {len(problems)} problem(s):\n  - " + "\n  - ".join(problems)
+               + "\nfix them and resubmit (schema: schemas/order.json)")
+        raise OrderError(msg, order_id=str(oid), problems=problems)
+    assert model is not None
+    return model
+
+
+def resolve_targets(order: Order) -> dict[str, float]:
+    """The numeric targets of an order: the reference's matched measures, then explicit values."""
+    from tasks.cycles import resolve_cycle
+    from tasks.measures import measure
+
+    t = order.targets
+    out: dict[str, float] = {}
+    if t.reference is not None:
+        ref = resolve_cycle(t.reference)
+        m = measure(order.vehicle_obj(), ref.speed_mps, ref.dt_s, where=ref.name)
+        for k in t.match:
+            out[k] = float(m[k])
+    for k in MATCHABLE:
+        val = getattr(t, k)
+        if val is not None:
+            out[k] = float(val)
+    return out
