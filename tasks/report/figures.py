@@ -1,0 +1,153 @@
+"""Figures of the validation report (matplotlib, Agg), returned as PNG bytes.
+
+- :func:`fig_traces` — reference vs candidate vs equivalent speed traces (paper C Figs 12–14);
+- :func:`fig_speed_accel` — speed–acceleration points of the cycles against a_max(v)
+  (paper C Fig 11; the acceleration of sample k is (v_k − v_{k−1})/Δt plotted at v_{k−1},
+  the form the transformation's constraint v_k − v_{k−1} ≤ a_max(v_{k−1}) Δt takes);
+- :func:`fig_sa_distributions` — speed–acceleration frequency distributions of the category
+  and of the generated cycles (same bins, log colour scale).
+
+Speeds are drawn in km/h (edge of the product), computed in m/s.
+"""
+
+from __future__ import annotations
+
+import io
+from typing import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.colors import LogNorm  # noqa: E402
+
+from tasks.vehicle import a_max_mps2  # noqa: E402
+
+KMH = 3.6
+#: bins of the speed–acceleration distributions: 2 km/h × 0.25 m/s²
+SA_SPEED_EDGES_KMH = np.arange(0.0, 162.0, 2.0)
+SA_ACCEL_EDGES_MPS2 = np.arange(-4.0, 4.0 + 1e-9, 0.25)
+
+COLORS = {"reference": "0.45", "candidate": "tab:blue", "equivalent": "tab:red"}
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def fig_traces(rows: Sequence[dict], reference: tuple[str, np.ndarray, np.ndarray] | None = None) -> bytes:
+    """One panel per delivered cycle: reference (grey), candidate (blue), equivalent (red).
+
+    ``rows``: ``{"name", "candidate": (t_s, v_mps) | None, "equivalent": (t_s, v_mps) | None}``.
+    """
+    n = max(len(rows), 1)
+    fig, axes = plt.subplots(n, 1, figsize=(11, 2.6 * n + 0.4), dpi=100, squeeze=False, sharex=True)
+    for ax, row in zip(axes[:, 0], rows):
+        if reference is not None:
+            ax.plot(reference[1], reference[2] * KMH, color=COLORS["reference"], lw=0.9, label=reference[0])
+        if row.get("candidate") is not None:
+            t, v = row["candidate"]
+            ax.plot(t, v * KMH, color=COLORS["candidate"], lw=0.9, label="candidate (CDC)")
+        if row.get("equivalent") is not None:
+            t, v = row["equivalent"]
+            ax.plot(t, v * KMH, color=COLORS["equivalent"], lw=0.9, ls="--", label="equivalent (EqDC)")
+        ax.set_ylabel("speed [km/h]")
+        ax.set_title(row["name"], fontsize=10, loc="left")
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8, ncol=3)
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.tight_layout()
+    return _png(fig)
+
+
+def backward_accel(v: np.ndarray, dt_s: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """(v_{k−1} [m/s], (v_k − v_{k−1})/Δt [m/s²]) for k = 1..n−1."""
+    v = np.asarray(v, dtype=float)
+    return v[:-1], np.diff(v) / dt_s
+
+
+def fig_speed_accel(cycles: Sequence[tuple[str, str, np.ndarray, float]]) -> bytes:
+    """Speed–acceleration scatter of ``(label, kind, v_mps, dt_s)`` cycles with a_max(v) drawn."""
+    fig, ax = plt.subplots(figsize=(8, 5), dpi=100)
+    seen: set[str] = set()
+    for label, kind, v, dt in cycles:
+        vp, a = backward_accel(v, dt)
+        moving = (vp > 0) | (a > 0)
+        lab = {"candidate": "candidates (CDC)", "equivalent": "equivalents (EqDC)"}.get(kind, label)
+        ax.scatter(vp[moving] * KMH, a[moving], s=4 if kind != "reference" else 6, alpha=0.35,
+                   color=COLORS.get(kind, "k"), label=None if lab in seen else lab, lw=0)
+        seen.add(lab)
+    vmax = max([float(np.max(c[2])) for c in cycles] + [60 / KMH]) * KMH
+    vv = np.linspace(0.0, max(vmax * 1.05, 70.0), 400)
+    ax.plot(vv, a_max_mps2(vv / KMH), color="k", lw=1.5, label="a_max(v)")
+    ax.axhline(0, color="0.6", lw=0.6)
+    ax.set_xlabel("speed v_{k−1} [km/h]")
+    ax.set_ylabel("acceleration (v_k − v_{k−1})/Δt [m/s²]")
+    ax.set_title("speed–acceleration against the acceleration limit (paper C Fig. 11)")
+    ax.set_ylim(-4.0, 4.0)
+    ax.set_xlim(left=0)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8, markerscale=3)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def sa_histogram(v_mps: np.ndarray, a_mps2: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Normalised speed–acceleration frequency distribution on the report's fixed bins."""
+    h, _, _ = np.histogram2d(np.asarray(v_mps) * KMH, np.asarray(a_mps2),
+                             bins=[SA_SPEED_EDGES_KMH, SA_ACCEL_EDGES_MPS2], weights=weights)
+    s = h.sum()
+    return h / s if s > 0 else h
+
+
+def cycles_sa_points(speeds: Sequence[np.ndarray], dt_s: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """(v_k, forward acceleration (v_{k+1} − v_k)/Δt) of all samples of several cycles (TPM states)."""
+    vs, as_ = [], []
+    for v in speeds:
+        v = np.asarray(v, dtype=float)
+        if v.size < 2:
+            continue
+        vs.append(v[:-1])
+        as_.append(np.diff(v) / dt_s)
+    if not vs:
+        return np.zeros(0), np.zeros(0)
+    return np.concatenate(vs), np.concatenate(as_)
+
+
+def hellinger(p: np.ndarray, q: np.ndarray) -> float:
+    """Hellinger distance between two normalised histograms (0 equal, 1 disjoint)."""
+    return float(np.sqrt(0.5 * np.sum((np.sqrt(p) - np.sqrt(q)) ** 2)))
+
+
+def fig_sa_distributions(panels: Sequence[tuple[str, np.ndarray]]) -> bytes:
+    """Side-by-side heatmaps of normalised speed–acceleration distributions ``(title, hist)``."""
+    n = max(len(panels), 1)
+    fig, axes = plt.subplots(1, n, figsize=(4.2 * n + 1.2, 4.0), dpi=100, squeeze=False, sharey=True,
+                             layout="constrained")
+    used_v = [np.flatnonzero(h.sum(axis=1) > 0) for _, h in panels]
+    v_hi = max([SA_SPEED_EDGES_KMH[u[-1] + 1] for u in used_v if u.size] + [60.0]) + 5.0
+    used_a = [np.flatnonzero(h.sum(axis=0) > 0) for _, h in panels]
+    a_lo = min([SA_ACCEL_EDGES_MPS2[u[0]] for u in used_a if u.size] + [-2.0]) - 0.25
+    a_hi = max([SA_ACCEL_EDGES_MPS2[u[-1] + 1] for u in used_a if u.size] + [2.0]) + 0.25
+    positive = [h[h > 0].min() for _, h in panels if np.any(h > 0)]
+    vmin = min(positive) if positive else 1e-6
+    vmax = max([float(h.max()) for _, h in panels if h.size] + [vmin * 10])
+    im = None
+    for ax, (title, h) in zip(axes[0], panels):
+        masked = np.ma.masked_less_equal(h.T, 0)
+        im = ax.pcolormesh(SA_SPEED_EDGES_KMH, SA_ACCEL_EDGES_MPS2, masked, norm=LogNorm(vmin=vmin, vmax=vmax),
+                           cmap="viridis", shading="flat")
+        ax.set_title(title, fontsize=10)
+        ax.set_xlim(0, v_hi)
+        ax.set_ylim(a_lo, a_hi)
+        ax.set_xlabel("speed [km/h]")
+        ax.grid(alpha=0.2)
+    axes[0, 0].set_ylabel("acceleration [m/s²]")
+    if im is not None:
+        fig.colorbar(im, ax=list(axes[0]), shrink=0.95, label="share of samples")
+    return _png(fig)
