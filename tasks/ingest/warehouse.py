@@ -1,0 +1,316 @@
+"""The drive warehouse: versioned Delta Lake tables of 1 Hz drives.
+
+Layout under the warehouse root (a folder or a ``deltalake`` URI such as ``s3://bucket/wh``)::
+
+    <root>/samples     one row per 1 Hz sample  (schemas.warehouse.SAMPLES_SCHEMA)
+    <root>/drives      one row per drive        (schemas.warehouse.DRIVES_SCHEMA)
+    <root>/quarantine  one row per rejected file per ingest run (QUARANTINE_SCHEMA)
+    <root>/files       one row per ingested file, also those that gave no drive (FILES_SCHEMA)
+    <root>/<name>      other stages' own tables, via :meth:`Warehouse.table_path`
+
+Versioning contract
+-------------------
+* **The drives table's version IS the dataset version.** ``wh.version()`` returns it.
+* An ingest run appends its samples first (one commit), then its drives rows (one commit, which
+  records the samples-table version in its commit metadata), then quarantine and files rows.
+* A sample is visible only if its ``(drive_id, ingest_id)`` pair is in ``drives@version``. So a
+  process killed between the samples commit and the drives commit leaves orphan samples that no
+  reader sees: the previous dataset is intact, and re-ingesting the files creates no duplicates
+  (a file counts as ingested once its sha256 is in the drives table or the files table).
+* Reading an older version (``version=3``) reads the drives table at 3 and the samples table at
+  the version recorded in drives@3's commit, so pinned reads are reproducible.
+
+Example
+-------
+>>> wh = Warehouse("data/warehouse")
+>>> v = wh.version()
+>>> drives = wh.drives(version=v)          # pyarrow.Table
+>>> for drive_id, v_mps in wh.iter_drive_speeds(version=v):
+...     pass                               # 1 Hz speed of each drive [m/s]
+"""
+
+from __future__ import annotations
+
+import json
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Iterable, Iterator, Sequence
+
+import numpy as np
+import numpy.typing as npt
+import pyarrow as pa
+import pyarrow.compute as pc
+from deltalake import CommitProperties, DeltaTable, write_deltalake
+from deltalake.exceptions import DeltaError, TableNotFoundError
+
+from equicycle.errors import WarehouseError
+from equicycle.paths import default_warehouse
+from schemas.warehouse import DRIVES_SCHEMA, FILES_SCHEMA, QUARANTINE_SCHEMA, SAMPLES_SCHEMA
+
+#: the ingest stage's own tables
+TABLES = {"samples": SAMPLES_SCHEMA, "drives": DRIVES_SCHEMA, "quarantine": QUARANTINE_SCHEMA,
+          "files": FILES_SCHEMA}
+
+#: commit-metadata key in a drives commit that records the samples-table version it commits
+SAMPLES_VERSION_KEY = "equicycle.samples_version"
+
+
+def _is_uri(path: str) -> bool:
+    return "://" in path
+
+
+class Warehouse:
+    """The drive database at ``path`` (default: ``$EQUICYCLE_WAREHOUSE`` or ``data/warehouse``).
+
+    Parameters
+    ----------
+    path : a local folder or a URI that ``deltalake`` supports.
+    storage_options : passed to ``deltalake`` for object stores (credentials come from the
+        environment otherwise).
+    """
+
+    def __init__(self, path: str | Path | None = None, storage_options: dict[str, str] | None = None) -> None:
+        root = str(path) if path is not None else default_warehouse()
+        if not _is_uri(root):
+            root = str(Path(root).expanduser().resolve())
+        self.root = root.rstrip("/") or "/"
+        self.storage_options = storage_options
+
+    def __repr__(self) -> str:
+        return f"Warehouse({self.root!r})"
+
+    def __reduce__(self):  # picklable for Prefect / Dask
+        return (Warehouse, (self.root, self.storage_options))
+
+    # ------------------------------------------------------------------ paths and tables
+    def table_path(self, name: str) -> str:
+        """Path/URI of the Delta table ``name`` under the warehouse root (for any stage's own table)."""
+        if not name or "/" in name or name.startswith("."):
+            raise WarehouseError(f"bad table name {name!r}: use a plain name such as 'drive_stats'", name=name)
+        return f"{self.root}/{name}"
+
+    def _table(self, name: str, version: int | None = None) -> DeltaTable | None:
+        uri = self.table_path(name)
+        try:
+            if not DeltaTable.is_deltatable(uri, storage_options=self.storage_options):
+                return None
+            return DeltaTable(uri, version=version, storage_options=self.storage_options)
+        except TableNotFoundError:
+            return None
+        except (DeltaError, OSError) as e:
+            if version is not None:
+                raise WarehouseError(f"warehouse {self.root}: table {name} has no version {version} ({e}); "
+                                     f"see `equicycle warehouse versions`", table=name, version=version) from None
+            raise WarehouseError(f"warehouse {self.root}: cannot open table {name}: {e}", table=name) from None
+
+    def exists(self) -> bool:
+        """True once the first drives commit exists."""
+        return self._table("drives") is not None
+
+    # ------------------------------------------------------------------ read API
+    def version(self) -> int | None:
+        """The current dataset version (= drives-table version), or None if nothing was ingested."""
+        dt = self._table("drives")
+        return None if dt is None else int(dt.version())
+
+    def _drives_dt(self, version: int | None) -> DeltaTable | None:
+        dt = self._table("drives", version)
+        if dt is None and version is not None:
+            raise WarehouseError(f"warehouse {self.root} is empty: there is no dataset version {version}; "
+                                 f"run `equicycle ingest` first", version=version)
+        return dt
+
+    def drives(self, version: int | None = None, columns: Sequence[str] | None = None) -> pa.Table:
+        """The drives table at ``version`` (default: current); empty with the schema if none."""
+        dt = self._drives_dt(version)
+        if dt is None:
+            tab = DRIVES_SCHEMA.empty_table()
+        else:
+            tab = _conform(_read(dt), DRIVES_SCHEMA)
+        tab = tab.sort_by([("drive_id", "ascending")])
+        return tab.select(list(columns)) if columns else tab
+
+    def samples_version_of(self, version: int | None = None) -> int | None:
+        """The samples-table version that drives@``version`` commits (None: use the latest)."""
+        if version is None:
+            return None
+        for entry in self._history_raw("drives"):
+            if int(entry.get("version", -1)) == version:
+                sv = entry.get(SAMPLES_VERSION_KEY)
+                return None if sv in (None, "", "none") else int(sv)
+        return None
+
+    def samples(self, version: int | None = None, drive_ids: Iterable[str] | None = None,
+                columns: Sequence[str] | None = None) -> pa.Table:
+        """Committed samples at dataset ``version``, sorted by drive_id, k.
+
+        Only samples whose (drive_id, ingest_id) pair is in drives@version are returned.
+        ``columns`` selects columns (``drive_id`` and ``k`` are always included).
+        """
+        drives = self.drives(version, columns=["drive_id", "ingest_id"])
+        if drive_ids is not None:
+            wanted = pa.array(sorted(set(drive_ids)), pa.string())
+            drives = drives.filter(pc.is_in(drives["drive_id"], value_set=wanted))
+        cols = list(SAMPLES_SCHEMA.names) if columns is None else \
+            ["drive_id", "k"] + [c for c in columns if c not in ("drive_id", "k")]
+        unknown = [c for c in cols if c not in SAMPLES_SCHEMA.names]
+        if unknown:
+            raise WarehouseError(f"unknown samples columns {unknown}; the table has {SAMPLES_SCHEMA.names}",
+                                 columns=unknown)
+        st = self._table("samples", self.samples_version_of(version)) if drives.num_rows else None
+        if st is None:
+            return SAMPLES_SCHEMA.empty_table().select(cols)
+        read_cols = list(dict.fromkeys(cols + ["ingest_id"]))
+        flt = [("drive_id", "in", drives["drive_id"].to_pylist())] if drive_ids is not None else None
+        raw = _read(st, read_cols, flt)
+        # keep only committed (drive_id, ingest_id) pairs
+        key = pc.binary_join_element_wise(raw["drive_id"], raw["ingest_id"], "\x1f")
+        ok = pc.binary_join_element_wise(drives["drive_id"], drives["ingest_id"], "\x1f")
+        raw = raw.filter(pc.is_in(key, value_set=ok))
+        raw = raw.sort_by([("drive_id", "ascending"), ("k", "ascending")])
+        return _conform(raw.select(cols), pa.schema([SAMPLES_SCHEMA.field(c) for c in cols]))
+
+    def iter_drive_speeds(self, version: int | None = None, drive_ids: Iterable[str] | None = None
+                          ) -> Iterator[tuple[str, npt.NDArray[np.float64]]]:
+        """(drive_id, speed_mps at 1 Hz [m/s]) for every committed drive, in drive_id order."""
+        tab = self.samples(version, drive_ids, columns=["speed_mps"])
+        if tab.num_rows == 0:
+            return
+        ids = tab["drive_id"].combine_chunks()
+        v = tab["speed_mps"].to_numpy()
+        # run boundaries of the sorted drive_id column
+        starts = np.flatnonzero(np.r_[True, pc.not_equal(ids[1:], ids[:-1]).to_numpy(zero_copy_only=False)])
+        ends = np.r_[starts[1:], len(v)]
+        for s, e in zip(starts, ends):
+            yield ids[int(s)].as_py(), v[s:e].copy()
+
+    def quarantine(self) -> pa.Table:
+        """All quarantine records (latest version)."""
+        dt = self._table("quarantine")
+        return QUARANTINE_SCHEMA.empty_table() if dt is None else \
+            _conform(_read(dt), QUARANTINE_SCHEMA)
+
+    def files(self) -> pa.Table:
+        """All ingested-file records (latest version)."""
+        dt = self._table("files")
+        return FILES_SCHEMA.empty_table() if dt is None else _conform(_read(dt), FILES_SCHEMA)
+
+    def known_sha256(self) -> set[str]:
+        """sha256 of every file already ingested (in the current drives table or the files table)."""
+        known: set[str] = set()
+        d = self.drives(columns=["source_sha256"])
+        known.update(d["source_sha256"].to_pylist())
+        f = self._table("files")
+        if f is not None:
+            known.update(_read(f, ["sha256"])["sha256"].to_pylist())
+        return known
+
+    def _history_raw(self, name: str) -> list[dict[str, Any]]:
+        dt = self._table(name)
+        return [] if dt is None else list(dt.history())
+
+    def history(self) -> list[dict[str, Any]]:
+        """Dataset versions, newest first: version, timestamp (ISO UTC), operation, and the ingest's
+        metadata (ingest_id, n_files, n_drives, n_samples, n_quarantined, samples_version)."""
+        out = []
+        for e in self._history_raw("drives"):
+            ts = e.get("timestamp")
+            row = {"version": int(e.get("version", -1)),
+                   "timestamp": datetime.fromtimestamp(ts / 1000, tz=timezone.utc).isoformat() if ts else None,
+                   "operation": e.get("operation")}
+            for k, val in e.items():
+                if k.startswith("equicycle."):
+                    name = k.removeprefix("equicycle.")
+                    row[name] = int(val) if isinstance(val, str) and val.isdigit() else val
+            metrics = e.get("operationMetrics") or {}
+            if "num_added_rows" in metrics:
+                row["rows_added"] = int(metrics["num_added_rows"])
+            out.append(row)
+        return sorted(out, key=lambda r: r["version"], reverse=True)
+
+    # ------------------------------------------------------------------ write API (ingest stage)
+    def _append(self, name: str, tab: pa.Table, meta: dict[str, str] | None = None) -> int:
+        schema = TABLES[name]
+        tab = _conform(tab, schema)
+        if not _is_uri(self.root):
+            Path(self.root).mkdir(parents=True, exist_ok=True)
+        try:
+            write_deltalake(self.table_path(name), tab, mode="append", storage_options=self.storage_options,
+                            commit_properties=CommitProperties(custom_metadata=meta or {}))
+        except (DeltaError, OSError) as e:
+            raise WarehouseError(f"warehouse {self.root}: cannot append to table {name}: {e}; the previous "
+                                 f"dataset version is unchanged", table=name) from None
+        dt = self._table(name)
+        assert dt is not None
+        return int(dt.version())
+
+    def _append_samples(self, samples: pa.Table, meta: dict[str, str]) -> int | None:
+        return self._append("samples", samples, meta) if samples.num_rows else None
+
+    def _append_drives(self, drives: pa.Table, meta: dict[str, str]) -> int:
+        return self._append("drives", drives, meta)
+
+    def commit_ingest(self, samples: pa.Table, drives: pa.Table, quarantine: pa.Table | None = None,
+                      files: pa.Table | None = None, meta: dict[str, Any] | None = None) -> int | None:
+        """Commit one ingest run: samples, then drives (the dataset commit), then quarantine and files.
+
+        Returns the new dataset version (or the unchanged one if there were no drives).
+        ``meta`` (str-able values) goes into the commit metadata under ``equicycle.<key>``.
+        """
+        m = {f"equicycle.{k}": str(v) for k, v in (meta or {}).items()}
+        version = self.version()
+        if drives.num_rows:
+            sv = self._append_samples(samples, m)
+            dm = dict(m)
+            dm[SAMPLES_VERSION_KEY] = "none" if sv is None else str(sv)
+            version = self._append_drives(drives, dm)
+        if quarantine is not None and quarantine.num_rows:
+            self._append("quarantine", quarantine, m)
+        if files is not None and files.num_rows:
+            self._append("files", files, m)
+        return version
+
+
+def _read(dt: DeltaTable, columns: Sequence[str] | None = None, filters: Any = None) -> pa.Table:
+    """Read a Delta table snapshot with the datafusion engine.
+
+    (Not ``to_pyarrow_dataset()``: with deltalake 1.7 and pyarrow 21 its scanner threads can outlive
+    the interpreter and abort the process at exit, "terminate called without an active exception",
+    delta-io/delta-rs#2184.)
+    """
+    tab = dt.to_pyarrow_table(columns=list(columns) if columns else None, filters=filters, engine="datafusion")
+    # datafusion hands strings back as string_view; the rest of the code (and pyarrow compute) wants string
+    fields = [pa.field(f.name, pa.string() if f.type == pa.string_view() else
+                       pa.large_string() if f.type == pa.large_string() else f.type, f.nullable) for f in tab.schema]
+    return tab.cast(pa.schema(fields)) if fields != list(tab.schema) else tab
+
+
+def _conform(tab: pa.Table, schema: pa.Schema) -> pa.Table:
+    """Select and cast ``tab`` to ``schema`` (adds missing nullable columns as nulls)."""
+    cols = []
+    for f in schema:
+        if f.name in tab.column_names:
+            col = tab[f.name]
+            if col.type != f.type:
+                col = col.cast(f.type)
+            cols.append(col)
+        elif f.nullable:
+            cols.append(pa.nulls(tab.num_rows, f.type))
+        else:
+            raise WarehouseError(f"table is missing the required column {f.name!r}", column=f.name)
+    return pa.Table.from_arrays(cols, schema=schema)
+
+
+def utcnow() -> datetime:
+    """Current time, UTC, microsecond resolution."""
+    return datetime.now(timezone.utc)
+
+
+def json_str(obj: Any) -> str:
+    """Compact, key-sorted JSON (for the profile/tags/quality columns)."""
+    from equicycle.output import jsonable
+
+    return json.dumps(jsonable(obj), sort_keys=True, separators=(",", ":"))
+
+
+__all__ = ["Warehouse", "TABLES", "SAMPLES_VERSION_KEY", "utcnow", "json_str"]
