@@ -309,7 +309,8 @@ def build_tpm(drives: Iterable[np.ndarray], dt_s: float = 1.0, speed_bin_kmh: fl
     speed_bin_kmh : speed bin width. [km/h]
     accel_bin_mps2 : acceleration bin width. [m/s²]
     meta : stored as ``meta`` (category, dataset_version, tpm_id…); n_drives, n_samples,
-        n_transitions, n_states_visited, n_states_live, bins and dead_end_policy are added.
+        n_transitions, n_states (= n_states_visited, states seen in the data; the grid size is the
+        ``n_states`` property), n_states_live, bins and dead_end_policy are added.
 
     Vectorised: one concatenation, one sort-based ``np.unique`` over int64 transition keys.
     """
@@ -344,7 +345,7 @@ def build_tpm(drives: Iterable[np.ndarray], dt_s: float = 1.0, speed_bin_kmh: fl
     info = dict(meta)
     info.update({
         "n_drives": int(lengths.size), "n_samples": int(v.size), "n_transitions": int(src.size),
-        "n_states_visited": int(visited.size), "n_states_live": int(np.count_nonzero(np.diff(indptr))),
+        "n_states": int(visited.size), "n_states_visited": int(visited.size), "n_states_live": int(np.count_nonzero(np.diff(indptr))),
         "speed_bin_kmh": float(speed_bin_kmh), "accel_bin_mps2": float(accel_bin_mps2), "dt_s": float(dt_s),
         "dead_end_policy": DEAD_END_POLICY, "accel_definition": "forward difference, last sample 0",
         "binning": "round to nearest: speed i*w, accel (m0+j)*b; speed bin 0 = standstill",

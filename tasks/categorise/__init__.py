@@ -1,0 +1,20 @@
+"""Categorise stage: drive statistics table, categories (built-in + user rules), TPM per category.
+
+Modules
+-------
+stats        drive_stats Delta table: every measure of every drive, incremental
+rules        built-in categories, the rules language (schemas/category_rules.json), evaluation
+categories   categorise() a dataset version; record memberships in the ``categories`` table
+tpm_store    TPM artifacts keyed by (category hash, dataset version, bins): get_or_build_tpm, load_tpm
+plots        heat map of a TPM's state occupancy
+"""
+
+from tasks.categorise.categories import categorise, categorise_and_store, category_hashes
+from tasks.categorise.rules import BUILTIN, SCHEMES, definitions, load_rules
+from tasks.categorise.stats import compute_drive_stats, drive_stats_table
+from tasks.categorise.tpm_store import (category_speed_accel_histogram, cycle_histogram, get_or_build_tpm,
+                                        load_tpm, tpm_index)
+
+__all__ = ["BUILTIN", "SCHEMES", "categorise", "categorise_and_store", "category_hashes",
+           "category_speed_accel_histogram", "compute_drive_stats", "cycle_histogram", "definitions",
+           "drive_stats_table", "get_or_build_tpm", "load_rules", "load_tpm", "tpm_index"]

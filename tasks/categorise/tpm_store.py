@@ -1,0 +1,179 @@
+"""TPM per category as a versioned artifact in the warehouse.
+
+Key and id
+----------
+A TPM is keyed by (category definition hash, dataset version, speed bin [km/h], acceleration bin
+[m/s²], Δt [s]); ``tpm_id`` = sha256[:16] of that key as canonical JSON. The file is
+``<warehouse>/tpm/<tpm_id>.parquet`` (:meth:`tasks.markov.tpm.TransitionMatrix.save`), and the
+Delta table ``tpm_index`` (schema :data:`schemas.stats.TPM_INDEX_SCHEMA`) holds one row per id
+with its metadata. :func:`get_or_build_tpm` loads the stored TPM when the key is already built
+(same id and the file exists) and otherwise builds, saves and indexes it. Because dataset
+versions are immutable, pinning an older ``version`` rebuilds exactly the TPM of that version
+(same members, same samples, same counts, same id).
+
+The TPM files are written with the local filesystem; warehouses on object stores need a local
+root for this stage (reported as a :class:`WarehouseError`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import numpy.typing as npt
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from equicycle.errors import InputError, WarehouseError
+from schemas.stats import TPM_INDEX_SCHEMA
+from tasks.categorise.categories import Rules, categorise
+from tasks.categorise.rules import definition_hash, definitions, resolve
+from tasks.categorise.stats import _dataset_version, vehicle_hash
+from tasks.categorise.store import append_table, read_table
+from tasks.markov.tpm import TransitionMatrix, build_tpm, forward_accel
+from tasks.vehicle import Vehicle, load_vehicle
+
+INDEX = "tpm_index"
+
+
+def tpm_dir(wh: Any) -> Path:
+    if "://" in wh.root:
+        raise WarehouseError(f"warehouse {wh.root}: TPM artifacts need a local warehouse folder", where=wh.root)
+    return Path(wh.root) / "tpm"
+
+
+def tpm_id_of(category_hash: str, dataset_version: int, speed_bin_kmh: float, accel_bin_mps2: float,
+              dt_s: float = 1.0) -> str:
+    """sha256[:16] of the TPM key (canonical JSON)."""
+    key = {"category_hash": category_hash, "dataset_version": int(dataset_version),
+           "speed_bin_kmh": float(speed_bin_kmh), "accel_bin_mps2": float(accel_bin_mps2), "dt_s": float(dt_s)}
+    return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def tpm_index(wh: Any) -> pa.Table:
+    """The ``tpm_index`` table (one row per built TPM; empty if none)."""
+    tab = read_table(wh, INDEX, TPM_INDEX_SCHEMA)
+    return tab.sort_by([("built_at", "ascending")])
+
+
+def _index_row(wh: Any, tpm_id: str) -> dict[str, Any] | None:
+    tab = read_table(wh, INDEX, TPM_INDEX_SCHEMA)
+    tab = tab.filter(pc.equal(tab["tpm_id"], tpm_id))
+    return tab.to_pylist()[0] if tab.num_rows else None
+
+
+def load_tpm(wh: Any, tpm_id: str) -> TransitionMatrix:
+    """The stored TPM ``tpm_id``; :class:`InputError` naming the known ids if there is none."""
+    path = tpm_dir(wh) / f"{tpm_id}.parquet"
+    if not path.exists():
+        known = read_table(wh, INDEX, TPM_INDEX_SCHEMA, columns=["tpm_id"])["tpm_id"].to_pylist()
+        raise InputError(f"no TPM {tpm_id!r} in warehouse {wh.root}; built: {sorted(set(known)) or 'none'} "
+                         "(build one with `equicycle tpm build --category NAME`)", where=wh.root, tpm_id=tpm_id)
+    return TransitionMatrix.load(path)
+
+
+def get_or_build_tpm(wh: Any, category: str, version: int | None = None, rules: Rules = None,
+                     speed_bin_kmh: float = 1.0, accel_bin_mps2: float = 0.2, vehicle: str | Vehicle = "paper-d",
+                     dt_s: float = 1.0) -> TransitionMatrix:
+    """The TPM of ``category`` at dataset ``version`` (default: current), built once per key.
+
+    ``meta`` holds tpm_id, category, category_hash, definition, dataset_version, n_drives,
+    n_samples, n_transitions, n_states (visited), bins, dead_end_policy and ``reused`` (True when
+    loaded from the store). Raises :class:`InputError` for an unknown or empty category.
+    """
+    defs = definitions(rules)
+    canon = resolve(category, defs, where="tpm build")
+    veh = load_vehicle(vehicle)
+    chash = definition_hash(canon, vehicle_hash(veh))
+    dv = _dataset_version(wh, version)
+    tid = tpm_id_of(chash, dv, speed_bin_kmh, accel_bin_mps2, dt_s)
+    path = tpm_dir(wh) / f"{tid}.parquet"
+    if path.exists() and _index_row(wh, tid) is not None:
+        tpm = TransitionMatrix.load(path)
+        tpm.meta["reused"] = True
+        return tpm
+    members = categorise(wh, rules, dv, veh, categories=[category])[category]
+    if not members:
+        raise InputError(f"category {category!r} has no drives at dataset version {dv}; check the rules or "
+                         "ingest more drives (`equicycle categorise` shows the counts)", where="tpm build",
+                         category=category, dataset_version=dv)
+    speeds = [v for _, v in wh.iter_drive_speeds(dv, drive_ids=members)]
+    ids_hash = hashlib.sha256("\n".join(members).encode()).hexdigest()[:16]
+    tpm = build_tpm(speeds, dt_s=dt_s, speed_bin_kmh=speed_bin_kmh, accel_bin_mps2=accel_bin_mps2,
+                    tpm_id=tid, category=category, category_hash=chash, definition=canon, dataset_version=dv,
+                    drive_ids_sha256=ids_hash, vehicle=veh.name)
+    tpm.save(path)
+    m = tpm.meta
+    row = {"tpm_id": tid, "category": category, "category_hash": chash,
+           "definition": json.dumps(canon, sort_keys=True), "dataset_version": dv,
+           "speed_bin_kmh": float(speed_bin_kmh), "accel_bin_mps2": float(accel_bin_mps2),
+           "n_drives": m["n_drives"], "n_samples": m["n_samples"], "n_transitions": m["n_transitions"],
+           "n_states": m["n_states"], "path": str(path), "built_at": datetime.now(timezone.utc)}
+    if _index_row(wh, tid) is None:
+        append_table(wh, INDEX, pa.Table.from_pylist([row], schema=TPM_INDEX_SCHEMA), TPM_INDEX_SCHEMA,
+                     meta={"equicycle.tpm_id": tid})
+    tpm.meta["reused"] = False
+    return tpm
+
+
+# ------------------------------------------------------------------------------------- histograms
+def occupancy_grid(tpm: TransitionMatrix) -> npt.NDArray[np.int64]:
+    """Samples per (speed bin, accel bin) of the TPM's drives, shape (n_speed, n_accel)."""
+    return tpm.occupancy().reshape(tpm.n_speed, tpm.n_accel)
+
+
+def grid_edges(tpm: TransitionMatrix) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """(speed edges [m/s], accel edges [m/s²]) of the TPM grid; speed bin 0 starts at 0."""
+    w, b = tpm.speed_bin_mps, tpm.accel_bin_mps2
+    se = (np.arange(tpm.n_speed + 1) - 0.5) * w
+    se[0] = 0.0
+    ae = tpm.accel_min_mps2 + np.arange(tpm.n_accel + 1) * b
+    return se, ae
+
+
+def cycle_histogram(tpm: TransitionMatrix, v: npt.ArrayLike, dt_s: float = 1.0) -> npt.NDArray[np.float64]:
+    """Speed–acceleration frequency distribution of a cycle [m/s] on the TPM grid (sums to 1).
+
+    Uses the TPM's state definition (forward-difference acceleration) and counts every sample
+    but the last; values outside the grid go to the edge bins.
+    """
+    v = np.asarray(v, dtype=float)
+    if v.size < 2:
+        raise InputError("cycle_histogram: the cycle needs at least 2 samples", where="cycle_histogram")
+    s = tpm.state_of(v[:-1], forward_accel(v, dt_s)[:-1], clip=True)
+    h = np.bincount(np.atleast_1d(s), minlength=tpm.n_states).astype(float)
+    return (h / h.sum()).reshape(tpm.n_speed, tpm.n_accel)
+
+
+def category_speed_accel_histogram(wh: Any, category: str, version: int | None = None, rules: Rules = None,
+                                   speed_bin_kmh: float = 1.0, accel_bin_mps2: float = 0.2,
+                                   vehicle: str | Vehicle = "paper-d") -> dict[str, Any]:
+    """Speed–acceleration frequency distribution of a category (from its TPM, built if needed).
+
+    Returns ``{"tpm_id", "category", "dataset_version", "counts" (n_speed × n_accel int),
+    "freq" (same, sums to 1), "speed_edges_mps", "accel_edges_mps2", "tpm"}``; compare a cycle
+    with :func:`cycle_histogram` on the same grid.
+    """
+    tpm = get_or_build_tpm(wh, category, version, rules, speed_bin_kmh, accel_bin_mps2, vehicle)
+    counts = occupancy_grid(tpm)
+    se, ae = grid_edges(tpm)
+    return {"tpm_id": tpm.meta["tpm_id"], "category": category, "dataset_version": tpm.meta["dataset_version"],
+            "counts": counts, "freq": counts / counts.sum(), "speed_edges_mps": se, "accel_edges_mps2": ae,
+            "tpm": tpm}
+
+
+def summary(tpm: TransitionMatrix) -> dict[str, Any]:
+    """Small JSON-able summary of a TPM (CLI / Prefect result)."""
+    m = tpm.meta
+    keys = ("tpm_id", "category", "category_hash", "dataset_version", "n_drives", "n_samples", "n_transitions",
+            "n_states", "n_states_live", "speed_bin_kmh", "accel_bin_mps2", "dt_s", "dead_end_policy", "reused")
+    out = {k: m.get(k) for k in keys}
+    out.update(n_speed=tpm.n_speed, n_accel=tpm.n_accel, n_states_grid=tpm.n_states,
+               n_dead_ends=int(tpm.dead_ends().size), accel_min_mps2=tpm.accel_min_mps2,
+               max_speed_kmh=(tpm.n_speed - 1) * tpm.speed_bin_mps * 3.6)
+    return out
+
