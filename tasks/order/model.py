@@ -129,8 +129,15 @@ class Order(_Strict):
 
         return load_vehicle(self.vehicle)
 
+    def category_name(self) -> str:
+        """The category to use: ``category``, or the one category the ``filters`` define."""
+        if self.category is not None:
+            return self.category
+        cats = (self.filters or {}).get("categories") or {}
+        return next(iter(cats)) if len(cats) == 1 else "custom"
+
     def category_label(self) -> str:
-        return self.category or "custom"
+        return self.category_name()
 
     def inserts_arrays(self, dt_s: float = 1.0) -> list[tuple[np.ndarray, np.ndarray]]:
         """Inserts as the transformation stage takes them: ``[(speeds_mps, t_s), ...]``."""
@@ -217,15 +224,45 @@ def _semantic_problems(data: dict[str, Any], warehouse: Any = None) -> list[str]
     method = data.get("transform_method", "nlp")
     if isinstance(method, str) and method not in ("nlp", "iterative"):
         problems.append(f"transform_method: {method!r} is not 'nlp' or 'iterative'")
+    problems.extend(_category_problems(data))
     version = data.get("dataset_version")
     if warehouse is not None and isinstance(version, int) and not isinstance(version, bool):
         cur = warehouse.version()
         if cur is None:
-            problems.append(f"dataset_version: {version} asked but the warehouse {getattr(warehouse, 'path', '')} "
+            problems.append(f"dataset_version: {version} asked but the warehouse {getattr(warehouse, 'root', '')} "
                             "is empty; run `equicycle refresh` (or ingest) first")
         elif version > cur:
             problems.append(f"dataset_version: {version} does not exist yet (current version is {cur})")
     return problems
+
+
+def _category_problems(data: dict[str, Any]) -> list[str]:
+    """Unknown category, or filters (category rules) that do not validate."""
+    cat, filters = data.get("category"), data.get("filters")
+    if cat is not None and not isinstance(cat, str):
+        return []
+    if filters is not None and not isinstance(filters, dict):
+        return []
+    try:
+        from tasks.categorise.rules import definitions, load_rules, resolve
+    except ImportError:  # the categorise stage is not installed: only the schema checks apply
+        return []
+    try:
+        user = load_rules(filters)
+        defs = definitions(filters)
+    except EquicycleError as exc:
+        probs = exc.context.get("problems") or [str(exc)]
+        return [f"filters: {p}" for p in probs]
+    if cat is None:
+        if filters is not None and len(user) != 1:
+            return [f"category: the filters define {len(user)} categories ({', '.join(user) or 'none'}); "
+                    "name the one to use in 'category'"]
+        return []
+    try:
+        resolve(cat, defs, where="order")
+    except EquicycleError:
+        return [f"category: unknown category {cat!r}; known: {', '.join(defs)}"]
+    return []
 
 
 def load_order_data(order: "Order | dict[str, Any] | str | Path") -> dict[str, Any]:

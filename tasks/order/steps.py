@@ -1,0 +1,332 @@
+"""The steps of an order and of a refresh as plain functions on files (no Prefect here).
+
+Each step reads its inputs from paths, calls the stage that does the work, writes its output
+file and returns a small JSON-able dict (paths, versions, statistics) — exactly what a Prefect
+task should carry between processes. :mod:`tasks.order.prefect_tasks` wraps them as tasks and
+the flows in ``flows/`` only compose them.
+
+Delivery layout of an order (``<out>/<order_id>/``)::
+
+    cycles/<order_id>-NN.parquet (+ .csv)      equivalent cycles (the deliverable)
+    candidates/<order_id>-NN.parquet (+ .csv)   the Markov candidates they were made from
+    rig/<order_id>-NN.json                      rig metrics per cycle
+    tpm.parquet                                 the category TPM used (pinned dataset version)
+    report.html, report.json                    validation report
+    manifest.json                               lineage (tasks.order.manifest)
+
+Everything is first written to a staging folder ``<out>/.staging/<order_id>-<token>`` and
+moved into place by :func:`deliver` at the end, so a failed order never leaves a half-written
+delivery in ``<out>/<order_id>``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import time
+import uuid
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+from equicycle.errors import EquicycleError, InputError, WarehouseError
+from equicycle.output import jsonable
+from tasks.cycles import Cycle, read_cycle, resolve_cycle, write_cycle
+from tasks.order.manifest import table_versions
+from tasks.vehicle import load_vehicle
+
+CYCLES_DIR = "cycles"
+CANDIDATES_DIR = "candidates"
+RIG_DIR = "rig"
+TPM_FILE = "tpm.parquet"
+
+
+# ---------------------------------------------------------------------------------------
+# small helpers
+# ---------------------------------------------------------------------------------------
+def open_warehouse(warehouse: str | None):
+    from tasks.ingest.warehouse import Warehouse
+
+    return Warehouse(warehouse)
+
+
+def cycle_name(order_id: str, i: int) -> str:
+    return f"{order_id}-{i + 1:02d}"
+
+
+def write_cycle_files(cycle: Cycle, stem: Path, formats: Sequence[str], metadata: dict[str, Any]) -> list[str]:
+    """Write ``stem.parquet`` and/or ``stem.csv`` (``t_s,speed_mps``, exact ``repr`` floats)."""
+    paths = []
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    if "parquet" in formats:
+        paths.append(str(write_cycle(cycle, stem.with_suffix(".parquet"), metadata={k: str(v) for k, v in metadata.items()})))
+    if "csv" in formats:
+        p = stem.with_suffix(".csv")
+        lines = ["t_s,speed_mps"] + [f"{t!r},{v!r}" for t, v in zip(cycle.t_s.tolist(), cycle.speed_mps.tolist())]
+        p.write_text("\n".join(lines) + "\n")
+        paths.append(str(p))
+    return paths
+
+
+def read_delivered_cycle(paths: Sequence[str], name: str | None = None) -> Cycle:
+    """The cycle of a delivery entry (Parquet preferred, CSV otherwise)."""
+    pq_paths = [p for p in paths if p.endswith(".parquet")]
+    return read_cycle(pq_paths[0] if pq_paths else paths[0], name=name)
+
+
+# ---------------------------------------------------------------------------------------
+# order steps
+# ---------------------------------------------------------------------------------------
+def new_staging_dir(out_root: str | Path, order_id: str) -> str:
+    d = Path(out_root) / ".staging" / f"{order_id}-{uuid.uuid4().hex[:10]}"
+    d.mkdir(parents=True, exist_ok=False)
+    return str(d)
+
+
+def pin_dataset(warehouse: str | None, dataset_version: int | None = None) -> dict[str, Any]:
+    """Fix the dataset version the order reads (the order's, or the current one)."""
+    wh = open_warehouse(warehouse)
+    cur = wh.version()
+    if cur is None:
+        raise WarehouseError(f"the warehouse {wh.root} holds no drives yet; run `equicycle refresh --landing DIR` "
+                             "(or `equicycle ingest`) first", warehouse=wh.root)
+    v = cur if dataset_version is None else int(dataset_version)
+    if v > cur or v < 0:
+        raise WarehouseError(f"dataset version {v} does not exist in {wh.root} (current version {cur})",
+                             warehouse=wh.root, version=v)
+    samples_v = None
+    if hasattr(wh, "samples_version_of"):
+        samples_v = wh.samples_version_of(v)
+    n_drives = wh.drives(version=v, columns=["drive_id"]).num_rows
+    return {"warehouse": wh.root, "dataset_version": v, "current_version": cur, "samples_version": samples_v,
+            "n_drives": n_drives, "table_versions": table_versions(wh.root)}
+
+
+def prepare_tpm(warehouse: str | None, category: str | None, filters: dict[str, Any] | None,
+                dataset_version: int, work_dir: str | Path) -> dict[str, Any]:
+    """Get (or build) the category's TPM at the pinned version and save it as ``tpm.parquet``."""
+    from tasks.categorise import get_or_build_tpm
+
+    wh = open_warehouse(warehouse)
+    tpm = get_or_build_tpm(wh, category or "custom", version=dataset_version, rules=filters)
+    path = tpm.save(Path(work_dir) / TPM_FILE)
+    meta = dict(tpm.meta)
+    return jsonable({"path": str(path), "tpm_id": meta.get("tpm_id"), "category": meta.get("category", category),
+                     "dataset_version": meta.get("dataset_version", dataset_version),
+                     "n_drives": meta.get("n_drives"), "n_transitions": meta.get("n_transitions"),
+                     "n_states": int(tpm.n_states), "live_states": int(tpm.live_states().size),
+                     "speed_bin_mps": tpm.speed_bin_mps, "accel_bin_mps2": tpm.accel_bin_mps2,
+                     "dead_end_policy": meta.get("dead_end_policy")})
+
+
+def generate_one(tpm_path: str, targets: dict[str, float], vehicle: Any, psi: Sequence[float], duration_s: float,
+                 seed: int, max_tries: int, out_stem: str, formats: Sequence[str] = ("parquet",),
+                 workers: int = 1) -> dict[str, Any]:
+    """Generate one Markov candidate with ``seed`` (the first accepted k) and write it."""
+    from tasks.markov.generate import generate_candidates
+    from tasks.markov.tpm import TransitionMatrix
+
+    tpm = TransitionMatrix.load(tpm_path)
+    veh = load_vehicle(vehicle)
+    abg = {k: float(targets[k]) for k in ("alpha", "beta", "gamma")}
+    res = generate_candidates(tpm, abg, veh, psi=tuple(psi), duration_s=float(duration_s), n=1, seed=int(seed),
+                              max_tries=int(max_tries), workers=int(workers))
+    c = res.candidates[0]
+    name = Path(out_stem).name
+    cyc = Cycle(name, c.cycle.speed_mps, c.cycle.dt_s, 0.0, source=c.cycle.source)
+    md = {"equicycle.kind": "candidate", "equicycle.seed": int(seed), "equicycle.k": int(c.k),
+          "equicycle.tpm_id": tpm.meta.get("tpm_id") or ""}
+    paths = write_cycle_files(cyc, Path(out_stem), formats, md)
+    return jsonable({"name": name, "paths": paths, "seed": int(seed), "k": int(c.k), "tried": res.tried,
+                     "accepted": res.accepted, "capped": res.capped, "seconds": res.seconds,
+                     "rel_dev": c.rel_dev, "samples": len(cyc)})
+
+
+def transform_one(candidate: dict[str, Any], targets: dict[str, float], vehicle: Any,
+                  inserts: Sequence[tuple[Sequence[float], Sequence[float]]], method: str, out_stem: str,
+                  formats: Sequence[str] = ("parquet",)) -> dict[str, Any]:
+    """Transform a candidate to the targets; an infeasible target is recorded, not raised."""
+    from tasks.transform import transform
+
+    name = Path(out_stem).name
+    cand = read_delivered_cycle(candidate["paths"], name=candidate["name"])
+    veh = load_vehicle(vehicle)
+    ins = [(np.asarray(v, float), np.asarray(t, float)) for v, t in inserts]
+    t0 = time.perf_counter()
+    try:
+        res = transform(cand, dict(targets), veh, inserts=ins, method=method)
+    except EquicycleError as exc:  # infeasible target / solver failure: report it, keep the others
+        return {"name": name, "paths": [], "status": type(exc).__name__, "error": str(exc),
+                "solve_s": time.perf_counter() - t0, "candidate": candidate["name"]}
+    eq = Cycle(name, res.cycle.speed_mps, res.cycle.dt_s, 0.0, source=f"equivalent of {candidate['name']}")
+    md = {"equicycle.kind": "equivalent", "equicycle.candidate": candidate["name"],
+          "equicycle.targets": json.dumps(jsonable(targets), sort_keys=True), "equicycle.method": method}
+    paths = write_cycle_files(eq, Path(out_stem), formats, md)
+    summary = {k: getattr(res, k, None) for k in ("status", "target", "achieved", "rel_dev", "modes_kept",
+                                                   "a_max_ok", "solve_s", "iterations")}
+    return jsonable({"name": name, "paths": paths, "candidate": candidate["name"], **summary, "method": method})
+
+
+def rig_one(equivalent: dict[str, Any], vehicle: Any, rig: str, rig_params: dict[str, Any] | None,
+            out_json: str) -> dict[str, Any]:
+    """Drive an equivalent cycle on the rig and write its metrics JSON."""
+    if not equivalent.get("paths"):
+        return {"name": equivalent["name"], "skipped": True, "reason": "no equivalent cycle"}
+    from tasks.rig import rig_metrics, run_on_rig
+
+    cyc = read_delivered_cycle(equivalent["paths"], name=equivalent["name"])
+    t0 = time.perf_counter()
+    run = run_on_rig(cyc, load_vehicle(vehicle), rig=rig, rig_params=rig_params or None)
+    metrics = jsonable(rig_metrics(run))
+    metrics["wall_s"] = time.perf_counter() - t0
+    p = Path(out_json)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+    return {"name": equivalent["name"], "path": str(p), **metrics}
+
+
+def category_sa_points(tpm_path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(v [m/s], a [m/s²], samples) of every visited TPM state: the category's SA distribution."""
+    from tasks.markov.tpm import TransitionMatrix
+
+    tpm = TransitionMatrix.load(tpm_path)
+    occ = np.asarray(tpm.occupancy())
+    states = np.flatnonzero(occ > 0)
+    return tpm.speed_of(states), tpm.accel_of(states), occ[states].astype(float)
+
+
+def write_order_report(stage_dir: str, order: dict[str, Any], targets: dict[str, float], tpm: dict[str, Any],
+                       candidates: Sequence[dict[str, Any]], equivalents: Sequence[dict[str, Any]],
+                       rig_runs: Sequence[dict[str, Any] | None], pinned: dict[str, Any]) -> dict[str, Any]:
+    """Build the validation report from the delivered files; returns a short summary."""
+    from tasks.order.model import Order
+    from tasks.report import build_report
+
+    o = Order.model_validate(order)
+    veh = o.vehicle_obj()
+    ref = resolve_cycle(o.targets.reference) if o.targets.reference else None
+    fixed = None
+    items = []
+    for cand, eq, rig in zip(candidates, equivalents, rig_runs):
+        c = read_delivered_cycle(cand["paths"], name=cand["name"]) if cand.get("paths") else None
+        e = read_delivered_cycle(eq["paths"], name=eq["name"]) if eq.get("paths") else None
+        if c is not None and o.inserts:
+            fixed = np.zeros(len(c), bool)
+            for ins in o.inserts:
+                k0 = int(round(ins.t_start_s / c.dt_s))
+                fixed[k0:k0 + ins.speeds_mps().size] = True
+        items.append({"name": eq["name"], "candidate": c, "equivalent": e, "fixed_mask": fixed,
+                      "error": eq.get("error"),
+                      "transform": {k: eq.get(k) for k in ("status", "iterations", "solve_s", "rel_dev",
+                                                           "modes_kept", "a_max_ok", "method")},
+                      "rig": None if not rig or rig.get("skipped") else rig})
+    sa = category_sa_points(tpm["path"]) if tpm.get("path") else None
+    meta = {"dataset_version": pinned.get("dataset_version"), "tpm_id": tpm.get("tpm_id"),
+            "seed": o.seed, "psi": o.psi.model_dump(), "reference": o.targets.reference}
+    doc = build_report(stage_dir, order_id=o.order_id, vehicle=veh, targets=targets, items=items, reference=ref,
+                       category=o.category_label(), category_sa=sa, meta=meta)
+    return {"report_html": str(Path(stage_dir) / "report.html"), "report_json": str(Path(stage_dir) / "report.json"),
+            "passed": doc["passed"], "n_cycles": len(items),
+            "n_passed": sum(bool(c["checks"].get("passed")) for c in doc["cycles"])}
+
+
+def deliver(stage_dir: str, out_root: str | Path, order_id: str) -> str:
+    """Move the staging folder to ``<out_root>/<order_id>`` (replacing an older delivery)."""
+    final = Path(out_root) / order_id
+    shutil.rmtree(Path(stage_dir) / ".work", ignore_errors=True)
+    old = None
+    if final.exists():
+        old = Path(out_root) / ".staging" / f"{order_id}-old-{uuid.uuid4().hex[:8]}"
+        os.replace(final, old)
+    os.replace(stage_dir, final)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+    return str(final)
+
+
+def rebase_paths(obj: Any, old: str, new: str) -> Any:
+    """Replace the staging prefix in every path string of a nested result."""
+    if isinstance(obj, str):
+        return new + obj[len(old):] if obj.startswith(old) else obj
+    if isinstance(obj, list):
+        return [rebase_paths(x, old, new) for x in obj]
+    if isinstance(obj, dict):
+        return {k: rebase_paths(v, old, new) for k, v in obj.items()}
+    return obj
+
+
+# ---------------------------------------------------------------------------------------
+# refresh steps
+# ---------------------------------------------------------------------------------------
+PROFILE_NAMES = ("profile.yaml", "profile.yml", "profile.json")
+SOURCES_FILE = "sources.yaml"
+
+
+def sha256_of(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for b in iter(lambda: f.read(1 << 20), b""):
+            h.update(b)
+    return h.hexdigest()
+
+
+def discover_sources(landing: str | Path) -> list[dict[str, Any]]:
+    """Source groups of a landing folder: ``[{"profile": path, "paths": [files...]}]``.
+
+    Layout (either or both):
+
+    - ``<landing>/sources.yaml``: a list of ``{profile: PATH, paths: [GLOB, ...]}`` (relative to
+      the landing folder);
+    - every sub-folder holding a ``profile.yaml``/``profile.json``: all other files below it
+      are sources read with that profile.
+    """
+    import yaml
+
+    root = Path(landing)
+    if not root.is_dir():
+        raise InputError(f"landing folder {root} does not exist; create it or pass --landing DIR", where=str(root))
+    groups: list[dict[str, Any]] = []
+    sf = root / SOURCES_FILE
+    if sf.is_file():
+        spec = yaml.safe_load(sf.read_text()) or []
+        if isinstance(spec, dict):
+            spec = spec.get("sources", [])
+        for i, g in enumerate(spec):
+            if not isinstance(g, dict) or "profile" not in g or "paths" not in g:
+                raise InputError(f"{sf}: entry {i} needs 'profile' and 'paths' (a list of globs)", where=str(sf))
+            prof = (root / g["profile"]).resolve()
+            files: list[str] = []
+            for pat in g["paths"] if isinstance(g["paths"], list) else [g["paths"]]:
+                files += [str(p.resolve()) for p in sorted(root.glob(pat)) if p.is_file()]
+            groups.append({"profile": str(prof), "paths": sorted(set(files))})
+    for prof in sorted(p for name in PROFILE_NAMES for p in root.rglob(name)):
+        folder = prof.parent
+        files = sorted(str(p.resolve()) for p in folder.rglob("*")
+                       if p.is_file() and p.name not in PROFILE_NAMES and not p.name.startswith(".")
+                       and p.suffix.lower() != ".dbc")
+        groups.append({"profile": str(prof.resolve()), "paths": files})
+    return groups
+
+
+def new_files(warehouse: str | None, groups: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The groups restricted to files whose sha256 the warehouse has not seen."""
+    wh = open_warehouse(warehouse)
+    known = wh.known_sha256() if wh.version() is not None or hasattr(wh, "known_sha256") else set()
+    out = []
+    for g in groups:
+        fresh = [p for p in g["paths"] if sha256_of(p) not in known]
+        if fresh:
+            out.append({"profile": g["profile"], "paths": fresh})
+    return out
+
+
+def ingest_group(warehouse: str | None, profile: str, paths: Sequence[str]) -> dict[str, Any]:
+    """Ingest one source group (the ingest stage dedupes by sha256 and commits atomically)."""
+    from tasks.ingest.ingest import ingest
+
+    res = ingest(list(paths), profile, open_warehouse(warehouse))
+    d = {k: getattr(res, k, None) for k in ("ingested", "duplicates", "quarantined", "table_version")}
+    return jsonable({k: (len(v) if isinstance(v, (list, tuple)) else v) for k, v in d.items()} | {"profile": profile})

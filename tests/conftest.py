@@ -1,0 +1,50 @@
+"""Shared pytest fixtures.
+
+``prefect_harness`` — one session-wide :func:`prefect.testing.utilities.prefect_test_harness`
+(a temporary Prefect API server on a throw-away SQLite database). It is **opt-in**: only
+tests that run flows or tasks with Prefect request it, so the unit tests stay fast (starting
+the harness takes a few seconds).
+
+``shared_data`` — the folder ``../shared/data`` beside the repository (test data under
+licences that forbid copying it into the repo); tests that use it skip when it is absent.
+
+At import, Prefect is pointed at a private ``PREFECT_HOME`` so the tests never touch the
+user's profiles or a running server.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+
+if "EQUICYCLE_TEST_PREFECT_HOME" not in os.environ:
+    _home = tempfile.mkdtemp(prefix="equicycle-prefect-home-")
+    os.environ["EQUICYCLE_TEST_PREFECT_HOME"] = _home
+    os.environ["PREFECT_HOME"] = _home
+    os.environ.pop("PREFECT_API_URL", None)
+    os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+    os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "120")
+    os.environ.setdefault("PREFECT_LOGGING_TO_API_WHEN_MISSING_FLOW", "ignore")
+
+
+@pytest.fixture(scope="session")
+def prefect_harness():
+    """A temporary Prefect API for the whole session (opt-in; request it by name)."""
+    from prefect.testing.utilities import prefect_test_harness
+
+    with prefect_test_harness(server_startup_timeout=120):
+        yield
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    d = SHARED / "data"
+    if not d.is_dir():
+        pytest.skip(f"shared test data folder {d} is absent")
+    return d
