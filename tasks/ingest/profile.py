@@ -43,11 +43,15 @@ class SignalSpec(BaseModel):
     field: str | None = None
     kind: Literal["field", "navsatfix"] | None = None
     time_source: Literal["auto", "header", "log"] = "auto"
+    abs: bool = False                        # speed = |field|
+    norm: list[str] | None = None            # speed = Euclidean norm of these dotted fields
+    distance: Literal["haversine", "enu"] | None = None  # navsatfix: distance between fixes
     # CSV
     column: str | int | None = None
     time_column: str | int | None = None
     time_unit: str | None = None
     time_format: str | None = None
+    timezone: str | None = None
     speed_column: str | int | None = None
     speed_unit: Literal["mps", "kmh", "mph"] | None = None
     delimiter: str | None = None
@@ -81,6 +85,8 @@ class SourceProfile(BaseModel):
     name: str | None = None
     vehicle_id: str | None = None
     tags: dict[str, Any] = Field(default_factory=dict)
+    include: list[str] = Field(default_factory=list)
+    exclude: list[str] = Field(default_factory=list)
     extras: dict[str, SignalSpec] = Field(default_factory=dict)
     segmentation: Segmentation = Field(default_factory=Segmentation)
     #: folder of the profile file; relative paths resolve against it (None: the working directory)
@@ -163,8 +169,9 @@ def _check_format_keys(data: dict[str, Any], where: str) -> None:
     elif fmt in ("mcap", "rosbag1", "rosbag2"):
         if "topic" not in speed:
             problems.append(f"speed.topic is required for format {fmt}")
-        if "field" not in speed and speed.get("kind") != "navsatfix":
-            problems.append(f"speed.field (dotted path) or speed.kind: navsatfix is required for format {fmt}")
+        if "field" not in speed and "norm" not in speed and speed.get("kind") != "navsatfix":
+            problems.append(f"speed.field (dotted path), speed.norm or speed.kind: navsatfix is required "
+                            f"for format {fmt}")
     if problems:
         raise ProfileError(f"source profile {where} is incomplete: " + "; ".join(problems), file=where,
                            problems=problems)

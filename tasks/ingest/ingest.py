@@ -1,0 +1,281 @@
+"""The ingest loop: files in, one atomic warehouse commit out.
+
+For each file (folders are expanded; a folder with ``metadata.yaml`` is one ROS 2 bag):
+
+1. hash it (sha256; a ROS 2 bag folder hashes its file names and contents in name order);
+2. skip it as a *duplicate* if that sha256 is already in the warehouse or earlier in the batch;
+3. read it with the profile's reader, normalise it to 1 Hz drives (:mod:`.normalise`);
+4. on *any* exception from 1–3, *quarantine* it with the reason and go on with the next file.
+
+Then everything is committed at once (:meth:`Warehouse.commit_ingest`): samples, then drives
+(= the new dataset version), then quarantine and file records.
+
+Example
+-------
+>>> from tasks.ingest.ingest import ingest
+>>> res = ingest(["data/sample/cmap"], "data/sample/profiles/cmap.yaml", "data/warehouse")
+>>> res.table_version, len(res.ingested), len(res.quarantined)
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import hashlib
+import sys
+import uuid
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+import pyarrow as pa
+
+from equicycle.errors import EquicycleError, IngestError
+from schemas.warehouse import DRIVES_SCHEMA, EXTRA_COLUMNS, FILES_SCHEMA, QUARANTINE_SCHEMA, SAMPLES_SCHEMA
+from tasks.ingest.normalise import Drive, normalise
+from tasks.ingest.profile import SourceProfile, load_profile
+from tasks.ingest.readers import FORMATS, SUFFIXES, detect_format, read_source
+from tasks.ingest.warehouse import Warehouse, json_str, utcnow
+
+_CHUNK = 1 << 20
+
+
+@dataclass
+class IngestResult:
+    """What an ingest run did; ``to_dict()`` is the CLI's ``--json`` output."""
+
+    ingest_id: str
+    warehouse: str
+    table_version: int | None
+    ingested: list[dict[str, Any]] = field(default_factory=list)     # file, sha256, format, drive_ids, samples, notes
+    duplicates: list[dict[str, Any]] = field(default_factory=list)   # file, sha256
+    quarantined: list[dict[str, Any]] = field(default_factory=list)  # file, sha256, error, reason
+
+    @property
+    def drive_ids(self) -> list[str]:
+        return [d for r in self.ingested for d in r["drive_ids"]]
+
+    @property
+    def n_samples(self) -> int:
+        return int(sum(r["samples"] for r in self.ingested))
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def sha256_of(path: str | Path) -> str:
+    """sha256 (hex) of a file, or of a ROS 2 bag folder (file names and contents, in name order)."""
+    p = Path(path)
+    h = hashlib.sha256()
+    if p.is_dir():
+        for f in sorted(q for q in p.rglob("*") if q.is_file()):
+            h.update(str(f.relative_to(p)).encode() + b"\0")
+            _feed(h, f)
+        return h.hexdigest()
+    _feed(h, p)
+    return h.hexdigest()
+
+
+def _feed(h: "hashlib._Hash", f: Path) -> None:
+    with open(f, "rb") as fh:
+        while chunk := fh.read(_CHUNK):
+            h.update(chunk)
+
+
+def _suffixes_of(fmt: str) -> set[str]:
+    if fmt == "auto":
+        return set(SUFFIXES)
+    return {s for s, f in SUFFIXES.items() if f == fmt}
+
+
+def expand_paths(paths: Iterable[str | Path], profile: SourceProfile) -> list[Path]:
+    """Files to ingest: files as given; folders searched recursively for the profile's formats.
+
+    A folder holding ``metadata.yaml`` is one ROS 2 bag. In folders, ``profile.include`` globs
+    (default: the format's suffixes) select files and ``profile.exclude`` globs drop them.
+    Paths that do not exist are kept (and later quarantined as missing).
+    """
+    out: list[Path] = []
+    suffixes = _suffixes_of(profile.format)
+    for raw in paths:
+        p = Path(raw)
+        if not p.is_dir() or (p / "metadata.yaml").is_file():
+            out.append(p)
+            continue
+        bag_dirs = sorted(m.parent for m in p.rglob("metadata.yaml")) if profile.format in ("auto", "rosbag2") else []
+        for f in sorted(p.rglob("*")):
+            if any(b == f or b in f.parents for b in bag_dirs):
+                continue
+            if not f.is_file():
+                continue
+            name = f.name
+            if profile.include:
+                if not any(fnmatch.fnmatch(name, g) for g in profile.include):
+                    continue
+            elif f.suffix.lower() not in suffixes:
+                continue
+            if any(fnmatch.fnmatch(name, g) for g in profile.exclude):
+                continue
+            out.append(f)
+        out.extend(bag_dirs)
+    # keep order, drop repeats of the same path
+    seen: set[Path] = set()
+    uniq = []
+    for p in out:
+        key = p.resolve() if p.exists() else p
+        if key not in seen:
+            seen.add(key)
+            uniq.append(p)
+    return uniq
+
+
+def _reason(e: BaseException) -> str:
+    if isinstance(e, EquicycleError):
+        return e.message
+    msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
+    return f"{type(e).__name__}: {msg}"[:500] if msg else type(e).__name__
+
+
+def _check_file(p: Path) -> None:
+    if not p.exists():
+        raise IngestError(f"{p}: no such file or folder", file=str(p))
+    if p.is_file() and p.stat().st_size == 0:
+        raise IngestError(f"{p}: zero-length file (nothing to read); re-copy it from the logger", file=str(p))
+
+
+def _vehicle_id(p: Path, profile: SourceProfile) -> str:
+    if profile.vehicle_id:
+        return profile.vehicle_id
+    parent = p.parent.name if p.is_file() or not p.exists() else p.parent.name
+    return parent or p.stem
+
+
+def drive_id_of(sha256: str, index: int) -> str:
+    """Deterministic drive id: first 16 hex digits of the source sha256, then the segment index."""
+    return f"{sha256[:16]}-{index:04d}"
+
+
+def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfile,
+           warehouse: str | Path | Warehouse | None = None, progress: bool | None = None,
+           on_file: Callable[[Path], None] | None = None) -> IngestResult:
+    """Ingest files or folders into the warehouse as one atomic commit.
+
+    Parameters
+    ----------
+    paths : files or folders (folders are searched, see :func:`expand_paths`).
+    profile : a :class:`SourceProfile`, a profile file (YAML/JSON) or a dict.
+    warehouse : a :class:`Warehouse` or its path/URI (default: ``$EQUICYCLE_WAREHOUSE``).
+    progress : show a rich progress bar on stderr (None: only when stderr is a terminal).
+    on_file : called with each file before it is read (for callers' own progress).
+
+    Returns
+    -------
+    IngestResult with ``ingested`` (file, drive_ids, samples), ``duplicates``, ``quarantined``
+    (file, reason) and ``table_version`` (the dataset version after the run).
+    """
+    prof = load_profile(profile)
+    wh = warehouse if isinstance(warehouse, Warehouse) else Warehouse(warehouse)
+    files = expand_paths(paths, prof)
+    ingest_id = uuid.uuid4().hex[:16]
+    now = utcnow()
+    known = wh.known_sha256()
+    res = IngestResult(ingest_id=ingest_id, warehouse=wh.root, table_version=wh.version())
+    profile_json = prof.to_json()
+    tags_json = json_str(prof.tags)
+
+    sample_parts: list[dict[str, np.ndarray]] = []
+    drive_rows: list[dict[str, Any]] = []
+    q_rows: list[dict[str, Any]] = []
+    f_rows: list[dict[str, Any]] = []
+
+    if progress is None:
+        progress = sys.stderr.isatty()
+    from equicycle.output import track
+
+    for p in track(files, total=len(files), description="ingest", enabled=progress):
+        if on_file is not None:
+            on_file(p)
+        sha: str | None = None
+        fmt: str | None = None
+        try:
+            _check_file(p)
+            sha = sha256_of(p)
+            if sha in known:
+                res.duplicates.append({"file": str(p), "sha256": sha})
+                continue
+            fmt = prof.format if prof.format != "auto" else detect_format(p)
+            fmt, trace = read_source(p, prof.model_copy(update={"format": fmt}))
+            norm = normalise(trace, prof.segmentation)
+        except (KeyboardInterrupt, SystemExit):
+            raise
+        except BaseException as e:  # noqa: BLE001 - any reader failure quarantines the file
+            q_rows.append({"file": str(p), "sha256": sha, "format": fmt, "error": type(e).__name__,
+                           "reason": _reason(e), "ingest_id": ingest_id, "time": now})
+            res.quarantined.append({"file": str(p), "sha256": sha, "error": type(e).__name__, "reason": _reason(e)})
+            continue
+        known.add(sha)
+        vid = _vehicle_id(p, prof)
+        ids = []
+        n_samp = 0
+        for d in norm.drives:
+            did = drive_id_of(sha, d.index)
+            ids.append(did)
+            n_samp += d.n_samples
+            sample_parts.append(_sample_columns(did, ingest_id, d))
+            drive_rows.append(_drive_row(did, vid, p, sha, fmt, profile_json, tags_json, d, ingest_id, now))
+        f_rows.append({"sha256": sha, "file": str(p), "format": fmt, "n_drives": len(ids), "n_samples": n_samp,
+                       "notes": json_str(norm.notes), "ingest_id": ingest_id, "time": now})
+        res.ingested.append({"file": str(p), "sha256": sha, "format": fmt, "drive_ids": ids, "samples": n_samp,
+                             "notes": norm.notes})
+
+    samples = _samples_table(sample_parts)
+    drives = pa.Table.from_pylist(drive_rows, schema=DRIVES_SCHEMA)
+    quarantine = pa.Table.from_pylist(q_rows, schema=QUARANTINE_SCHEMA)
+    files_tab = pa.Table.from_pylist(f_rows, schema=FILES_SCHEMA)
+    meta = {"ingest_id": ingest_id, "n_files": len(files), "n_ingested": len(res.ingested),
+            "n_duplicates": len(res.duplicates), "n_quarantined": len(res.quarantined),
+            "n_drives": drives.num_rows, "n_samples": samples.num_rows}
+    res.table_version = wh.commit_ingest(samples, drives, quarantine, files_tab, meta=meta)
+    return res
+
+
+def _sample_columns(drive_id: str, ingest_id: str, d: Drive) -> dict[str, np.ndarray]:
+    n = d.n_samples
+    cols: dict[str, Any] = {"drive_id": (drive_id, n), "ingest_id": (ingest_id, n),
+                            "k": np.arange(n, dtype=np.int32), "t_s": np.arange(n, dtype=np.float64),
+                            "speed_mps": d.speed_mps.astype(np.float64)}
+    for c in EXTRA_COLUMNS:
+        cols[c] = d.extras.get(c)
+    return cols
+
+
+def _samples_table(parts: list[dict[str, Any]]) -> pa.Table:
+    if not parts:
+        return SAMPLES_SCHEMA.empty_table()
+    arrays = []
+    for f in SAMPLES_SCHEMA:
+        if f.name in ("drive_id", "ingest_id"):
+            vals = [p[f.name][0] for p in parts]
+            counts = np.array([p[f.name][1] for p in parts])
+            dict_arr = pa.DictionaryArray.from_arrays(pa.array(np.repeat(np.arange(len(parts)), counts), pa.int32()),
+                                                      pa.array(vals, pa.string()))
+            arrays.append(dict_arr.cast(pa.string()))
+        elif f.name in EXTRA_COLUMNS:
+            chunks = [p[f.name] if p[f.name] is not None else np.full(p["k"].size, np.nan) for p in parts]
+            x = np.concatenate(chunks)
+            arrays.append(pa.array(x, pa.float64(), mask=~np.isfinite(x)))
+        else:
+            arrays.append(pa.array(np.concatenate([p[f.name] for p in parts]), f.type))
+    return pa.Table.from_arrays(arrays, schema=SAMPLES_SCHEMA)
+
+
+def _drive_row(did: str, vid: str, p: Path, sha: str, fmt: str, profile_json: str, tags_json: str, d: Drive,
+               ingest_id: str, now: Any) -> dict[str, Any]:
+    return {"drive_id": did, "vehicle_id": vid, "source_file": str(p), "source_sha256": sha, "source_format": fmt,
+            "profile": profile_json, "start_time": d.start_time, "duration_s": d.duration_s,
+            "distance_m": d.distance_m, "max_speed_mps": d.max_speed_mps, "mean_pos_speed_mps": d.mean_pos_speed_mps,
+            "n_samples": d.n_samples, "tags": tags_json, "quality": json_str(d.quality), "ingest_id": ingest_id,
+            "ingested_at": now}
+
+
+__all__ = ["IngestResult", "drive_id_of", "expand_paths", "ingest", "sha256_of", "FORMATS"]

@@ -1,0 +1,293 @@
+"""Normalisation: from a raw decoded trace to clean 1 Hz drives.
+
+Steps (all in SI units), applied to a :class:`~tasks.ingest.readers.base.RawTrace`:
+
+1. **Valid samples.** Samples with a non-finite time or speed are dropped (``dropped_samples``).
+2. **Monotonic time.** Samples are sorted by time (stable; ``out_of_order`` counts the backward
+   steps); samples sharing one time stamp are merged into their mean (``duplicate_stamps``
+   counts the merged extras; e.g. the Techstream export stamps ~15 Hz at 0.1 s resolution).
+3. **Pieces.** The trace is cut wherever no sample arrives for more than ``gap_s`` (default 30 s).
+4. **1 Hz resampling**, on a grid of whole seconds (whole epoch seconds for wall-clock sources):
+
+   * sources at ≤ 1.5 Hz (median step ≥ 2/3 s): *linear interpolation* of speed at each grid
+     time ``ceil(t_first) … floor(t_last)``; for 1 Hz sources on whole seconds this is the identity.
+   * faster sources: *mean over 1-s bins* ``[k − 0.5, k + 0.5)`` centred on each grid time
+     ``round(t_first) … round(t_last)``; empty bins are filled by linear interpolation between
+     the neighbouring bin means.
+
+   Grid points with no raw sample within 0.5 s are *filled* (``filled_samples``; ``gaps_filled``
+   counts the runs). Extras are resampled the same way, ignoring their NaNs.
+5. **Standstill.** ``|v| < standstill_mps`` (default 0.01 m/s) is snapped to 0; negative speeds
+   (reversing) are taken as their magnitude (``negative_speed``).
+6. **Drives.** A piece is split where the vehicle stands still for longer than
+   ``standstill_split_s`` (default 300 s): the standstill is cut out, and each side keeps one
+   zero sample at the cut. Pieces that never move are dropped, and so are drives shorter than
+   ``min_drive_s`` or ``min_distance_m``.
+7. **Quality flags** per drive: ``implausible_accel`` (count of 1-s steps with
+   ``|Δv/Δt| > implausible_accel_mps2``, default 6 m/s²; flagged, not altered),
+   ``max_abs_accel_mps2``, and the counts above.
+
+Distance is Σ v·1 s over the 1 Hz samples.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from datetime import datetime, timedelta, timezone
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from tasks.ingest.profile import Segmentation
+from tasks.ingest.readers.base import RawTrace, median_rate_hz
+
+FloatArray = npt.NDArray[np.float64]
+
+#: sources slower than this are interpolated, faster ones are bin-averaged [Hz]
+INTERP_MAX_RATE_HZ = 1.5
+
+
+@dataclass
+class Drive:
+    """One 1 Hz drive cut from a trace.
+
+    Parameters
+    ----------
+    index : segment index within the source file (0, 1, ...); part of the drive_id.
+    t0_s : time of the first sample on the source's clock (epoch or relative). [s]
+    speed_mps : speed at t0_s + k·1 s. [m/s]
+    extras : extra channels on the same grid (NaN where unknown).
+    start_time : wall-clock time of the first sample (UTC), if known.
+    quality : flags and counts (JSON-able).
+    """
+
+    index: int
+    t0_s: float
+    speed_mps: FloatArray
+    extras: dict[str, FloatArray] = field(default_factory=dict)
+    start_time: datetime | None = None
+    quality: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.speed_mps.size)
+
+    @property
+    def duration_s(self) -> float:
+        return float(max(self.n_samples - 1, 0))
+
+    @property
+    def distance_m(self) -> float:
+        return float(self.speed_mps.sum())
+
+    @property
+    def max_speed_mps(self) -> float:
+        return float(self.speed_mps.max()) if self.n_samples else 0.0
+
+    @property
+    def mean_pos_speed_mps(self) -> float:
+        pos = self.speed_mps[self.speed_mps > 0]
+        return float(pos.mean()) if pos.size else 0.0
+
+
+@dataclass
+class Normalised:
+    """The drives of one trace and the file-level counts."""
+
+    drives: list[Drive]
+    stats: dict[str, Any]
+    notes: list[str]
+
+
+def monotonic(t: FloatArray, v: FloatArray, extras: dict[str, FloatArray]
+              ) -> tuple[FloatArray, FloatArray, dict[str, FloatArray], dict[str, int]]:
+    """Drop non-finite samples, sort by time, merge equal stamps into their mean."""
+    t = np.asarray(t, dtype=float)
+    v = np.asarray(v, dtype=float)
+    ok = np.isfinite(t) & np.isfinite(v)
+    dropped = int((~ok).sum())
+    if dropped:
+        t, v = t[ok], v[ok]
+        extras = {k: x[ok] for k, x in extras.items()}
+    out_of_order = int((np.diff(t) < 0).sum()) if t.size > 1 else 0
+    if out_of_order:
+        order = np.argsort(t, kind="stable")
+        t, v = t[order], v[order]
+        extras = {k: x[order] for k, x in extras.items()}
+    dup = 0
+    if t.size > 1:
+        new = np.r_[True, np.diff(t) > 0]
+        dup = int((~new).sum())
+        if dup:
+            starts = np.flatnonzero(new)
+            counts = np.diff(np.r_[starts, t.size])
+            v = np.add.reduceat(v, starts) / counts
+            merged = {}
+            for k, x in extras.items():
+                fin = np.isfinite(x)
+                s = np.add.reduceat(np.where(fin, x, 0.0), starts)
+                c = np.add.reduceat(fin.astype(float), starts)
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    merged[k] = np.where(c > 0, s / np.maximum(c, 1), np.nan)
+            extras = merged
+            t = t[starts]
+    return t, v, extras, {"dropped_samples": dropped, "out_of_order": out_of_order, "duplicate_stamps": dup}
+
+
+def split_at_gaps(t: FloatArray, gap_s: float) -> list[slice]:
+    """Slices of ``t`` (sorted) between steps longer than ``gap_s``."""
+    if t.size == 0:
+        return []
+    cuts = np.flatnonzero(np.diff(t) > gap_s) + 1
+    bounds = np.r_[0, cuts, t.size]
+    return [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+def _interp_finite(grid: FloatArray, t: FloatArray, x: FloatArray) -> FloatArray:
+    fin = np.isfinite(x)
+    if not fin.any():
+        return np.full(grid.size, np.nan)
+    return np.interp(grid, t[fin], x[fin])
+
+
+def _bin_means(t: FloatArray, x: FloatArray, g0: float, n: int) -> tuple[FloatArray, FloatArray]:
+    idx = np.floor(t - g0 + 0.5).astype(np.int64)
+    idx = np.clip(idx, 0, n - 1)
+    fin = np.isfinite(x)
+    s = np.bincount(idx[fin], weights=x[fin], minlength=n)
+    c = np.bincount(idx[fin], minlength=n).astype(float)
+    return s, c
+
+
+def resample_1hz(t: FloatArray, v: FloatArray, extras: dict[str, FloatArray], rate_hz: float | None
+                 ) -> tuple[float, FloatArray, dict[str, FloatArray], dict[str, Any]]:
+    """Resample one gap-free piece to 1 Hz (see the module docstring). Returns t0, v, extras, flags."""
+    if rate_hz is None or rate_hz <= INTERP_MAX_RATE_HZ:
+        method = "interp"
+        g0, g1 = np.ceil(t[0] - 1e-9), np.floor(t[-1] + 1e-9)
+        if g1 < g0:  # a piece shorter than one whole second
+            g0 = g1 = np.round(t[0])
+        grid = np.arange(g0, g1 + 0.5, 1.0)
+        vv = np.interp(grid, t, v)
+        ex = {k: _interp_finite(grid, t, x) for k, x in extras.items()}
+    else:
+        method = "bin_mean"
+        g0, g1 = np.round(t[0]), np.round(t[-1])
+        n = int(g1 - g0) + 1
+        grid = g0 + np.arange(n, dtype=float)
+        s, c = _bin_means(t, v, g0, n)
+        have = c > 0
+        vv = np.interp(grid, grid[have], s[have] / c[have])
+        ex = {}
+        for k, x in extras.items():
+            sx, cx = _bin_means(t, x, g0, n)
+            hx = cx > 0
+            ex[k] = np.interp(grid, grid[hx], sx[hx] / cx[hx]) if hx.any() else np.full(n, np.nan)
+    # grid points with no raw sample within 0.5 s were filled
+    j = np.searchsorted(t, grid)
+    left = np.abs(grid - t[np.clip(j - 1, 0, t.size - 1)])
+    right = np.abs(t[np.clip(j, 0, t.size - 1)] - grid)
+    filled = np.minimum(left, right) > 0.5 + 1e-9
+    runs = int(np.count_nonzero(np.diff(np.r_[0, filled.astype(np.int8)]) == 1))
+    return float(g0), vv, ex, {"resample": method, "filled_samples": int(filled.sum()), "gaps_filled": runs}
+
+
+def split_standstills(v: FloatArray, max_standstill_s: float | None) -> list[slice]:
+    """Slices of a 1 Hz trace between standstills (v == 0) longer than ``max_standstill_s``.
+
+    Each side keeps one zero sample at the cut; leading/trailing long standstills are trimmed
+    to one zero sample. Slices without any motion are not returned.
+    """
+    n = v.size
+    if n == 0:
+        return []
+    moving = v > 0
+    if not moving.any():
+        return []
+    if max_standstill_s is None:
+        return [slice(0, n)]
+    # runs of standstill [zs, ze)
+    d = np.diff(np.r_[0, (~moving).astype(np.int8), 0])
+    zs, ze = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    out: list[slice] = []
+    start, end = 0, n
+    for a, b in zip(zs, ze):
+        if b - a <= max_standstill_s:
+            continue
+        if a == 0:            # leading long standstill: keep its last zero
+            start = b - 1
+        elif b == n:          # trailing: keep its first zero
+            end = a + 1
+        else:                 # inside: cut it out, one zero on each side
+            out.append(slice(start, a + 1))
+            start = b - 1
+    out.append(slice(start, end))
+    return [s for s in out if moving[s].any()]
+
+
+def normalise(trace: RawTrace, seg: Segmentation | None = None) -> Normalised:
+    """Cut a raw trace into clean 1 Hz drives with quality flags (see the module docstring)."""
+    seg = seg or Segmentation()
+    n_raw = len(trace)
+    t, v, extras, counts = monotonic(trace.t_s, trace.speed_mps, trace.extras)
+    rate = trace.raw_rate_hz or median_rate_hz(t)
+    neg = int((v < 0).sum())
+    notes = list(trace.notes)
+    drives: list[Drive] = []
+    dropped_short = 0
+    dropped_still = 0
+    index = 0
+    for piece in split_at_gaps(t, seg.gap_s):
+        tp, vp = t[piece], v[piece]
+        ep = {k: x[piece] for k, x in extras.items()}
+        g0, vv, ex, rflags = resample_1hz(tp, vp, ep, rate)
+        vv = np.abs(vv)
+        vv[vv < seg.standstill_mps] = 0.0
+        parts = split_standstills(vv, seg.standstill_split_s)
+        if not parts:
+            dropped_still += 1
+        for sl in parts:
+            vd = vv[sl]
+            if (vd.size - 1) < seg.min_drive_s or vd.sum() < seg.min_distance_m:
+                dropped_short += 1
+                continue
+            t0 = g0 + sl.start
+            if trace.epoch:
+                start = datetime.fromtimestamp(t0, tz=timezone.utc)
+            elif trace.start_time is not None:
+                start = trace.start_time + timedelta(seconds=t0)
+            else:
+                start = None
+            a = np.diff(vd)
+            q: dict[str, Any] = {
+                "resample": rflags["resample"],
+                "raw_rate_hz": None if rate is None else round(float(rate), 4),
+                "raw_samples": int(piece.stop - piece.start),
+                "gaps_filled": int(rflags["gaps_filled"]),
+                "filled_samples": int(rflags["filled_samples"]),
+                "implausible_accel": int(np.count_nonzero(np.abs(a) > seg.implausible_accel_mps2)),
+                "max_abs_accel_mps2": float(np.abs(a).max()) if a.size else 0.0,
+                "dropped_samples": counts["dropped_samples"],
+                "duplicate_stamps": counts["duplicate_stamps"],
+                "out_of_order": counts["out_of_order"],
+                "negative_speed": neg,
+            }
+            if notes:
+                q["notes"] = notes
+            drives.append(Drive(index=index, t0_s=float(t0), speed_mps=vd.copy(),
+                                extras={k: x[sl].copy() for k, x in ex.items()}, start_time=start, quality=q))
+            index += 1
+    if counts["duplicate_stamps"]:
+        notes.append(f"merged {counts['duplicate_stamps']} samples with repeated time stamps (mean)")
+    if counts["out_of_order"]:
+        notes.append(f"sorted {counts['out_of_order']} out-of-order time stamps")
+    if neg:
+        notes.append(f"took |v| of {neg} negative speed samples (reversing)")
+    if dropped_still:
+        notes.append(f"dropped {dropped_still} pieces without motion")
+    if dropped_short:
+        notes.append(f"dropped {dropped_short} drives shorter than min_drive_s/min_distance_m")
+    stats = {"raw_samples": n_raw, "raw_rate_hz": rate, **counts, "negative_speed": neg,
+             "pieces_without_motion": dropped_still, "drives_too_short": dropped_short}
+    return Normalised(drives=drives, stats=stats, notes=notes)
