@@ -1,0 +1,101 @@
+"""Solve the transformation NLP of paper D with CasADi (SX, exact Hessian) and IPOPT.
+
+The problem (cost, constraints, scaling) is defined once in :mod:`tasks.transform.problem`;
+this module turns it into a CasADi ``nlpsol('ipopt')`` and runs it from the start trace.
+The Hessian of the Lagrangian is banded (pentadiagonal from the jerk, tridiagonal from the
+power terms, diagonal from everything else), so MUMPS factorises it in linear time.
+
+References: Nyberg, Eriksson, Nielsen, "Generating equivalent driving cycles by
+transformation" (paper D), §4–5.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+import numpy.typing as npt
+
+from tasks.transform.problem import CA, NP, Problem
+
+FloatArray = npt.NDArray[np.float64]
+
+#: IPOPT return statuses that mean the constraints could not be met
+INFEASIBLE_STATUSES = {"Infeasible_Problem_Detected", "Restoration_Failed", "Not_Enough_Degrees_Of_Freedom",
+                       "Search_Direction_Becomes_Too_Small", "Error_In_Step_Computation"}
+
+
+@dataclass
+class NlpSolution:
+    """Raw IPOPT outcome (the caller re-measures it; nothing here is trusted)."""
+
+    v: FloatArray
+    status: str
+    success: bool
+    iterations: int
+    solve_s: float
+    build_s: float
+    cost: float
+    g_ineq_max: float
+    h_eq: FloatArray
+    blocks: list[tuple[str, Any]]
+    g_ineq: FloatArray
+
+
+def ipopt_options(p: Problem) -> dict[str, Any]:
+    o = p.options
+    return {
+        "ipopt.print_level": int(o.print_level),
+        "print_time": False,
+        "ipopt.sb": "yes",
+        "ipopt.linear_solver": "mumps",
+        "ipopt.max_iter": int(o.max_iter),
+        "ipopt.max_wall_time": float(o.max_cpu_s),
+        "ipopt.tol": 1e-8,
+        "ipopt.constr_viol_tol": 1e-10,
+        "ipopt.acceptable_tol": 1e-6,
+        "ipopt.acceptable_constr_viol_tol": 1e-10,
+        "ipopt.acceptable_iter": 10,
+        "ipopt.mu_strategy": "adaptive",
+        "ipopt.nlp_scaling_method": "gradient-based",
+        "ipopt.bound_relax_factor": 1e-10,
+        "ipopt.hessian_approximation": "exact",
+    }
+
+
+def build_solver(p: Problem) -> tuple[Any, dict[str, Any], list[tuple[str, Any]], int]:
+    """CasADi solver, its bounds, the inequality blocks, and the number of inequalities."""
+    x = ca.SX.sym("v", int(p.free_idx.size))
+    v = p.full(x, CA)
+    g_in, blocks = p.inequalities(v, CA)
+    h = p.equalities(v, CA)
+    g = ca.vertcat(g_in, h)
+    n_in = int(g_in.shape[0])
+    nlp = {"x": x, "f": p.cost(v, CA), "g": g}
+    solver = ca.nlpsol("transform", "ipopt", nlp, ipopt_options(p))
+    lo = np.full(p.free_idx.size, 1e-2 + p.options.margin_mps)
+    hi = np.full(p.free_idx.size, p.options.v_max_mps)
+    bounds = {"lbx": lo, "ubx": hi, "lbg": np.concatenate([np.full(n_in, -np.inf), np.zeros(int(h.shape[0]))]),
+              "ubg": np.zeros(n_in + int(h.shape[0]))}
+    return solver, bounds, blocks, n_in
+
+
+def solve_nlp(p: Problem, x0: FloatArray | None = None) -> NlpSolution:
+    """Solve the problem with IPOPT from ``x0`` (default: the start trace)."""
+    t0 = time.perf_counter()
+    solver, bounds, blocks, n_in = build_solver(p)
+    t1 = time.perf_counter()
+    x_init = p.x_start() if x0 is None else np.asarray(x0, dtype=float)
+    sol = solver(x0=x_init, **bounds)
+    t2 = time.perf_counter()
+    stats = solver.stats()
+    xs = np.asarray(sol["x"], dtype=float).reshape(-1)
+    g = np.asarray(sol["g"], dtype=float).reshape(-1)
+    v = p.full(xs, NP)
+    return NlpSolution(v=v, status=str(stats.get("return_status", "unknown")), success=bool(stats.get("success")),
+                       iterations=int(stats.get("iter_count", -1)), solve_s=t2 - t1, build_s=t1 - t0,
+                       cost=float(sol["f"]), g_ineq_max=float(g[:n_in].max()) if n_in else 0.0,
+                       h_eq=g[n_in:], blocks=blocks, g_ineq=g[:n_in])

@@ -1,0 +1,372 @@
+"""The transformation problem of paper D §4–5, written once for numpy and for CasADi.
+
+A :class:`Problem` holds the data (the start trace with the user segments pasted in, which
+samples are free, the mode every sample must keep, the targets) and builds the cost and the
+constraints from a full speed vector ``V`` with an *ops* table: :data:`NP` evaluates them
+on numpy arrays (used by the checks and the scipy baseline), :data:`CA` builds CasADi SX
+expressions (used by the IPOPT solver). The mode and acceleration-limit expressions are the
+foundation's :func:`tasks.vehicle.v_coast` and :func:`tasks.vehicle.a_max_mps2` called with
+that ops table, so the solver sees exactly the definitions the measures use.
+
+Constraint forms (all scaled to be O(1), every one with a banded Hessian)::
+
+    traction  i:  margin − (v_i − v_coast(v_{i−1}))          ≤ 0   [m/s]
+    braking   i:  (v_i − v_coast(v_{i−1})) + margin          ≤ 0   [m/s]
+    coasting  i:  v_i − v_coast(v_{i−1})                     = 0   [m/s]
+    a_max     i:  v_{i+1} − v_i − a_max(v_i) Δt              ≤ 0   [m/s]
+    d_max     i:  v_i − v_{i+1} − d_max Δt                   ≤ 0   [m/s]   (optional)
+    P_max     i:  P_i / P′_max − 1                           ≤ 0          (optional)
+    h1: (Σ_T v³ Δt − α′ Σ v Δt) / (α′ x0)                    = 0
+    h2: (Σ_T v Δt − β′ Σ v Δt) / (β′ x0)                     = 0
+    h3: (Σ_T (v_i² − v_{i−1}²)/2 − γ′ Σ v Δt) / (γ′ x0)       = 0
+    P_avg: Σ P_i Δt / (n Δt P′_avg) − 1                       = 0          (optional)
+    E_recup: −Σ_B P_i Δt / E′_recup − 1                       = 0          (optional)
+
+x0 is the start trace's distance [m], a constant: the ratios α = Σ_T v³Δt / x_tot are
+multiplied out (METHOD §7), so no constraint couples all samples non-linearly. Because
+h1 = (α(v)/α′ − 1)·x_tot/x0, the constraint residual is the relative deviation of the
+re-measured value up to the factor x_tot/x0 ≈ 1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import casadi as ca
+import numpy as np
+import numpy.typing as npt
+
+from equicycle.errors import InputError
+from tasks.cycles import Cycle
+from tasks.vehicle import (
+    BRAKING,
+    COASTING,
+    IDLE,
+    IDLE_SPEED_MPS,
+    TRACTION,
+    Vehicle,
+    a_max_mps2,
+    modes,
+    power_w,
+    resistance_n,
+    v_coast,
+)
+
+FloatArray = npt.NDArray[np.float64]
+
+#: keys of the equality targets, in the order of the constraint vector
+EQ_KEYS = ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j")
+#: keys of the bound targets (achieved ≤ target)
+UB_KEYS = ("p_max_w",)
+TARGET_KEYS = EQ_KEYS + UB_KEYS
+#: symbols used in messages
+SYMBOL = {"alpha": "α′", "beta": "β′", "gamma": "γ′", "p_avg_w": "P′_avg", "e_recup_j": "E′_recup",
+          "p_max_w": "P′_max"}
+
+
+class _NumpyOps:
+    tan = staticmethod(np.tan)
+    atan = staticmethod(np.arctan)
+    fmax = staticmethod(np.maximum)
+    fmin = staticmethod(np.minimum)
+    fabs = staticmethod(np.abs)
+    if_else = staticmethod(np.where)
+
+    @staticmethod
+    def cat(parts: Sequence[Any]) -> FloatArray:
+        return np.concatenate([np.atleast_1d(np.asarray(p, dtype=float)) for p in parts]) if parts else np.zeros(0)
+
+    @staticmethod
+    def sum(x: Any) -> Any:
+        return np.sum(x)
+
+    @staticmethod
+    def take(x: Any, idx: npt.NDArray[np.int64]) -> Any:
+        return x[idx]
+
+
+class _CasadiOps:
+    tan = staticmethod(ca.tan)
+    atan = staticmethod(ca.atan)
+    fmax = staticmethod(ca.fmax)
+    fmin = staticmethod(ca.fmin)
+    fabs = staticmethod(ca.fabs)
+    if_else = staticmethod(ca.if_else)
+
+    @staticmethod
+    def cat(parts: Sequence[Any]) -> Any:
+        return ca.vertcat(*parts) if parts else ca.SX(0, 1)
+
+    @staticmethod
+    def sum(x: Any) -> Any:
+        return ca.sum1(x)
+
+    @staticmethod
+    def take(x: Any, idx: npt.NDArray[np.int64]) -> Any:
+        return x[[int(i) for i in idx]] if len(idx) else ca.SX(0, 1)
+
+
+NP = _NumpyOps()
+CA = _CasadiOps()
+
+
+@dataclass(frozen=True)
+class TransformOptions:
+    """Settings of the transformation.
+
+    Parameters
+    ----------
+    margin_mps : distance kept from the mode boundaries v_coast(v_{i−1}) and from the idle
+        speed, so that re-measuring shows exactly the kept modes (the measures' own
+        tolerance is 1e-6 m/s). [m/s]
+    v_max_mps : upper speed bound of the free samples. [m/s]
+    decel_max_mps2 : optional deceleration limit d_max (v_i − v_{i+1} ≤ d_max Δt). [m/s²]
+    tol : accepted |relative deviation| of every equality target after re-measuring. [-]
+    max_iter : IPOPT (or three-step) iteration limit.
+    max_cpu_s : IPOPT wall-clock limit. [s]
+    print_level : IPOPT print level (0 = silent).
+    three_step_iter : iteration limit of the three-step method.
+    """
+
+    margin_mps: float = 1e-4
+    v_max_mps: float = 180.0 / 3.6
+    decel_max_mps2: float | None = None
+    tol: float = 1e-6
+    max_iter: int = 3000
+    max_cpu_s: float = 120.0
+    print_level: int = 0
+    three_step_iter: int = 200
+
+
+def resistance_sym(veh: Vehicle, v: Any, ops: Any) -> Any:
+    """F_air + F_roll [N] of a *moving* sample (v > IDLE_SPEED_MPS), for numpy or CasADi.
+
+    The same formula as :func:`tasks.vehicle.resistance_n` on moving samples (a test pins
+    them together): the dyno polynomial Σ F_k v^k when given, else
+    ½ ρ c_d A (v + v0)|v + v0| + m g c_r.
+    """
+    if veh.road_load_n is not None:
+        f = 0.0
+        for i, c in enumerate(veh.road_load_n):
+            f = f + c * v**i
+        return f
+    w = v + veh.headwind_mps
+    return veh.k_air * w * ops.fabs(w) + veh.f_roll_n
+
+
+@dataclass
+class Problem:
+    """Data of one transformation instance; see the module docstring for the constraints.
+
+    Parameters
+    ----------
+    veh : vehicle parameters Ω.
+    dt : sample time Δt. [s]
+    v_start : the start trace, user segments pasted in. [m/s]
+    free : True where the speed is a variable (not idle, not in a user segment).
+    want : the mode every sample must have in the result (tasks.vehicle codes).
+    targets : target values (keys of :data:`TARGET_KEYS`), SI units.
+    options : settings.
+    segments : (first sample, last sample) of every user segment, for reports.
+    """
+
+    veh: Vehicle
+    dt: float
+    v_start: FloatArray
+    free: npt.NDArray[np.bool_]
+    want: npt.NDArray[np.int8]
+    targets: dict[str, float]
+    options: TransformOptions = field(default_factory=TransformOptions)
+    segments: list[tuple[int, int]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        n = self.v_start.size
+        self.n = n
+        self.free_idx = np.flatnonzero(self.free)
+        self.fixed_idx = np.flatnonzero(~self.free)
+        self.x0 = float(self.v_start.sum() * self.dt)
+        prev_idx = np.concatenate([[0], np.arange(n - 1)])
+        touches = self.free | self.free[prev_idx]  # sample i's mode depends on v_i and v_{i−1}
+        self.prev_idx = prev_idx
+        self.trac_rows = np.flatnonzero(touches & (self.want == TRACTION))
+        self.brake_rows = np.flatnonzero(touches & (self.want == BRAKING))
+        self.coast_rows = np.flatnonzero(touches & (self.want == COASTING))
+        pair = self.free[:-1] | self.free[1:]
+        self.amax_rows = np.flatnonzero(pair)  # constraint between i and i+1
+        self.power_rows = np.flatnonzero(touches)
+        self.eq_keys = [k for k in EQ_KEYS if k in self.targets]
+
+    # -- assembling the full vector ----------------------------------------------------
+    def full(self, x: Any, ops: Any) -> Any:
+        """The full speed vector from the free variables ``x``."""
+        if ops is NP:
+            v = self.v_start.copy()
+            v[self.free_idx] = np.asarray(x, dtype=float)
+            return v
+        v = ca.SX(ca.DM(self.v_start))
+        v[[int(i) for i in self.free_idx]] = x
+        return v
+
+    def x_start(self) -> FloatArray:
+        return self.v_start[self.free_idx].copy()
+
+    # -- pieces --------------------------------------------------------------------------
+    def _prev(self, v: Any, ops: Any) -> Any:
+        return ops.cat([v[0], v[0:self.n - 1]])
+
+    def power(self, v: Any, ops: Any) -> Any:
+        """P_i = (F_air + F_roll + m a_i) v_i with backward a_i (as tasks.vehicle.power_w).
+
+        numpy: the foundation's :func:`tasks.vehicle.power_w` itself. CasADi: the road
+        load of moving samples from :func:`resistance_sym` on free samples (always moving)
+        and the constant foundation value on fixed samples.
+        """
+        if ops is NP:
+            return power_w(self.veh, v, self.dt)
+        vp = self._prev(v, ops)
+        a = (v - vp) / self.dt
+        m = ca.DM(self.free.astype(float))
+        res_fixed = ca.DM(resistance_n(self.veh, self.v_start) * (~self.free))
+        return (m * resistance_sym(self.veh, v, ops) + res_fixed + self.veh.mass_kg * a) * v
+
+    def cost(self, v: Any, ops: Any) -> Any:
+        """Jerk: Σ (v_{i+1} − 2 v_i + v_{i−1})². [(m/s)²]"""
+        d2 = v[2:self.n] - 2 * v[1:self.n - 1] + v[0:self.n - 2]
+        return ops.sum(d2 * d2)
+
+    def inequalities(self, v: Any, ops: Any) -> tuple[Any, list[tuple[str, npt.NDArray[np.int64]]]]:
+        """All inequality constraints g(v) ≤ 0 and the (name, sample index) of each block."""
+        o = self.options
+        vp = self._prev(v, ops)
+        vc = v_coast(self.veh, vp, self.dt, ops=ops)
+        d = v - vc
+        blocks: list[tuple[str, npt.NDArray[np.int64]]] = []
+        parts = []
+        if self.trac_rows.size:
+            parts.append(o.margin_mps - ops.take(d, self.trac_rows))
+            blocks.append(("traction", self.trac_rows))
+        if self.brake_rows.size:
+            parts.append(ops.take(d, self.brake_rows) + o.margin_mps)
+            blocks.append(("braking", self.brake_rows))
+        if self.amax_rows.size:
+            nxt = v[1:self.n]
+            cur = v[0:self.n - 1]
+            g = nxt - cur - a_max_mps2(cur, ops=ops) * self.dt
+            parts.append(ops.take(g, self.amax_rows))
+            blocks.append(("a_max", self.amax_rows))
+            if o.decel_max_mps2 is not None:
+                g = cur - nxt - o.decel_max_mps2 * self.dt
+                parts.append(ops.take(g, self.amax_rows))
+                blocks.append(("d_max", self.amax_rows))
+        if "p_max_w" in self.targets and self.power_rows.size:
+            p = self.power(v, ops)
+            parts.append(ops.take(p, self.power_rows) / self.targets["p_max_w"] - 1.0)
+            blocks.append(("p_max_w", self.power_rows))
+        return ops.cat(parts), blocks
+
+    def equalities(self, v: Any, ops: Any) -> Any:
+        """Equality constraints h(v) = 0: coasting samples, then the targets in EQ_KEYS order."""
+        t = self.targets
+        dt = self.dt
+        parts = []
+        if self.coast_rows.size:
+            vp = self._prev(v, ops)
+            d = v - v_coast(self.veh, vp, dt, ops=ops)
+            parts.append(ops.take(d, self.coast_rows))
+        trac = np.flatnonzero(self.want == TRACTION)
+        x_tot = ops.sum(v) * dt
+        vt = ops.take(v, trac)
+        if "alpha" in t:
+            parts.append((ops.sum(vt**3) * dt - t["alpha"] * x_tot) / (t["alpha"] * self.x0))
+        if "beta" in t:
+            parts.append((ops.sum(vt) * dt - t["beta"] * x_tot) / (t["beta"] * self.x0))
+        if "gamma" in t:
+            vpt = ops.take(self._prev(v, ops), trac)
+            parts.append((ops.sum(0.5 * (vt**2 - vpt**2)) - t["gamma"] * x_tot) / (t["gamma"] * self.x0))
+        if "p_avg_w" in t or "e_recup_j" in t:
+            p = self.power(v, ops)
+            if "p_avg_w" in t:
+                parts.append(ops.sum(p) * dt / (self.n * dt * t["p_avg_w"]) - 1.0)
+            if "e_recup_j" in t:
+                brk = np.flatnonzero(self.want == BRAKING)
+                parts.append(-ops.sum(ops.take(p, brk)) * dt / t["e_recup_j"] - 1.0)
+        return ops.cat(parts)
+
+    @property
+    def n_coast_eq(self) -> int:
+        return int(self.coast_rows.size)
+
+
+# ---------------------------------------------------------------------------------------
+# building a problem from a cycle
+# ---------------------------------------------------------------------------------------
+def paste_inserts(cycle: Cycle, inserts: Sequence[tuple[Any, float]]) -> tuple[FloatArray, npt.NDArray[np.bool_],
+                                                                               list[tuple[int, int]]]:
+    """The cycle's speeds with every user segment pasted in; mask of segment samples.
+
+    ``inserts`` are (segment speeds [m/s], start time [s]); a segment replaces the samples
+    from its start time on (the duration does not change) and is fixed in the solve.
+    """
+    v = cycle.speed_mps.astype(float).copy()
+    n = v.size
+    in_seg = np.zeros(n, dtype=bool)
+    spans: list[tuple[int, int]] = []
+    for j, (seg, t_s) in enumerate(inserts):
+        seg = np.asarray(seg, dtype=float).reshape(-1)
+        where = f"insert {j + 1} at t={t_s} s"
+        if seg.size == 0 or not np.all(np.isfinite(seg)) or np.any(seg < 0):
+            raise InputError(f"{where}: the segment must be a non-empty array of finite speeds ≥ 0 [m/s]",
+                             where=where)
+        k = (float(t_s) - cycle.t0_s) / cycle.dt_s
+        k0 = int(round(k))
+        if abs(k - k0) > 1e-6:
+            raise InputError(f"{where}: t={t_s} s is not on the cycle's time grid "
+                             f"(t0={cycle.t0_s} s, Δt={cycle.dt_s} s); give a sample time", where=where)
+        k1 = k0 + seg.size - 1
+        if k0 < 0 or k1 >= n:
+            raise InputError(f"{where}: the segment covers samples {k0}…{k1} but the cycle has samples 0…{n - 1} "
+                             f"(t={cycle.t0_s}…{cycle.t_s[-1]} s); move it or shorten it", where=where)
+        if in_seg[k0:k1 + 1].any():
+            raise InputError(f"{where}: the segment overlaps another inserted segment", where=where)
+        v[k0:k1 + 1] = seg
+        in_seg[k0:k1 + 1] = True
+        spans.append((k0, k1))
+    return v, in_seg, spans
+
+
+def build_problem(cycle: Cycle, targets: dict[str, float], veh: Vehicle,
+                  inserts: Sequence[tuple[Any, float]] = (), options: TransformOptions | None = None) -> Problem:
+    """Set up a :class:`Problem`: free samples, wanted modes, targets checked for keys/values."""
+    options = options or TransformOptions()
+    unknown = sorted(set(targets) - set(TARGET_KEYS))
+    if unknown:
+        raise InputError(f"unknown target(s) {unknown}; known: {list(TARGET_KEYS)}", targets=unknown)
+    if not targets:
+        raise InputError("no targets given: give at least one of " + ", ".join(TARGET_KEYS))
+    clean: dict[str, float] = {}
+    for k, val in targets.items():
+        try:
+            f = float(val)
+        except (TypeError, ValueError):
+            raise InputError(f"target {k}={val!r} is not a number") from None
+        if not np.isfinite(f):
+            raise InputError(f"target {k}={val!r} must be finite", target=k)
+        clean[k] = f
+    orig_modes = modes(veh, cycle.speed_mps, cycle.dt_s)
+    v, in_seg, spans = paste_inserts(cycle, inserts)
+    want = orig_modes.copy()
+    if spans:
+        pasted_modes = modes(veh, v, cycle.dt_s)
+        want[in_seg] = pasted_modes[in_seg]
+    idle = orig_modes == IDLE
+    free = ~idle & ~in_seg
+    # a non-idle sample starts at least at the idle margin (the solver's bound)
+    lo = IDLE_SPEED_MPS + options.margin_mps
+    v = np.where(free, np.clip(v, lo, options.v_max_mps), v)
+    return Problem(veh, float(cycle.dt_s), v, free, want, clean, options, spans)
+
+
+def want_modes_named(p: Problem) -> dict[str, int]:
+    return {"idle": int((p.want == IDLE).sum()), "traction": int((p.want == TRACTION).sum()),
+            "coasting": int((p.want == COASTING).sum()), "braking": int((p.want == BRAKING).sum())}
