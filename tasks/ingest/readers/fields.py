@@ -330,10 +330,14 @@ def extract_fields(raws: Sequence[bytes | memoryview], typestore: Any, msgtype: 
         for i, raw in enumerate(raws):
             try:
                 msg = deser(raw)
-                for p in paths:
-                    out[p][i] = get_path(msg, steps[p])
             except Exception:  # noqa: BLE001 - a corrupt message becomes NaN, counted below
                 bad += 1
+                continue
+            for p in paths:
+                try:
+                    out[p][i] = get_path(msg, steps[p])
+                except (IndexError, AttributeError, KeyError):
+                    pass  # an index beyond a sequence's length: NaN
         if bad:
             notes.append(f"{bad} of {n} {msgtype} messages could not be deserialised (corrupt or "
                          f"truncated); their values are NaN")
@@ -361,36 +365,56 @@ def _extract_vectorised(raws, typestore, msgtype, paths, cdr, deser, steps, note
     else:
         origin = base
     out: dict[str, npt.NDArray[np.float64]] = {}
-    ok_all = np.ones(lens.size, dtype=bool)
+    oks: dict[str, npt.NDArray[np.bool_]] = {}
     for p in paths:
-        vals, ok = _run_plan(plans[p], buf, origin, end)
-        out[p] = vals
-        ok_all &= ok
-    good = np.flatnonzero(ok_all)
-    # cross-check with rosbags' own deserialiser
-    for i in sorted({int(good[0]), int(good[good.size // 2]), int(good[-1])} if good.size else set()):
+        out[p], oks[p] = _run_plan(plans[p], buf, origin, end)
+    # cross-check with rosbags' own deserialiser: first, middle and last in-bounds message per path
+    check: set[int] = set()
+    for p in paths:
+        good = np.flatnonzero(oks[p])
+        if good.size:
+            check |= {int(good[0]), int(good[good.size // 2]), int(good[-1])}
+    for i in sorted(check):
         try:
             msg = deser(raws[i])
-            agree = all(_same(out[p][i], get_path(msg, steps[p])) for p in paths)
         except Exception:  # noqa: BLE001
-            agree = False
-        if not agree:
-            notes.append(f"{msgtype}: vectorised extraction disagreed with rosbags on message {i}; "
-                         f"used rosbags for every message")
-            return None
-    bad = np.flatnonzero(~ok_all)
+            msg = None
+        for p in paths:
+            if not oks[p][i]:
+                continue
+            try:
+                agree = msg is not None and _same(out[p][i], get_path(msg, steps[p]))
+            except Exception:  # noqa: BLE001
+                agree = False
+            if not agree:
+                notes.append(f"{msgtype}: vectorised extraction disagreed with rosbags on message {i}; "
+                             f"used rosbags for every message")
+                return None
+    # messages where a field ran past the end: let rosbags decide (corrupt message or missing index)
+    bad = np.flatnonzero(~np.logical_and.reduce([oks[p] for p in paths]))
     lost = 0
+    absent = dict.fromkeys(paths, 0)
     for i in bad:
         try:
             msg = deser(raws[i])
-            for p in paths:
-                out[p][i] = get_path(msg, steps[p])
         except Exception:  # noqa: BLE001
             lost += 1
             for p in paths:
                 out[p][i] = np.nan
+            continue
+        for p in paths:
+            if oks[p][i]:
+                continue
+            try:
+                out[p][i] = get_path(msg, steps[p])
+            except (IndexError, AttributeError, KeyError):
+                absent[p] += 1
+                out[p][i] = np.nan
     if lost:
         notes.append(f"{lost} of {lens.size} {msgtype} messages are truncated or corrupt; their values are NaN")
+    for p, k in absent.items():
+        if k:
+            notes.append(f"{p}: index out of range in {k} of {lens.size} messages; NaN there")
     return out
 
 

@@ -162,10 +162,10 @@ def _backend_errors() -> tuple[type[BaseException], ...]:
 
 
 def _corrupt(p: Path, fmt: str, err: BaseException) -> ReaderError:
-    what = {"rosbag1": "ROS 1 bag", "rosbag2": "ROS 2 bag", "mcap": "MCAP file"}[fmt]
+    what = {"rosbag1": "a ROS 1 bag", "rosbag2": "a ROS 2 bag", "mcap": "an MCAP file"}[fmt]
     detail = str(err) or type(err).__name__
-    return ReaderError(f"{p}: cannot read it as a {what} ({type(err).__name__}: {detail}); the file is "
-                       f"truncated, corrupt or not a {what} — check the format in the profile or re-copy "
+    return ReaderError(f"{p}: cannot read it as {what} ({type(err).__name__}: {detail}); the file is "
+                       f"truncated, corrupt or not {what} — check the format in the profile or re-copy "
                        f"the file", file=str(p), format=fmt, cause=type(err).__name__)
 
 
