@@ -171,7 +171,7 @@ def decode_log(path: str | Path, dbc: str | Path, message: MessageRef, signal: s
         common = ", ".join(f"0x{i:X}" for i, _ in scan.ids.most_common(12))
         raise ReaderError(f"{p}: no frame of message {msg.name} (id 0x{msg.frame_id:X}) among its "
                           f"{scan.n_frames} frames; ids present include {common} — check speed.message and the "
-                          f"DBC for this vehicle", file=str(p), message=msg.name, frame_id=msg.frame_id)
+                          f"DBC for this vehicle", file=str(p), can_message=msg.name, frame_id=msg.frame_id)
 
     decoded = {fid: _decode_frames(scan, fid, [(k, m, s) for k, m, s, _ in targets], p)
                for fid, targets in wanted.items()}
@@ -182,7 +182,7 @@ def decode_log(path: str | Path, dbc: str | Path, message: MessageRef, signal: s
     if not ok.any():
         raise ReaderError(f"{p}: none of the {v.size} frames of {msg.name} (0x{msg.frame_id:X}) decodes to a "
                           f"{sig.name} value (payloads shorter than the DBC's {msg.length} bytes, or the signal "
-                          f"is multiplexed out) — check the DBC", file=str(p), message=msg.name)
+                          f"is multiplexed out) — check the DBC", file=str(p), can_message=msg.name)
     speed = v * factor * (1.0 if scale is None else float(scale))
     if len(scan.channels.get(msg.frame_id, ())) > 1:
         notes.append(f"frames of 0x{msg.frame_id:X} come from channels {sorted(map(str, scan.channels[msg.frame_id]))}; "
@@ -205,7 +205,7 @@ def decode_log(path: str | Path, dbc: str | Path, message: MessageRef, signal: s
     if unit and sig.unit and unit.strip().lower() != str(sig.unit).strip().lower():
         notes.append(f"speed unit {unit!r} from the profile overrides the DBC's {sig.unit!r}")
     if fmt == "trc" and epoch:
-        notes.append("TRC start time is PCAN-View's local time; taken as UTC")
+        notes.append("TRC start time carries no time zone (PCAN-View writes local time); taken as UTC")
     return RawTrace(t_s=t, speed_mps=speed, extras=extra_arrays, start_time=start_time, notes=notes,
                     raw_rate_hz=median_rate_hz(t), epoch=epoch)
 
@@ -276,7 +276,7 @@ def _check_file(p: Path, fmt: str) -> None:
             head = fh.read(4096)
         ctrl = sum(1 for b in head if b < 9 or 13 < b < 32)
         if b"\x00" in head or ctrl > len(head) // 100:
-            raise ReaderError(f"{p}: binary data in a {fmt} file, which should be text — the file is garbage or "
+            raise ReaderError(f"{p}: binary data in this {fmt} file, which should be text — the file is garbage or "
                               f"mislabelled (check its suffix)", file=str(p), format=fmt)
 
 
@@ -317,11 +317,14 @@ def _guarded(p: Path, fmt: str, reader, allow_truncated: bool, notes: list[str])
     if logger is not None:
         logger.addHandler(cap)
     n = 0
+    prev: can.Message | None = None  # held back one record: the last one may be cut off
     try:
         try:
             for m in reader:
                 n += 1
-                yield m
+                if prev is not None:
+                    yield prev
+                prev = m
         except ReaderError:
             raise
         except Exception as e:
@@ -330,6 +333,8 @@ def _guarded(p: Path, fmt: str, reader, allow_truncated: bool, notes: list[str])
             if allow_truncated and n > 0:
                 notes.append(f"python-can stopped after {n} records ({_cause(e)}): the file looks {what}; "
                              f"kept the frames before")
+                if prev is not None:
+                    yield prev
                 return
             raise ReaderError(f"{p}: python-can could not read record {n + 1} of this {fmt} file ({_cause(e)}): the "
                               f"file looks {what} — re-export it, or allow truncated files in the profile",
@@ -343,6 +348,17 @@ def _guarded(p: Path, fmt: str, reader, allow_truncated: bool, notes: list[str])
                 closer()
             except Exception:  # closing a half-read file must not hide the real error
                 pass
+    if prev is not None:
+        cut = (fmt != "blf" and not prev.is_error_frame and not prev.is_remote_frame
+               and len(prev.data) < prev.dlc and _tail_incomplete(p))
+        if cut and not allow_truncated:
+            raise ReaderError(f"{p}: the last record of this {fmt} file is cut off (it has {len(prev.data)} of "
+                              f"its {prev.dlc} data bytes): the file looks truncated — re-export it, or allow "
+                              f"truncated files in the profile", file=str(p), format=fmt, records_read=n)
+        if cut:
+            notes.append("the last record is cut off (truncated file); dropped it")
+        else:
+            yield prev
     bad = [r for r in cap.records if "Failed to parse" in r]
     if bad:
         last_line = _last_line(p)
