@@ -1,0 +1,109 @@
+"""``equicycle ingest``, ``equicycle drives list|export`` and ``equicycle warehouse versions``."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from equicycle.output import console, emit_json, err_console, table
+
+JSON = typer.Option(False, "--json", help="machine-readable output on stdout")
+WAREHOUSE = typer.Option(None, "--warehouse", "-w",
+                         help="warehouse folder or URI (default: $EQUICYCLE_WAREHOUSE or data/warehouse)")
+VERSION = typer.Option(None, "--version", help="dataset version to read (default: the current one)")
+
+drives_app = typer.Typer(help="Drives in the warehouse.", no_args_is_help=True)
+warehouse_app = typer.Typer(help="The versioned drive warehouse.", no_args_is_help=True)
+
+#: columns of `drives list`, in order
+DRIVE_FIELDS = ["drive_id", "vehicle_id", "source_file", "source_sha256", "source_format", "start_time",
+                "duration_s", "distance_m", "max_speed_mps", "mean_pos_speed_mps", "n_samples", "tags", "quality"]
+
+
+def ingest_cmd(paths: List[Path] = typer.Argument(..., help="log files or folders"),
+               profile: Path = typer.Option(..., "--profile", "-p", help="source profile (YAML or JSON)"),
+               warehouse: Optional[str] = WAREHOUSE, json_out: bool = JSON) -> None:
+    """Ingest logs (CAN, MCAP, ROS1/ROS2 bags, CSV) into the warehouse as one atomic commit."""
+    from tasks.ingest.ingest import ingest
+
+    res = ingest(paths, profile, warehouse, progress=(not json_out) and sys.stderr.isatty())
+    out = res.to_dict()
+    if json_out:
+        emit_json(out)
+        return
+    console.print(f"ingested {len(res.ingested)} files → {len(res.drive_ids)} drives, {res.n_samples} samples; "
+                  f"{len(res.duplicates)} duplicates, {len(res.quarantined)} quarantined; "
+                  f"dataset version {res.table_version}")
+    if res.quarantined:
+        console.print(table(res.quarantined, ["file", "error", "reason"], title="quarantined"))
+
+
+@drives_app.command("list")
+def drives_list(warehouse: Optional[str] = WAREHOUSE, version: Optional[int] = VERSION,
+                vehicle: Optional[str] = typer.Option(None, "--vehicle", help="only this vehicle_id"),
+                json_out: bool = JSON) -> None:
+    """One row per drive: id, vehicle, source file and sha256, format, duration, distance, speeds, tags."""
+    from tasks.ingest.warehouse import Warehouse
+
+    wh = Warehouse(warehouse)
+    rows = []
+    for r in wh.drives(version).to_pylist():
+        if vehicle is not None and r["vehicle_id"] != vehicle:
+            continue
+        row = {k: r[k] for k in DRIVE_FIELDS}
+        row["start_time"] = r["start_time"].isoformat() if r["start_time"] is not None else None
+        row["tags"] = json.loads(r["tags"]) if r["tags"] else {}
+        row["quality"] = json.loads(r["quality"]) if r["quality"] else {}
+        rows.append(row)
+    if json_out:
+        emit_json(rows)
+        return
+    console.print(table(rows, ["drive_id", "vehicle_id", "source_format", "start_time", "duration_s", "distance_m",
+                               "max_speed_mps", "mean_pos_speed_mps"],
+                        title=f"drives @ version {version if version is not None else wh.version()}",
+                        fmt={"duration_s": ".0f", "distance_m": ".0f", "max_speed_mps": ".2f",
+                             "mean_pos_speed_mps": ".2f"}))
+
+
+@drives_app.command("export")
+def drives_export(drive_id: str = typer.Argument(..., help="drive id (see `equicycle drives list`)"),
+                  out: Path = typer.Option(..., "--out", "-o", help="output file: .parquet (cycle file) or .csv"),
+                  warehouse: Optional[str] = WAREHOUSE, version: Optional[int] = VERSION,
+                  json_out: bool = JSON) -> None:
+    """Export one drive as a cycle file with columns t_s [s] and speed_mps [m/s]."""
+    from tasks.ingest.export import export_drive
+
+    p, n = export_drive(drive_id, out, warehouse, version)
+    if json_out:
+        emit_json({"drive_id": drive_id, "out": str(p), "samples": n})
+    else:
+        console.print(f"wrote {p} ({n} samples)")
+
+
+@warehouse_app.command("versions")
+def warehouse_versions(warehouse: Optional[str] = WAREHOUSE, json_out: bool = JSON) -> None:
+    """Dataset versions (Delta history of the drives table), newest first."""
+    from tasks.ingest.warehouse import Warehouse
+
+    wh = Warehouse(warehouse)
+    hist = wh.history()
+    if json_out:
+        emit_json(hist)
+        return
+    if not hist:
+        err_console.print(f"warehouse {wh.root} is empty; run `equicycle ingest` first")
+        return
+    console.print(table(hist, ["version", "timestamp", "operation", "ingest_id", "n_files", "n_drives", "n_samples",
+                               "n_duplicates", "n_quarantined"], title=f"warehouse {wh.root}"))
+
+
+def register(app: typer.Typer) -> None:
+    app.command("ingest")(ingest_cmd)
+    app.add_typer(drives_app, name="drives")
+    app.add_typer(warehouse_app, name="warehouse")
+
+
