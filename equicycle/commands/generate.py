@@ -1,0 +1,152 @@
+"""``equicycle generate``: Markov candidates from a category's TPM, selected by MTF components."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from equicycle.errors import GenerationError, InputError
+from equicycle.output import console, emit_json, progress, table
+
+JSON = typer.Option(False, "--json", help="machine-readable output on stdout")
+
+
+def _window(text: Optional[str], name: str, scale: float = 1.0) -> tuple[float | None, float | None] | None:
+    """"LO,HI" (either side may be empty) → (lo·scale, hi·scale)."""
+    if text is None:
+        return None
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise InputError(f"--{name} {text!r}: expected LOW,HIGH (either may be empty, e.g. '0.1,' )", where=name)
+    try:
+        return tuple(None if not p.strip() else float(p) * scale for p in parts)  # type: ignore[return-value]
+    except ValueError:
+        raise InputError(f"--{name} {text!r}: LOW and HIGH must be numbers", where=name) from None
+
+
+def _a_max(text: Optional[str]):
+    if text is None or text == "paper":
+        return None
+    if text.lower() in ("none", "off", "inf"):
+        return "none"
+    try:
+        return float(text)
+    except ValueError:
+        raise InputError(f"--a-max {text!r}: use 'paper', 'none' or a constant in m/s²", where="a_max") from None
+
+
+def generate_cmd(
+    category: Optional[str] = typer.Option(None, "--category", help="category name (urban, mixed, highway, short, "
+                                                                     "medium, long, or one of --rules)"),
+    tpm_id: Optional[str] = typer.Option(None, "--tpm", help="a stored TPM id (`equicycle tpm list`)"),
+    target: Optional[str] = typer.Option(None, "--target", help="target cycle: library name or CSV/Parquet file"),
+    alpha: Optional[float] = typer.Option(None, "--alpha", help="target α [m²/s²]"),
+    beta: Optional[float] = typer.Option(None, "--beta", help="target β [-]"),
+    gamma: Optional[float] = typer.Option(None, "--gamma", help="target γ [m/s²]"),
+    vehicle: str = typer.Option("paper-d", "--vehicle", help="preset name or YAML/JSON vehicle file"),
+    psi: str = typer.Option("0.06,0.04,0.24", "--psi", help="ψ_α,ψ_β,ψ_γ: accept when |1 − θ/θ′| ≤ ψ"),
+    duration: float = typer.Option(1220.0, "--duration", help="target duration [s]; chains stop at the next "
+                                                              "standstill after it"),
+    n: int = typer.Option(10, "--n", help="number of candidates"),
+    seed: int = typer.Option(0, "--seed", help="root seed (candidate k of seed s is always the same)"),
+    out: Path = typer.Option(..., "--out", help="output folder for the candidate Parquet files"),
+    warehouse: Optional[str] = typer.Option(None, "--warehouse", help="warehouse folder (default: "
+                                                                       "$EQUICYCLE_WAREHOUSE or data/warehouse)"),
+    dataset_version: Optional[int] = typer.Option(None, "--dataset-version", help="with --category: pin a dataset "
+                                                                                   "version"),
+    rules: Optional[Path] = typer.Option(None, "--rules", help="with --category: YAML file of user categories"),
+    workers: int = typer.Option(1, "--workers", help="processes (the result does not depend on it)"),
+    max_tries: int = typer.Option(200_000, "--max-tries", help="give up after judging this many candidates"),
+    time_budget: Optional[float] = typer.Option(None, "--time-budget", help="give up after this many seconds"),
+    cap_factor: float = typer.Option(3.0, "--cap-factor", help="discard chains still moving after this × "
+                                                               "duration"),
+    a_max: Optional[str] = typer.Option(None, "--a-max", help="acceleration limit: paper (default), none, or a "
+                                                              "constant [m/s²]"),
+    duration_window: Optional[str] = typer.Option(None, "--duration-window", help="accept durations LO,HI [s]"),
+    idle_share: Optional[str] = typer.Option(None, "--idle-share", help="accept idle shares LO,HI [-]"),
+    distance_km: Optional[str] = typer.Option(None, "--distance-km", help="accept distances LO,HI [km]"),
+    mean_pos_speed_kmh: Optional[str] = typer.Option(None, "--mean-pos-speed-kmh",
+                                                     help="accept mean positive speeds LO,HI [km/h]"),
+    sa_max_distance: Optional[float] = typer.Option(None, "--sa-max-distance",
+                                                    help="accept when the speed–acceleration distribution is "
+                                                         "within this total-variation distance of the category's"),
+    partial: bool = typer.Option(False, "--partial", help="write what was found instead of failing when fewer "
+                                                          "than N candidates are found"),
+    json_out: bool = JSON,
+) -> None:
+    """Generate candidate cycles from a category's Markov chain and keep those meeting ψ."""
+    from tasks.markov.generate import generate_candidates, write_candidates
+    from tasks.markov.select import Criteria, Targets, category_sa_histogram
+    from tasks.vehicle import load_vehicle
+
+    if (category is None) == (tpm_id is None):
+        raise InputError("give exactly one of --category NAME or --tpm TPM_ID", where="generate")
+    explicit = [alpha, beta, gamma]
+    if target is not None and any(x is not None for x in explicit):
+        raise InputError("give either --target CYCLE or --alpha/--beta/--gamma, not both", where="generate")
+    if target is None and not all(x is not None for x in explicit):
+        raise InputError("give --target CYCLE or all three of --alpha, --beta, --gamma", where="generate")
+    veh = load_vehicle(vehicle)
+    targets = target if target is not None else Targets(alpha, beta, gamma)  # type: ignore[arg-type]
+
+    from equicycle.paths import default_warehouse
+    from tasks.ingest.warehouse import Warehouse
+
+    wh = Warehouse(warehouse or default_warehouse())
+    if category is not None:
+        from tasks.categorise.tpm_store import get_or_build_tpm
+
+        try:
+            tpm = get_or_build_tpm(wh, category, dataset_version, rules, vehicle=veh)
+        except InputError as exc:
+            if "no drives" in str(exc):
+                raise GenerationError(f"cannot generate for category {category!r}: {exc}", where="generate",
+                                      category=category) from None
+            raise
+    else:
+        from tasks.categorise.tpm_store import load_tpm
+
+        tpm = load_tpm(wh, tpm_id)  # type: ignore[arg-type]
+
+    sa_hist = category_sa_histogram(tpm) if sa_max_distance is not None else None
+    crit = Criteria(duration_s=_window(duration_window, "duration-window"),
+                    idle_share=_window(idle_share, "idle-share"),
+                    distance_m=_window(distance_km, "distance-km", 1000.0),
+                    mean_pos_speed_mps=_window(mean_pos_speed_kmh, "mean-pos-speed-kmh", 1.0 / 3.6),
+                    sa_hist=sa_hist, sa_max_distance=sa_max_distance)
+    if not crit.describe():
+        crit = None  # type: ignore[assignment]
+
+    with progress(enabled=not json_out) as bar:
+        task = bar.add_task(f"candidates (tried 0)", total=n)
+
+        def on_progress(tried: int, accepted: int) -> None:
+            bar.update(task, completed=min(accepted, n), description=f"candidates (tried {tried})")
+
+        res = generate_candidates(tpm, targets, veh, psi=psi, duration_s=duration, n=n, seed=seed, criteria=crit,
+                                  workers=workers, max_tries=max_tries, a_max=_a_max(a_max), cap_factor=cap_factor,
+                                  time_budget_s=time_budget, partial_ok=partial, progress=on_progress)
+        bar.update(task, completed=res.accepted, description=f"candidates (tried {res.tried})")
+    paths = write_candidates(res, out)
+    cands = [{"path": str(p), **c.summary()} for p, c in zip(paths, res.candidates)]
+    doc = {"candidates": cands, "tried": res.tried, "accepted": res.accepted, "capped": res.capped,
+           "acceptance_rate": res.acceptance_rate, "seconds": res.seconds, "seed": seed,
+           "tpm_id": tpm.meta.get("tpm_id"), "category": tpm.meta.get("category"),
+           "dataset_version": tpm.meta.get("dataset_version"), "targets": res.targets.as_dict(),
+           "psi": list(res.psi), "vehicle": veh.name, "states_generated": res.states_generated}
+    if json_out:
+        emit_json(doc)
+        return
+    rows = [{"file": Path(c["path"]).name, "alpha": c["alpha"], "beta": c["beta"], "gamma": c["gamma"],
+             "dα %": 100 * c["rel_dev"]["alpha"], "dβ %": 100 * c["rel_dev"]["beta"],
+             "dγ %": 100 * c["rel_dev"]["gamma"], "duration_s": c["duration_s"],
+             "distance_km": c["distance_m"] / 1000.0} for c in cands]
+    console.print(table(rows, title=f"{res.accepted} candidates of {res.tried} tried "
+                                    f"({100 * res.acceptance_rate:.2f} %) in {res.seconds:.2f} s",
+                        fmt={"dα %": "+.2f", "dβ %": "+.2f", "dγ %": "+.2f", "distance_km": ".2f"}))
+
+
+def register(app: typer.Typer) -> None:
+    app.command("generate")(generate_cmd)
