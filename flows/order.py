@@ -52,9 +52,7 @@ def order_fanout(order_id: str, order: dict[str, Any], targets: dict[str, float]
     o = order
     formats = o["outputs"]["formats"]
     psi = (o["psi"]["alpha"], o["psi"]["beta"], o["psi"]["gamma"])
-    inserts = [((ins["speed_mps"] if ins.get("speed_mps") is not None else [x / 3.6 for x in ins["speed_kmh"]]),
-                [ins["t_start_s"] + k for k in range(len(ins.get("speed_mps") or ins.get("speed_kmh")))])
-               for ins in o["inserts"]]
+    inserts = Order.model_validate(o).inserts_arrays()
     rig = o["rig"]["target"]
     cand_f, eq_f, rig_f = [], [], []
     for i, seed in enumerate(seeds):
@@ -108,7 +106,7 @@ def cycle_order(order: dict[str, Any] | str, warehouse: str | None = None, out: 
     final = str(Path(out) / order_id)
     delivered = [p for entry in fan["candidates"] + fan["equivalents"] for p in entry.get("paths", [])
                  if "/.work/" not in p]
-    delivered += [r["path"] for r in fan["rig"] if r and r.get("path")]
+    delivered += [r[k] for r in fan["rig"] if r for k in ("path", "trace") if r.get(k)]
     delivered += [tpm["path"]] + ([rep["report_html"], rep["report_json"]] if rep.get("report_html") else [])
     files = file_entries(stage, delivered)
     per_cycle = []

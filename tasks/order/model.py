@@ -111,7 +111,7 @@ class Order(_Strict):
     duration_s: float = Field(1220.0, gt=0, le=86400, description="target duration of the generated cycles [s]")
     seed: int = Field(0, ge=0, le=2**63 - 1)
     max_tries: int = Field(200_000, ge=1, description="generated cycles allowed per delivered candidate")
-    transform_method: str = Field("nlp", description="transformation method (nlp or iterative)")
+    transform_method: str = Field("nlp", description="transformation method: nlp (paper D) or three-step (baseline)")
     inserts: list[Insert] = Field(default_factory=list)
     rig: RigSpec = Field(default_factory=RigSpec)
     outputs: Outputs = Field(default_factory=Outputs)
@@ -139,9 +139,9 @@ class Order(_Strict):
     def category_label(self) -> str:
         return self.category_name()
 
-    def inserts_arrays(self, dt_s: float = 1.0) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Inserts as the transformation stage takes them: ``[(speeds_mps, t_s), ...]``."""
-        return [(ins.speeds_mps(), ins.times_s(dt_s)) for ins in self.inserts]
+    def inserts_arrays(self) -> list[tuple[list[float], float]]:
+        """Inserts as the transformation stage takes them: ``[(speeds [m/s], start time [s]), ...]``."""
+        return [(ins.speeds_mps().tolist(), float(ins.t_start_s)) for ins in self.inserts]
 
 
 def order_json_schema() -> dict[str, Any]:
@@ -222,8 +222,8 @@ def _semantic_problems(data: dict[str, Any], warehouse: Any = None) -> list[str]
         if tgt not in ("simulated", "none") and not re.fullmatch(r"udp://[^:/\s]+:\d{1,5}", tgt):
             problems.append(f"rig.target: {tgt!r} is not 'simulated', 'none' or 'udp://host:port'")
     method = data.get("transform_method", "nlp")
-    if isinstance(method, str) and method not in ("nlp", "iterative"):
-        problems.append(f"transform_method: {method!r} is not 'nlp' or 'iterative'")
+    if isinstance(method, str) and method not in ("nlp", "three-step"):
+        problems.append(f"transform_method: {method!r} is not 'nlp' or 'three-step'")
     problems.extend(_category_problems(data))
     version = data.get("dataset_version")
     if warehouse is not None and isinstance(version, int) and not isinstance(version, bool):

@@ -87,3 +87,23 @@ def scan_sources_task(warehouse: str | None, landing: str | None,
       retry_condition_fn=_transient)
 def ingest_task(warehouse: str | None, profile: str, paths: list[str]) -> dict[str, Any]:
     return steps.ingest_group(warehouse, profile, paths)
+
+
+@task(name="update-categories", retries=1, retry_delay_seconds=5, retry_condition_fn=_transient)
+def update_categories_task(warehouse: str | None, vehicle: Any = "paper-d", rules: Any = None) -> dict[str, Any]:
+    return steps.update_categories(warehouse, vehicle, rules)
+
+
+@task(name="rebuild-changed-tpms", retries=1, retry_delay_seconds=5, retry_condition_fn=_transient)
+def rebuild_tpms_task(warehouse: str | None, rules: Any = None, vehicle: Any = "paper-d") -> list[dict[str, Any]]:
+    return steps.rebuild_changed_tpms(warehouse, rules, vehicle)
+
+
+@task(name="write-refresh-report")
+def refresh_report_task(report_dir: str, report: dict[str, Any]) -> dict[str, str]:
+    from prefect.artifacts import create_markdown_artifact
+
+    paths = steps.write_refresh_report(report_dir, report)
+    create_markdown_artifact(key="fleet-db-refresh", markdown=steps.refresh_markdown(report),
+                             description="latest fleet database refresh")
+    return paths

@@ -146,7 +146,7 @@ def generate_one(tpm_path: str, targets: dict[str, float], vehicle: Any, psi: Se
 
 
 def transform_one(candidate: dict[str, Any], targets: dict[str, float], vehicle: Any,
-                  inserts: Sequence[tuple[Sequence[float], Sequence[float]]], method: str, out_stem: str,
+                  inserts: Sequence[tuple[Sequence[float], float]], method: str, out_stem: str,
                   formats: Sequence[str] = ("parquet",)) -> dict[str, Any]:
     """Transform a candidate to the targets; an infeasible target is recorded, not raised."""
     from tasks.transform import transform
@@ -154,7 +154,7 @@ def transform_one(candidate: dict[str, Any], targets: dict[str, float], vehicle:
     name = Path(out_stem).name
     cand = read_delivered_cycle(candidate["paths"], name=candidate["name"])
     veh = load_vehicle(vehicle)
-    ins = [(np.asarray(v, float), np.asarray(t, float)) for v, t in inserts]
+    ins = [(np.asarray(v, float), float(t0)) for v, t0 in inserts]
     t0 = time.perf_counter()
     try:
         res = transform(cand, dict(targets), veh, inserts=ins, method=method)
@@ -166,7 +166,8 @@ def transform_one(candidate: dict[str, Any], targets: dict[str, float], vehicle:
           "equicycle.targets": json.dumps(jsonable(targets), sort_keys=True), "equicycle.method": method}
     paths = write_cycle_files(eq, Path(out_stem), formats, md)
     summary = {k: getattr(res, k, None) for k in ("status", "target", "achieved", "rel_dev", "modes_kept",
-                                                   "a_max_ok", "solve_s", "iterations")}
+                                                   "a_max_ok", "solve_s", "iterations", "solver_status", "build_s",
+                                                   "n_free", "n_fixed")}
     return jsonable({"name": name, "paths": paths, "candidate": candidate["name"], **summary, "method": method})
 
 
@@ -184,6 +185,8 @@ def rig_one(equivalent: dict[str, Any], vehicle: Any, rig: str, rig_params: dict
     metrics["wall_s"] = time.perf_counter() - t0
     p = Path(out_json)
     p.parent.mkdir(parents=True, exist_ok=True)
+    trace = run.write_trace(p.with_suffix(".parquet"))
+    metrics["trace"] = str(trace)
     p.write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     return {"name": equivalent["name"], "path": str(p), **metrics}
 
@@ -314,7 +317,7 @@ def discover_sources(landing: str | Path) -> list[dict[str, Any]]:
 def new_files(warehouse: str | None, groups: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     """The groups restricted to files whose sha256 the warehouse has not seen."""
     wh = open_warehouse(warehouse)
-    known = wh.known_sha256() if wh.version() is not None or hasattr(wh, "known_sha256") else set()
+    known = wh.known_sha256()
     out = []
     for g in groups:
         fresh = [p for p in g["paths"] if sha256_of(p) not in known]
@@ -330,3 +333,87 @@ def ingest_group(warehouse: str | None, profile: str, paths: Sequence[str]) -> d
     res = ingest(list(paths), profile, open_warehouse(warehouse))
     d = {k: getattr(res, k, None) for k in ("ingested", "duplicates", "quarantined", "table_version")}
     return jsonable({k: (len(v) if isinstance(v, (list, tuple)) else v) for k, v in d.items()} | {"profile": profile})
+
+
+def update_categories(warehouse: str | None, vehicle: Any = "paper-d", rules: Any = None) -> dict[str, Any]:
+    """Drive statistics (incremental) and category memberships of the current dataset version."""
+    from tasks.categorise import categorise_and_store, compute_drive_stats
+
+    wh = open_warehouse(warehouse)
+    if wh.version() is None:
+        return {"dataset_version": None, "categories": [], "drive_stats": None}
+    st = compute_drive_stats(wh, vehicle)
+    cat = categorise_and_store(wh, rules, None, vehicle)
+    return jsonable({"drive_stats": st, **cat})
+
+
+def rebuild_changed_tpms(warehouse: str | None, rules: Any = None, vehicle: Any = "paper-d",
+                         categories: Sequence[str] | None = None) -> list[dict[str, Any]]:
+    """Build the TPM of every category whose drives changed since its latest TPM.
+
+    A category is *unchanged* when its members at the current version equal its members at the
+    dataset version of its most recent TPM (so a refresh that brought nothing new for it, or a
+    re-run after a crash, builds nothing); categories without drives are skipped.
+    """
+    import pyarrow.compute as pc
+
+    from tasks.categorise import categorise, get_or_build_tpm, tpm_index
+
+    wh = open_warehouse(warehouse)
+    v = wh.version()
+    if v is None:
+        return []
+    now = categorise(wh, rules, v, vehicle, categories=list(categories) if categories else None)
+    index = tpm_index(wh)
+    out = []
+    for cat, members in now.items():
+        if not members:
+            out.append({"category": cat, "action": "skipped", "reason": "no drives"})
+            continue
+        rows = index.filter(pc.equal(index["category"], cat)).to_pylist() if index.num_rows else []
+        if rows:
+            last = rows[-1]
+            then = categorise(wh, rules, int(last["dataset_version"]), vehicle, categories=[cat])[cat]
+            if then == members:
+                out.append({"category": cat, "action": "unchanged", "tpm_id": last["tpm_id"],
+                            "tpm_dataset_version": int(last["dataset_version"]), "n_drives": len(members)})
+                continue
+        tpm = get_or_build_tpm(wh, cat, version=v, rules=rules, vehicle=vehicle)
+        out.append({"category": cat, "action": "reused" if tpm.meta.get("reused") else "built",
+                    "tpm_id": tpm.meta.get("tpm_id"), "tpm_dataset_version": v, "n_drives": len(members),
+                    "n_transitions": tpm.meta.get("n_transitions")})
+    return jsonable(out)
+
+
+def write_refresh_report(report_dir: str | Path, report: dict[str, Any]) -> dict[str, str]:
+    """``refresh-<UTC time>.json`` and ``.md`` in ``report_dir``; returns their paths."""
+    from datetime import datetime, timezone
+
+    d = Path(report_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
+    pj = d / f"refresh-{stamp}.json"
+    pj.write_text(json.dumps(jsonable(report), indent=2) + "\n")
+    pm = pj.with_suffix(".md")
+    pm.write_text(refresh_markdown(report))
+    return {"json": str(pj), "markdown": str(pm)}
+
+
+def refresh_markdown(r: dict[str, Any]) -> str:
+    lines = [f"# Fleet DB refresh — dataset version {r.get('version_before')} → {r.get('version_after')}", "",
+             f"Warehouse `{r.get('warehouse')}`; {r.get('n_files', 0)} source files seen, {r.get('n_new', 0)} new.", ""]
+    ing = r.get("ingests") or []
+    if ing:
+        lines += ["| profile | ingested | duplicates | quarantined | table version |", "|---|---|---|---|---|"]
+        lines += [f"| {Path(str(g.get('profile'))).name} | {g.get('ingested')} | {g.get('duplicates')} | "
+                  f"{g.get('quarantined')} | {g.get('table_version')} |" for g in ing]
+    else:
+        lines.append("Nothing new to ingest.")
+    cats = (r.get("categories") or {}).get("categories") or []
+    if cats:
+        lines += ["", "| category | drives |", "|---|---|"] + [f"| {c['category']} | {c['n_drives']} |" for c in cats]
+    tpms = r.get("tpms") or []
+    if tpms:
+        lines += ["", "| category | TPM | action |", "|---|---|---|"]
+        lines += [f"| {t['category']} | {t.get('tpm_id', '')} | {t['action']} |" for t in tpms]
+    return "\n".join(lines) + "\n"
