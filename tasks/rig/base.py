@@ -1,0 +1,226 @@
+"""The rig interface, the rig run record and the cycle-following loop.
+
+A *rig* is anything with ``open(vehicle, params) -> state``, ``step(accel, brake) -> state``
+and ``close(completed) -> link stats | None`` (:class:`Rig`): the embedded
+:class:`~tasks.rig.simulated.SimulatedRig` or :class:`~tasks.rig.udp.UdpRig`, which talks to a
+rig (or ``equicycle rig serve``) over UDP. The driver model runs here, in the flow: at every
+control step it reads the rig state and sends pedal positions (METHOD §9 "driving-cycle
+following").
+
+:func:`drive` follows a reference cycle and returns a :class:`RigRun` at ``rig.store_hz``
+(10 Hz by default; the control loop runs at ``rig.step_hz``, 100 Hz). A run that stops early —
+a link fault (:class:`~equicycle.errors.RigError` from the rig) or a vehicle that cannot
+follow the reference — is returned with ``completed=False`` and its ``reason``; its fuel and
+drive-quality metrics are never reported as valid (:func:`tasks.rig.j2951.rig_metrics`).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+import pyarrow as pa
+
+from equicycle.errors import CycleError, RigError
+from tasks.cycles import Cycle
+from tasks.rig.driver import PIDriver
+from tasks.rig.params import RigParams, load_rig_params
+from tasks.vehicle import Vehicle
+
+FloatArray = npt.NDArray[np.float64]
+
+#: the rig state every step returns, in this order (units in the names)
+STATE_FIELDS = ("t_s", "speed_mps", "wheel_torque_nm", "engine_speed_rpm", "engine_torque_nm", "fuel_rate_gps",
+                "fuel_g", "distance_m", "gear")
+
+#: the trace columns of a rig run (besides ``t_s``), with their numpy dtype
+TRACE_COLUMNS: dict[str, Any] = {
+    "ref_speed_mps": np.float64, "speed_mps": np.float64, "wheel_torque_nm": np.float64,
+    "accel_pedal": np.float64, "brake_pedal": np.float64, "gear": np.int8,
+    "engine_speed_rpm": np.float64, "engine_torque_nm": np.float64, "fuel_rate_gps": np.float64,
+    "fuel_g": np.float64, "distance_m": np.float64,
+}
+
+
+class Rig(Protocol):
+    """What :func:`drive` needs from a rig."""
+
+    name: str
+
+    def open(self, vehicle: Vehicle, params: RigParams) -> tuple: ...
+
+    def step(self, accel: float, brake: float) -> tuple: ...
+
+    def close(self, completed: bool = True) -> dict | None: ...
+
+
+def cycle_sha256(cycle: Cycle) -> str:
+    """sha256 of the cycle's speed array (float64, little-endian) and Δt: links a run to its cycle."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(cycle.speed_mps, dtype="<f8").tobytes())
+    h.update(f"dt={cycle.dt_s!r}".encode())
+    return h.hexdigest()
+
+
+@dataclass
+class RigRun:
+    """One run of a reference cycle on a rig, at the stored rate.
+
+    Trace arrays (one value per stored sample, ``t_s`` from 0 at ``dt_s``): reference and driven
+    speed [m/s], wheel torque [N m] (drive minus brake), accelerator and brake pedal [0…1], gear
+    (0 = neutral), engine speed [rpm] and torque [N m], fuel rate [g/s], cumulative fuel [g] and
+    distance [m]. ``completed`` is False when the run stopped early; ``reason`` then says why.
+    ``link`` holds the UDP round-trip statistics (None on the embedded rig).
+    """
+
+    cycle_name: str
+    cycle_sha256: str
+    vehicle: str
+    rig: str
+    dt_s: float
+    t_s: FloatArray
+    trace: dict[str, np.ndarray]
+    completed: bool
+    reason: str | None = None
+    link: dict[str, Any] | None = None
+    params: dict[str, Any] = field(default_factory=dict)
+    vehicle_params: dict[str, Any] = field(default_factory=dict)
+    run_id: str = field(default_factory=lambda: uuid.uuid4().hex)
+    started_at: str = field(default_factory=lambda: _dt.datetime.now(_dt.timezone.utc).isoformat())
+    wall_time_s: float = 0.0
+    cycle_duration_s: float = 0.0
+
+    def __getattr__(self, name: str) -> Any:  # run.speed_mps etc.
+        trace = self.__dict__.get("trace")
+        if trace is not None and name in trace:
+            return trace[name]
+        raise AttributeError(name)
+
+    def __len__(self) -> int:
+        return int(self.t_s.size)
+
+    @property
+    def fuel_total_g(self) -> float:
+        return float(self.trace["fuel_g"][-1]) if len(self) else 0.0
+
+    @property
+    def distance_total_m(self) -> float:
+        return float(self.trace["distance_m"][-1]) if len(self) else 0.0
+
+    def to_table(self) -> pa.Table:
+        """The trace as an Arrow table with :data:`schemas.rig.RIG_TRACE_SCHEMA` (plus run id)."""
+        from schemas.rig import RIG_TRACE_SCHEMA
+
+        cols = {"run_id": pa.array([self.run_id] * len(self), pa.string()), "t_s": self.t_s}
+        cols.update(self.trace)
+        md = {b"equicycle.run_id": self.run_id.encode(), b"equicycle.cycle": self.cycle_name.encode(),
+              b"equicycle.cycle_sha256": self.cycle_sha256.encode(), b"equicycle.completed": str(self.completed).encode(),
+              b"equicycle.reason": (self.reason or "").encode(), b"equicycle.dt_s": repr(self.dt_s).encode()}
+        return pa.table(cols, schema=RIG_TRACE_SCHEMA.with_metadata({**(RIG_TRACE_SCHEMA.metadata or {}), **md}))
+
+    def write_trace(self, path: str | Path) -> Path:
+        """The trace as a Parquet file (units in the schema's field metadata)."""
+        import pyarrow.parquet as pq
+
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        pq.write_table(self.to_table(), p)
+        return p
+
+    def summary(self) -> dict[str, Any]:
+        """The run's identity and status (no trace), JSON-friendly."""
+        return {"run_id": self.run_id, "cycle": self.cycle_name, "cycle_sha256": self.cycle_sha256,
+                "vehicle": self.vehicle, "rig": self.rig, "completed": self.completed, "reason": self.reason,
+                "samples": len(self), "dt_s": self.dt_s, "duration_driven_s": float(self.t_s[-1]) if len(self) else 0.0,
+                "cycle_duration_s": self.cycle_duration_s, "wall_time_s": self.wall_time_s,
+                "started_at": self.started_at, "link": self.link}
+
+    def params_json(self) -> str:
+        return json.dumps(self.params, sort_keys=True)
+
+
+def reference_at(cycle: Cycle, t_s: FloatArray) -> FloatArray:
+    """Reference speed interpolated linearly between the cycle's samples at times ``t_s`` [m/s]."""
+    return np.interp(t_s, cycle.t_s - cycle.t0_s, cycle.speed_mps)
+
+
+def drive(rig: Rig, cycle: Cycle, vehicle: Vehicle, params: "RigParams | dict | str | None" = None,
+          on_progress: Any = None) -> RigRun:
+    """Follow ``cycle`` on ``rig`` with the driver model; a :class:`RigRun` (complete or not).
+
+    The cycle's samples are joined linearly; the run covers t = 0 … (n − 1) Δt. ``on_progress``,
+    if given, is called with the fraction done about once per simulated second.
+    """
+    params = load_rig_params(params)
+    if len(cycle) < 2:
+        raise CycleError(f"{cycle.name}: a rig run needs at least 2 samples, got {len(cycle)}", where=cycle.name)
+    step_hz = params.rig.step_hz
+    every = int(round(step_hz / params.rig.store_hz))
+    h = 1.0 / step_hz
+    t_end = (len(cycle) - 1) * cycle.dt_s
+    n_steps = int(round(t_end * step_hz))
+    ref = reference_at(cycle, np.arange(n_steps + 2) * h).tolist()
+    driver = PIDriver(vehicle, params)
+    abort_err = params.driver.abort_error_kmh / 3.6
+    abort_steps = int(round(params.driver.abort_after_s * step_hz))
+
+    rows: list[tuple] = []
+    t0 = time.perf_counter()
+    completed, reason = True, None
+    link: dict | None = None
+    state = None
+    try:
+        state = rig.open(vehicle, params)
+        rows.append((ref[0], 0.0, 0.0) + tuple(state))
+        bad = 0
+        progress_every = int(step_hz)
+        for k in range(n_steps):
+            v = state[1]
+            vr = ref[k]
+            accel, brake = driver.command(vr, ref[k + 1], v, state[8])
+            state = rig.step(accel, brake)
+            err = ref[k + 1] - state[1]
+            if err > abort_err or err < -abort_err:
+                bad += 1
+                if bad >= abort_steps:
+                    completed = False
+                    reason = (f"the vehicle cannot follow the reference: speed error {err * 3.6:+.1f} km/h for "
+                              f"{params.driver.abort_after_s:g} s at t={state[0]:.1f} s (engine or brake limit)")
+                    break
+            else:
+                bad = 0
+            if (k + 1) % every == 0:
+                rows.append((ref[k + 1], accel, brake) + tuple(state))
+            if on_progress is not None and (k + 1) % progress_every == 0:
+                on_progress((k + 1) / n_steps)
+    except RigError as exc:
+        completed = False
+        reason = str(exc)
+    finally:
+        try:
+            link = rig.close(completed)
+        except RigError as exc:  # closing a dead link must not hide the run
+            link = {"close_error": str(exc)}
+    if link is not None and link.get("fault") and completed:
+        completed, reason = False, link["fault"]
+    n = len(rows)
+    arr = list(zip(*rows)) if rows else [[] for _ in range(3 + len(STATE_FIELDS))]
+    t_s = np.asarray(arr[3], dtype=float) if n else np.zeros(0)
+    names = ("ref_speed_mps", "accel_pedal", "brake_pedal") + STATE_FIELDS
+    trace = {}
+    for i, name in enumerate(names):
+        if name == "t_s":
+            continue
+        trace[name] = np.asarray(arr[i], dtype=TRACE_COLUMNS[name]) if n else np.zeros(0, TRACE_COLUMNS[name])
+    return RigRun(cycle_name=cycle.name, cycle_sha256=cycle_sha256(cycle), vehicle=vehicle.name, rig=rig.name,
+                  dt_s=every * h, t_s=t_s, trace=trace, completed=completed, reason=reason, link=link,
+                  params=params.model_dump(mode="json"), vehicle_params=vehicle.to_dict(),
+                  wall_time_s=time.perf_counter() - t0, cycle_duration_s=t_end)

@@ -1,0 +1,83 @@
+"""Driver model: PI on the speed error plus feed-forward from the reference (paper C §4).
+
+At every control step k (Δt = 1/step_hz) the driver wants the wheel force::
+
+    F = F_ff + m (kp e_k + ki Σ e Δt),     e_k = v_ref(t_k) − v_k
+    F_ff = m a_ref,k + F_res(v_ref(t_k))   a_ref,k = (v_ref(t_{k+1}) − v_ref(t_k)) / Δt
+
+and turns it into pedals with its own model of the powertrain (the rig file's engine and
+gearbox, at the gear and engine speed the rig reports)::
+
+    T_e = F r_w / (i_g η);  p = (T_e − T_min(n)) / (T_full(n) − T_min(n)) clipped to 0…1
+    brake = (F_min − F) / (m a_brake,max) when F < F_min = T_min(n) i_g η / r_w, clipped to 0…1
+
+The integrator is frozen while a pedal is saturated in the direction of the error
+(anti-wind-up) and reset while standing. While the reference stands still and the car is
+(nearly) stopped, the driver releases the accelerator and holds the brake.
+"""
+
+from __future__ import annotations
+
+from tasks.rig.params import RigParams
+from tasks.rig.powertrain import RPM_PER_RADPS, Engine, Gearbox
+from tasks.rig.simulated import scalar_resistance
+from tasks.vehicle import Vehicle
+
+
+class PIDriver:
+    """The driver; :meth:`command` returns ``(accelerator, brake)`` for the next step."""
+
+    def __init__(self, vehicle: Vehicle, params: RigParams) -> None:
+        d = params.driver
+        self.m = vehicle.mass_kg
+        self.rw = vehicle.wheel_radius_m
+        self.kp = d.kp_per_s
+        self.ki = d.ki_per_s2
+        self.ff = d.feed_forward
+        self.hold = d.hold_brake
+        self.h = 1.0 / params.rig.step_hz
+        self.engine = Engine(params.engine, params.fuel)
+        self.gearbox = Gearbox(params.gearbox)
+        self.f_brake_max = vehicle.mass_kg * params.brakes.max_decel_mps2
+        self.res = scalar_resistance(vehicle, params.road.headwind_mps)
+        self.integral = 0.0
+
+    def reset(self) -> None:
+        self.integral = 0.0
+
+    def command(self, v_ref: float, v_ref_next: float, v: float, gear: int) -> tuple[float, float]:
+        """Pedals for the step from t_k to t_k+1: reference now and next [m/s], measured speed [m/s],
+        the rig's gear (0 = neutral)."""
+        if v_ref <= 0.0 and v_ref_next <= 0.0 and v < 0.5:
+            self.integral = 0.0
+            return 0.0, self.hold
+        m = self.m
+        e = v_ref - v
+        f = m * (self.kp * e + self.ki * self.integral)
+        if self.ff:
+            f += m * (v_ref_next - v_ref) / self.h + self.res(v_ref)
+        gb = self.gearbox
+        g = gear if gear > 0 else 1
+        ratio = gb.ratios[g - 1] * gb.efficiency
+        eng = self.engine
+        n = v / self.rw * gb.ratios[g - 1] * RPM_PER_RADPS
+        if n < eng.idle_rpm:
+            n = eng.idle_rpm
+        tmin = eng.min_torque_nm(n) if gear > 0 else 0.0
+        tfull = eng.full_load_nm(n)
+        t_req = f * self.rw / ratio
+        accel = brake = 0.0
+        if t_req >= tmin:
+            span = tfull - tmin
+            accel = (t_req - tmin) / span if span > 0 else 1.0
+            if accel > 1.0:
+                accel = 1.0
+        else:
+            f_min = tmin * ratio / self.rw
+            brake = (f_min - f) / self.f_brake_max
+            if brake > 1.0:
+                brake = 1.0
+        # anti-wind-up: integrate unless saturated in the direction of the error
+        if not ((accel >= 1.0 and e > 0.0) or (brake >= 1.0 and e < 0.0)):
+            self.integral += e * self.h
+        return accel, brake

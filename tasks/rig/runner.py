@@ -1,0 +1,79 @@
+"""Public entry points of the rig stage: :func:`run_on_rig` and :func:`rig_metrics`."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from equicycle.errors import InputError
+from tasks.cycles import Cycle, resolve_cycle
+from tasks.rig.base import Rig, RigRun, drive
+from tasks.rig.j2951 import j2951, tolerance_violations
+from tasks.rig.params import RigParams, load_rig_params
+from tasks.rig.simulated import SimulatedRig
+from tasks.vehicle import Vehicle, load_vehicle
+
+#: J2951 keys reported by :func:`rig_metrics`
+J2951_KEYS = ("er", "dr", "eer", "ascr", "iwr", "rmsse_kmh")
+
+
+def make_rig(rig: "str | Rig" = "simulated") -> Rig:
+    """``"simulated"`` → :class:`SimulatedRig`; ``"udp://HOST:PORT"`` → :class:`~tasks.rig.udp.UdpRig`."""
+    if not isinstance(rig, str):
+        return rig
+    if rig == "simulated":
+        return SimulatedRig()
+    if rig.startswith("udp://"):
+        from tasks.rig.udp import UdpRig, parse_rig_url
+
+        host, port = parse_rig_url(rig)
+        return UdpRig(host, port)
+    raise InputError(f"rig {rig!r}: expected 'simulated' or 'udp://HOST:PORT'")
+
+
+def run_on_rig(cycle: "Cycle | str", vehicle: "Vehicle | str | None" = None, rig: "str | Rig" = "simulated",
+               rig_params: "RigParams | dict | str | None" = None, on_progress: Any = None) -> RigRun:
+    """Run a reference cycle on a rig and return the :class:`RigRun` (complete or not).
+
+    ``cycle``: a Cycle, a library name or a cycle file; ``vehicle``: a Vehicle, preset or file
+    (default ``paper-d``); ``rig``: ``"simulated"`` (embedded) or ``"udp://HOST:PORT"``;
+    ``rig_params``: a rig file, mapping or RigParams (default ``data/rigs/default.yaml``).
+    Link faults do not raise: the run comes back with ``completed=False`` and ``reason``.
+    """
+    c = resolve_cycle(cycle) if not isinstance(cycle, Cycle) else cycle
+    veh = load_vehicle(vehicle)
+    return drive(make_rig(rig), c, veh, load_rig_params(rig_params), on_progress=on_progress)
+
+
+def _vehicle_of(run: RigRun) -> Vehicle:
+    d = {k: v for k, v in run.vehicle_params.items() if k != "extra"}
+    if not d:
+        return load_vehicle(run.vehicle)
+    if d.get("road_load_n") is not None:
+        d["road_load_n"] = tuple(d["road_load_n"])
+    return Vehicle(**d)
+
+
+def rig_metrics(run: RigRun, vehicle: Vehicle | None = None) -> dict[str, Any]:
+    """Fuel, J2951 and tolerance-band results of a run, JSON-friendly.
+
+    For an incomplete run ``valid`` is False and fuel, J2951 and violations are None: a run
+    that did not finish is never reported as a good one.
+    """
+    out: dict[str, Any] = {"run_id": run.run_id, "cycle": run.cycle_name, "cycle_sha256": run.cycle_sha256,
+                           "vehicle": run.vehicle, "rig": run.rig, "completed": run.completed, "reason": run.reason,
+                           "valid": False, "fuel_g": None, "fuel_l_per_100km": None, "distance_m": None,
+                           "j2951": None, "tolerance_violations": None, "violations": None,
+                           "wall_time_s": run.wall_time_s, "link": run.link}
+    if not run.completed or len(run) < 10:
+        return out
+    veh = vehicle or _vehicle_of(run)
+    density = float(run.params.get("fuel", {}).get("density_kg_per_l", 0.745))
+    dist = run.distance_total_m
+    fuel = run.fuel_total_g
+    jj = j2951(veh, run.t_s, run.trace["ref_speed_mps"], run.trace["speed_mps"])
+    viol = tolerance_violations(run.t_s, run.trace["ref_speed_mps"], run.trace["speed_mps"])
+    out.update({"valid": True, "fuel_g": fuel, "distance_m": dist,
+                "fuel_l_per_100km": fuel / (density * 1e3) / (dist / 1e5) if dist > 0 else None,
+                "j2951": {k: jj[k] for k in J2951_KEYS}, "j2951_parts": {k: v for k, v in jj.items() if k not in J2951_KEYS},
+                "tolerance_violations": len(viol), "violations": viol})
+    return out

@@ -1,0 +1,173 @@
+"""The embedded simulated rig: a chassis dynamometer in road-force simulation mode.
+
+The dyno integrates the vehicle speed from the wheel force (METHOD §9, paper C §4)::
+
+    m dv/dt = T_w / r_w − F_res(v) − m g p(x),      T_w = T_e · i_g · η − T_brake
+
+with F_res the vehicle's road load (physical ½ ρ c_d A (v + v0)² + m g c_r while moving, or the
+dyno polynomial F0…F4 — the same model as :func:`tasks.vehicle.resistance_n`), an optional
+grade p (constant or a profile by travelled distance, road-profile mode) and an optional head
+wind v0. The powertrain (:mod:`tasks.rig.powertrain`) turns the pedal commands into wheel
+torque and fuel. Semi-implicit Euler at ``rig.step_hz`` (100 Hz by default); speed is clipped
+at 0 (brakes and rolling resistance do not reverse the car).
+
+Each :meth:`SimulatedRig.step` takes the pedal positions for the next step and returns the
+rig state after it (a plain tuple, see :data:`tasks.rig.base.STATE_FIELDS`); the loop is plain
+Python on floats, ~122,000 steps for 1220 s of cycle.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import numpy as np
+
+from equicycle.errors import InputError
+from tasks.rig.params import RigParams, load_rig_params
+from tasks.rig.powertrain import RPM_PER_RADPS, Engine, Gearbox
+from tasks.vehicle import IDLE_SPEED_MPS, Vehicle
+
+State = tuple  # (t_s, speed_mps, wheel_torque_nm, engine_rpm, engine_nm, fuel_rate_gps, fuel_g, distance_m, gear)
+
+
+def scalar_resistance(veh: Vehicle, headwind_mps: float | None = None) -> Callable[[float], float]:
+    """F_air + F_roll at a scalar speed [m/s] → [N], the scalar twin of ``resistance_n`` (flat road)."""
+    if veh.road_load_n is not None:
+        coeffs = tuple(reversed(veh.road_load_n))
+
+        def f_poly(v: float) -> float:
+            if v <= IDLE_SPEED_MPS:
+                return 0.0
+            acc = 0.0
+            for c in coeffs:
+                acc = acc * v + c
+            return acc
+
+        return f_poly
+    k_air = veh.k_air
+    f_roll = veh.f_roll_n
+    vw = veh.headwind_mps if headwind_mps is None else float(headwind_mps)
+
+    def f_phys(v: float) -> float:
+        w = v + vw
+        f = k_air * w * abs(w)
+        if v > IDLE_SPEED_MPS:
+            f += f_roll
+        return f
+
+    return f_phys
+
+
+def grade_lookup(params: RigParams) -> tuple[float, list[float] | None]:
+    """(constant grade, or a 1-m-resolution profile list indexed by distance in metres)."""
+    r = params.road
+    if r.grade_profile is None:
+        return r.grade, None
+    d = np.asarray(r.grade_profile_distance_m, dtype=float)
+    g = np.asarray(r.grade_profile, dtype=float)
+    grid = np.arange(0.0, float(d[-1]) + 2.0)
+    return r.grade, np.interp(grid, d, g).tolist()
+
+
+class SimulatedRig:
+    """Simulated chassis dyno + powertrain. ``open`` → ``step`` … → ``close``."""
+
+    name = "simulated"
+
+    def __init__(self) -> None:
+        self.params: RigParams | None = None
+        self.vehicle: Vehicle | None = None
+
+    # -- rig interface ------------------------------------------------------------------
+    def open(self, vehicle: Vehicle, params: "RigParams | dict | None" = None) -> State:
+        params = load_rig_params(params)
+        self.params = params
+        self.vehicle = vehicle
+        self.engine = Engine(params.engine, params.fuel)
+        self.gearbox = Gearbox(params.gearbox)
+        self.h = 1.0 / params.rig.step_hz
+        self.m = vehicle.mass_kg
+        self.rw = vehicle.wheel_radius_m
+        self.mg = vehicle.mass_kg * vehicle.g_mps2
+        self.f_brake_max = vehicle.mass_kg * params.brakes.max_decel_mps2
+        self.res = scalar_resistance(vehicle, params.road.headwind_mps)
+        self.grade, self.grade_profile = grade_lookup(params)
+        self.k = 0
+        self.v = 0.0
+        self.x = 0.0
+        self.fuel_g = 0.0
+        self.gear = 0
+        self.last = (0.0, 0.0, 0.0, self.engine.idle_rpm, 0.0, self.engine.idle_fuel_gps, 0.0, 0.0, 0)
+        return self.last
+
+    def step(self, accel: float, brake: float) -> State:
+        """Apply accelerator and brake pedal positions (0…1) for one step; the state after it."""
+        if not (0.0 <= accel <= 1.0) or not (0.0 <= brake <= 1.0):
+            raise InputError(f"simulated rig: pedal positions must be within 0…1, got accelerator={accel!r}, "
+                             f"brake={brake!r}")
+        eng = self.engine
+        v = self.v
+        h = self.h
+        # gear: neutral while standing with the accelerator released, else the speed schedule
+        if v < 0.1 and accel <= 0.0:
+            gear = 0
+        else:
+            gear = self.gearbox.select(self.gear, v)
+        if gear == 0:
+            n = eng.idle_rpm
+            t_e = 0.0
+            fuel = eng.idle_fuel_gps
+            f_drive = 0.0
+        else:
+            ratio = self.gearbox.ratios[gear - 1]
+            n = v / self.rw * ratio * RPM_PER_RADPS
+            slipping = n < eng.idle_rpm
+            if slipping:
+                n = eng.idle_rpm
+            t_e = eng.torque_nm(n, accel)
+            if slipping and t_e < 0.0:
+                t_e = 0.0
+            fuel = eng.fuel_gps(n, t_e, accel)
+            f_drive = t_e * ratio * self.gearbox.efficiency / self.rw
+        # brake force opposes motion (or holds the car still)
+        f_brake = brake * self.f_brake_max
+        if self.grade_profile is None:
+            grade = self.grade
+        else:
+            i = int(self.x)
+            prof = self.grade_profile
+            grade = prof[i] if i < len(prof) else prof[-1]
+        f_res = self.res(v) + self.mg * grade
+        if v <= IDLE_SPEED_MPS:
+            # standing: brakes and static friction hold the car unless the drive force wins
+            net = f_drive - f_res
+            if net <= f_brake:
+                net = 0.0 if net >= -f_brake else net + f_brake
+            else:
+                net -= f_brake
+        else:
+            net = f_drive - f_brake - f_res
+        v_new = v + net / self.m * h
+        if v_new < 0.0:
+            v_new = 0.0
+        self.v = v_new
+        self.x += v_new * h
+        self.fuel_g += fuel * h
+        self.gear = gear
+        self.k += 1
+        self.last = (self.k * h, v_new, (f_drive - (f_brake if v > IDLE_SPEED_MPS else 0.0)) * self.rw, n, t_e,
+                     fuel, self.fuel_g, self.x, gear)
+        return self.last
+
+    def close(self, completed: bool = True) -> dict | None:
+        """End of the run; the simulated rig has no link statistics."""
+        return None
+
+
+def engine_power_w(n_rpm: float, torque_nm: float) -> float:
+    """Engine power [W] from speed [rpm] and torque [N m]."""
+    return torque_nm * n_rpm / RPM_PER_RADPS
+
+
+__all__ = ["SimulatedRig", "scalar_resistance", "grade_lookup", "engine_power_w", "math"]

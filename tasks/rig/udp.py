@@ -1,0 +1,438 @@
+"""The UDP rig link: protocol, client (:class:`UdpRig`) and server (:class:`RigServer`).
+
+The protocol is documented in ``docs/rig_protocol.md``; in short: little-endian struct-packed
+datagrams, a 32-byte header (magic ``EQRG``, version, message type, flags, sequence number,
+acknowledged peer sequence number, send time and echo of the peer's send time, both in ns of the
+sender's monotonic clock) and a fixed payload per message type. The client (the flow, with
+the driver model) sends HELLO with the vehicle and rig parameters, then one COMMAND (pedals)
+per control step; the rig answers each with a STATE (wheel speed and torque, engine speed and
+torque, fuel). The loop is **lock-step**: the rig advances one step (1/step_hz, 100 Hz by
+default) per COMMAND, so a run is as fast as the link allows and gives the same numbers as the
+embedded rig; with ``link.realtime`` the client paces the steps to wall-clock time.
+
+Faults the client detects (each stops the run safely — STOP is sent, pedals released — and the
+run is returned as incomplete with the reason): a reply missing after ``reply_timeout_s``
+(packet loss; retransmitted while at most ``max_drops`` were lost), a gap in the rig's sequence
+numbers (loss), replies out of order (``max_reordered``), a round trip over ``max_rtt_s``
+(excessive delay) and no reply at all for ``silent_s`` (silent rig). Round-trip statistics as in
+paper B (min, median, max, 99.9 %, drops, reordering) come back in ``RigRun.link``.
+
+The server wraps :class:`~tasks.rig.simulated.SimulatedRig`, so the link can be tested on
+loopback; :class:`Faults` injects drops, delays, reordering and death for tests.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import struct
+import threading
+import time
+from array import array
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from equicycle.errors import InputError, RigError
+from tasks.rig.params import RigParams, load_rig_params
+from tasks.rig.simulated import SimulatedRig
+from tasks.vehicle import Vehicle
+
+MAGIC = b"EQRG"
+VERSION = 1
+HEADER = struct.Struct("<4sBBHIIqq")  # magic, version, type, flags, seq, ack, t_send_ns, t_echo_ns
+HELLO, READY, COMMAND, STATE, STOP, STOPPED, ERROR = 1, 2, 3, 4, 5, 6, 7
+TYPE_NAMES = {HELLO: "HELLO", READY: "READY", COMMAND: "COMMAND", STATE: "STATE", STOP: "STOP",
+              STOPPED: "STOPPED", ERROR: "ERROR"}
+COMMAND_PAYLOAD = struct.Struct("<ddb7x")  # accelerator 0..1, brake 0..1, gear request (-1 = automatic)
+STATE_PAYLOAD = struct.Struct("<8db7x")  # t_s, speed, wheel torque, engine rpm, engine Nm, fuel g/s, fuel g, distance m, gear
+GEAR_AUTO = -1
+MAX_DATAGRAM = 65507
+
+_now_ns = time.perf_counter_ns
+
+
+def pack(msg_type: int, seq: int, ack: int, t_echo_ns: int, payload: bytes = b"", flags: int = 0) -> bytes:
+    """One datagram: header + payload."""
+    return HEADER.pack(MAGIC, VERSION, msg_type, flags, seq & 0xFFFFFFFF, ack & 0xFFFFFFFF, _now_ns(), t_echo_ns) + payload
+
+
+def unpack(data: bytes) -> tuple[int, int, int, int, int, bytes]:
+    """(type, seq, ack, t_send_ns, t_echo_ns, payload); RigError on a malformed datagram."""
+    if len(data) < HEADER.size:
+        raise RigError(f"rig link: datagram of {len(data)} bytes is shorter than the {HEADER.size}-byte header")
+    magic, ver, mtype, _flags, seq, ack, t_send, t_echo = HEADER.unpack_from(data)
+    if magic != MAGIC:
+        raise RigError(f"rig link: bad magic {magic!r} (expected {MAGIC!r}); is the peer an equicycle rig?")
+    if ver != VERSION:
+        raise RigError(f"rig link: protocol version {ver}, this client speaks version {VERSION}")
+    return mtype, seq, ack, t_send, t_echo, data[HEADER.size:]
+
+
+def round_trip_stats(rtt_ns: "array | list[int]", drops: int = 0, reordered: int = 0, duplicates: int = 0,
+                     late: int = 0) -> dict[str, Any]:
+    """Paper B's link statistics: RTT min, median, max, 99.9 % [ms] and fault counts."""
+    a = np.asarray(rtt_ns, dtype=float) / 1e6
+    base = {"packets": int(a.size), "drops": int(drops), "reordered": int(reordered), "duplicates": int(duplicates),
+            "late": int(late)}
+    if a.size == 0:
+        return {**base, "rtt_min_ms": None, "rtt_median_ms": None, "rtt_max_ms": None, "rtt_p999_ms": None,
+                "rtt_mean_ms": None}
+    return {**base, "rtt_min_ms": float(a.min()), "rtt_median_ms": float(np.median(a)), "rtt_max_ms": float(a.max()),
+            "rtt_p999_ms": float(np.percentile(a, 99.9)), "rtt_mean_ms": float(a.mean())}
+
+
+def parse_rig_url(url: str) -> tuple[str, int]:
+    """``udp://HOST:PORT`` → (host, port)."""
+    if not url.startswith("udp://"):
+        raise InputError(f"rig {url!r}: expected 'simulated' or 'udp://HOST:PORT'")
+    rest = url[len("udp://"):]
+    host, sep, port = rest.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise InputError(f"rig {url!r}: expected udp://HOST:PORT with a port 1…65535, e.g. udp://127.0.0.1:47000")
+    return host.strip("[]"), int(port)
+
+
+# ---------------------------------------------------------------------------------------
+# client
+# ---------------------------------------------------------------------------------------
+class UdpRig:
+    """The rig interface over UDP: pedals out, state back, lock-step, with fault detection."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 47000) -> None:
+        self.host, self.port = host, int(port)
+        self.name = f"udp://{host}:{port}"
+        self.sock: socket.socket | None = None
+        self.fault: str | None = None
+
+    # -- rig interface ------------------------------------------------------------------
+    def open(self, vehicle: Vehicle, params: "RigParams | dict | None" = None) -> tuple:
+        params = load_rig_params(params)
+        lp = params.link
+        self.lp = lp
+        self.h = 1.0 / params.rig.step_hz
+        self.rtt = array("q")
+        self.drops = self.reordered = self.duplicates = self.late = 0
+        self.seq = 0
+        self.peer_seq = 0
+        self.fault = None
+        self.started = False
+        try:
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.sock.connect((self.host, self.port))
+        except OSError as exc:
+            raise RigError(f"rig {self.name}: cannot open the UDP socket: {exc}") from None
+        hello = json.dumps({"vehicle": vehicle.to_dict() | {"extra": {}}, "params": params.model_dump(mode="json")})
+        payload = hello.encode()
+        if len(payload) + HEADER.size > MAX_DATAGRAM:
+            raise InputError(f"rig {self.name}: the rig parameters are too large for one datagram")
+        deadline = time.monotonic() + lp.silent_s
+        self.sock.settimeout(lp.reply_timeout_s)
+        while True:
+            self._send(HELLO, 0, payload)
+            try:
+                mtype, seq, ack, t_send, t_echo, body = self._recv()
+            except socket.timeout:
+                if time.monotonic() > deadline:
+                    self._fail(f"rig {self.name} is silent: no answer to HELLO within {lp.silent_s:g} s "
+                               f"(is `equicycle rig serve --port {self.port}` running?)")
+                continue
+            if mtype == ERROR:
+                self._fail(f"rig {self.name} refused the run: {body.decode(errors='replace')}")
+            if mtype == READY and ack == 0:
+                break
+        self.peer_seq = seq
+        self.started = True
+        self.t_start = time.perf_counter()
+        self.last_reply = time.monotonic()
+        return STATE_PAYLOAD.unpack(body)
+
+    def step(self, accel: float, brake: float) -> tuple:
+        lp = self.lp
+        self.seq += 1
+        seq = self.seq
+        if lp.realtime:
+            wait = self.t_start + seq * self.h - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
+        payload = COMMAND_PAYLOAD.pack(accel, brake, GEAR_AUTO)
+        sock = self.sock
+        first_ns = self._send(COMMAND, seq, payload)
+        retransmits = 0
+        while True:
+            try:
+                data = sock.recv(2048)
+            except socket.timeout:
+                silent_for = time.monotonic() - self.last_reply
+                if silent_for >= lp.silent_s:
+                    self._fail(f"rig {self.name} went silent: no reply for {silent_for:.2f} s "
+                               f"(at command {seq}, t={seq * self.h:.2f} s)")
+                retransmits += 1  # the rig answers a repeated seq idempotently (no second step)
+                self._send(COMMAND, seq, payload)
+                continue
+            except OSError as exc:  # e.g. ICMP port unreachable: nobody listens any more
+                self._fail(f"rig {self.name} is unreachable at command {seq} (t={seq * self.h:.2f} s): {exc}")
+            now = _now_ns()
+            mtype, rseq, ack, _t_send, t_echo, body = unpack(data)
+            if mtype == ERROR:
+                self._fail(f"rig {self.name} reported an error at command {seq}: {body.decode(errors='replace')}")
+            if mtype != STATE:
+                continue
+            if rseq == self.peer_seq:  # a second copy of a state already taken (after a retransmission)
+                self.duplicates += 1
+                continue
+            if rseq < self.peer_seq:
+                self.reordered += 1
+                if self.reordered > lp.max_reordered:
+                    self._fail(f"reordering on the rig link: state {rseq} arrived after state {self.peer_seq} "
+                               f"(command {seq}, t={seq * self.h:.2f} s; {self.reordered} out of order, "
+                               f"{lp.max_reordered} tolerated)")
+                continue
+            if ack != seq:
+                self.late += 1
+                continue
+            if rseq > self.peer_seq + 1:
+                lost = rseq - self.peer_seq - 1
+                self.drops += lost
+                if self.drops > lp.max_drops:
+                    self._fail(f"packet loss on the rig link: {lost} state(s) missing before state {rseq} "
+                               f"(sequence gap at t={seq * self.h:.2f} s)")
+            self.peer_seq = rseq
+            self.last_reply = time.monotonic()
+            rtt = now - t_echo
+            self.rtt.append(rtt)
+            if t_echo != first_ns:  # only a retransmission was answered: the command or its reply was lost
+                self.drops += 1
+                if self.drops > lp.max_drops:
+                    self._fail(f"packet loss on the rig link: no reply to command {seq} within "
+                               f"{lp.reply_timeout_s * 1e3:.0f} ms, only its retransmission was answered "
+                               f"(t={seq * self.h:.2f} s; {self.drops} lost, {lp.max_drops} tolerated)")
+            elif rtt > lp.max_rtt_s * 1e9:
+                self._fail(f"excessive delay on the rig link: round trip {rtt / 1e6:.1f} ms > "
+                           f"{lp.max_rtt_s * 1e3:.0f} ms at command {seq} (t={seq * self.h:.2f} s)")
+            elif retransmits:
+                self.late += 1
+            return STATE_PAYLOAD.unpack(body)
+
+    def close(self, completed: bool = True) -> dict | None:
+        """Send STOP (pedals released; best effort) and return the link statistics."""
+        if self.sock is None:
+            return None
+        stats = round_trip_stats(self.rtt, self.drops, self.reordered, self.duplicates, self.late)
+        stats.update({"host": self.host, "port": self.port, "lock_step": not self.lp.realtime,
+                      "step_hz": 1.0 / self.h, "fault": self.fault})
+        stopped = False
+        if self.started:
+            try:
+                self.sock.settimeout(self.lp.reply_timeout_s)
+                for _ in range(3):
+                    self._send(STOP, self.seq + 1, b"")
+                    try:
+                        while True:
+                            mtype = unpack(self.sock.recv(2048))[0]
+                            if mtype == STOPPED:
+                                stopped = True
+                                break
+                    except (socket.timeout, OSError, RigError):
+                        pass
+                    if stopped:
+                        break
+            except OSError:
+                pass
+        stats["stop_acknowledged"] = stopped
+        self.sock.close()
+        self.sock = None
+        return stats
+
+    # -- helpers ------------------------------------------------------------------------
+    def _send(self, mtype: int, seq: int, payload: bytes) -> int:
+        """Send one message; its send time [ns] (the rig echoes it)."""
+        t = _now_ns()
+        try:
+            self.sock.send(HEADER.pack(MAGIC, VERSION, mtype, 0, seq & 0xFFFFFFFF,  # type: ignore[union-attr]
+                                       self.peer_seq & 0xFFFFFFFF, t, 0) + payload)
+        except OSError as exc:
+            self._fail(f"rig {self.name}: cannot send ({exc})")
+        return t
+
+    def _recv(self) -> tuple:
+        try:
+            data = self.sock.recv(MAX_DATAGRAM)  # type: ignore[union-attr]
+        except socket.timeout:
+            raise
+        except OSError as exc:
+            self._fail(f"rig {self.name} is unreachable: {exc}")
+        return unpack(data)
+
+    def _fail(self, reason: str) -> None:
+        self.fault = reason
+        raise RigError(reason, rig=self.name)
+
+
+# ---------------------------------------------------------------------------------------
+# server
+# ---------------------------------------------------------------------------------------
+@dataclass
+class Faults:
+    """Fault injection for tests: every n-th reply dropped/delayed/re-sent out of order, or death."""
+
+    drop_every: int = 0
+    delay_every: int = 0
+    delay_s: float = 0.0
+    reorder_every: int = 0
+    die_after: int = 0  # stop answering for good after this many commands
+
+    def any(self) -> bool:
+        return bool(self.drop_every or self.delay_every or self.reorder_every or self.die_after)
+
+
+def _safe_stop(rig: SimulatedRig) -> None:
+    """Pedals released, full brake: one step (the simulated car then stands or slows down)."""
+    rig.step(0.0, 1.0)
+
+
+class RigServer:
+    """A UDP rig wrapping :class:`SimulatedRig`; one session (client) at a time.
+
+    A session starts with HELLO (vehicle + rig parameters) and ends with STOP, a new HELLO, or
+    ``client_timeout_s`` without commands (then the rig releases the pedals: safe stop).
+    """
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 0, faults: Faults | None = None,
+                 client_timeout_s: float = 2.0, log: Any = None) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind((host, port))
+        except OSError as exc:
+            raise RigError(f"rig server: cannot listen on udp://{host}:{port}: {exc}") from None
+        self.host, self.port = self.sock.getsockname()[:2]
+        self.faults = faults or Faults()
+        self.client_timeout_s = client_timeout_s
+        self.log = log or (lambda msg: None)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.sessions = 0
+        self.commands = 0
+        self.dead = False
+
+    @property
+    def url(self) -> str:
+        return f"udp://{self.host}:{self.port}"
+
+    def start(self) -> "RigServer":
+        """Serve in a background thread (tests); :meth:`shutdown` ends it."""
+        self._thread = threading.Thread(target=self.serve_forever, name=f"rig-server-{self.port}", daemon=True)
+        self._thread.start()
+        return self
+
+    def shutdown(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self.sock.close()
+
+    def __enter__(self) -> "RigServer":
+        return self.start()
+
+    def __exit__(self, *exc: Any) -> None:
+        self.shutdown()
+
+    def serve_forever(self) -> None:
+        sock = self.sock
+        sock.settimeout(0.1)
+        rig: SimulatedRig | None = None
+        peer = None
+        applied = 0  # last applied command seq
+        out_seq = 0
+        last_reply = b""
+        last_payload = b""
+        prev_reply = b""
+        last_cmd_t = time.monotonic()
+        f = self.faults
+        replies = 0
+        while not self._stop.is_set():
+            try:
+                data, addr = sock.recvfrom(MAX_DATAGRAM)
+            except socket.timeout:
+                if rig is not None and time.monotonic() - last_cmd_t > self.client_timeout_s:
+                    self.log(f"client {peer} silent for {self.client_timeout_s:g} s: safe stop (pedals released)")
+                    _safe_stop(rig)
+                    rig, peer = None, None
+                continue
+            except OSError:
+                break
+            if self.dead:
+                continue
+            try:
+                mtype, seq, _ack, t_send, _t_echo, body = unpack(data)
+            except RigError as exc:
+                sock.sendto(pack(ERROR, out_seq, 0, 0, str(exc).encode()), addr)
+                continue
+            if mtype == HELLO:
+                try:
+                    cfg = json.loads(body.decode())
+                    veh_d = dict(cfg["vehicle"])
+                    veh_d.pop("extra", None)
+                    if veh_d.get("road_load_n") is not None:
+                        veh_d["road_load_n"] = tuple(veh_d["road_load_n"])
+                    vehicle = Vehicle(**veh_d)
+                    rig = SimulatedRig()
+                    state = rig.open(vehicle, load_rig_params(cfg["params"]))
+                except Exception as exc:  # noqa: BLE001 - any bad HELLO is refused with the reason
+                    sock.sendto(pack(ERROR, out_seq, seq, t_send, f"bad HELLO: {exc}".encode()), addr)
+                    rig = None
+                    continue
+                peer, applied = addr, 0
+                self.sessions += 1
+                out_seq += 1
+                last_reply = pack(READY, out_seq, 0, t_send, STATE_PAYLOAD.pack(*state))
+                sock.sendto(last_reply, addr)
+                last_cmd_t = time.monotonic()
+                self.log(f"session {self.sessions} from {addr[0]}:{addr[1]} (vehicle {vehicle.name})")
+                continue
+            if rig is None or addr != peer:
+                sock.sendto(pack(ERROR, out_seq, seq, t_send, b"no session: send HELLO first"), addr)
+                continue
+            if mtype == STOP:
+                _safe_stop(rig)
+                out_seq += 1
+                sock.sendto(pack(STOPPED, out_seq, seq, t_send, STATE_PAYLOAD.pack(*rig.last)), addr)
+                self.log(f"session {self.sessions} stopped after {applied} steps")
+                rig, peer = None, None
+                continue
+            if mtype != COMMAND:
+                continue
+            last_cmd_t = time.monotonic()
+            self.commands += 1
+            if f.die_after and self.commands > f.die_after:
+                self.dead = True
+                self.log(f"fault injection: dead after {f.die_after} commands")
+                continue
+            if seq == applied and applied > 0:  # retransmission: answer again (same state seq), do not step
+                reply = pack(STATE, out_seq, seq, t_send, last_payload)
+            elif seq == applied + 1:
+                accel, brake, _gear = COMMAND_PAYLOAD.unpack(body)
+                try:
+                    state = rig.step(accel, brake)
+                except InputError as exc:
+                    sock.sendto(pack(ERROR, out_seq, seq, t_send, str(exc).encode()), addr)
+                    continue
+                applied = seq
+                out_seq += 1
+                prev_reply = last_reply
+                last_payload = STATE_PAYLOAD.pack(*state)
+                reply = last_reply = pack(STATE, out_seq, seq, t_send, last_payload)
+            else:
+                sock.sendto(pack(ERROR, out_seq, seq, t_send,
+                                 f"sequence gap: command {seq} after {applied}".encode()), addr)
+                continue
+            replies += 1
+            if f.drop_every and replies % f.drop_every == 0:
+                continue
+            if f.delay_every and replies % f.delay_every == 0:
+                time.sleep(f.delay_s)
+            sock.sendto(reply, addr)
+            if f.reorder_every and replies % f.reorder_every == 0 and prev_reply:
+                sock.sendto(prev_reply, addr)
+        self.log("rig server stopped")
