@@ -1,0 +1,70 @@
+"""``equicycle transform``: transform a cycle to equivalence targets (paper D)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from equicycle.errors import InputError
+from equicycle.output import console, emit_json, table
+from tasks.cycles import read_cycle, resolve_cycle, write_cycle
+from tasks.transform import TransformOptions, targets_from_cycle, transform
+from tasks.transform.plots import plot_transform
+from tasks.vehicle import KMH, load_vehicle
+
+
+def transform_cmd(
+    cycle: str = typer.Argument(..., help="cycle to transform: library name or CSV/Parquet file"),
+    out: Path = typer.Option(..., "--out", help="output cycle file (.parquet)"),
+    target: Optional[str] = typer.Option(None, "--target", help="take α, β, γ from this cycle (name or file)"),
+    alpha: Optional[float] = typer.Option(None, "--alpha", help="α′ [m²/s²]"),
+    beta: Optional[float] = typer.Option(None, "--beta", help="β′ [-]"),
+    gamma: Optional[float] = typer.Option(None, "--gamma", help="γ′ [m/s²]"),
+    p_avg: Optional[float] = typer.Option(None, "--p-avg", help="P′_avg over the whole cycle [W]"),
+    e_recup: Optional[float] = typer.Option(None, "--e-recup", help="E′_recup, energy lost in braking [J]"),
+    p_max: Optional[float] = typer.Option(None, "--p-max", help="upper bound P′_max on the power [W]"),
+    insert: List[Path] = typer.Option([], "--insert", help="speed segment file (t_s, speed_*) to fix; repeatable"),
+    at: List[float] = typer.Option([], "--at", help="start time [s] of each --insert, in order"),
+    vehicle: str = typer.Option("paper-d", "--vehicle", help="preset name (paper-d, passat-2009) or a YAML/JSON file"),
+    method: str = typer.Option("nlp", "--method", help="nlp (CasADi + IPOPT) or three-step (baseline)"),
+    v_max_kmh: float = typer.Option(180.0, "--v-max-kmh", help="speed bound of the free samples [km/h]"),
+    decel_max: Optional[float] = typer.Option(None, "--decel-max", help="optional deceleration limit [m/s²]"),
+    plot: Optional[Path] = typer.Option(None, "--plot", help="write original vs transformed as PNG/SVG"),
+    json_out: bool = typer.Option(False, "--json", help="machine-readable output on stdout"),
+) -> None:
+    """Transform CYCLE so that α, β, γ (and optionally P_avg, E_recup, P_max) equal the targets.
+
+    Every sample keeps its operating mode, idle and inserted segments stay fixed, a_max(v) holds.
+    α, β, γ not given (and no --target) default to CYCLE's own values. An infeasible target
+    exits non-zero without writing the output file.
+    """
+    veh = load_vehicle(vehicle)
+    c = resolve_cycle(cycle)
+    if len(insert) != len(at):
+        raise InputError(f"{len(insert)} --insert file(s) but {len(at)} --at time(s); give one --at per --insert")
+    targets = targets_from_cycle(resolve_cycle(target) if target else c, veh)
+    for k, val in (("alpha", alpha), ("beta", beta), ("gamma", gamma), ("p_avg_w", p_avg),
+                   ("e_recup_j", e_recup), ("p_max_w", p_max)):
+        if val is not None:
+            targets[k] = float(val)
+    inserts = [(read_cycle(f).speed_mps, float(t)) for f, t in zip(insert, at)]
+    opts = TransformOptions(v_max_mps=v_max_kmh * KMH, decel_max_mps2=decel_max)
+    res = transform(c, targets, veh, inserts=inserts, method=method, options=opts)
+    p = write_cycle(res.cycle, out, metadata={"equicycle.method": method, "equicycle.kind": "transformed"})
+    doc = {**res.to_dict(), "cycle": c.name, "vehicle": veh.name, "out": str(p)}
+    if plot is not None:
+        doc["plot"] = str(plot_transform(c, res.cycle, veh, plot, segments=res.extra.get("segments")))
+    if json_out:
+        emit_json(doc)
+        return
+    rows = [{"measure": k, "target": res.target[k], "achieved": res.achieved[k], "rel_dev": res.rel_dev[k]}
+            for k in res.target]
+    console.print(table(rows, title=f"{c.name} → {res.status} ({method}, {res.iterations} it, {res.solve_s:.2f} s)",
+                        fmt={"rel_dev": ".2e", "target": ".6g", "achieved": ".6g"}))
+    console.print(f"modes kept: {res.modes_kept}; a_max respected: {res.a_max_ok}; wrote {p}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("transform")(transform_cmd)
