@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
+import pyarrow.parquet as pq
 from deltalake import CommitProperties, DeltaTable, write_deltalake
 from deltalake.exceptions import DeltaError, TableNotFoundError
 
@@ -32,7 +33,25 @@ def read_table(wh: Any, name: str, schema: pa.Schema, columns: list[str] | None 
     if dt is None:
         tab = schema.empty_table()
         return tab.select(columns) if columns else tab
-    return dt.to_pyarrow_dataset().to_table(columns=columns)
+    return _scan(dt, wh.root, schema, columns)
+
+
+def _scan(dt: DeltaTable, root: str, schema: pa.Schema, columns: list[str] | None) -> pa.Table:
+    """Read the table's active files.
+
+    Local tables are read file by file with ``pyarrow.parquet``: scanning a
+    ``DeltaTable.to_pyarrow_dataset()`` leaves Arrow scanner threads behind that abort the
+    interpreter at exit ("terminate called without an active exception", delta-rs #2184), which
+    would turn a successful CLI command into exit code 134. Remote tables use the dataset scan.
+    """
+    if "://" in root:
+        return dt.to_pyarrow_dataset().to_table(columns=columns)
+    uris = dt.file_uris()
+    if not uris:
+        tab = schema.empty_table()
+        return tab.select(columns) if columns else tab
+    tabs = [pq.read_table(u, columns=columns) for u in uris]
+    return pa.concat_tables(tabs, promote_options="permissive")
 
 
 def table_version(wh: Any, name: str) -> int | None:

@@ -1,0 +1,104 @@
+"""``equicycle categorise`` and ``equicycle tpm build|show|list``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from equicycle.output import console, emit_json, table
+from equicycle.paths import default_warehouse
+
+JSON = typer.Option(False, "--json", help="machine-readable output on stdout")
+WAREHOUSE = typer.Option(None, "--warehouse", help="warehouse folder or URI (default: $EQUICYCLE_WAREHOUSE "
+                                                   "or data/warehouse)")
+RULES = typer.Option(None, "--rules", help="YAML file of user categories (schemas/category_rules.json)")
+VEHICLE = typer.Option("paper-d", "--vehicle", help="reference vehicle of the drive statistics (preset or file)")
+
+tpm_app = typer.Typer(help="Transition probability matrices per category.", no_args_is_help=True)
+
+
+def _wh(path: Optional[str]):
+    from tasks.ingest.warehouse import Warehouse
+
+    return Warehouse(path or default_warehouse())
+
+
+def categorise_cmd(rules: Optional[Path] = RULES, dataset_version: Optional[int] = typer.Option(
+                       None, "--dataset-version", help="categorise an older dataset version"),
+                   vehicle: str = VEHICLE, warehouse: Optional[str] = WAREHOUSE, json_out: bool = JSON) -> None:
+    """Compute missing drive statistics, categorise every drive, print the counts per category."""
+    from tasks.categorise.categories import categorise_and_store
+
+    wh = _wh(warehouse)
+    res = categorise_and_store(wh, rules, dataset_version, vehicle)
+    if json_out:
+        emit_json(res)
+        return
+    console.print(table(res["categories"], ["category", "n_drives", "builtin", "rules_hash", "description"],
+                        title=f"categories of dataset version {res['dataset_version']} ({res['n_drives']} drives)"))
+    console.print(f"categories table version {res['categories_table_version']}, "
+                  f"drive_stats table version {res['drive_stats_table_version']}")
+
+
+@tpm_app.command("build")
+def tpm_build(category: str = typer.Option(..., "--category", help="built-in (urban, mixed, highway, short, "
+                                                                   "medium, long) or a category of --rules"),
+              dataset_version: Optional[int] = typer.Option(None, "--dataset-version",
+                                                            help="build from an older dataset version"),
+              speed_bin_kmh: float = typer.Option(1.0, "--speed-bin-kmh", help="speed bin width [km/h]"),
+              accel_bin: float = typer.Option(0.2, "--accel-bin", help="acceleration bin width [m/s²]"),
+              rules: Optional[Path] = RULES, vehicle: str = VEHICLE, warehouse: Optional[str] = WAREHOUSE,
+              json_out: bool = JSON) -> None:
+    """Build (or reuse) the TPM of a category at a dataset version."""
+    from tasks.categorise.tpm_store import get_or_build_tpm, summary
+
+    tpm = get_or_build_tpm(_wh(warehouse), category, dataset_version, rules, speed_bin_kmh, accel_bin, vehicle)
+    s = summary(tpm)
+    if json_out:
+        emit_json(s)
+    else:
+        console.print(table([{"field": k, "value": v} for k, v in s.items()],
+                            title=f"TPM {s['tpm_id']} ({'reused' if s['reused'] else 'built'})"))
+
+
+@tpm_app.command("show")
+def tpm_show(tpm_id: str = typer.Argument(..., help="TPM id from `equicycle tpm build`"),
+             out: Optional[Path] = typer.Option(None, "--out", help="write a heat map of the state occupancy "
+                                                                  "(.png/.svg)"),
+             warehouse: Optional[str] = WAREHOUSE, json_out: bool = JSON) -> None:
+    """Metadata of a stored TPM and (with --out) a heat map of its state occupancy."""
+    from tasks.categorise.plots import plot_occupancy
+    from tasks.categorise.tpm_store import load_tpm, summary
+
+    tpm = load_tpm(_wh(warehouse), tpm_id)
+    s = summary(tpm)
+    s.pop("reused", None)
+    s["definition"] = tpm.meta.get("definition")
+    if out is not None:
+        s["out"] = str(plot_occupancy(tpm, out))
+    if json_out:
+        emit_json(s)
+    else:
+        console.print(table([{"field": k, "value": v} for k, v in s.items()], title=f"TPM {tpm_id}"))
+
+
+@tpm_app.command("list")
+def tpm_list(warehouse: Optional[str] = WAREHOUSE, json_out: bool = JSON) -> None:
+    """Every TPM built in the warehouse (the tpm_index table)."""
+    from tasks.categorise.tpm_store import tpm_index
+
+    rows = tpm_index(_wh(warehouse)).drop_columns(["definition", "path"]).to_pylist()
+    for r in rows:
+        r["built_at"] = r["built_at"].isoformat()
+    if json_out:
+        emit_json(rows)
+    else:
+        console.print(table(rows, ["tpm_id", "category", "dataset_version", "speed_bin_kmh", "accel_bin_mps2",
+                                   "n_drives", "n_transitions", "n_states"], title="TPMs"))
+
+
+def register(app: typer.Typer) -> None:
+    app.command("categorise")(categorise_cmd)
+    app.add_typer(tpm_app, name="tpm")
