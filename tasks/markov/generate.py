@@ -89,6 +89,8 @@ DEFAULT_BATCH = 2048
 DEFAULT_CAP_FACTOR = 3.0
 #: default bound on the number of candidates tried before giving up
 DEFAULT_MAX_TRIES = 200_000
+#: stop early when the first this many candidates all failed to return to standstill
+STALL_TRIES = 500
 #: tolerance of the a_max mask [m/s²] (the mask keeps (v_j − v_i)/Δt ≤ a_max(v_i) + this)
 A_MAX_TOL_MPS2 = 1e-9
 
@@ -595,6 +597,8 @@ class _Job:
                         stream.limit = min(stream.limit, kn + 1)
                         if frontier > kn:
                             break
+                    if k0 == 0 and frontier >= STALL_TRIES and np.all(codes[:STALL_TRIES] == CAPPED):
+                        break  # no chain comes back to standstill: reported by the caller
         except _Timeout:
             timed_out = True
         flush()
@@ -704,6 +708,8 @@ def generate_candidates(tpm: TransitionMatrix, targets: Any, vehicle: Any = None
             near = f"; the closest candidate (k={best[1]}) deviates {rd} (ψ = {', '.join(f'{p:g}' for p in ps)})"
         why = (f"the time budget of {time_budget_s:g} s ran out" if timed_out
                else f"max_tries={max_tries} candidates were judged")
+        if tried >= STALL_TRIES and np.all(codes[:STALL_TRIES] == CAPPED):
+            tried, cap_n = STALL_TRIES, STALL_TRIES
         if tried and cap_n == tried:
             raise GenerationError(
                 f"{where}: none of {tried} chains returned to standstill within the cap of {cap} samples "
