@@ -158,6 +158,7 @@ def _write_json_mcap(path: Path, n: int = 50, field_name: str = "linear") -> Non
         sid = w.register_schema("geometry_msgs/TwistStamped", "jsonschema", json.dumps(schema).encode())
         cid = w.register_channel("/vehicle/twist", "json", sid)
         other = w.register_channel("/chatter", "json", 0)
+        w.register_channel("/silent", "json", sid)
         t0 = 1_700_000_000
         for i in range(n):
             sec, nsec = t0 + i // 10, (i % 10) * 100_000_000
@@ -182,7 +183,31 @@ def test_json_encoded_mcap_channel(tmp_path):
     assert_allclose(log.t_s - tr.t_s, 0.005, atol=1e-6)
     with pytest.raises(ReaderError, match="not in the JSON messages"):
         read_mcap(path, prof({"topic": "/vehicle/twist", "field": "twist.angular.x"}))
-    assert list_topics(path) == {"/vehicle/twist": "geometry_msgs/TwistStamped", "/chatter": "(json, no schema)"}
+    assert list_topics(path) == {"/vehicle/twist": "geometry_msgs/TwistStamped", "/chatter": "(json, no schema)",
+                                 "/silent": "geometry_msgs/TwistStamped"}
+    with pytest.raises(ReaderError, match="has no messages"):
+        read_mcap(path, prof({"topic": "/silent", "field": "twist.linear.x"}))
+
+
+def test_mcap_with_ros1_encoded_channels_from_the_husky_bag(tmp_path, husky_odom):
+    from mcap.writer import Writer
+    from rosbags.rosbag1 import Reader
+
+    path = tmp_path / "ros1.mcap"
+    with Reader(HUSKY) as r, open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start(profile="ros1", library="equicycle-test")
+        conns = {c.id: c for c in r.connections if c.topic == ODOM["topic"]}
+        chan = {}
+        for c in conns.values():
+            sid = w.register_schema(c.msgtype.replace("/msg/", "/"), "ros1msg", c.msgdef.data.encode())
+            chan[c.id] = w.register_channel(c.topic, "ros1", sid)
+        for c, ts, raw in r.messages(connections=list(conns.values())):
+            w.add_message(chan[c.id], log_time=ts, data=bytes(raw), publish_time=ts)
+        w.finish()
+    tr = read_mcap(path, prof(ODOM, "mcap"))
+    assert_allclose(tr.speed_mps, husky_odom.speed_mps, rtol=0, atol=0)
+    assert_allclose(tr.t_s, husky_odom.t_s, rtol=0, atol=0)
 
 
 # ---------------------------------------------------------------------------- ROS 2
@@ -200,19 +225,19 @@ def test_bare_autoware_db3_without_metadata_yaml():
 
 
 def test_bare_db3_sqlite_fallback_when_rosbags_cannot_open_it(monkeypatch):
-    import rosbags.highlevel
+    import rosbags.rosbag2
 
     ref = read_rosbag2(AUTOWARE, prof(KINEMATIC))
 
-    class Refusing(rosbags.highlevel.AnyReader):
+    class Refusing(rosbags.rosbag2.Reader):
         def __init__(self, *a, **kw):
-            raise rosbags.highlevel.AnyReaderError("simulated: this rosbags cannot read bare db3 files")
+            raise rosbags.rosbag2.ReaderError("simulated: this rosbags cannot read bare db3 files")
 
-    monkeypatch.setattr(rosbags.highlevel, "AnyReader", Refusing)
+    monkeypatch.setattr(rosbags.rosbag2, "Reader", Refusing)
     tr = read_rosbag2(AUTOWARE, prof(KINEMATIC))
     assert_allclose(tr.speed_mps, ref.speed_mps, rtol=0, atol=0)
     assert_allclose(tr.t_s, ref.t_s, rtol=0, atol=0)
-    assert any("sqlite3" in n and "AnyReaderError" in n for n in tr.notes)
+    assert any("sqlite3" in n and "ReaderError" in n for n in tr.notes)
 
 
 def _husky_to_rosbag2(dst: Path, storage: str) -> None:

@@ -3,9 +3,9 @@
 Readers (see :mod:`tasks.ingest.readers` for the registry):
 
 * :func:`read_rosbag1` — ROS 1 ``.bag`` (v2.0, uncompressed, bz2 or lz4 chunks) through
-  ``rosbags.highlevel.AnyReader``; message types from the definitions stored in the bag.
+  ``rosbags.rosbag1.Reader``; message types from the definitions stored in the bag.
 * :func:`read_rosbag2` — a ROS 2 bag folder (``metadata.yaml`` + sqlite3 or mcap storage) through
-  ``AnyReader``, or a bare ``.db3`` without ``metadata.yaml`` (rosbags reads the db3's ``topics``
+  ``rosbags.rosbag2.Reader``, or a bare ``.db3`` without ``metadata.yaml`` (rosbags reads the db3's ``topics``
   table; the message definitions come from the rosbags typestore of the ``ros_distro`` written in
   the db3's ``schema`` table, default Humble). If rosbags cannot open a bare db3, the messages are
   read with ``sqlite3`` and deserialised by rosbags' CDR deserialiser; a note says so.
@@ -13,8 +13,11 @@ Readers (see :mod:`tasks.ingest.readers` for the registry):
   ``ros2idl`` schemas and ``ros1`` channels with ``ros1msg`` schemas are deserialised with a rosbags
   typestore built from the file's own schemas; ``json`` channels are parsed with :mod:`json`.
 
-Only the topics the profile names are collected (the containers filter by topic before any
-deserialisation), and numeric fields are read with
+This is what ``rosbags.highlevel.AnyReader`` does, except that only the definitions of the topics
+the profile names are parsed, and the resulting typestores are cached across files (keyed by the
+definition texts and checked against the stored hashes), so a fleet of bags with the same types
+pays rosbags' parsing and code generation once. Only the topics the profile names are collected
+(the containers filter by topic before any deserialisation), and numeric fields are read with
 :func:`tasks.ingest.readers.fields.extract_fields` (vectorised, cross-checked against rosbags).
 
 Profile keys used (``profile.speed``, and each of ``profile.extras``):
@@ -40,6 +43,7 @@ import struct
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
+from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -164,16 +168,54 @@ def _backend_errors() -> tuple[type[BaseException], ...]:
 def _corrupt(p: Path, fmt: str, err: BaseException) -> ReaderError:
     what = {"rosbag1": "a ROS 1 bag", "rosbag2": "a ROS 2 bag", "mcap": "an MCAP file"}[fmt]
     detail = str(err) or type(err).__name__
+    if fmt == "rosbag1" and "index" in detail.lower():
+        detail += "; a bag from an interrupted recording needs `rosbag reindex` first"
     return ReaderError(f"{p}: cannot read it as {what} ({type(err).__name__}: {detail}); the file is "
                        f"truncated, corrupt or not {what} — check the format in the profile or re-copy "
                        f"the file", file=str(p), format=fmt, cause=type(err).__name__)
 
 
+@lru_cache(maxsize=8)
 def _ros2_typestore(distro: str | None) -> Any:
+    """The rosbags typestore of a ROS 2 distro (cached: its generated code is reused across files)."""
     from rosbags.typesys import Stores, get_typestore
     name = f"ROS2_{(distro or DEFAULT_ROS2_DISTRO).upper()}"
-    store = getattr(Stores, name, Stores.ROS2_HUMBLE)
-    return get_typestore(store)
+    return get_typestore(getattr(Stores, name, Stores.ROS2_HUMBLE))
+
+
+#: (msgtype, definition format, definition text, digest) of each wanted connection
+_DefKey = tuple[tuple[str, int, str, str], ...]
+
+
+@lru_cache(maxsize=64)
+def _store_for(defs: _DefKey, ros1: bool) -> Any:
+    """A rosbags typestore holding the types of the given message definitions, checked by digest.
+
+    Cached on the definition texts, so a fleet of bags with the same types parses them (and
+    rosbags generates the (de)serialisers) once.
+    """
+    from rosbags.interfaces import MessageDefinitionFormat as Fmt
+    from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg
+
+    typs: dict[str, Any] = {}
+    for msgtype, fmt, data, _ in defs:
+        if fmt == Fmt.MSG.value:
+            typs.update(get_types_from_msg(data, msgtype))
+        else:  # IDL, possibly several concatenated with "IDL: " headers
+            sep = "=" * 80 + "\n"
+            parts = [x.split("\n", 1)[1] for x in data.split(sep)[1:]] if data.startswith(f"{sep}IDL: ") else [data]
+            for part in parts:
+                typs.update(get_types_from_idl(part))
+    from rosbags.typesys import get_typestore
+    store = get_typestore(Stores.EMPTY)
+    store.register(typs)
+    for msgtype, _, _, digest in defs:
+        if digest:
+            have = store.generate_msgdef(msgtype)[1] if ros1 else store.hash_rihs01(msgtype)
+            if have != digest:
+                raise ReaderError(f"message type {msgtype}: the definition stored in the bag does not match "
+                                  f"its hash ({have} != {digest}); the bag is corrupt", msgtype=msgtype)
+    return store
 
 
 def _db3_distro(p: Path) -> str | None:
@@ -190,41 +232,74 @@ def _db3_distro(p: Path) -> str | None:
 
 def _collect_rosbags(p: Path, fmt: str, wanted: set[str]
                      ) -> tuple[dict[str, TopicMessages], dict[str, str], list[str]]:
-    """Collect raw messages of ``wanted`` topics with rosbags' AnyReader."""
-    from rosbags.highlevel import AnyReader
+    """Collect raw messages of ``wanted`` topics with rosbags' rosbag1 / rosbag2 readers.
+
+    Like ``rosbags.highlevel.AnyReader``, but only the definitions of the wanted connections are
+    parsed (and cached across files); ROS 2 connections without stored definitions (a bare .db3,
+    old bags) use the rosbags typestore of the bag's ``ros_distro`` (default Humble).
+    """
+    from rosbags.interfaces import MessageDefinitionFormat as Fmt
+    from rosbags.rosbag1 import Reader as Reader1
+    from rosbags.rosbag2 import Reader as Reader2
 
     notes: list[str] = []
     bare_db3 = p.is_file() and p.suffix.lower() == ".db3"
-    distro = _db3_distro(p) if bare_db3 else None
     if fmt == "rosbag1" and p.suffix.lower() != ".bag":
         raise ReaderError(f"{p}: rosbags reads ROS 1 bags only with the .bag suffix; rename the file",
                           file=str(p))
     if fmt == "rosbag2" and p.suffix.lower() == ".bag":
         raise ReaderError(f"{p}: a .bag file is a ROS 1 bag; use format rosbag1 (or auto)", file=str(p))
+    ros1 = fmt == "rosbag1"
     errors = _backend_errors()
     try:
-        with AnyReader([p], default_typestore=_ros2_typestore(distro)) as reader:
-            available = {c.topic: c.msgtype for c in reader.connections}
-            conns = [c for c in reader.connections if c.topic in wanted]
+        with (Reader1(p) if ros1 else Reader2(p)) as reader:
+            conns_all = list(reader.connections)
+            available = {c.topic: c.msgtype for c in conns_all}
+            conns = [c for c in conns_all if c.topic in wanted]
             _check_types(p, conns)
-            enc = "cdr" if reader.is2 else "ros1"
+            with_defs = [c for c in conns if c.msgdef.format != Fmt.NONE]
+            distro = None if ros1 else (getattr(reader, "ros_distro", None) or (_db3_distro(p) if bare_db3 else None))
+            if with_defs:
+                key = tuple(sorted({(c.msgtype, c.msgdef.format.value, c.msgdef.data, c.digest or "")
+                                    for c in with_defs}))
+                try:
+                    store = _store_for(key, ros1)
+                except ReaderError as e:
+                    raise ReaderError(f"{p}: {e.message}", file=str(p), **e.context) from None
+            else:
+                store = None
+            default = None
+            if len(with_defs) < len(conns):
+                default = _ros2_typestore(distro)
+                for c in conns:
+                    if c.msgdef.format == Fmt.NONE and c.msgtype not in default.fielddefs:
+                        raise ReaderError(f"{p}: topic {c.topic} has type {c.msgtype}, which the bag does not "
+                                          f"define and the rosbags ROS 2 {distro or DEFAULT_ROS2_DISTRO} "
+                                          f"typestore does not know; record the bag with type definitions",
+                                          file=str(p), topic=c.topic)
+                notes.append(("bare .db3 without metadata.yaml: read with rosbags (sqlite3 storage), types "
+                              "from the db3 topics table" if bare_db3 else
+                              "the bag stores no message definitions for " +
+                              ", ".join(sorted({c.topic for c in conns if c.msgdef.format == Fmt.NONE}))) +
+                             f"; definitions from the rosbags ROS 2 {distro or DEFAULT_ROS2_DISTRO} typestore")
+            enc = "ros1" if ros1 else "cdr"
             data: dict[str, TopicMessages] = {}
             for c in conns:
-                data.setdefault(c.topic, TopicMessages(c.topic, c.msgtype, enc, reader.typestore))
+                ts_ = store if c.msgdef.format != Fmt.NONE else default
+                data.setdefault(c.topic, TopicMessages(c.topic, c.msgtype, enc, ts_))
             if conns:
                 for conn, ts, raw in reader.messages(connections=conns):
                     tm = data[conn.topic]
                     tm.log_ns.append(ts)
                     tm.raws.append(raw)
-            if bare_db3:
-                notes.append(f"bare .db3 without metadata.yaml: read with rosbags (sqlite3 storage), types "
-                             f"from the db3 topics table, definitions from the rosbags "
-                             f"ROS 2 {distro or DEFAULT_ROS2_DISTRO} typestore")
+            if ros1:
+                order_by_time(data)
             return data, available, notes
     except ReaderError:
         raise
     except errors as e:
         if bare_db3 and not isinstance(e, (struct.error, MemoryError)):
+            distro = _db3_distro(p)
             try:
                 data, available = _collect_db3_sqlite(p, wanted, distro)
             except ReaderError:
@@ -237,6 +312,17 @@ def _collect_rosbags(p: Path, fmt: str, wanted: set[str]
                          f"{distro or DEFAULT_ROS2_DISTRO} typestore")
             return data, available, notes
         raise _corrupt(p, fmt, e) from None
+
+
+def order_by_time(data: dict[str, TopicMessages]) -> None:
+    """Sort each topic's messages by log time (a ROS 1 bag with several connections on one topic
+    yields them connection by connection within a chunk)."""
+    for tm in data.values():
+        ns = np.asarray(tm.log_ns, dtype=np.int64)
+        if ns.size > 1 and np.any(np.diff(ns) < 0):
+            order = np.argsort(ns, kind="stable")
+            tm.log_ns = [tm.log_ns[i] for i in order]
+            tm.raws = [tm.raws[i] for i in order]
 
 
 def _collect_db3_sqlite(p: Path, wanted: set[str], distro: str | None
@@ -284,26 +370,31 @@ def _check_types(p: Path, conns: Iterable[Any]) -> None:
                               f"read one speed field from it", file=str(p), topic=topic)
 
 
-def _mcap_typestore(schemas: Iterable[Any], encoding: str) -> tuple[Any, dict[int, str]]:
-    """A rosbags typestore holding the types of the MCAP schemas; schema id → type name."""
+def _ros_name(name: str) -> str:
+    return name if "/msg/" in name else name.replace("/", "/msg/", 1)
+
+
+@lru_cache(maxsize=64)
+def _mcap_store(defs: tuple[tuple[str, str, str], ...]) -> Any:
+    """A rosbags typestore of MCAP schemas ``(name, encoding, text)`` (cached across files)."""
     from rosbags.typesys import Stores, get_typestore, get_types_from_idl, get_types_from_msg
     store = get_typestore(Stores.EMPTY)
-    names: dict[int, str] = {}
-    for sc in schemas:
-        text = sc.data.decode("utf-8")
-        if sc.encoding in ("ros2msg", "ros1msg"):
-            name = sc.name if "/msg/" in sc.name else sc.name.replace("/", "/msg/", 1)
-            store.register(get_types_from_msg(text, name))
-        elif sc.encoding == "ros2idl":
+    for name, encoding, text in defs:
+        if encoding in ("ros2msg", "ros1msg"):
+            store.register(get_types_from_msg(text, _ros_name(name)))
+        else:  # ros2idl
             sep = "=" * 80 + "\n"
             parts = [x.split("\n", 1)[1] for x in text.split(sep)[1:]] if text.startswith(f"{sep}IDL: ") else [text]
             for part in parts:
                 store.register(get_types_from_idl(part))
-            name = sc.name if "/msg/" in sc.name else sc.name.replace("/", "/msg/", 1)
-        else:
-            continue
-        names[sc.id] = name
-    return store, names
+    return store
+
+
+def _mcap_typestore(schemas: Iterable[Any]) -> tuple[Any, dict[int, str]]:
+    """A rosbags typestore holding the types of the MCAP schemas; schema id → type name."""
+    usable = [sc for sc in schemas if sc.encoding in ("ros2msg", "ros1msg", "ros2idl")]
+    key = tuple(sorted({(sc.name, sc.encoding, sc.data.decode("utf-8")) for sc in usable}))
+    return _mcap_store(key), {sc.id: _ros_name(sc.name) for sc in usable}
 
 
 def _collect_mcap(p: Path, wanted: set[str]) -> tuple[dict[str, TopicMessages], dict[str, str], list[str]]:
@@ -334,7 +425,7 @@ def _collect_mcap(p: Path, wanted: set[str]) -> tuple[dict[str, TopicMessages], 
             by_channel: dict[int, TopicMessages] = {}
             need_store = [schemas[ch.schema_id] for ch in sel
                           if ch.message_encoding in ("cdr", "ros1") and ch.schema_id in schemas]
-            store, names = _mcap_typestore(need_store, "") if need_store else (None, {})
+            store, names = _mcap_typestore(need_store) if need_store else (None, {})
             for ch in sel:
                 enc = ch.message_encoding
                 if enc not in ("cdr", "ros1", "json"):
