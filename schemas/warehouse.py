@@ -40,7 +40,7 @@ DRIVES_SCHEMA = pa.schema(
         field("source_format", pa.string(), None, "can, mcap, rosbag1, rosbag2 or csv", nullable=False),
         field("profile", pa.string(), None, "source profile used (JSON)"),
         field("start_time", UTC_US, None, "wall-clock start of the drive (UTC), if known"),
-        field("duration_s", pa.float64(), "s", "duration (n_samples - 1) * 1 s", nullable=False),
+        field("duration_s", pa.float64(), "s", "duration n_samples * 1 s (each sample stands for one interval, as in tasks.measures)", nullable=False),
         field("distance_m", pa.float64(), "m", "distance, sum of v * 1 s", nullable=False),
         field("max_speed_mps", pa.float64(), "m/s", "maximum speed", nullable=False),
         field("mean_pos_speed_mps", pa.float64(), "m/s", "mean speed over samples with v > 0", nullable=False),

@@ -34,7 +34,7 @@ from equicycle.errors import EquicycleError, IngestError
 from schemas.warehouse import DRIVES_SCHEMA, EXTRA_COLUMNS, FILES_SCHEMA, QUARANTINE_SCHEMA, SAMPLES_SCHEMA
 from tasks.ingest.normalise import Drive, normalise
 from tasks.ingest.profile import SourceProfile, load_profile
-from tasks.ingest.readers import FORMATS, SUFFIXES, detect_format, read_source
+from tasks.ingest.readers import FORMATS, SUFFIXES, detect_format, effective_suffix, read_source
 from tasks.ingest.warehouse import Warehouse, json_str, utcnow
 
 _CHUNK = 1 << 20
@@ -112,7 +112,7 @@ def expand_paths(paths: Iterable[str | Path], profile: SourceProfile) -> list[Pa
             if profile.include:
                 if not any(fnmatch.fnmatch(name, g) for g in profile.include):
                     continue
-            elif f.suffix.lower() not in suffixes:
+            elif effective_suffix(f) not in suffixes:
                 continue
             if any(fnmatch.fnmatch(name, g) for g in profile.exclude):
                 continue

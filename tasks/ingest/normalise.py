@@ -27,7 +27,8 @@ Steps (all in SI units), applied to a :class:`~tasks.ingest.readers.base.RawTrac
    ``|Δv/Δt| > implausible_accel_mps2``, default 6 m/s²; flagged, not altered),
    ``max_abs_accel_mps2``, and the counts above.
 
-Distance is Σ v·1 s over the 1 Hz samples.
+Duration is n · 1 s and distance Σ v · 1 s over the n samples (the convention of
+:mod:`tasks.measures`: every sample stands for one interval).
 """
 
 from __future__ import annotations
@@ -75,7 +76,8 @@ class Drive:
 
     @property
     def duration_s(self) -> float:
-        return float(max(self.n_samples - 1, 0))
+        """n · 1 s: every sample stands for one interval (the convention of tasks.measures). [s]"""
+        return float(self.n_samples)
 
     @property
     def distance_m(self) -> float:

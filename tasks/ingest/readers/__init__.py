@@ -46,6 +46,18 @@ SUFFIXES: Mapping[str, str] = MappingProxyType({
 
 FORMATS: tuple[str, ...] = tuple(READERS)
 
+#: compression suffixes looked through for the format (``x.csv.zst`` is csv); pyarrow.csv reads them
+COMPRESSION_SUFFIXES: tuple[str, ...] = (".gz", ".bz2", ".zst", ".lz4")
+
+
+def effective_suffix(path: str | Path) -> str:
+    """The lower-case suffix that names the format, looking through a compression suffix."""
+    p = Path(path)
+    suffixes = [s.lower() for s in p.suffixes]
+    if len(suffixes) >= 2 and suffixes[-1] in COMPRESSION_SUFFIXES:
+        return suffixes[-2]
+    return p.suffix.lower()
+
 
 def detect_format(path: str | Path) -> str:
     """The format of ``path`` from its suffix (or ``rosbag2`` for a bag folder with metadata.yaml)."""
@@ -55,7 +67,7 @@ def detect_format(path: str | Path) -> str:
             return "rosbag2"
         raise ReaderError(f"{p}: a folder without metadata.yaml is not a ROS 2 bag; pass its files instead",
                           file=str(p))
-    fmt = SUFFIXES.get(p.suffix.lower())
+    fmt = SUFFIXES.get(effective_suffix(p))
     if fmt is None:
         raise ReaderError(f"{p}: cannot tell the format from the suffix {p.suffix!r}; set `format:` in the "
                           f"profile to one of {list(FORMATS)} (known suffixes: {sorted(SUFFIXES)})",
@@ -91,5 +103,5 @@ def read_source(path: str | Path, profile: "SourceProfile") -> tuple[str, RawTra
     return fmt, trace
 
 
-__all__ = ["EXTRA_KEYS", "FORMATS", "READERS", "RawTrace", "Reader", "ReaderError", "SUFFIXES",
+__all__ = ["COMPRESSION_SUFFIXES", "EXTRA_KEYS", "FORMATS", "effective_suffix", "READERS", "RawTrace", "Reader", "ReaderError", "SUFFIXES",
            "detect_format", "median_rate_hz", "read_source", "reader_for"]

@@ -4,7 +4,7 @@ Handles the layouts found in real files: the CMAP GPS day files
 (``timestamp,cycle_sec,timestep,speed_mph,...``, datetime stamps), EPA drive schedules (two title
 lines, then ``t,mph`` rows: ``skip_rows: 2, header: false``), FASTSim cycles (UTF-8 BOM, CRLF),
 ``;``-separated wide tables with padded empty cells, and scan-tool exports with ``mm:ss.f``
-stamps (Techstream). Profile keys (``speed`` block): ``time_column``, ``time_unit``
+stamps (Techstream). Compressed files (``.csv.gz``, ``.csv.bz2``, ``.csv.zst``) are read as is. Profile keys (``speed`` block): ``time_column``, ``time_unit``
 (s, ms, us, ns, min, h, datetime/iso, mm:ss), ``time_format``, ``timezone``, ``speed_column``,
 ``speed_unit`` (mps, kmh, mph), ``delimiter`` (default: sniffed from the first line among
 ``, ; tab |``), ``skip_rows``, ``header``. Columns are names (matched exactly, then ignoring case and
@@ -121,10 +121,10 @@ def _datetime_epoch(col: pa.ChunkedArray, fmt: str | None, tz: str | None, path:
 def read_table(path: Path, spec: "SignalSpec", columns: list[str | int]) -> tuple[pa.Table, dict[str | int, str]]:
     """Read the named columns of a CSV as an Arrow table; returns it and the column-name mapping."""
     try:
-        with open(path, "rb") as fh:
+        with pa.input_stream(str(path), compression="detect") as fh:  # .csv.gz/.bz2/.zst are decompressed
             head = fh.read(65536)
-    except OSError as e:
-        raise ReaderError(f"{path}: cannot open: {e}", file=str(path)) from None
+    except (OSError, pa.ArrowException) as e:
+        raise ReaderError(f"{path}: cannot open or decompress: {_short(e)}", file=str(path)) from None
     if not head.strip():
         raise ReaderError(f"{path}: the file is empty", file=str(path))
     if b"\x00" in head:
@@ -138,7 +138,7 @@ def read_table(path: Path, spec: "SignalSpec", columns: list[str | int]) -> tupl
                               block_size=1 << 22)
     popts = pacsv.ParseOptions(delimiter=delim, invalid_row_handler=lambda row: "skip")
     try:
-        header_names = pacsv.open_csv(path, read_options=ropts, parse_options=popts).schema.names
+        header_names = pacsv.open_csv(str(path), read_options=ropts, parse_options=popts).schema.names
     except (pa.ArrowInvalid, pa.ArrowTypeError, UnicodeDecodeError, StopIteration) as e:
         raise ReaderError(f"{path}: not a readable CSV ({_short(e)}); check delimiter/skip_rows/header in "
                           f"the profile", file=str(path)) from None
@@ -148,12 +148,12 @@ def read_table(path: Path, spec: "SignalSpec", columns: list[str | int]) -> tupl
     wanted = list(dict.fromkeys(mapping.values()))
     try:
         copts = pacsv.ConvertOptions(include_columns=wanted, strings_can_be_null=True)
-        tab = pacsv.read_csv(path, read_options=ropts, parse_options=popts, convert_options=copts)
+        tab = pacsv.read_csv(str(path), read_options=ropts, parse_options=popts, convert_options=copts)
     except (pa.ArrowInvalid, pa.ArrowTypeError):  # a later block does not fit the inferred type
         copts = pacsv.ConvertOptions(include_columns=wanted, column_types={c: pa.string() for c in wanted},
                                      strings_can_be_null=True)
         try:
-            tab = pacsv.read_csv(path, read_options=ropts, parse_options=popts, convert_options=copts)
+            tab = pacsv.read_csv(str(path), read_options=ropts, parse_options=popts, convert_options=copts)
         except (pa.ArrowInvalid, pa.ArrowTypeError, UnicodeDecodeError) as e:
             raise ReaderError(f"{path}: CSV parse error ({_short(e)})", file=str(path)) from None
     except UnicodeDecodeError as e:
