@@ -15,9 +15,9 @@ from typing import Any
 
 from prefect import flow, get_run_logger
 
+from tasks.ingest.prefect_tasks import ingest_task
 from tasks.order import steps
 from tasks.order.prefect_tasks import (
-    ingest_task,
     rebuild_tpms_task,
     refresh_report_task,
     scan_sources_task,
@@ -39,7 +39,8 @@ def refresh_fleet_db(landing: str | None = None, sources: list[dict[str, Any]] |
     wh = steps.open_warehouse(warehouse)
     before = wh.version()
     scan = scan_sources_task(wh.root, landing, sources)
-    ingests = [ingest_task(wh.root, g["profile"], g["paths"]) for g in scan["fresh"]]
+    ingests = [steps.ingest_summary(ingest_task(g["paths"], g["profile"], wh.root)) | {"profile": g["profile"]}
+               for g in scan["fresh"]]
     after = wh.version()
     cats = update_categories_task(wh.root, vehicle, rules)
     tpms = rebuild_tpms_task(wh.root, rules, vehicle)

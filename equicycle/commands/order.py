@@ -9,6 +9,7 @@ temporary local server.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Optional
 
@@ -20,14 +21,26 @@ JSON = typer.Option(False, "--json", help="machine-readable output on stdout")
 WAREHOUSE = typer.Option(None, "--warehouse", help="warehouse folder or URI (default $EQUICYCLE_WAREHOUSE or data/warehouse)")
 
 
-def _quiet_prefect(json_out: bool) -> None:
-    """Under --json keep stdout pure JSON: Prefect's console logs go to stderr only, warnings up."""
+@contextmanager
+def prefect_session(json_out: bool = False):
+    """Settings for flows run from the CLI: a patient start of Prefect's temporary server (the
+    machine may be busy) unless a server is configured; under --json only warnings are logged."""
     import logging
     import os
 
+    from prefect.settings import (
+        PREFECT_SERVER_ANALYTICS_ENABLED,
+        PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS,
+        temporary_settings,
+    )
+
+    updates = {PREFECT_SERVER_ANALYTICS_ENABLED: False}
+    if "PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS" not in os.environ:
+        updates[PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS] = 180
     if json_out:
-        os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
         logging.getLogger("prefect").setLevel(logging.WARNING)
+    with temporary_settings(updates=updates):
+        yield
 
 
 def order_cmd(order: Path = typer.Argument(..., help="order JSON file (schema: schemas/order.json)"),
@@ -41,10 +54,10 @@ def order_cmd(order: Path = typer.Argument(..., help="order JSON file (schema: s
     from tasks.order.steps import open_warehouse
 
     o = validate_order(order, warehouse=open_warehouse(warehouse))  # all problems at once, before any work
-    _quiet_prefect(json_out)
     from flows.order import cycle_order
 
-    res = cycle_order(order=o.model_dump(mode="json"), warehouse=warehouse, out=str(out), dask=dask_address)
+    with prefect_session(json_out):
+        res = cycle_order(order=o.model_dump(mode="json"), warehouse=warehouse, out=str(out), dask=dask_address)
     if json_out:
         emit_json(res)
         return
@@ -66,12 +79,12 @@ def refresh_cmd(landing: Optional[Path] = typer.Option(None, "--landing",
     """Ingest what is new in the landing folder, update statistics, categories and TPMs."""
     from equicycle.paths import DATA_DIR
 
-    _quiet_prefect(json_out)
     from flows.refresh import refresh_fleet_db
 
     land = landing if landing is not None else DATA_DIR / "landing"
-    res = refresh_fleet_db(landing=str(land), warehouse=warehouse, vehicle=vehicle, rules=rules,
-                           report_dir=str(report_dir))
+    with prefect_session(json_out):
+        res = refresh_fleet_db(landing=str(land), warehouse=warehouse, vehicle=vehicle, rules=rules,
+                               report_dir=str(report_dir))
     if json_out:
         emit_json(res)
         return

@@ -83,12 +83,6 @@ def scan_sources_task(warehouse: str | None, landing: str | None,
             "n_new": sum(len(g["paths"]) for g in fresh)}
 
 
-@task(name="ingest-sources", task_run_name="ingest {profile}", retries=2, retry_delay_seconds=[2, 10],
-      retry_condition_fn=_transient)
-def ingest_task(warehouse: str | None, profile: str, paths: list[str]) -> dict[str, Any]:
-    return steps.ingest_group(warehouse, profile, paths)
-
-
 @task(name="update-categories", retries=1, retry_delay_seconds=5, retry_condition_fn=_transient)
 def update_categories_task(warehouse: str | None, vehicle: Any = "paper-d", rules: Any = None) -> dict[str, Any]:
     return steps.update_categories(warehouse, vehicle, rules)

@@ -21,7 +21,6 @@ delivery in ``<out>/<order_id>``.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -265,26 +264,41 @@ def rebase_paths(obj: Any, old: str, new: str) -> Any:
 # refresh steps
 # ---------------------------------------------------------------------------------------
 PROFILE_NAMES = ("profile.yaml", "profile.yml", "profile.json")
+PROFILE_SUFFIXES = (".yaml", ".yml", ".json")
 SOURCES_FILE = "sources.yaml"
 
 
 def sha256_of(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for b in iter(lambda: f.read(1 << 20), b""):
-            h.update(b)
-    return h.hexdigest()
+    """The ingest stage's file identity (a ROS 2 bag folder hashes its contents)."""
+    from tasks.ingest.ingest import sha256_of as _sha
+
+    return _sha(path)
+
+
+def _expand(paths: Sequence[str | Path], profile: str | Path) -> list[str]:
+    from tasks.ingest.ingest import expand_paths
+    from tasks.ingest.profile import load_profile
+
+    prof_path = Path(profile).resolve()
+    files = expand_paths([Path(p) for p in paths], load_profile(prof_path))
+    return sorted({str(Path(f).resolve()) for f in files if Path(f).resolve() != prof_path
+                   and Path(f).name not in PROFILE_NAMES and Path(f).name != SOURCES_FILE})
 
 
 def discover_sources(landing: str | Path) -> list[dict[str, Any]]:
     """Source groups of a landing folder: ``[{"profile": path, "paths": [files...]}]``.
 
-    Layout (either or both):
+    Three layouts are recognised (any mix):
 
-    - ``<landing>/sources.yaml``: a list of ``{profile: PATH, paths: [GLOB, ...]}`` (relative to
-      the landing folder);
-    - every sub-folder holding a ``profile.yaml``/``profile.json``: all other files below it
-      are sources read with that profile.
+    - ``<landing>/sources.yaml``: a list of ``{profile: PATH, paths: [GLOB or folder, ...]}``
+      (relative to the landing folder);
+    - ``<landing>/profiles/<name>.yaml`` (or .yml/.json) for the folder ``<landing>/<name>/``
+      (the layout of ``data/sample``);
+    - any folder holding a ``profile.yaml``/``profile.json``: the files below it.
+
+    Folders are expanded with the profile's include/exclude globs (the ingest stage's
+    :func:`~tasks.ingest.ingest.expand_paths`), so the list names exactly the files an ingest
+    would read.
     """
     import yaml
 
@@ -301,17 +315,19 @@ def discover_sources(landing: str | Path) -> list[dict[str, Any]]:
             if not isinstance(g, dict) or "profile" not in g or "paths" not in g:
                 raise InputError(f"{sf}: entry {i} needs 'profile' and 'paths' (a list of globs)", where=str(sf))
             prof = (root / g["profile"]).resolve()
-            files: list[str] = []
+            hits: list[Path] = []
             for pat in g["paths"] if isinstance(g["paths"], list) else [g["paths"]]:
-                files += [str(p.resolve()) for p in sorted(root.glob(pat)) if p.is_file()]
-            groups.append({"profile": str(prof), "paths": sorted(set(files))})
+                hits += sorted(root.glob(pat))
+            groups.append({"profile": str(prof), "paths": _expand(hits, prof)})
+    pdir = root / "profiles"
+    if pdir.is_dir():
+        for prof in sorted(p for p in pdir.iterdir() if p.suffix.lower() in PROFILE_SUFFIXES):
+            folder = root / prof.stem
+            if folder.is_dir():
+                groups.append({"profile": str(prof.resolve()), "paths": _expand([folder], prof)})
     for prof in sorted(p for name in PROFILE_NAMES for p in root.rglob(name)):
-        folder = prof.parent
-        files = sorted(str(p.resolve()) for p in folder.rglob("*")
-                       if p.is_file() and p.name not in PROFILE_NAMES and not p.name.startswith(".")
-                       and p.suffix.lower() != ".dbc")
-        groups.append({"profile": str(prof.resolve()), "paths": files})
-    return groups
+        groups.append({"profile": str(prof.resolve()), "paths": _expand([prof.parent], prof)})
+    return [g for g in groups if g["paths"]]
 
 
 def new_files(warehouse: str | None, groups: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -326,13 +342,15 @@ def new_files(warehouse: str | None, groups: Iterable[dict[str, Any]]) -> list[d
     return out
 
 
-def ingest_group(warehouse: str | None, profile: str, paths: Sequence[str]) -> dict[str, Any]:
-    """Ingest one source group (the ingest stage dedupes by sha256 and commits atomically)."""
-    from tasks.ingest.ingest import ingest
-
-    res = ingest(list(paths), profile, open_warehouse(warehouse))
-    d = {k: getattr(res, k, None) for k in ("ingested", "duplicates", "quarantined", "table_version")}
-    return jsonable({k: (len(v) if isinstance(v, (list, tuple)) else v) for k, v in d.items()} | {"profile": profile})
+def ingest_summary(result: dict[str, Any]) -> dict[str, Any]:
+    """Counts of an ingest result dict (the ingest stage's ``IngestResult.to_dict()``)."""
+    out = {k: result.get(k) for k in ("ingest_id", "table_version", "n_drives", "n_samples")}
+    for k in ("ingested", "duplicates", "quarantined"):
+        v = result.get(k)
+        out[k] = len(v) if isinstance(v, (list, tuple)) else v
+    out["quarantine_reasons"] = [{"file": q.get("file"), "reason": q.get("reason")}
+                                 for q in result.get("quarantined") or [] if isinstance(q, dict)]
+    return out
 
 
 def update_categories(warehouse: str | None, vehicle: Any = "paper-d", rules: Any = None) -> dict[str, Any]:
