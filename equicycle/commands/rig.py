@@ -1,0 +1,133 @@
+"""``equicycle rig run|serve`` and ``equicycle study fuel-mtf``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from equicycle.output import console, emit_json, err_console, progress, table
+
+JSON = typer.Option(False, "--json", help="machine-readable output on stdout")
+VEHICLE = typer.Option("paper-d", "--vehicle", help="preset name (paper-d, passat-2009) or a YAML/JSON file")
+RIG_FILE = typer.Option(None, "--rig-file", help="rig parameter YAML (default data/rigs/default.yaml)")
+
+rig_app = typer.Typer(help="Run cycles on the (simulated or UDP) lab rig.", no_args_is_help=True)
+study_app = typer.Typer(help="Studies on rig runs.", no_args_is_help=True)
+
+
+@rig_app.command("run")
+def rig_run(cycle: str = typer.Argument(..., help="library name or CSV/Parquet cycle file"),
+            rig: str = typer.Option("simulated", "--rig", help="'simulated' or udp://HOST:PORT"),
+            vehicle: str = VEHICLE, rig_file: Optional[Path] = RIG_FILE,
+            store: bool = typer.Option(True, "--store/--no-store", help="store the run in the warehouse (rig_runs)"),
+            warehouse: Optional[str] = typer.Option(None, "--warehouse", help="warehouse root (default "
+                                                    "$EQUICYCLE_WAREHOUSE or data/warehouse)"),
+            out: Path = typer.Option(Path("out/rig"), "--out", help="folder of the Parquet trace"),
+            json_out: bool = JSON) -> None:
+    """Drive CYCLE on the rig: completion, fuel, SAE J2951 metrics and tolerance-band violations."""
+    from tasks.cycles import resolve_cycle
+    from tasks.rig.runner import rig_metrics, run_on_rig
+
+    c = resolve_cycle(cycle)
+    with progress(enabled=not json_out) as p:
+        task = p.add_task(f"{c.name} on {rig}", total=1.0)
+        run = run_on_rig(c, vehicle, rig, str(rig_file) if rig_file else None,
+                         on_progress=lambda f: p.update(task, completed=f))
+    m = rig_metrics(run)
+    trace = run.write_trace(Path(out) / f"{c.name}_{run.run_id[:12]}.parquet")
+    res = {k: m[k] for k in ("completed", "reason", "valid", "fuel_l_per_100km", "fuel_g", "distance_m", "j2951",
+                             "tolerance_violations", "violations")}
+    res.update({"run_id": run.run_id, "cycle": c.name, "cycle_sha256": run.cycle_sha256, "vehicle": run.vehicle,
+                "rig": run.rig, "trace": str(trace), "wall_time_s": run.wall_time_s, "link": run.link,
+                "stored": None})
+    if store:
+        from tasks.rig.store import store_run
+
+        res["stored"] = store_run(run, warehouse, m)
+    if json_out:
+        emit_json(res)
+    else:
+        status = "[green]completed[/]" if run.completed else f"[bold red]INCOMPLETE[/]: {run.reason}"
+        console.print(f"{c.name} on {run.rig} with {run.vehicle}: {status}")
+        if m["valid"]:
+            rows = [{"metric": "fuel [l/100 km]", "value": m["fuel_l_per_100km"]},
+                    {"metric": "fuel [g]", "value": m["fuel_g"]},
+                    *({"metric": f"{k.upper()} [%]" if k != "rmsse_kmh" else "RMSSE [km/h]", "value": v}
+                      for k, v in m["j2951"].items()),
+                    {"metric": "tolerance violations", "value": m["tolerance_violations"]}]
+            console.print(table(rows, title="rig run"))
+        if run.link:
+            console.print(table([{k: v for k, v in run.link.items() if k.startswith("rtt") or k in
+                                  ("packets", "drops", "reordered", "duplicates", "late")}], title="link"))
+        console.print(f"trace: {trace}" + (f"; stored as rig_runs version {res['stored']['version']}" if store else ""))
+    if not run.completed:
+        raise typer.Exit(4)
+
+
+@rig_app.command("serve")
+def rig_serve(port: int = typer.Option(47000, "--port", help="UDP port"),
+              host: str = typer.Option("127.0.0.1", "--host", help="address to listen on"),
+              drop_every: int = typer.Option(0, "--drop-every", help="fault injection: drop every n-th reply"),
+              delay_every: int = typer.Option(0, "--delay-every", help="fault injection: delay every n-th reply"),
+              delay_s: float = typer.Option(0.0, "--delay-s", help="... by this long [s]"),
+              reorder_every: int = typer.Option(0, "--reorder-every", help="fault injection: re-send an old state "
+                                                "after every n-th reply"),
+              die_after: int = typer.Option(0, "--die-after", help="fault injection: go silent after n commands"),
+              json_out: bool = JSON) -> None:
+    """Serve the simulated rig over UDP (docs/rig_protocol.md) until interrupted."""
+    from tasks.rig.udp import Faults, RigServer
+
+    faults = Faults(drop_every, delay_every, delay_s, reorder_every, die_after)
+    srv = RigServer(host, port, faults=faults,
+                    log=(lambda msg: err_console.print(msg)) if not json_out else None)
+    if json_out:
+        emit_json({"listening": srv.url, "faults": faults.__dict__})
+    else:
+        err_console.print(f"simulated rig listening on {srv.url}" + (f" with faults {faults}" if faults.any() else ""))
+    try:
+        srv.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        srv.sock.close()
+
+
+@study_app.command("fuel-mtf")
+def study_fuel_mtf(cycles: Optional[Path] = typer.Option(None, "--cycles", help="folder of cycle files"),
+                   generate: Optional[int] = typer.Option(None, "--generate", help="generate N cycles"),
+                   seed: int = typer.Option(0, "--seed", help="seed of the generation and of the fit/validate split"),
+                   duration_s: float = typer.Option(600.0, "--duration", help="duration of generated cycles [s]"),
+                   vehicle: str = VEHICLE, rig_file: Optional[Path] = RIG_FILE,
+                   out: Path = typer.Option(Path("out/study"), "--out", help="output folder (plot, rows)"),
+                   json_out: bool = JSON) -> None:
+    """Paper C §4: regress fuel per distance on the MTF components and on the total MTF."""
+    from equicycle.errors import InputError
+    from tasks.rig.fuel_study import fuel_study, generate_study_cycles, read_cycles_dir
+
+    if (cycles is None) == (generate is None):
+        raise InputError("give exactly one of --cycles DIR or --generate N")
+    source: dict = {"source": "cycles", "folder": str(cycles)}
+    if cycles is not None:
+        cyc = read_cycles_dir(cycles)
+    else:
+        cyc, source = generate_study_cycles(int(generate), seed=seed, vehicle=vehicle, duration_s=duration_s)
+    with progress(enabled=not json_out) as p:
+        task = p.add_task("driving the cycles", total=len(cyc))
+        res = fuel_study(cyc, vehicle, str(rig_file) if rig_file else None, seed=seed, out_dir=out,
+                         on_progress=lambda i, n: p.update(task, completed=i))
+    s = {**res.summary, "cycles_source": source, "dropped": res.dropped}
+    if json_out:
+        emit_json(s)
+    else:
+        console.print(table([{"regressors": "MTF components", "r2": s["r2_components"], "mape": s["mape_components"]},
+                             {"regressors": "total MTF", "r2": s["r2_total"], "mape": s["mape_total"]}],
+                            title=f"fuel vs MTF ({s['n_fit']} fit, {s['n_validate']} validate, "
+                                  f"{s['n_dropped']} dropped)"))
+        console.print(f"plot: {s['plot']}")
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(rig_app, name="rig")
+    app.add_typer(study_app, name="study")
