@@ -85,6 +85,8 @@ IntArray = npt.NDArray[np.int64]
 UNIFORM_BLOCK = 1024
 #: default number of chains advanced together in one vectorised step
 DEFAULT_BATCH = 2048
+#: chains running at the start of a stream (doubling every N/2 steps up to the batch size)
+RAMP_FROM = 128
 #: a chain still moving after cap_factor · N samples is discarded
 DEFAULT_CAP_FACTOR = 3.0
 #: default bound on the number of candidates tried before giving up
@@ -364,37 +366,38 @@ class ChainStream:
         off, deg, q, nxt_tab, alias_tab = ch.indptr[:-1], np.diff(ch.indptr), ch.alias_q, ch.indices, ch.alias_next
         degf = deg.astype(float)
         standstill = ch.standstill
-        buf = np.empty(S * cap, dtype=np.int32)      # row r of the trace buffer: [r·cap, (r+1)·cap)
-        U = np.empty(S * B)                           # row r of the uniforms: [r·B, (r+1)·B)
+        buf = np.empty(S * cap, dtype=np.int32)      # buffer row r of the traces: [r·cap, (r+1)·cap)
+        U = np.empty(S * B)                           # buffer row r of the uniforms: [r·B, (r+1)·B)
         bgs: list[Any] = [None] * S
         cand_of_row = np.full(S, -1, dtype=np.int64)
-        # per active chain (compact arrays, same order)
-        row = np.arange(S, dtype=np.int64)
-        state = np.full(S, ch.start, dtype=np.int64)
-        pos = np.ones(S, dtype=np.int64)      # samples written (sample 0 = start)
-        upos = np.zeros(S, dtype=np.int64)    # next uniform within the block
+        free = list(range(S - 1, -1, -1))            # unused buffer rows
 
-        def draw(r: int) -> None:
-            bgs[r].random(out=U[r * B:(r + 1) * B])
-
-        def load(i: int) -> bool:
+        def start(r: int) -> bool:
+            """Load the next candidate into buffer row r (False when there is none)."""
             if self.next_k >= self.limit:
                 return False
             k = self.next_k
             self.next_k += 1
-            r = int(row[i])
             cand_of_row[r] = k
             bgs[r] = candidate_rng(self.seed, k)
-            draw(r)
-            upos[i] = 0
-            state[i] = ch.start
+            bgs[r].random(out=U[r * B:(r + 1) * B])
             buf[r * cap] = ch.start
-            pos[i] = 1
             return True
 
-        live = np.array([load(i) for i in range(S)], dtype=bool)
-        row, state, pos, upos = row[live], state[live], pos[live], upos[live]
+        def grow(count: int) -> IntArray:
+            new = []
+            while free and len(new) < count and start(free[-1]):
+                new.append(free.pop())
+            return np.asarray(new, dtype=np.int64)
+
+        # per active chain, compact arrays in the same order; the number of active chains ramps
+        # up from RAMP_FROM, doubling every n_min/2 steps, so a small request finishes early
+        row = grow(min(S, RAMP_FROM))
+        state = np.full(row.size, ch.start, dtype=np.int64)
+        pos = np.ones(row.size, dtype=np.int64)      # samples written (sample 0 = start)
+        upos = np.zeros(row.size, dtype=np.int64)    # next uniform within the block
         rowB, rowC = row * B, row * cap
+        half = max(1, self.n_min // 2)
         step = 0
         while row.size:
             u = U[rowB + upos]
@@ -409,10 +412,13 @@ class ChainStream:
             self.states_generated += row.size
             ended = (pos >= self.n_min) & standstill[nxt]
             fin = ended | (pos >= cap)
-            if upos[0] == B or (upos == B).any():
-                for j in np.flatnonzero(upos == B).tolist():
-                    draw(int(row[j]))
+            refill = upos == B
+            if refill.any():
+                for j in np.flatnonzero(refill).tolist():
+                    r = int(row[j])
+                    bgs[r].random(out=U[r * B:(r + 1) * B])
                     upos[j] = 0
+            changed = False
             if fin.any():
                 keep = np.ones(row.size, dtype=bool)
                 for j in np.flatnonzero(fin).tolist():
@@ -420,14 +426,29 @@ class ChainStream:
                     k = int(cand_of_row[r])
                     if k < self.limit:
                         yield k, (buf[r * cap:r * cap + pos[j]].astype(np.int64) if ended[j] else None)
-                    if not load(j):
+                    if start(r):
+                        state[j], pos[j], upos[j] = ch.start, 1, 0
+                    else:
                         keep[j] = False
+                        free.append(r)
                 if self.limit < self.next_k:
                     keep &= cand_of_row[row] < self.limit
                 if not keep.all():
                     row, state, pos, upos = row[keep], state[keep], pos[keep], upos[keep]
-                    rowB, rowC = row * B, row * cap
+                    changed = True
             step += 1
+            if free and step % 16 == 0 and self.next_k < self.limit:
+                want = min(S, int(RAMP_FROM * 2.0 ** (step / half)))
+                if want > row.size:
+                    new = grow(want - row.size)
+                    if new.size:
+                        row = np.concatenate([row, new])
+                        state = np.concatenate([state, np.full(new.size, ch.start, dtype=np.int64)])
+                        pos = np.concatenate([pos, np.ones(new.size, dtype=np.int64)])
+                        upos = np.concatenate([upos, np.zeros(new.size, dtype=np.int64)])
+                        changed = True
+            if changed:
+                rowB, rowC = row * B, row * cap
             if self.deadline is not None and step % 64 == 0 and time.monotonic() > self.deadline:
                 raise _Timeout()
 
