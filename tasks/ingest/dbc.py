@@ -147,16 +147,19 @@ def load_dbc(path: str | Path, messages: Iterable[MessageRef] | None = None) -> 
                           f"profile (relative paths resolve against the profile file)", file=str(p)) from None
     if not p.is_file():
         raise ReaderError(f"DBC path {p} is not a file; point speed.dbc at a .dbc file", file=str(p))
-    need = None if messages is None else tuple(sorted({_ref_key(m) for m in messages}, key=lambda m: (isinstance(m, str), str(m))))
-    key = (str(p.resolve()), st.st_mtime_ns, st.st_size, need)
+    need = None if messages is None else tuple(sorted({_ref_key(m) for m in messages},
+                                                      key=lambda m: (isinstance(m, str), str(m))))
+    file_key = (str(p.resolve()), st.st_mtime_ns, st.st_size)
     with _CACHE_LOCK:
-        hit = _CACHE.get(key)
+        # a file that cantools loads as is (steps 1-2) does not depend on `messages`
+        hit = _CACHE.get((*file_key, "any")) or _CACHE.get((*file_key, need))
     if hit is None:
-        hit = _load_uncached(p, need)
+        db, notes, independent = _load_uncached(p, need)
+        hit = (db, notes)
         with _CACHE_LOCK:
-            if len(_CACHE) >= _CACHE_SIZE:
+            while len(_CACHE) >= _CACHE_SIZE:
                 _CACHE.pop(next(iter(_CACHE)))
-            _CACHE[key] = hit
+            _CACHE[(*file_key, "any" if independent else need)] = hit
     db, notes = hit
     return db, list(notes)
 
@@ -184,7 +187,7 @@ def find_message(db: Database, message: MessageRef, where: str = "") -> Message:
         hint = f"; did you mean {', '.join(near)}?" if near else ""
         what = f"message {message!r}"
     raise ReaderError(f"the DBC {where or ''} defines no {what}{hint} — fix speed.message / speed.frame_id "
-                      f"in the profile", message=str(message), dbc=where)
+                      f"in the profile", can_message=str(message), dbc=where)
 
 
 def find_signal(db: Database, message: MessageRef, signal: str, where: str = "") -> tuple[Message, Signal]:
@@ -197,7 +200,7 @@ def find_signal(db: Database, message: MessageRef, signal: str, where: str = "")
     near = difflib.get_close_matches(signal, names, n=5, cutoff=0.4)
     hint = f"did you mean {', '.join(near)}?" if near else f"its signals are {', '.join(names[:20])}"
     raise ReaderError(f"message {msg.name} (0x{msg.frame_id:X}) of the DBC {where} has no signal {signal!r}; "
-                      f"{hint} — fix speed.signal in the profile", message=msg.name, signal=signal, dbc=where)
+                      f"{hint} — fix speed.signal in the profile", can_message=msg.name, signal=signal, dbc=where)
 
 
 def speed_unit_factor(dbc_unit: str | None, override: str | None = None, what: str = "speed") -> tuple[float, str]:
@@ -241,7 +244,8 @@ def _short(e: BaseException) -> str:
     return s if len(s) <= 200 else s[:197] + "..."
 
 
-def _load_uncached(p: Path, need: tuple[MessageRef, ...] | None) -> tuple[Database, tuple[str, ...]]:
+def _load_uncached(p: Path, need: tuple[MessageRef, ...] | None) -> tuple[Database, tuple[str, ...], bool]:
+    """(database, notes, True if the result does not depend on ``need``)."""
     raw = p.read_bytes()
     if not raw.strip():
         raise ReaderError(f"DBC file {p} is empty; point speed.dbc at a real DBC", file=str(p))
@@ -257,12 +261,12 @@ def _load_uncached(p: Path, need: tuple[MessageRef, ...] | None) -> tuple[Databa
 
     # 1. as is, strict; 2. strict=False
     try:
-        return _load_string(text, strict=True), tuple(notes)
+        return _load_string(text, strict=True), tuple(notes), True
     except Exception as e:  # cantools raises several types (ParseError, UnsupportedDatabaseFormatError...)
         first_err = e
     try:
         db = _load_string(text, strict=False)
-        return db, tuple(notes + [f"loaded with strict=False ({_short(first_err)})"])
+        return db, tuple(notes + [f"loaded with strict=False ({_short(first_err)})"]), True
     except Exception as e:
         last_err = e
 
@@ -279,12 +283,12 @@ def _load_uncached(p: Path, need: tuple[MessageRef, ...] | None) -> tuple[Databa
         text3 = _join(stmts3)
         try:
             db = _load_string(text3, strict=True)
-            return db, tuple(tried)
+            return db, tuple(tried), False
         except Exception as e:
             last_err = e
         try:
             db = _load_string(text3, strict=False)
-            return db, tuple(tried + [f"loaded with strict=False ({_short(first_err)})"])
+            return db, tuple(tried + [f"loaded with strict=False ({_short(first_err)})"]), False
         except Exception as e:
             last_err = e
         fix = _repair_from_error(stmts3, last_err, text3, need_ids, need_names)
@@ -301,7 +305,7 @@ def _load_uncached(p: Path, need: tuple[MessageRef, ...] | None) -> tuple[Databa
                               f"the needed messages {list(need)}", file=str(p))
         try:
             db = _load_string(_join(stmts5), strict=False)
-            return db, tuple(notes + notes5 + [f"the full DBC does not load in cantools ({_short(last_err)})"])
+            return db, tuple(notes + notes5 + [f"the full DBC does not load in cantools ({_short(last_err)})"]), False
         except Exception as e:
             last_err = e
     raise ReaderError(f"DBC file {p} cannot be loaded by cantools even after tolerant repairs: {_short(last_err)} "

@@ -348,6 +348,14 @@ def _guarded(p: Path, fmt: str, reader, allow_truncated: bool, notes: list[str])
                 closer()
             except Exception:  # closing a half-read file must not hide the real error
                 pass
+    if fmt == "blf":
+        declared, actual = int(getattr(reader, "file_size", 0) or 0), p.stat().st_size
+        if declared > actual:
+            if not allow_truncated:
+                raise ReaderError(f"{p}: the BLF header declares {declared} bytes but the file has {actual}: the "
+                                  f"file is truncated ({n} records readable) — re-export it, or allow truncated "
+                                  f"files in the profile", file=str(p), format=fmt, records_read=n)
+            notes.append(f"BLF truncated: {actual} of the {declared} bytes its header declares; kept {n} records")
     if prev is not None:
         cut = (fmt != "blf" and not prev.is_error_frame and not prev.is_remote_frame
                and len(prev.data) < prev.dlc and _tail_incomplete(p))
