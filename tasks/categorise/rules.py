@@ -193,7 +193,11 @@ def _canon(node: Mapping[str, Any], defs: Mapping[str, Any], where: str, stack: 
         else:
             out["exists"] = bool(node["exists"])
         return out
-    col, f = stat_column(node["stat"], known_stats())
+    try:
+        col, f = stat_column(node["stat"], known_stats())
+    except InputError as e:
+        raise InputError(f"{where}: category {stack[-1]!r}: {e.message}", where=where, category=stack[-1],
+                         stat=node["stat"]) from None
     out = {"stat": col}
     for b in ("min", "max", "gt", "lt"):
         if b in node:
