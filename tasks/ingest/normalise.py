@@ -11,9 +11,10 @@ Steps (all in SI units), applied to a :class:`~tasks.ingest.readers.base.RawTrac
 
    * sources at ≤ 1.5 Hz (median step ≥ 2/3 s): *linear interpolation* of speed at each grid
      time ``ceil(t_first) … floor(t_last)``; for 1 Hz sources on whole seconds this is the identity.
-   * faster sources: *mean over 1-s bins* ``[k − 0.5, k + 0.5)`` centred on each grid time
-     ``round(t_first) … round(t_last)``; empty bins are filled by linear interpolation between
-     the neighbouring bin means.
+   * faster sources: *mean over 1-s bins* ``[k − 0.5, k + 0.5)`` around each grid time
+     ``round(t_first) … round(t_last)``; each bin mean is placed at the mean time of its samples
+     (so a half-open bin does not shift the trace by half a sample) and the grid values are
+     linearly interpolated between them, which also fills empty bins.
 
    Grid points with no raw sample within 0.5 s are *filled* (``filled_samples``; ``gaps_filled``
    counts the runs). Extras are resampled the same way, ignoring their NaNs.
@@ -162,6 +163,17 @@ def _bin_means(t: FloatArray, x: FloatArray, g0: float, n: int) -> tuple[FloatAr
     return s, c
 
 
+def _binned(grid: FloatArray, t: FloatArray, x: FloatArray, g0: float, n: int) -> FloatArray:
+    """Bin means of x, placed at the mean time of their samples, interpolated onto the grid."""
+    fin = np.isfinite(x)
+    if not fin.any():
+        return np.full(n, np.nan)
+    st, c = _bin_means(t[fin], t[fin], g0, n)
+    sx, _ = _bin_means(t[fin], x[fin], g0, n)
+    have = c > 0
+    return np.interp(grid, st[have] / c[have], sx[have] / c[have])
+
+
 def resample_1hz(t: FloatArray, v: FloatArray, extras: dict[str, FloatArray], rate_hz: float | None
                  ) -> tuple[float, FloatArray, dict[str, FloatArray], dict[str, Any]]:
     """Resample one gap-free piece to 1 Hz (see the module docstring). Returns t0, v, extras, flags."""
@@ -178,14 +190,8 @@ def resample_1hz(t: FloatArray, v: FloatArray, extras: dict[str, FloatArray], ra
         g0, g1 = np.round(t[0]), np.round(t[-1])
         n = int(g1 - g0) + 1
         grid = g0 + np.arange(n, dtype=float)
-        s, c = _bin_means(t, v, g0, n)
-        have = c > 0
-        vv = np.interp(grid, grid[have], s[have] / c[have])
-        ex = {}
-        for k, x in extras.items():
-            sx, cx = _bin_means(t, x, g0, n)
-            hx = cx > 0
-            ex[k] = np.interp(grid, grid[hx], sx[hx] / cx[hx]) if hx.any() else np.full(n, np.nan)
+        vv = _binned(grid, t, v, g0, n)
+        ex = {k: _binned(grid, t, x, g0, n) for k, x in extras.items()}
     # grid points with no raw sample within 0.5 s were filled
     j = np.searchsorted(t, grid)
     left = np.abs(grid - t[np.clip(j - 1, 0, t.size - 1)])

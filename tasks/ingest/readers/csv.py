@@ -118,8 +118,13 @@ def _datetime_epoch(col: pa.ChunkedArray, fmt: str | None, tz: str | None, path:
     return ns / 1e9
 
 
-def read_table(path: Path, spec: "SignalSpec", columns: list[str | int]) -> tuple[pa.Table, dict[str | int, str]]:
-    """Read the named columns of a CSV as an Arrow table; returns it and the column-name mapping."""
+def read_table(path: Path, spec: "SignalSpec", columns: list[str | int], notes: list[str] | None = None
+               ) -> tuple[pa.Table, dict[str | int, str]]:
+    """Read the named columns of a CSV as an Arrow table; returns it and the column-name mapping.
+
+    Rows with the wrong number of fields are skipped and counted in ``notes`` (a file cut in the
+    middle of its last line shows up here).
+    """
     try:
         with pa.input_stream(str(path), compression="detect") as fh:  # .csv.gz/.bz2/.zst are decompressed
             head = fh.read(65536)
@@ -136,10 +141,17 @@ def read_table(path: Path, spec: "SignalSpec", columns: list[str | int]) -> tupl
     delim = spec.delimiter or _sniff_delimiter(b"\n".join(lines[spec.skip_rows:spec.skip_rows + 1]) or head)
     ropts = pacsv.ReadOptions(skip_rows=spec.skip_rows, autogenerate_column_names=not spec.header,
                               block_size=1 << 22)
-    popts = pacsv.ParseOptions(delimiter=delim, invalid_row_handler=lambda row: "skip")
+    bad_rows: list[int] = []
+
+    def _skip(row: pacsv.InvalidRow) -> str:
+        bad_rows.append(row.number if row.number is not None else -1)
+        return "skip"
+
+    popts = pacsv.ParseOptions(delimiter=delim, invalid_row_handler=_skip)
     try:
-        header_names = pacsv.open_csv(str(path), read_options=ropts, parse_options=popts).schema.names
-    except (pa.ArrowInvalid, pa.ArrowTypeError, UnicodeDecodeError, StopIteration) as e:
+        probe = pacsv.ParseOptions(delimiter=delim, invalid_row_handler=lambda row: "skip")
+        header_names = pacsv.open_csv(str(path), read_options=ropts, parse_options=probe).schema.names
+    except (pa.ArrowInvalid, pa.ArrowTypeError, UnicodeDecodeError, StopIteration, OSError) as e:
         raise ReaderError(f"{path}: not a readable CSV ({_short(e)}); check delimiter/skip_rows/header in "
                           f"the profile", file=str(path)) from None
     names = [n.lstrip("\ufeff") for n in header_names]
@@ -150,14 +162,21 @@ def read_table(path: Path, spec: "SignalSpec", columns: list[str | int]) -> tupl
         copts = pacsv.ConvertOptions(include_columns=wanted, strings_can_be_null=True)
         tab = pacsv.read_csv(str(path), read_options=ropts, parse_options=popts, convert_options=copts)
     except (pa.ArrowInvalid, pa.ArrowTypeError):  # a later block does not fit the inferred type
+        bad_rows.clear()
         copts = pacsv.ConvertOptions(include_columns=wanted, column_types={c: pa.string() for c in wanted},
                                      strings_can_be_null=True)
         try:
             tab = pacsv.read_csv(str(path), read_options=ropts, parse_options=popts, convert_options=copts)
-        except (pa.ArrowInvalid, pa.ArrowTypeError, UnicodeDecodeError) as e:
+        except (pa.ArrowInvalid, pa.ArrowTypeError, UnicodeDecodeError, OSError) as e:
             raise ReaderError(f"{path}: CSV parse error ({_short(e)})", file=str(path)) from None
+    except OSError as e:  # truncated or corrupt compressed stream, I/O error
+        raise ReaderError(f"{path}: cannot read ({_short(e)}); the file may be truncated", file=str(path)) from None
     except UnicodeDecodeError as e:
         raise ReaderError(f"{path}: CSV is not UTF-8 text ({_short(e)})", file=str(path)) from None
+    if notes is not None and bad_rows:
+        n = len(bad_rows)
+        notes.append(f"skipped {n} malformed rows (wrong number of fields; a cut last line means the file is "
+                     f"truncated)")
     return tab, mapping
 
 
@@ -175,10 +194,10 @@ def read(path: Path, profile: "SourceProfile") -> RawTrace:
                           f"speed.speed_unit", file=str(path))
     extra_cols = {k: s.column for k, s in profile.extras.items() if s.column is not None}
     cols: list[str | int] = [spec.time_column, spec.speed_column, *extra_cols.values()]
-    tab, mapping = read_table(path, spec, cols)
+    notes: list[str] = []
+    tab, mapping = read_table(path, spec, cols, notes)
     if tab.num_rows == 0:
         raise ReaderError(f"{path}: the CSV has a header but no data rows", file=str(path))
-    notes: list[str] = []
     tu = (spec.time_unit or "s").lower()
     tcol = tab[mapping[spec.time_column]]
     epoch = False

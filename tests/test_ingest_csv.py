@@ -1,0 +1,135 @@
+"""CSV reader: column/unit mapping, real layouts (CMAP, EPA, FASTSim, carculator, Techstream), bad files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from equicycle.errors import IngestError, ProfileError
+from tasks.ingest.profile import load_profile
+from tasks.ingest.readers import detect_format, read_source
+from tasks.ingest.readers.base import ReaderError
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data"
+SAMPLE = ROOT / "data" / "sample"
+needs_shared = pytest.mark.skipif(not SHARED.is_dir(), reason="../shared/data is not available")
+
+
+def _csv(**speed):
+    return load_profile({"format": "csv", "speed": speed})
+
+
+def _read(path, **speed):
+    return read_source(path, _csv(**speed))[1]
+
+
+def test_compressed_cmap_day_file_reads_with_chicago_time():
+    tr = _read(SAMPLE / "cmap" / "4033363_3" / "2007-08-20.csv.zst", time_column="timestamp", time_unit="datetime",
+               timezone="America/Chicago", speed_column="speed_mph", speed_unit="mph")
+    assert len(tr) == 2686 and tr.epoch and tr.raw_rate_hz == pytest.approx(1.0)
+    assert tr.start_time.isoformat() == "2007-08-20T11:52:28+00:00"  # 06:52:28 CDT
+    assert tr.speed_mps.max() * 3.6 == pytest.approx(111.7, abs=0.05)
+    assert tr.notes == []
+
+
+@needs_shared
+@pytest.mark.parametrize("name, speed, n, max_kmh, km", [
+    ("cycles/epa_ftpcol.csv", dict(time_column=0, time_unit="s", speed_column=1, speed_unit="mph", skip_rows=2,
+                                   header=False), 1875, 91.25, 17.769),
+    ("cycles/epa_us06col.csv", dict(time_column="seconds", time_unit="s", speed_column="mph", speed_unit="mph",
+                                    skip_rows=1), 601, 129.2, 12.888),
+    ("cycles/fastsim_wltc_3b.csv", dict(time_column="cycSecs", time_unit="s", speed_column="cycMps",
+                                        speed_unit="mps"), 1801, 131.3, 23.266),  # UTF-8 BOM + CRLF
+    ("cycles/carculator_car_cycles.csv", dict(time_column="Time (s)", time_unit="s", speed_column="CADC Urban",
+                                              speed_unit="kmh"), 994, 57.7, 4.870),  # ';' + padded cells
+    ("cycles/jrc_wltc_class3-1-Low.csv", dict(time_column=0, time_unit="s", speed_column=1, speed_unit="kmh",
+                                              header=False), 590, 56.5, 3.095),
+    ("real_world/fastsim_TSDC_tripno_42648_cycle.csv", dict(time_column="time_s", time_unit="s",
+                                                            speed_column="mps", speed_unit="mps"), 301, 70.4, 3.415),
+])
+def test_real_csv_layouts_match_the_shared_sources_checks(name, speed, n, max_kmh, km):
+    tr = _read(SHARED / name, **speed)
+    assert len(tr) == n
+    assert tr.speed_mps.max() * 3.6 == pytest.approx(max_kmh, abs=0.06)
+    dist = np.trapezoid(tr.speed_mps, tr.t_s) if "JRC" not in name.upper() else tr.speed_mps.sum()
+    assert dist / 1000 == pytest.approx(km, rel=0.01)
+
+
+@needs_shared
+def test_techstream_mmss_stamps_with_duplicates():
+    """RAV4 Techstream export (NO LICENCE: read from ../shared only): mm:ss.f at 0.1 s resolution."""
+    tr = _read(SHARED / "real_world/jmscslgroup_rav4_2020-08-20-Drive4_techstream.csv", time_column="Sample Time",
+               time_unit="mm:ss", speed_column="Vehicle Speed", speed_unit="kmh")
+    assert len(tr) == 2286
+    assert tr.t_s.max() - tr.t_s.min() == pytest.approx(153.5)
+    assert tr.speed_mps.max() * 3.6 == pytest.approx(76.0)
+    assert len(np.unique(tr.t_s)) < len(tr.t_s)  # duplicates are left to normalise()
+
+
+def test_unparsable_rows_are_dropped_and_counted(tmp_path):
+    f = tmp_path / "x.csv"
+    f.write_text("t;v\n0;0\n1;3.6\nbad;7\n3;n/a\n4;7.2\n")
+    tr = _read(f, time_column="T", time_unit="s", speed_column=" v ", speed_unit="kmh")  # case/blank-insensitive
+    assert_allclose(tr.t_s, [0, 1, 4])
+    assert_allclose(tr.speed_mps, [0, 1, 2])
+    assert tr.notes == ["dropped 2 of 5 rows with unparsable time or speed"]
+
+
+def test_cut_last_line_is_reported(tmp_path):
+    f = tmp_path / "cut.csv"
+    f.write_text("t,v,x\n0,1,2\n1,2,3\n2,3")
+    tr = _read(f, time_column="t", time_unit="s", speed_column="v", speed_unit="mps")
+    assert len(tr) == 2 and "truncated" in tr.notes[0]
+
+
+@pytest.mark.parametrize("content, match", [
+    (b"", "empty"),
+    (b"\x00\x01\x02garbage\xff" * 50, "NUL"),
+    (b"lorem ipsum dolor\nsit amet\n", "not a column"),
+    (b"t,v\n", "no data rows"),
+    (b"t,v\nx,y\nz,w\n", "no row has both"),
+])
+def test_bad_csv_files_raise_clear_reader_errors(tmp_path, content, match):
+    f = tmp_path / "bad.csv"
+    f.write_bytes(content)
+    with pytest.raises(ReaderError, match=match) as ei:
+        _read(f, time_column="t", time_unit="s", speed_column="v", speed_unit="mps")
+    assert isinstance(ei.value, IngestError) and str(f) in str(ei.value)
+
+
+def test_truncated_zstd_csv_is_a_reader_error(tmp_path):
+    src = (SAMPLE / "cmap" / "4033363_3" / "2007-08-20.csv.zst").read_bytes()
+    f = tmp_path / "t.csv.zst"
+    f.write_bytes(src[: len(src) // 2])
+    with pytest.raises(ReaderError):
+        _read(f, time_column="timestamp", time_unit="datetime", speed_column="speed_mph", speed_unit="mph")
+
+
+def test_profile_errors_list_every_problem(tmp_path):
+    with pytest.raises(ProfileError) as ei:
+        load_profile({"format": "csv", "speed": {"speed_unit": "knots"}, "colour": 1})
+    msg = str(ei.value)
+    assert "colour" in msg and "knots" in msg
+    with pytest.raises(ProfileError, match="speed.time_column is required"):
+        load_profile({"format": "csv", "speed": {"speed_column": "v", "speed_unit": "mps"}})
+    with pytest.raises(ProfileError, match="does not exist"):
+        load_profile(tmp_path / "nope.yaml")
+    p = tmp_path / "p.yaml"
+    p.write_text("format: can\nspeed: {dbc: sub/x.dbc, message: SPEED, signal: SPEED}\n")
+    prof = load_profile(p)
+    assert prof.resolve(prof.speed.dbc) == tmp_path / "sub" / "x.dbc"
+
+
+def test_format_detection_by_suffix(tmp_path):
+    assert detect_format("a.LOG") == "can" and detect_format("a.trc") == "can" and detect_format("a.blf") == "can"
+    assert detect_format("a.mcap") == "mcap" and detect_format("a.bag") == "rosbag1"
+    assert detect_format("a.db3") == "rosbag2" and detect_format("x.csv.zst") == "csv"
+    (tmp_path / "bag").mkdir()
+    (tmp_path / "bag" / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    assert detect_format(tmp_path / "bag") == "rosbag2"
+    with pytest.raises(ReaderError, match="cannot tell the format"):
+        detect_format("a.xyz")

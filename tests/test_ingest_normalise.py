@@ -1,0 +1,118 @@
+"""Normalisation: monotonic time, 1 Hz resampling, drive splitting, quality flags."""
+
+from __future__ import annotations
+
+from datetime import datetime, timezone
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose
+
+from tasks.ingest.normalise import monotonic, normalise, resample_1hz, split_at_gaps, split_standstills
+from tasks.ingest.profile import Segmentation
+from tasks.ingest.readers.base import RawTrace, ReaderError
+
+
+def test_monotonic_sorts_merges_duplicate_stamps_and_drops_nan():
+    t = np.array([2.0, 0.0, 1.0, 1.0, np.nan, 3.0])
+    v = np.array([2.0, 0.0, 1.0, 3.0, 5.0, np.nan])
+    tt, vv, ex, c = monotonic(t, v, {"grade": np.array([0.1, 0.0, np.nan, 0.3, 0.0, 0.0])})
+    assert_allclose(tt, [0.0, 1.0, 2.0])
+    assert_allclose(vv, [0.0, 2.0, 2.0])          # the two samples at t=1 merged into their mean
+    assert_allclose(ex["grade"], [0.0, 0.3, 0.1])  # NaN ignored in the merge
+    assert c == {"dropped_samples": 2, "out_of_order": 1, "duplicate_stamps": 1}
+
+
+def test_1hz_source_on_whole_seconds_is_passed_through_unchanged():
+    t = np.arange(10.0) + 1000.0
+    v = np.linspace(0, 9, 10)
+    t0, vv, _, q = resample_1hz(t, v, {}, 1.0)
+    assert t0 == 1000.0 and q["resample"] == "interp" and q["filled_samples"] == 0
+    assert_allclose(vv, v)
+
+
+def test_10hz_source_is_averaged_over_centred_1s_bins():
+    t = np.arange(0, 5.0001, 0.1)
+    v = t.copy()                                   # v = t: the bin mean equals the bin centre
+    t0, vv, _, q = resample_1hz(t, v, {}, 10.0)
+    assert q["resample"] == "bin_mean" and t0 == 0.0
+    assert_allclose(vv[1:-1], [1, 2, 3, 4], atol=1e-9)
+
+
+def test_gap_inside_a_piece_is_filled_and_counted():
+    t = np.r_[np.arange(0, 10.0), np.arange(20, 30.0)]
+    v = np.ones_like(t) * 5.0
+    tr = RawTrace(t_s=t, speed_mps=v, raw_rate_hz=1.0)
+    (d,) = normalise(tr, Segmentation(gap_s=30)).drives
+    assert d.n_samples == 30 and d.quality["gaps_filled"] == 1 and d.quality["filled_samples"] == 10
+    assert_allclose(d.speed_mps, 5.0)
+
+
+def test_gap_longer_than_gap_s_splits_into_two_drives():
+    t = np.r_[np.arange(0, 10.0), np.arange(100, 110.0)]
+    tr = RawTrace(t_s=t, speed_mps=np.ones_like(t), raw_rate_hz=1.0)
+    res = normalise(tr, Segmentation(gap_s=30))
+    assert [d.index for d in res.drives] == [0, 1]
+    assert [d.t0_s for d in res.drives] == [0.0, 100.0]
+    assert split_at_gaps(t, 30.0) == [slice(0, 10), slice(10, 20)]
+
+
+def test_long_standstill_is_cut_out_keeping_one_zero_each_side():
+    v = np.r_[np.zeros(400), np.ones(10), np.zeros(5), np.ones(3), np.zeros(400), np.ones(4), np.zeros(301)]
+    parts = split_standstills(v, 300)
+    assert [(s.start, s.stop) for s in parts] == [(399, 419), (817, 823)]
+    for s in parts:
+        assert v[s][0] == 0 and v[s][-1] == 0
+    assert split_standstills(np.zeros(10), 300) == []
+    assert split_standstills(np.r_[0.0, 1.0, 0.0], None) == [slice(0, 3)]
+
+
+def test_snap_negative_and_implausible_acceleration_flags():
+    v = np.r_[0.0, 0.005, -2.0, 10.0, 10.0, 0.0]
+    tr = RawTrace(t_s=np.arange(6.0), speed_mps=v, raw_rate_hz=1.0)
+    (d,) = normalise(tr, Segmentation(standstill_split_s=None)).drives
+    assert_allclose(d.speed_mps, [0.0, 0.0, 2.0, 10.0, 10.0, 0.0])
+    assert d.quality["negative_speed"] == 1
+    assert d.quality["implausible_accel"] == 2          # +8 m/s² and −10 m/s²
+    assert d.quality["max_abs_accel_mps2"] == pytest.approx(10.0)
+
+
+def test_epoch_traces_get_a_utc_start_time_and_relative_ones_inherit_it():
+    t0 = datetime(2007, 8, 20, 11, 52, 28, tzinfo=timezone.utc).timestamp()
+    tr = RawTrace(t_s=t0 + np.arange(5.0), speed_mps=np.ones(5), epoch=True)
+    (d,) = normalise(tr).drives
+    assert d.start_time == datetime(2007, 8, 20, 11, 52, 28, tzinfo=timezone.utc)
+    start = datetime(2020, 1, 1, tzinfo=timezone.utc)
+    tr2 = RawTrace(t_s=10 + np.arange(5.0), speed_mps=np.ones(5), start_time=start)
+    assert normalise(tr2).drives[0].start_time == datetime(2020, 1, 1, 0, 0, 10, tzinfo=timezone.utc)
+
+
+def test_min_drive_filters_and_the_rawtrace_checks_lengths():
+    tr = RawTrace(t_s=np.arange(5.0), speed_mps=np.ones(5))
+    res = normalise(tr, Segmentation(min_drive_s=10))
+    assert res.drives == [] and res.stats["drives_too_short"] == 1
+    with pytest.raises(ReaderError, match="t_s has 3 samples"):
+        RawTrace(t_s=np.arange(3.0), speed_mps=np.ones(4))
+    with pytest.raises(ReaderError, match="unknown extra"):
+        RawTrace(t_s=np.arange(3.0), speed_mps=np.ones(3), extras={"rpm": np.ones(3)})
+
+
+@settings(max_examples=60, deadline=None)
+@given(rate=st.sampled_from([0.5, 1.0, 2.0, 10.0, 50.0]),
+       n=st.integers(min_value=2, max_value=400),
+       seed=st.integers(min_value=0, max_value=2**31 - 1))
+def test_drives_are_1hz_nonnegative_and_keep_distance(rate, n, seed):
+    """Property: output is 1 Hz, ≥ 0, and ∫v dt is kept to within one sample's worth per drive."""
+    rng = np.random.default_rng(seed)
+    t = np.sort(rng.uniform(0, n / rate, n)) if rate < 1 else np.arange(n) / rate
+    v = np.abs(np.cumsum(rng.normal(0, 0.3, n))) + 0.5
+    tr = RawTrace(t_s=t, speed_mps=v, raw_rate_hz=rate)
+    res = normalise(tr, Segmentation(gap_s=1e9, standstill_split_s=None))
+    assert len(res.drives) <= 1
+    for d in res.drives:
+        assert np.all(d.speed_mps >= 0) and np.all(np.isfinite(d.speed_mps))
+        assert d.n_samples >= 1
+        exact = np.trapezoid(v, t)
+        assert abs(d.distance_m - exact) <= 2.0 * v.max() + 1e-9
