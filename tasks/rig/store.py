@@ -110,7 +110,8 @@ def read_runs(warehouse: Any = None, version: int | None = None) -> pa.Table:
     try:
         if not DeltaTable.is_deltatable(uri, storage_options=_storage_options(warehouse)):
             return RIG_RUNS_SCHEMA.empty_table()
-        return DeltaTable(uri, version=version, storage_options=_storage_options(warehouse)).to_pyarrow_table()
+        dt = DeltaTable(uri, version=version, storage_options=_storage_options(warehouse))
+        return dt.to_pyarrow_dataset().to_table()
     except (DeltaError, TableNotFoundError, OSError) as exc:
         raise WarehouseError(f"cannot read {uri} (version {version}): {exc}", table=RUNS_TABLE) from None
 
