@@ -248,6 +248,7 @@ def scan_frames(path: str | Path, ids, can_format: str | None = None, allow_trun
     t_s: dict[int, list[float]] = {i: [] for i in want}
     data: dict[int, list[bytes]] = {i: [] for i in want}
     channels: dict[int, set] = {i: set() for i in want}
+    last_channel: dict[int, object] = {}
     counts: Counter = Counter()
     notes: list[str] = []
     n = 0
@@ -256,12 +257,22 @@ def scan_frames(path: str | Path, ids, can_format: str | None = None, allow_trun
             continue
         n += 1
         aid = m.arbitration_id
-        counts[aid] += 1
         if aid in want:
             t_s[aid].append(m.timestamp)
             data[aid].append(bytes(m.data))
-            channels[aid].add(m.channel)
+            ch = m.channel
+            if last_channel.get(aid, _NONE) != ch:
+                last_channel[aid] = ch
+                channels[aid].add(ch)
+        elif len(counts) < 4096:
+            counts[aid] += 1  # other ids, for the "no frame of id X" message
+    for aid in want:
+        if t_s[aid]:
+            counts[aid] = len(t_s[aid])
     return FrameScan(t_s=t_s, data=data, n_frames=n, ids=counts, channels=channels, notes=notes)
+
+
+_NONE = object()
 
 
 def _check_file(p: Path, fmt: str) -> None:
@@ -476,21 +487,29 @@ def _decode_frames(scan: FrameScan, fid: int, targets: list[tuple[str, "DbcMessa
     out = {key: np.full(ts.size, np.nan) for key, _, _ in targets}
     msg = targets[0][1]
     n_short = n_err = 0
-    decode = msg.decode
+    decode = msg.decode_simple
     names = [(key, name) for key, _, name in targets]
+    cols = [out[key] for key, _ in names]
+    memo: dict[bytes, tuple[float, ...] | None] = {}  # real logs repeat payloads a lot
+    nan = float("nan")
     for i, d in enumerate(payloads):
-        try:
-            vals = decode(d, decode_choices=False, scaling=True, allow_truncated=False)
-        except Exception:  # cantools DecodeError / struct errors for short or odd payloads
+        row = memo.get(d, _NONE)
+        if row is _NONE:
+            try:
+                vals = decode(d, decode_choices=False, scaling=True, allow_truncated=False)
+                row = tuple(float(vals.get(name, nan)) for _, name in names)
+            except Exception:  # cantools DecodeError / struct errors for short or odd payloads
+                row = None
+            if len(memo) < 65536:
+                memo[d] = row
+        if row is None:
             if len(d) < msg.length:
                 n_short += 1
             else:
                 n_err += 1
             continue
-        for key, name in names:
-            v = vals.get(name)
-            if v is not None:
-                out[key][i] = float(v)
+        for col, v in zip(cols, row):
+            col[i] = v
     notes = []
     if n_short:
         notes.append(f"dropped {n_short} frames of {msg.name} shorter than the DBC's {msg.length} bytes")
