@@ -43,7 +43,7 @@ class TransformResult:
     rel_dev : achieved/target − 1 per target.
     modes_kept : every sample has the mode it was told to keep.
     a_max_ok : v_{i+1} − v_i ≤ a_max(v_i) Δt between every pair of samples.
-    solve_s : solver time (CasADi build + IPOPT, or the three-step passes). [s]
+    solve_s : solver wall time (CasADi build + IPOPT, or the three-step passes). [s]
     iterations : IPOPT iterations or three-step passes.
     cycle : the transformed cycle.
     method : ``nlp`` or ``three-step``.
@@ -77,7 +77,7 @@ class TransformResult:
         return {"status": self.status, "method": self.method, "solver_status": self.solver_status,
                 "target": self.target, "achieved": self.achieved, "rel_dev": self.rel_dev,
                 "modes_kept": self.modes_kept, "a_max_ok": self.a_max_ok, "solve_s": self.solve_s,
-                "build_s": self.build_s, "iterations": self.iterations, "n_free": self.n_free,
+                "build_s": self.build_s, "cpu_s": self.extra.get("cpu_s"), "iterations": self.iterations, "n_free": self.n_free,
                 "n_fixed": self.n_fixed,
                 "mode_violations": len(self.check.mode_violations) if self.check else None,
                 "max_abs_rel_dev": self.check.max_abs_rel_dev if self.check else None}
@@ -151,9 +151,11 @@ def transform(cycle: Cycle, targets: Mapping[str, float], vehicle: Vehicle | str
     if method == "nlp":
         sol = solve_nlp(p)
         v, status, iters, solve_s, build_s = sol.v, sol.status, sol.iterations, sol.solve_s + sol.build_s, sol.build_s
+        cpu_s = sol.cpu_s
     else:
         ts = solve_three_step(p)
         v, status, iters, solve_s, build_s = ts.v, ts.status, ts.iterations, ts.solve_s, 0.0
+        cpu_s = ts.solve_s
     rep = check_result(p, v)
     if method == "nlp" and not rep.ok:
         _raise_for_nlp(p, sol, rep, bad_fixed)
@@ -165,7 +167,7 @@ def transform(cycle: Cycle, targets: Mapping[str, float], vehicle: Vehicle | str
                            a_max_ok=rep.a_max_ok, solve_s=solve_s, iterations=iters, cycle=out, method=method,
                            solver_status=status, build_s=build_s, n_free=int(p.free_idx.size),
                            n_fixed=int(p.n - p.free_idx.size), check=rep,
-                           extra={"segments": p.segments, "fixed_mode_violations": [int(i) for i in bad_fixed]})
+                           extra={"cpu_s": cpu_s, "segments": p.segments, "fixed_mode_violations": [int(i) for i in bad_fixed]})
 
 
 def _raise_for_nlp(p: Problem, sol: Any, rep: CheckReport, bad_fixed: Any) -> None:

@@ -118,7 +118,6 @@ def _fmt(x: float) -> str:
 def check_feasible(p: Problem) -> Bounds:
     """Raise :class:`InfeasibleTargetError` on a target the kept structure cannot reach."""
     t = p.targets
-    _check_fixed(p)
     b = target_bounds(p)
     trac_n = int((p.want == TRACTION).sum())
     if trac_n == 0 and any(k in t for k in ("alpha", "beta", "gamma")):
@@ -162,6 +161,7 @@ def check_feasible(p: Problem) -> Bounds:
                                 "E_recup is 0")
     if "p_max_w" in t and t["p_max_w"] <= 0 and trac_n:
         _raise("p_max_w", f"P′_max={_fmt(t['p_max_w'])} W must be positive when the cycle has traction")
+    _check_fixed(p)
     return b
 
 
@@ -184,7 +184,7 @@ def _check_fixed(p: Problem) -> None:
         if bad.size:
             k = int(bad[np.argmax(pw[bad])])
             _raise("p_max_w", f"P′_max={_fmt(p.targets['p_max_w'])} W is below the power of the fixed sample {k} "
-                              f"(t={k * dt:g} s, {pw[k]:.6g} W) of an inserted segment")
+                              f"(t={k * dt:g} s, {pw[k]:.6g} W; idle or inserted), which the solver cannot change")
 
 
 def fixed_mode_violations(p: Problem) -> npt.NDArray[np.int64]:

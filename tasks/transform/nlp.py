@@ -1,4 +1,4 @@
-"""Solve the transformation NLP of paper D with CasADi (SX, exact Hessian) and IPOPT.
+"""Solve the transformation NLP of paper D with CasADi (MX, exact Hessian) and IPOPT.
 
 The problem (cost, constraints, scaling) is defined once in :mod:`tasks.transform.problem`;
 this module turns it into a CasADi ``nlpsol('ipopt')`` and runs it from the start trace.
@@ -43,6 +43,7 @@ class NlpSolution:
     h_eq: FloatArray
     blocks: list[tuple[str, Any]]
     g_ineq: FloatArray
+    cpu_s: float = 0.0
 
 
 def ipopt_options(p: Problem) -> dict[str, Any]:
@@ -68,7 +69,9 @@ def ipopt_options(p: Problem) -> dict[str, Any]:
 
 def build_solver(p: Problem) -> tuple[Any, dict[str, Any], list[tuple[str, Any]], int]:
     """CasADi solver, its bounds, the inequality blocks, and the number of inequalities."""
-    x = ca.SX.sym("v", int(p.free_idx.size))
+    # MX: every vector operation is one node, so CasADi derives the exact (sparse, banded)
+    # Hessian in ~0.1 s; scalar SX nodes give the same sparsity but take ~20x longer to build.
+    x = ca.MX.sym("v", int(p.free_idx.size))
     v = p.full(x, CA)
     g_in, blocks = p.inequalities(v, CA)
     h = p.equalities(v, CA)
@@ -86,11 +89,13 @@ def build_solver(p: Problem) -> tuple[Any, dict[str, Any], list[tuple[str, Any]]
 def solve_nlp(p: Problem, x0: FloatArray | None = None) -> NlpSolution:
     """Solve the problem with IPOPT from ``x0`` (default: the start trace)."""
     t0 = time.perf_counter()
+    c0 = time.process_time()
     solver, bounds, blocks, n_in = build_solver(p)
     t1 = time.perf_counter()
     x_init = p.x_start() if x0 is None else np.asarray(x0, dtype=float)
     sol = solver(x0=x_init, **bounds)
     t2 = time.perf_counter()
+    c2 = time.process_time()
     stats = solver.stats()
     xs = np.asarray(sol["x"], dtype=float).reshape(-1)
     g = np.asarray(sol["g"], dtype=float).reshape(-1)
@@ -98,4 +103,4 @@ def solve_nlp(p: Problem, x0: FloatArray | None = None) -> NlpSolution:
     return NlpSolution(v=v, status=str(stats.get("return_status", "unknown")), success=bool(stats.get("success")),
                        iterations=int(stats.get("iter_count", -1)), solve_s=t2 - t1, build_s=t1 - t0,
                        cost=float(sol["f"]), g_ineq_max=float(g[:n_in].max()) if n_in else 0.0,
-                       h_eq=g[n_in:], blocks=blocks, g_ineq=g[:n_in])
+                       h_eq=g[n_in:], blocks=blocks, g_ineq=g[:n_in], cpu_s=c2 - c0)

@@ -3,8 +3,9 @@
 A :class:`Problem` holds the data (the start trace with the user segments pasted in, which
 samples are free, the mode every sample must keep, the targets) and builds the cost and the
 constraints from a full speed vector ``V`` with an *ops* table: :data:`NP` evaluates them
-on numpy arrays (used by the checks and the scipy baseline), :data:`CA` builds CasADi SX
-expressions (used by the IPOPT solver). The mode and acceleration-limit expressions are the
+on numpy arrays (used by the checks and the scipy baseline), :data:`CA` builds CasADi
+expressions on SX or MX symbols (the IPOPT solver uses MX: vectorised nodes, so building the
+exact Hessian takes ~0.1 s instead of ~2 s with scalar SX nodes). The mode and acceleration-limit expressions are the
 foundation's :func:`tasks.vehicle.v_coast` and :func:`tasks.vehicle.a_max_mps2` called with
 that ops table, so the solver sees exactly the definitions the measures use.
 
@@ -96,7 +97,7 @@ class _CasadiOps:
 
     @staticmethod
     def cat(parts: Sequence[Any]) -> Any:
-        return ca.vertcat(*parts) if parts else ca.SX(0, 1)
+        return ca.vertcat(*parts) if parts else ca.DM(0, 1)
 
     @staticmethod
     def sum(x: Any) -> Any:
@@ -104,7 +105,7 @@ class _CasadiOps:
 
     @staticmethod
     def take(x: Any, idx: npt.NDArray[np.int64]) -> Any:
-        return x[[int(i) for i in idx]] if len(idx) else ca.SX(0, 1)
+        return x[[int(i) for i in idx]] if len(idx) else ca.DM(0, 1)
 
 
 NP = _NumpyOps()
@@ -204,7 +205,8 @@ class Problem:
             v = self.v_start.copy()
             v[self.free_idx] = np.asarray(x, dtype=float)
             return v
-        v = ca.SX(ca.DM(self.v_start))
+        kind = ca.MX if isinstance(x, ca.MX) else ca.SX
+        v = kind(ca.DM(self.v_start))
         v[[int(i) for i in self.free_idx]] = x
         return v
 
