@@ -1,0 +1,141 @@
+"""The UDP rig link on loopback: same results as the embedded rig, and every fault detected."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tasks.cycles import cycle_from_arrays, library_cycle
+from tasks.rig.params import RigParams
+from tasks.rig.runner import rig_metrics, run_on_rig
+from tasks.rig.udp import Faults, RigServer
+
+REPO = Path(__file__).resolve().parents[1]
+#: generous link limits for the tests that are not about delay (CI machines are shared)
+ROBUST = RigParams().with_(link={"reply_timeout_s": 0.25, "silent_s": 3.0, "max_rtt_s": 2.0})
+
+
+def _ece() -> object:
+    c = library_cycle("nedc")
+    return cycle_from_arrays("ece", c.t_s[:195], c.speed_mps[:195])
+
+
+def test_ece_over_udp_gives_the_same_run_as_the_embedded_rig():
+    direct = run_on_rig(_ece())
+    with RigServer() as srv:
+        run = run_on_rig(_ece(), rig=srv.url, rig_params=ROBUST)
+    assert run.completed, run.reason
+    for k in ("speed_mps", "fuel_g", "gear", "engine_torque_nm"):  # lock-step: identical numbers
+        np.testing.assert_array_equal(run.trace[k], direct.trace[k])
+    assert run.link["packets"] == 19400 and run.link["drops"] == 0
+
+
+@pytest.mark.slow
+def test_nedc_over_udp_matches_the_embedded_rig():
+    direct = rig_metrics(run_on_rig("nedc-1220"))
+    with RigServer() as srv:
+        run = run_on_rig("nedc-1220", rig=srv.url, rig_params=ROBUST)
+    udp = rig_metrics(run)
+    assert run.completed, run.reason
+    assert udp["valid"] and udp["tolerance_violations"] == 0
+    assert udp["fuel_g"] == pytest.approx(direct["fuel_g"], rel=0.02)
+    assert udp["fuel_l_per_100km"] == pytest.approx(direct["fuel_l_per_100km"], rel=0.02)
+    for k in ("er", "dr", "eer", "ascr", "iwr"):
+        assert udp["j2951"][k] == pytest.approx(direct["j2951"][k], abs=0.02 * max(1.0, abs(direct["j2951"][k])))
+    assert udp["j2951"]["rmsse_kmh"] < 1.0
+    link = run.link
+    assert link["packets"] == 121900 and link["drops"] == 0 and link["reordered"] == 0
+    assert 0 < link["rtt_min_ms"] <= link["rtt_median_ms"] <= link["rtt_p999_ms"] <= link["rtt_max_ms"]
+    assert link["stop_acknowledged"]
+
+
+def _free_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def test_killing_the_server_mid_run_gives_an_incomplete_run_with_reason():
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "equicycle", "rig", "serve", "--port", str(port)], cwd=REPO,
+                            stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    try:
+        assert "listening" in proc.stderr.readline()
+        progress: list[float] = []
+        killer = threading.Thread(target=lambda: (_wait_for(progress, 0.02), proc.kill()), daemon=True)
+        killer.start()
+        run = run_on_rig("nedc", rig=f"udp://127.0.0.1:{port}", rig_params=RigParams().with_(
+            link={"silent_s": 1.0, "max_rtt_s": 1.0}), on_progress=progress.append)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert not run.completed
+    assert "silent" in run.reason or "unreachable" in run.reason
+    assert 0 < run.t_s[-1] < 1179
+    m = rig_metrics(run)
+    assert not m["valid"] and m["fuel_g"] is None and m["j2951"] is None
+
+
+def _wait_for(progress: list[float], fraction: float, timeout: float = 60.0) -> None:
+    t0 = time.monotonic()
+    while (not progress or progress[-1] < fraction) and time.monotonic() - t0 < timeout:
+        time.sleep(0.01)
+
+
+def test_lossy_link_is_detected_and_the_run_stops():
+    with RigServer(faults=Faults(drop_every=400)) as srv:
+        run = run_on_rig(_ece(), rig=srv.url, rig_params=ROBUST)
+    assert not run.completed and "packet loss" in run.reason
+    assert run.link["drops"] == 1 and run.link["fault"] == run.reason
+    assert 3.5 < run.t_s[-1] <= 4.0  # stopped at the 400th command
+    assert run.link["stop_acknowledged"]  # the rig was told to stop (pedals released)
+
+
+def test_tolerated_losses_are_retransmitted_and_counted():
+    params = ROBUST.with_(link={"max_drops": 100, "reply_timeout_s": 0.05})
+    with RigServer(faults=Faults(drop_every=500)) as srv:
+        run = run_on_rig(_ece(), rig=srv.url, rig_params=params)
+    direct = run_on_rig(_ece())
+    assert run.completed, run.reason
+    assert run.link["drops"] == pytest.approx(19400 // 500, abs=2)
+    # retransmission is idempotent: the rig never steps twice for one command
+    assert rig_metrics(run)["fuel_g"] == pytest.approx(rig_metrics(direct)["fuel_g"], rel=1e-12)
+
+
+def test_reordered_packets_are_detected():
+    with RigServer(faults=Faults(reorder_every=300)) as srv:
+        run = run_on_rig(_ece(), rig=srv.url, rig_params=ROBUST)
+    assert not run.completed and "reordering" in run.reason and run.link["reordered"] == 1
+
+
+def test_excessive_delay_is_detected():
+    params = RigParams().with_(link={"reply_timeout_s": 0.5, "silent_s": 3.0, "max_rtt_s": 0.3})
+    with RigServer(faults=Faults(delay_every=300, delay_s=0.8)) as srv:
+        run = run_on_rig(_ece(), rig=srv.url, rig_params=params)
+    assert not run.completed and "excessive delay" in run.reason
+
+
+def test_a_silent_rig_stops_the_run():
+    with RigServer(faults=Faults(die_after=200)) as srv:
+        t0 = time.monotonic()
+        run = run_on_rig(_ece(), rig=srv.url, rig_params=RigParams().with_(link={"silent_s": 0.5, "max_rtt_s": 2.0,
+                                                                                  "reply_timeout_s": 0.1}))
+        assert time.monotonic() - t0 < 10
+    assert not run.completed and "silent" in run.reason
+    assert run.t_s[-1] == pytest.approx(2.0)
+
+
+def test_no_rig_listening_is_reported_not_raised():
+    run = run_on_rig(_ece(), rig=f"udp://127.0.0.1:{_free_port()}",
+                     rig_params=RigParams().with_(link={"silent_s": 0.3}))
+    assert not run.completed and ("silent" in run.reason or "unreachable" in run.reason)
+    assert len(run) == 0 or np.all(run.speed_mps == 0)
