@@ -91,18 +91,22 @@ def cycle_order(order: dict[str, Any] | str, warehouse: str | None = None, out: 
     pinned = pin_dataset_task(warehouse, o["dataset_version"])
     log.info("order %s: dataset version %s pinned (%s drives)", order_id, pinned["dataset_version"], pinned["n_drives"])
     stage = steps.new_staging_dir(out, order_id)
-    t = time.perf_counter()
-    tpm = prepare_tpm_task(warehouse, validated_category(o), o["filters"], pinned["dataset_version"], stage)
-    timings["tpm"] = time.perf_counter() - t
-    seeds = derive_seeds(o["seed"], o["n_cycles"])
-    t = time.perf_counter()
-    fan = order_fanout.with_options(task_runner=task_runner(dask, max_workers=min(4, max(2, o["n_cycles"]))))(
-        order_id, o, targets, tpm["path"], seeds, stage)
-    timings["fanout"] = time.perf_counter() - t
-    t = time.perf_counter()
-    rep = report_task(stage, o, targets, tpm, fan["candidates"], fan["equivalents"], fan["rig"], pinned) \
-        if o["outputs"]["report"] else {"report_html": None, "passed": None}
-    timings["report"] = time.perf_counter() - t
+    try:
+        t = time.perf_counter()
+        tpm = prepare_tpm_task(warehouse, validated_category(o), o["filters"], pinned["dataset_version"], stage)
+        timings["tpm"] = time.perf_counter() - t
+        seeds = derive_seeds(o["seed"], o["n_cycles"])
+        t = time.perf_counter()
+        fan = order_fanout.with_options(task_runner=task_runner(dask, max_workers=min(4, max(2, o["n_cycles"]))))(
+            order_id, o, targets, tpm["path"], seeds, stage)
+        timings["fanout"] = time.perf_counter() - t
+        t = time.perf_counter()
+        rep = report_task(stage, o, targets, tpm, fan["candidates"], fan["equivalents"], fan["rig"], pinned) \
+            if o["outputs"]["report"] else {"report_html": None, "passed": None}
+        timings["report"] = time.perf_counter() - t
+    except BaseException:
+        steps.discard_staging(stage)
+        raise
     final = str(Path(out) / order_id)
     delivered = [p for entry in fan["candidates"] + fan["equivalents"] for p in entry.get("paths", [])
                  if "/.work/" not in p]

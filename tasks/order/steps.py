@@ -235,6 +235,11 @@ def write_order_report(stage_dir: str, order: dict[str, Any], targets: dict[str,
             "n_passed": sum(bool(c["checks"].get("passed")) for c in doc["cycles"])}
 
 
+def discard_staging(stage_dir: str) -> None:
+    """Remove the staging folder of a failed order (the previous delivery stays untouched)."""
+    shutil.rmtree(stage_dir, ignore_errors=True)
+
+
 def deliver(stage_dir: str, out_root: str | Path, order_id: str) -> str:
     """Move the staging folder to ``<out_root>/<order_id>`` (replacing an older delivery)."""
     final = Path(out_root) / order_id
