@@ -269,10 +269,29 @@ def scan_frames(path: str | Path, ids, can_format: str | None = None, allow_trun
     for aid in want:
         if t_s[aid]:
             counts[aid] = len(t_s[aid])
+    if fmt == "asc":
+        _asc_local_to_utc(t_s, notes)
     return FrameScan(t_s=t_s, data=data, n_frames=n, ids=counts, channels=channels, notes=notes)
 
 
 _NONE = object()
+
+
+def _asc_local_to_utc(t_s: dict[int, list[float]], notes: list[str]) -> None:
+    """python-can turns the ASC header date into epoch seconds in the *reader's* local time zone;
+    re-read it as UTC so that the same file gives the same times on every machine."""
+    firsts = [v[0] for v in t_s.values() if v]
+    if not firsts:
+        return
+    t0 = min(firsts)
+    if not _EPOCH_MIN < t0 < time.time() + 366 * 86400:
+        return
+    offset = datetime.fromtimestamp(t0).astimezone().utcoffset()
+    shift = offset.total_seconds() if offset else 0.0
+    if shift:
+        for v in t_s.values():
+            v[:] = [x + shift for x in v]
+    notes.append("ASC header date carries no time zone; taken as UTC")
 
 
 def _check_file(p: Path, fmt: str) -> None:
