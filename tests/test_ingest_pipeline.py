@@ -1,0 +1,251 @@
+"""End to end on the sample fleet: CMAP distance and trips, dedupe, quarantine, crash safety, pinning, CLI."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from equicycle.cli import main
+from tasks.ingest.ingest import ingest
+from tasks.ingest.profile import load_profile
+from tasks.ingest.warehouse import Warehouse
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "data" / "sample"
+PROFILES = SAMPLE / "profiles"
+CMAP = SAMPLE / "cmap"
+
+
+@pytest.fixture(scope="module")
+def cmap_wh(tmp_path_factory):
+    root = tmp_path_factory.mktemp("wh_cmap")
+    res = ingest([CMAP], PROFILES / "cmap.yaml", root, progress=False)
+    return Warehouse(root), res
+
+
+def _trips() -> pd.DataFrame:
+    out = []
+    for f in sorted(CMAP.glob("*/trips.csv.zst")):
+        with pa.input_stream(str(f), compression="detect") as s:
+            df = pd.read_csv(io.BytesIO(s.read()), usecols=["start_ts", "end_ts", "distance_total"])
+        df["vehicle_id"] = f.parent.name
+        out.append(df)
+    t = pd.concat(out, ignore_index=True)
+    for c in ("start_ts", "end_ts"):  # the survey logged Chicago local time
+        t[c] = pd.to_datetime(t[c]).dt.tz_localize("America/Chicago").dt.tz_convert("UTC")
+    t["distance_m"] = t["distance_total"] * 1609.344
+    return t
+
+
+def _match_trips(drives: pd.DataFrame, trips: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each trip: how many drives overlap it, and their distance; which drives overlap no trip."""
+    t0 = pd.to_datetime(drives["start_time"])
+    t1 = t0 + pd.to_timedelta(drives["duration_s"], unit="s")
+    slack = pd.Timedelta(seconds=5)
+    per, dist = [], []
+    used = np.zeros(len(drives), bool)
+    for _, tr in trips.iterrows():
+        m = ((drives["vehicle_id"] == tr.vehicle_id) & (t0 < tr.end_ts + slack) & (t1 > tr.start_ts - slack)).to_numpy()
+        used |= m
+        per.append(m.sum())
+        dist.append(drives.loc[m, "distance_m"].sum())
+    return np.array(per), np.array(dist), ~used
+
+
+def test_cmap_fleet_ingests_to_3578_km(cmap_wh):
+    wh, res = cmap_wh
+    assert len(res.ingested) == 48 and res.quarantined == [] and res.duplicates == []
+    assert res.table_version == 0 == wh.version()
+    km = wh.drives()["distance_m"].to_numpy().sum() / 1000
+    assert km == pytest.approx(3578, rel=0.02)
+    assert wh.samples().num_rows == res.n_samples == wh.drives()["n_samples"].to_numpy().sum()
+    vehicles = set(wh.drives()["vehicle_id"].to_pylist())
+    assert len(vehicles) == 22 and "4033363_3" in vehicles
+
+
+def test_cmap_drives_cover_the_survey_trips(cmap_wh):
+    """Default gap_s = 30 s: 543 drives for the survey's 241 trips. Every trip is covered by the drives
+    that overlap it, with its distance to within 2 %, and no drive falls outside a trip. The extra drives
+    come from GPS dropouts of 30–296 s inside survey trips (trips.csv max_gap_between_samples_s), which
+    the survey bridges and our 30-s gap rule splits (see the gap_s = 300 test)."""
+    wh, _ = cmap_wh
+    drives = wh.drives().to_pandas()
+    trips = _trips()
+    assert len(trips) == 241
+    per, dist, orphan = _match_trips(drives, trips)
+    assert (per >= 1).all()
+    np.testing.assert_allclose(dist, trips["distance_m"], rtol=0.02)
+    assert not orphan.any()
+    assert len(drives) > len(trips)
+
+
+@pytest.mark.slow
+def test_cmap_with_a_300s_gap_rule_reproduces_the_survey_trips(tmp_path):
+    """With gap_s = 300 s (the survey's longest in-trip gap is 296 s) drives and trips are ~1:1."""
+    prof = load_profile(PROFILES / "cmap.yaml").model_copy(
+        update={"segmentation": load_profile(PROFILES / "cmap.yaml").segmentation.model_copy(update={"gap_s": 300.0})})
+    res = ingest([CMAP], prof, tmp_path / "wh", progress=False)
+    drives = Warehouse(tmp_path / "wh").drives().to_pandas()
+    trips = _trips()
+    per, dist, orphan = _match_trips(drives, trips)
+    assert len(res.drive_ids) == pytest.approx(241, rel=0.03)
+    assert (per == 1).mean() > 0.97
+    np.testing.assert_allclose(dist, trips["distance_m"], rtol=0.02)
+
+
+def test_reingest_adds_nothing(cmap_wh):
+    wh, first = cmap_wh
+    again = ingest([CMAP / "4033363_3", CMAP / "4033363_1"], PROFILES / "cmap.yaml", wh, progress=False)
+    assert again.ingested == [] and again.quarantined == []
+    assert len(again.duplicates) == 5
+    assert again.table_version == first.table_version == wh.version()
+
+
+def _make_bad_batch(folder: Path, good: Path, suffix: str) -> dict[str, Path]:
+    folder.mkdir(parents=True)
+    g = folder / f"good{suffix}"
+    shutil.copyfile(good, g)
+    data = good.read_bytes()
+    files = {"good": g, "zero": folder / f"zero{suffix}", "truncated": folder / f"truncated{suffix}",
+             "garbage": folder / f"garbage{suffix}"}
+    files["zero"].write_bytes(b"")
+    files["truncated"].write_bytes(data[: len(data) // 2 + 7])  # not on a record boundary
+    files["garbage"].write_bytes(np.random.default_rng(7).integers(0, 256, 4096, dtype=np.uint8).tobytes())
+    return files
+
+
+@pytest.mark.parametrize("fmt, good, profile", [
+    ("csv", CMAP / "4033363_3" / "2007-08-20.csv.zst", "cmap.yaml"),
+    ("rosbag1", SAMPLE / "ros" / "robot_localization_test1_husky.bag", "husky_bag_odom.yaml"),
+    ("mcap", SAMPLE / "ros" / "robot_localization_test1_husky_odom_fix.zstd.mcap", "husky_mcap_odom.yaml"),
+    ("rosbag2", SAMPLE / "ros" / "autoware_bag_ego_trajectory.db3", "autoware_db3.yaml"),
+    ("can", SAMPLE / "can" / "cmap_4033363_3_2007-08-22_prius.log", "can_prius.yaml"),
+    ("can", SAMPLE / "can" / "cmap_4033363_3_2007-08-22_prius.blf", "can_prius.yaml"),
+])
+def test_zero_length_truncated_and_garbage_files_are_quarantined_and_the_rest_goes_in(tmp_path, fmt, good, profile):
+    suffix = "".join(good.suffixes[-2:]) if good.name.endswith(".csv.zst") else good.suffix
+    files = _make_bad_batch(tmp_path / "batch", good, suffix)
+    prof = load_profile(PROFILES / profile)
+    res = ingest([files["good"], files["zero"], files["truncated"], files["garbage"]], prof, tmp_path / "wh",
+                 progress=False)
+    assert [r["file"] for r in res.ingested] == [str(files["good"])]
+    assert len(res.ingested[0]["drive_ids"]) >= 1
+    q = {Path(r["file"]).stem.split(".")[0]: r for r in res.quarantined}
+    assert set(q) == {"zero", "truncated", "garbage"}, res.quarantined
+    assert "zero-length" in q["zero"]["reason"]
+    for r in q.values():
+        assert r["reason"] and str(tmp_path) in r["reason"] or "zero-length" in r["reason"]
+    wh = Warehouse(tmp_path / "wh")
+    qt = wh.quarantine().to_pylist()
+    assert sorted(Path(r["file"]).name for r in qt) == sorted(files[k].name for k in ("zero", "truncated", "garbage"))
+    assert all(r["reason"] and r["error"] for r in qt)
+    assert wh.version() == 0 and wh.drives().num_rows == len(res.ingested[0]["drive_ids"])
+
+
+def test_dbc_without_the_signal_and_missing_topic_are_quarantined(tmp_path):
+    can_prof = load_profile(PROFILES / "can_prius.yaml").model_dump(exclude={"base_dir", "source"})
+    can_prof["speed"] = {"dbc": str(SAMPLE / "can" / "opendbc_toyota_prius_2010_pt.dbc"), "message": "SPEED",
+                         "signal": "NO_SUCH_SIGNAL"}
+    res = ingest([SAMPLE / "can" / "cmap_4033363_3_2007-08-22_prius.log"], {k: v for k, v in can_prof.items()
+                                                                          if v not in (None, [], {})},
+                 tmp_path / "wh", progress=False)
+    assert res.ingested == [] and len(res.quarantined) == 1
+    assert "NO_SUCH_SIGNAL" in res.quarantined[0]["reason"]
+    ros = {"format": "rosbag1", "speed": {"topic": "/no/such/topic", "field": "twist.twist.linear.x"}}
+    res2 = ingest([SAMPLE / "ros" / "robot_localization_test1_husky.bag"], ros, tmp_path / "wh", progress=False)
+    assert len(res2.quarantined) == 1 and "/no/such/topic" in res2.quarantined[0]["reason"]
+    assert "/husky_velocity_controller/odom" in res2.quarantined[0]["reason"]  # says what is there
+    assert Warehouse(tmp_path / "wh").version() is None  # nothing committed
+
+
+def test_missing_path_is_quarantined_not_fatal(tmp_path):
+    res = ingest([tmp_path / "nope.csv", CMAP / "4033363_1"], PROFILES / "cmap.yaml", tmp_path / "wh", progress=False)
+    assert len(res.ingested) == 1 and len(res.quarantined) == 1
+    assert "no such file" in res.quarantined[0]["reason"]
+
+
+_KILL_SCRIPT = """
+import os, sys
+sys.path.insert(0, {root!r})
+from tasks.ingest import warehouse
+def killed(self, drives, meta):
+    os._exit(137)  # the process dies after the samples commit, before the drives commit
+warehouse.Warehouse._append_drives = killed
+from tasks.ingest.ingest import ingest
+ingest(sys.argv[3:], sys.argv[1], sys.argv[2], progress=False)
+"""
+
+
+def test_kill_between_samples_and_drives_commit_leaves_previous_version_intact(tmp_path):
+    root = tmp_path / "wh"
+    first = ingest([CMAP / "4033363_1"], PROFILES / "cmap.yaml", root, progress=False)
+    wh = Warehouse(root)
+    before_drives = wh.drives()
+    before_samples = wh.samples()
+    script = tmp_path / "kill.py"
+    script.write_text(_KILL_SCRIPT.format(root=str(ROOT)))
+    batch = [str(CMAP / "4033363_3")]
+    proc = subprocess.run([sys.executable, str(script), str(PROFILES / "cmap.yaml"), str(root), *batch],
+                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 137, proc.stderr
+    # orphan samples were written ...
+    from deltalake import DeltaTable
+    assert DeltaTable(wh.table_path("samples")).version() == 1
+    # ... but the dataset is the previous one
+    assert wh.version() == first.table_version == 0
+    assert wh.drives().equals(before_drives)
+    assert wh.samples().equals(before_samples)
+    # re-ingest: everything goes in once, no duplicate samples from the orphans
+    again = ingest(batch, PROFILES / "cmap.yaml", root, progress=False)
+    assert again.table_version == 1 and len(again.ingested) == 4 and again.duplicates == []
+    d = wh.drives()
+    assert len(set(d["drive_id"].to_pylist())) == d.num_rows
+    s = wh.samples(columns=["speed_mps"]).to_pandas()
+    counts = s.groupby("drive_id").size()
+    expected = d.to_pandas().set_index("drive_id")["n_samples"]
+    pd.testing.assert_series_equal(counts.sort_index(), expected.sort_index(), check_names=False)
+    # version pinning returns the older dataset
+    assert wh.drives(version=0).equals(before_drives)
+    assert wh.samples(version=0).equals(before_samples)
+    assert [h["version"] for h in wh.history()] == [1, 0]
+
+
+def test_cli_json_ingest_list_export_versions(tmp_path, capsys):
+    w = str(tmp_path / "wh")
+    assert main(["ingest", str(CMAP / "4033363_1"), "--profile", str(PROFILES / "cmap.yaml"), "-w", w, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["table_version"] == 0 and len(out["ingested"]) == 1 and out["quarantined"] == []
+    assert set(out["ingested"][0]) >= {"file", "drive_ids", "samples"}
+    assert main(["drives", "list", "-w", w, "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert len(rows) == len(out["ingested"][0]["drive_ids"])
+    assert set(rows[0]) >= {"drive_id", "vehicle_id", "source_file", "source_sha256", "source_format", "duration_s",
+                            "distance_m", "max_speed_mps", "mean_pos_speed_mps", "tags"}
+    assert rows[0]["tags"]["region"] == "chicago" and rows[0]["source_format"] == "csv"
+    did = rows[0]["drive_id"]
+    assert main(["drives", "export", did, "--out", str(tmp_path / "d.parquet"), "-w", w, "--json"]) == 0
+    exp = json.loads(capsys.readouterr().out)
+    tab = pq.read_table(tmp_path / "d.parquet")
+    assert tab.column_names == ["t_s", "speed_mps"] and tab.num_rows == exp["samples"] == rows[0]["n_samples"]
+    assert tab.schema.field("speed_mps").metadata[b"unit"] == b"m/s"
+    assert np.sum(tab["speed_mps"].to_numpy()) == pytest.approx(rows[0]["distance_m"])
+    assert main(["drives", "export", did, "--out", str(tmp_path / "d.csv"), "-w", w]) == 0
+    assert (tmp_path / "d.csv").read_text().splitlines()[0] == '"t_s","speed_mps"'
+    capsys.readouterr()
+    assert main(["warehouse", "versions", "-w", w, "--json"]) == 0
+    hist = json.loads(capsys.readouterr().out)
+    assert hist[0]["version"] == 0 and hist[0]["n_ingested"] == 1
+    assert main(["drives", "export", "nope-0000", "--out", str(tmp_path / "x.csv"), "-w", w, "--json"]) == 2
+    err = json.loads(capsys.readouterr().out)
+    assert err["ok"] is False and err["error"] == "WarehouseError"
