@@ -98,6 +98,21 @@ def test_properties_counts_rows_and_transitions(drives, wk, b):
             assert np.max(np.abs(step)) <= tpm.speed_bin_mps + tpm.accel_bin_mps2 / 2 + 1e-9
 
 
+@settings(max_examples=30, deadline=None)
+@given(drive_lists)
+def test_dense_and_sort_counting_paths_agree(drives):
+    import tasks.markov.tpm as mod
+
+    dense = build_tpm(drives)
+    old = mod._DENSE_MAX
+    mod._DENSE_MAX = 0
+    try:
+        sort = build_tpm(drives)
+    finally:
+        mod._DENSE_MAX = old
+    assert dense.equals(sort, meta=True)
+
+
 def test_forward_acceleration_is_the_step_about_to_be_applied():
     assert_array_equal(forward_accel([0.0, 2.0, 3.0], dt_s=0.5), [4.0, 2.0, 0.0])
 

@@ -286,19 +286,37 @@ def forward_accel(v: npt.ArrayLike, dt_s: float = 1.0) -> FloatArray:
 
 def _concat(drives: Iterable[np.ndarray], where: str) -> tuple[FloatArray, IntArray]:
     parts, lengths = [], []
-    for n, d in enumerate(drives):
+    for d in drives:
         arr = np.asarray(d, dtype=float).reshape(-1)
-        if arr.size == 0:
-            continue
-        if not np.all(np.isfinite(arr)) or np.any(arr < 0):
-            raise CycleError(f"{where}: drive #{n} has NaN, infinite or negative speeds; "
-                             "speeds must be finite and ≥ 0 m/s", where=where, drive=n)
-        parts.append(arr)
-        lengths.append(arr.size)
+        if arr.size:
+            parts.append(arr)
+            lengths.append(arr.size)
     if not parts:
         raise InputError(f"{where}: no drives (or only empty ones) to build a TPM from; "
                          "check the category and dataset version", where=where)
-    return np.concatenate(parts), np.asarray(lengths, dtype=np.int64)
+    v = np.concatenate(parts)
+    lengths_a = np.asarray(lengths, dtype=np.int64)
+    lo, hi = v.min(), v.max()
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo >= 0):
+        bad = ~np.isfinite(v) | (v < 0)
+        k = int(np.flatnonzero(bad)[0])
+        n = int(np.searchsorted(np.cumsum(lengths_a), k, side="right"))
+        kind = "negative" if np.isfinite(v[k]) else "NaN or infinite"
+        raise CycleError(f"{where}: drive #{n} has {kind} speeds ({int(bad.sum())} bad samples in all); "
+                         "speeds must be finite and ≥ 0 m/s", where=where, drive=n)
+    return v, lengths_a
+
+
+def _bin_into(x: FloatArray, width: float, buf: FloatArray) -> IntArray:
+    """:func:`_bin` with one scratch buffer (same arithmetic, so the same bits)."""
+    np.divide(x, width, out=buf)
+    buf += 0.5
+    np.floor(buf, out=buf)
+    return buf.astype(np.int64)
+
+
+#: build with a dense bincount over (visited × visited) keys up to this many cells, else sort
+_DENSE_MAX = 1 << 25
 
 
 def build_tpm(drives: Iterable[np.ndarray], dt_s: float = 1.0, speed_bin_kmh: float = 1.0,
@@ -312,7 +330,10 @@ def build_tpm(drives: Iterable[np.ndarray], dt_s: float = 1.0, speed_bin_kmh: fl
         n_transitions, n_states (= n_states_visited, states seen in the data; the grid size is the
         ``n_states`` property), n_states_live, bins and dead_end_policy are added.
 
-    Vectorised: one concatenation, one sort-based ``np.unique`` over int64 transition keys.
+    Vectorised: one concatenation, binning with one scratch buffer, then the transition keys
+    (from, to) are counted with a dense ``np.bincount`` over the visited states (when
+    visited² ≤ 2²⁵ cells) or a sort-based ``np.unique`` over int64 keys otherwise; the pairs
+    crossing a drive boundary are masked out, never counted.
     """
     if not (np.isfinite(speed_bin_kmh) and speed_bin_kmh > 0 and np.isfinite(accel_bin_mps2) and accel_bin_mps2 > 0):
         raise InputError(f"build_tpm: bin widths must be positive (speed {speed_bin_kmh!r} km/h, "
@@ -323,28 +344,55 @@ def build_tpm(drives: Iterable[np.ndarray], dt_s: float = 1.0, speed_bin_kmh: fl
     w = speed_bin_kmh * KMH
     ends = np.cumsum(lengths) - 1  # index of each drive's last sample
     a = np.empty_like(v)
-    a[:-1] = np.diff(v) / dt_s
+    np.subtract(v[1:], v[:-1], out=a[:-1])
+    if dt_s != 1.0:
+        a[:-1] /= dt_s
     a[ends] = 0.0
-    i = _bin(v, w)
-    jr = _bin(a, accel_bin_mps2)
+    buf = np.empty_like(v)
+    i = _bin_into(v, w, buf)
+    jr = _bin_into(a, accel_bin_mps2, buf)
+    del a, buf
     m0 = int(jr.min())
-    j = jr - m0
+    jr -= m0
     n_speed = int(i.max()) + 1
-    n_accel = int(j.max()) + 1
-    s = i * n_accel + j
+    n_accel = int(jr.max()) + 1
+    i *= n_accel
+    i += jr
+    s = i  # state of every sample
+    del jr
     n_states = n_speed * n_accel
-    has_next = np.ones(v.size, dtype=bool)
-    has_next[ends] = False
-    src = s[has_next]
-    dst = s[1:][has_next[:-1]]
-    keys, cnt = np.unique(src * n_states + dst, return_counts=True)
-    rows = keys // n_states
+    n_tr = int(v.size - lengths.size)
+    occ = np.bincount(s, minlength=n_states)
+    visited = np.flatnonzero(occ)
+    nv = int(visited.size)
+    cross = ends[:-1]  # key positions k → k+1 that cross from one drive into the next
+    if nv * nv <= _DENSE_MAX:
+        lut = np.zeros(n_states, dtype=np.int64)
+        lut[visited] = np.arange(nv)
+        c = lut[s]
+        key = c[:-1] * nv
+        key += c[1:]
+        key[cross] = nv * nv  # sentinel bin, dropped
+        dense = np.bincount(key, minlength=nv * nv + 1)[:-1]
+        nz = np.flatnonzero(dense)
+        cnt = dense[nz]
+        rows = visited[nz // nv]
+        cols = visited[nz % nv]
+    else:
+        key = s[:-1] * n_states
+        key += s[1:]
+        key[cross] = -1
+        keys, cnt = np.unique(key, return_counts=True)
+        if keys.size and keys[0] == -1:
+            keys, cnt = keys[1:], cnt[1:]
+        rows = keys // n_states
+        cols = keys % n_states
     indptr = np.zeros(n_states + 1, dtype=np.int64)
     np.cumsum(np.bincount(rows, minlength=n_states), out=indptr[1:])
-    visited = np.unique(s)
+    assert int(cnt.sum()) == n_tr
     info = dict(meta)
     info.update({
-        "n_drives": int(lengths.size), "n_samples": int(v.size), "n_transitions": int(src.size),
+        "n_drives": int(lengths.size), "n_samples": int(v.size), "n_transitions": n_tr,
         "n_states": int(visited.size), "n_states_visited": int(visited.size), "n_states_live": int(np.count_nonzero(np.diff(indptr))),
         "speed_bin_kmh": float(speed_bin_kmh), "accel_bin_mps2": float(accel_bin_mps2), "dt_s": float(dt_s),
         "dead_end_policy": DEAD_END_POLICY, "accel_definition": "forward difference, last sample 0",
@@ -352,7 +400,7 @@ def build_tpm(drives: Iterable[np.ndarray], dt_s: float = 1.0, speed_bin_kmh: fl
     })
     return TransitionMatrix(speed_bin_mps=float(w), accel_bin_mps2=float(accel_bin_mps2), n_speed=n_speed,
                             accel_min_mps2=float((m0 - 0.5) * accel_bin_mps2), n_accel=n_accel,
-                            indptr=indptr, indices=(keys % n_states).astype(np.int64), counts=cnt.astype(np.int64),
+                            indptr=indptr, indices=cols.astype(np.int64), counts=cnt.astype(np.int64),
                             meta=info)
 
 
