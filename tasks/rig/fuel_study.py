@@ -118,17 +118,27 @@ def generate_study_cycles(n: int, seed: int = 0, vehicle: Any = None, duration_s
         else:
             tpm = build_tpm(drives, dt_s=1.0, category="fleet", source=str(folder))
             chain = compile_chain(tpm, vehicle=veh)
-            states = generate_states(chain, seed, range(n), duration_s)
             cycles = []
-            for k in range(n):
-                st = states.get(k)
-                if st is None:
-                    continue
-                v = np.asarray(tpm.trace(st), dtype=float)
-                cycles.append(cycle_from_arrays(f"gen_s{seed}_k{k:04d}", np.arange(v.size, dtype=float), v,
-                                                source=f"markov chain {k} of seed {seed}, TPM of {folder.name}"))
+            k0, capped = 0, 0
+            while len(cycles) < n:  # chains that never return to standstill (capped) are skipped
+                if k0 > 20 * n:
+                    raise InputError(f"--generate {n}: only {len(cycles)} of {k0} Markov chains returned to "
+                                     f"standstill; use a longer --duration or --cycles DIR")
+                batch = range(k0, k0 + (n - len(cycles)) + 8)
+                states = generate_states(chain, seed, batch, duration_s)
+                for k in batch:
+                    st = states.get(k)
+                    if st is None:
+                        capped += 1
+                        continue
+                    if len(cycles) < n:
+                        v = np.asarray(tpm.trace(st), dtype=float)
+                        cycles.append(cycle_from_arrays(f"gen_s{seed}_k{k:04d}", np.arange(v.size, dtype=float), v,
+                                                        source=f"markov chain {k} of seed {seed}, TPM of {folder.name}"))
+                k0 = batch.stop
             return cycles, {"source": "markov", "fleet": str(folder), "n_drives": len(drives),
-                            "tpm_states": int(tpm.meta.get("n_states", 0)), "duration_s": duration_s, "seed": seed}
+                            "tpm_states": int(tpm.meta.get("n_states", 0)), "duration_s": duration_s, "seed": seed,
+                            "chains_capped": capped}
     if method not in ("auto", "microtrips", "markov"):
         raise InputError(f"method {method!r}: expected auto, markov or microtrips")
     trips = micro_trips(drives)
