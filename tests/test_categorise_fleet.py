@@ -9,6 +9,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.compute as pc
 import pytest
 import yaml
@@ -102,8 +103,7 @@ def test_tpm_per_category_rows_sum_to_one_and_transitions_are_samples_minus_driv
     tpm = get_or_build_tpm(fleet.wh, category)
     members = categorise(fleet.wh, categories=[category])[category]
     dr = fleet.wh.drives(1)
-    n_samples = int(pc.sum(dr.filter(pc.is_in(dr["drive_id"], value_set=__import__("pyarrow").array(members)))
-                           ["n_samples"]).as_py())
+    n_samples = int(pc.sum(dr.filter(pc.is_in(dr["drive_id"], value_set=pa.array(members)))["n_samples"]).as_py())
     assert tpm.meta["n_drives"] == len(members)
     assert tpm.meta["n_transitions"] == n_samples - len(members) == int(tpm.counts.sum())
     live = np.diff(tpm.indptr) > 0
