@@ -113,9 +113,15 @@ def main() -> None:
     print(f"python loop: {states:>10d} states ({n_base} chains) in {base_s:6.2f} s = {base_rate / 1e6:6.3f} M states/s")
     print(f"ratio vectorised / loop: {vec_rate / base_rate:.1f} x   (goal ≥ 5 M states/s per core)")
 
-    # 3. time to the first NEDC-equivalent candidate
+    # 3. generation + selection end to end (screened α, β, γ sums; exact check of the survivors)
     veh = PRESETS["paper-d"]
     tg = targets_from("nedc-1220", veh)
+    r = generate_candidates(tpm, tg, veh, psi=(0.06, 0.04, 0.24), duration_s=args.duration, n=10**9, seed=2,
+                            batch=args.batch, max_tries=n_vec, partial_ok=True)
+    print(f"generate+select: {r.tried} candidates judged, {r.accepted} accepted ({100 * r.acceptance_rate:.2f} %) "
+          f"in {r.seconds:.2f} s = {r.states_generated / r.seconds / 1e6:.2f} M states/s")
+
+    # 4. time to the first NEDC-equivalent candidate
     times, tried, acc = [], 0, 0
     for seed in range(n_seeds):
         t = time.perf_counter()

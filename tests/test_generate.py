@@ -368,3 +368,18 @@ def test_partial_ok_returns_what_was_found(cmap_tpm):
     res = generate_candidates(cmap_tpm, tg, VEH, duration_s=1220, n=1000, seed=11, max_tries=400, partial_ok=True)
     assert res.tried == 400 and res.accepted == len(res.candidates) < 1000
     assert res.acceptance_rate == res.accepted / 400
+
+
+def test_screen_sums_equal_abg_on_the_played_back_traces(cmap_tpm):
+    from tasks.markov.generate import Screen
+
+    ch = compile_chain(cmap_tpm)
+    tg = targets_from("nedc-1220", VEH)
+    scr = Screen(ch, VEH, tg, (0.06, 0.04, 0.24))
+    seqs = [s for s in generate_states(ch, 3, range(30), duration_s=400).values() if s is not None]
+    rel, ok = scr.judge_many(seqs)
+    for i, s in enumerate(seqs):
+        a, b, g = abg(VEH, ch.speed_mps[s])
+        exact = np.array([a / tg.alpha - 1, b / tg.beta - 1, g / tg.gamma - 1])
+        assert rel[i] == pytest.approx(exact, rel=1e-9, abs=1e-12)
+        assert ok[i] == bool(np.all(np.abs(exact) <= (0.06, 0.04, 0.24)))

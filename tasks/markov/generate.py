@@ -170,6 +170,8 @@ class Chain:
     dt_s: float
     alias_q: FloatArray
     alias_next: IntArray
+    speed_bin: IntArray
+    bin_speed_mps: FloatArray
     info: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -293,6 +295,8 @@ def compile_chain(tpm: TransitionMatrix, a_max: Any = None, vehicle: Vehicle | N
     q, alias_next = _alias_tables(indptr, indices, p)
     chain = Chain(indptr=indptr, indices=indices, cum=cum, speed_mps=speed, standstill=standstill,
                   start=start, dt_s=dt, alias_q=q, alias_next=alias_next,
+                  speed_bin=np.asarray(tpm.speed_bin_of(np.arange(n)), dtype=np.int64),
+                  bin_speed_mps=np.asarray(tpm.speed_of(np.arange(tpm.n_speed) * tpm.n_accel), dtype=float),
                   info={"a_max": label, "dt_s": dt, "n_transitions_in": int(tpm.indices.size),
                         "n_rerouted": n_rerouted, "n_masked": n_masked, "n_pruned": n_pruned,
                         "n_transitions": int(indices.size),
@@ -343,12 +347,57 @@ def _alias_tables(indptr: IntArray, indices: IntArray, probs: FloatArray) -> tup
     return q, alias
 
 
+class Screen:
+    """Running α, β, γ sums during generation, to judge most chains without their trace.
+
+    Every step n ≥ 1 of a finished chain's played-back trace contributes, for the speed-bin pair (v_{n−1}, v_n), the
+    row ``[T·v_n³, T·v_n, T·(v_n² − v_{n−1}²)/2, v_n]`` of a table built once per vehicle with
+    :func:`tasks.vehicle.modes` (T = 1 when that function calls sample n traction), so the sums
+    give α = Σ₀/Σ₃, β = Σ₁/Σ₃, γ = Σ₂/(Σ₃ Δt) exactly as :func:`tasks.measures.abg` (up to the
+    order of summation). The screen passes chains within ψ·(1 + 10⁻⁹) + 10⁻¹²; those are then
+    judged on their trace by :func:`tasks.markov.select.evaluate_batch` (the decision of record).
+    """
+
+    def __init__(self, chain: Chain, vehicle: Vehicle, targets: Targets, psi: tuple[float, float, float]) -> None:
+        from tasks.vehicle import TRACTION, modes
+
+        v = chain.bin_speed_mps
+        self.n_speed = int(v.size)
+        vi = np.repeat(v, v.size)
+        vj = np.tile(v, v.size)
+        trac = (modes(vehicle, np.stack([vi, vj], axis=1), chain.dt_s)[:, 1] == TRACTION).astype(float)
+        self.weights = np.stack([trac * vj**3, trac * vj, trac * 0.5 * (vj**2 - vi**2), vj], axis=1)
+        self.columns = [np.ascontiguousarray(c) for c in self.weights.T]
+        self.speed_bin = chain.speed_bin
+        self.dt = chain.dt_s
+        self.target = np.asarray(targets.as_tuple())
+        self.limit = np.asarray(psi) * (1 + 1e-9) + 1e-12
+
+    def __call__(self, acc: FloatArray) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+        """(θ/θ′ − 1 as (m, 3), passes) from summed table rows (m, 4)."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            th = np.stack([acc[:, 0] / acc[:, 3], acc[:, 1] / acc[:, 3], acc[:, 2] / (acc[:, 3] * self.dt)], axis=1)
+            rel = th / self.target[None, :] - 1.0
+        ok = np.all(np.abs(rel) <= self.limit[None, :], axis=1) & (acc[:, 3] > 0)
+        return rel, ok
+
+    def judge_many(self, seqs: Sequence[npt.ArrayLike]) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+        """(θ/θ′ − 1 as (m, 3), passes) of m state sequences, in one vectorised pass."""
+        lengths = np.array([len(q) - 1 for q in seqs], dtype=np.int64)
+        sbs = [self.speed_bin[q] for q in seqs]
+        idx = np.concatenate([b[:-1] * self.n_speed + b[1:] for b in sbs])
+        starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+        acc = np.stack([np.add.reduceat(c[idx], starts) for c in self.columns], axis=1)
+        acc[lengths == 0] = 0.0
+        return self(acc)
+
+
 class ChainStream:
     """Advance many chains at once; candidates k_start… are loaded into free slots as others end.
 
     Iterate to get ``(k, states)`` as chains end (``states`` is None for a capped chain), in
     completion order. Lower :attr:`limit` to stop loading candidates ≥ limit (chains already
-    running with k ≥ limit are dropped). Each step takes every active chain's next uniform from
+    running with k ≥ limit are dropped). ``states`` are int32 state ids. Each step takes every active chain's next uniform from
     its own stream (:func:`candidate_rng`, drawn in blocks of :data:`UNIFORM_BLOCK`) and its next
     state from the alias tables.
     """
@@ -361,16 +410,19 @@ class ChainStream:
         self.deadline = deadline
         self.states_generated = 0
 
-    def __iter__(self) -> Iterator[tuple[int, IntArray | None]]:
+    def __iter__(self) -> Iterator[tuple[int, npt.NDArray[np.int32] | None]]:
         ch, B, S, cap = self.chain, UNIFORM_BLOCK, self.slots, self.cap
-        off, deg, q, nxt_tab, alias_tab = ch.indptr[:-1], np.diff(ch.indptr), ch.alias_q, ch.indices, ch.alias_next
+        off, deg, q = ch.indptr[:-1], np.diff(ch.indptr), ch.alias_q
         degf = deg.astype(float)
+        # next state of alias entry e: pair[2e] if the draw is below q[e], else pair[2e + 1]
+        pair = np.stack([ch.indices, ch.alias_next], axis=1).reshape(-1)
         standstill = ch.standstill
         buf = np.empty(S * cap, dtype=np.int32)      # buffer row r of the traces: [r·cap, (r+1)·cap)
         U = np.empty(S * B)                           # buffer row r of the uniforms: [r·B, (r+1)·B)
         bgs: list[Any] = [None] * S
         cand_of_row = np.full(S, -1, dtype=np.int64)
         free = list(range(S - 1, -1, -1))            # unused buffer rows
+        n_min = self.n_min
 
         def start(r: int) -> bool:
             """Load the next candidate into buffer row r (False when there is none)."""
@@ -390,34 +442,34 @@ class ChainStream:
                 new.append(free.pop())
             return np.asarray(new, dtype=np.int64)
 
-        # per active chain, compact arrays in the same order; the number of active chains ramps
-        # up from RAMP_FROM, doubling every n_min/2 steps, so a small request finishes early
+        # per active chain, compact arrays in the same order: buffer row, state, the flat index of
+        # the next trace sample (bp) and of the next uniform (up). The number of active chains
+        # ramps up from RAMP_FROM, doubling every n_min/2 steps, so a small request ends early.
         row = grow(min(S, RAMP_FROM))
         state = np.full(row.size, ch.start, dtype=np.int64)
-        pos = np.ones(row.size, dtype=np.int64)      # samples written (sample 0 = start)
-        upos = np.zeros(row.size, dtype=np.int64)    # next uniform within the block
-        rowB, rowC = row * B, row * cap
-        half = max(1, self.n_min // 2)
+        bp = row * cap + 1
+        up = row * B
+        bmin, bcap, uend = row * cap + n_min, row * cap + cap, row * B + B
+        half = max(1, n_min // 2)
         step = 0
         while row.size:
-            u = U[rowB + upos]
-            x = u * degf[state]
+            x = U[up] * degf[state]
             i = x.astype(np.int64)
             e = off[state] + i
-            nxt = np.where(x - i < q[e], nxt_tab[e], alias_tab[e])
-            buf[rowC + pos] = nxt
-            pos += 1
-            upos += 1
+            nxt = pair[2 * e + (x - i >= q[e])]
+            buf[bp] = nxt
+            bp += 1
+            up += 1
             state = nxt
             self.states_generated += row.size
-            ended = (pos >= self.n_min) & standstill[nxt]
-            fin = ended | (pos >= cap)
-            refill = upos == B
+            ended = standstill[nxt] & (bp >= bmin)
+            fin = ended | (bp >= bcap)
+            refill = up == uend
             if refill.any():
                 for j in np.flatnonzero(refill).tolist():
                     r = int(row[j])
                     bgs[r].random(out=U[r * B:(r + 1) * B])
-                    upos[j] = 0
+                    up[j] = r * B
             changed = False
             if fin.any():
                 keep = np.ones(row.size, dtype=bool)
@@ -425,16 +477,16 @@ class ChainStream:
                     r = int(row[j])
                     k = int(cand_of_row[r])
                     if k < self.limit:
-                        yield k, (buf[r * cap:r * cap + pos[j]].astype(np.int64) if ended[j] else None)
+                        yield k, (buf[r * cap:int(bp[j])].copy() if ended[j] else None)
                     if start(r):
-                        state[j], pos[j], upos[j] = ch.start, 1, 0
+                        state[j], bp[j], up[j] = ch.start, r * cap + 1, r * B
                     else:
                         keep[j] = False
                         free.append(r)
                 if self.limit < self.next_k:
                     keep &= cand_of_row[row] < self.limit
                 if not keep.all():
-                    row, state, pos, upos = row[keep], state[keep], pos[keep], upos[keep]
+                    row, state, bp, up = row[keep], state[keep], bp[keep], up[keep]
                     changed = True
             step += 1
             if free and step % 16 == 0 and self.next_k < self.limit:
@@ -444,11 +496,11 @@ class ChainStream:
                     if new.size:
                         row = np.concatenate([row, new])
                         state = np.concatenate([state, np.full(new.size, ch.start, dtype=np.int64)])
-                        pos = np.concatenate([pos, np.ones(new.size, dtype=np.int64)])
-                        upos = np.concatenate([upos, np.zeros(new.size, dtype=np.int64)])
+                        bp = np.concatenate([bp, new * cap + 1])
+                        up = np.concatenate([up, new * B])
                         changed = True
             if changed:
-                rowB, rowC = row * B, row * cap
+                bmin, bcap, uend = row * cap + n_min, row * cap + cap, row * B + B
             if self.deadline is not None and step % 64 == 0 and time.monotonic() > self.deadline:
                 raise _Timeout()
 
@@ -570,13 +622,37 @@ class _Job:
         codes = np.full(k1 - k0, -1, dtype=np.int8)
         accepted: dict[int, tuple[FloatArray, float | None]] = {}
         best: tuple[float, int, list[float]] | None = None
+        screen = Screen(self.chain, self.vehicle, self.targets, self.psi)
         stream = ChainStream(self.chain, self.seed, k0, k1, self.n_min, self.cap, self.batch, deadline)
+        psi_arr = np.asarray(self.psi)
         pend_k: list[int] = []
         pend_v: list[FloatArray] = []
+        raw_k: list[int] = []
+        raw_s: list[npt.NDArray[np.int32]] = []
+
+        def screen_raw() -> None:
+            nonlocal best
+            if not raw_k:
+                return
+            rel, ok = screen.judge_many(raw_s)
+            sc = np.max(np.abs(rel) / psi_arr[None, :], axis=1)
+            sc = np.where(np.isfinite(sc), sc, np.inf)
+            j = int(np.argmin(sc))
+            if math.isfinite(sc[j]) and (best is None or (float(sc[j]), raw_k[j]) < (best[0], best[1])):
+                best = (float(sc[j]), raw_k[j], rel[j].tolist())
+            for i, k in enumerate(raw_k):
+                if ok[i]:
+                    pend_k.append(k)
+                    pend_v.append(self.chain.speed_mps[raw_s[i]])
+                else:
+                    codes[k - k0] = REJECTED
+            raw_k.clear()
+            raw_s.clear()
         frontier = k0  # every k < frontier is judged
 
         def flush() -> None:
             nonlocal best
+            screen_raw()
             if not pend_k:
                 return
             ok, rel, sad = evaluate_batch(self.vehicle, pend_v, self.chain.dt_s, self.targets, self.psi,
@@ -600,10 +676,10 @@ class _Job:
                 if st is None:
                     codes[k - k0] = CAPPED
                 else:
-                    pend_k.append(k)
-                    pend_v.append(self.chain.speed_mps[st])
+                    raw_k.append(k)
+                    raw_s.append(st)
                 judged_since += 1
-                if len(pend_k) >= eval_every:
+                if len(raw_k) >= eval_every:
                     flush()
                 if want is not None and judged_since >= 64:
                     judged_since = 0
