@@ -109,3 +109,15 @@ def test_p3_as_in_the_paper_is_infeasible_with_our_discretisation(nedc, nedc_abg
         transform(nedc, {**nedc_abg, "e_recup_j": 1.2 * e0, "p_max_w": 40e3, "p_avg_w": 4000.0}, PAPER_D)
     assert ei.value.context["target"] in {"alpha", "beta", "gamma", "p_avg_w", "e_recup_j"}
     assert ei.value.context["solver_status"] == "Infeasible_Problem_Detected"
+
+
+def test_p1_with_paper_d_plain_jerk_objective(nedc, nedc_abg, tmp_path):
+    """cost="jerk", no deviation term: paper D's objective exactly; the checks hold as well."""
+    seg = max_accel_segment(70 * KMH, 120 * KMH, 17)
+    res = transform(nedc, nedc_abg, PAPER_D, inserts=[(seg, 1072.0)],
+                    options={"cost": "jerk", "deviation_weight": 0.0})
+    assert_accepted(res, nedc, tmp_path, "P1-plain-jerk", segments=[(1072, 1088)])
+    # plain jerk flattens the cycle: the result is much smoother than the default's
+    jerk = lambda v: float((np.diff(v, 2) ** 2).sum())  # noqa: E731
+    default = transform(nedc, nedc_abg, PAPER_D, inserts=[(seg, 1072.0)])
+    assert jerk(res.cycle.speed_mps) < jerk(default.cycle.speed_mps)

@@ -31,6 +31,10 @@ def transform_cmd(
     method: str = typer.Option("nlp", "--method", help="nlp (CasADi + IPOPT) or three-step (baseline)"),
     v_max_kmh: float = typer.Option(180.0, "--v-max-kmh", help="speed bound of the free samples [km/h]"),
     decel_max: Optional[float] = typer.Option(None, "--decel-max", help="optional deceleration limit [m/s²]"),
+    cost: str = typer.Option("jerk-change", "--cost",
+                             help="jerk-change (smooth change of the input, default) or jerk (paper D: ‖v̈‖²)"),
+    deviation_weight: float = typer.Option(1e-3, "--deviation-weight",
+                                           help="weight of Σ(v − v_start)² added to the cost [1/s⁴]"),
     plot: Optional[Path] = typer.Option(None, "--plot", help="write original vs transformed as PNG/SVG"),
     json_out: bool = typer.Option(False, "--json", help="machine-readable output on stdout"),
 ) -> None:
@@ -50,7 +54,8 @@ def transform_cmd(
         if val is not None:
             targets[k] = float(val)
     inserts = [(read_cycle(f).speed_mps, float(t)) for f, t in zip(insert, at)]
-    opts = TransformOptions(v_max_mps=v_max_kmh * KMH, decel_max_mps2=decel_max)
+    opts = TransformOptions(v_max_mps=v_max_kmh * KMH, decel_max_mps2=decel_max, cost=cost,
+                            deviation_weight=deviation_weight)
     res = transform(c, targets, veh, inserts=inserts, method=method, options=opts)
     p = write_cycle(res.cycle, out, metadata={"equicycle.method": method, "equicycle.kind": "transformed"})
     doc = {**res.to_dict(), "cycle": c.name, "vehicle": veh.name, "out": str(p)}

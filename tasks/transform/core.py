@@ -20,7 +20,7 @@ from tasks.cycles import Cycle
 from tasks.measures import measure
 from tasks.transform.check import CheckReport, check_result, describe_mode_violations
 from tasks.transform.feasibility import check_feasible, fixed_mode_violations
-from tasks.transform.nlp import INFEASIBLE_STATUSES, solve_nlp
+from tasks.transform.nlp import INFEASIBLE_STATUSES, LIMIT_STATUSES, solve_nlp
 from tasks.transform.problem import EQ_KEYS, SYMBOL, TARGET_KEYS, Problem, TransformOptions, build_problem
 from tasks.transform.three_step import solve_three_step
 from tasks.vehicle import KMH, Vehicle, a_max_mps2, load_vehicle
@@ -191,7 +191,8 @@ def _raise_for_nlp(p: Problem, sol: Any, rep: CheckReport, bad_fixed: Any) -> No
                 worst_in = (name, int(rows[j - off]), float(sol.g_ineq[j]))
                 break
             off += rows.size
-    infeasible = sol.status in INFEASIBLE_STATUSES or (worst_eq[1] > 1e-6)
+    limit_hit = sol.status in LIMIT_STATUSES
+    infeasible = sol.status in INFEASIBLE_STATUSES or (worst_eq[1] > 1e-6 and not limit_hit)
     if infeasible:
         if worst_eq[0] is not None and worst_eq[1] >= (worst_in[2] if worst_in else 0.0):
             key = worst_eq[0]

@@ -27,6 +27,9 @@ FloatArray = npt.NDArray[np.float64]
 INFEASIBLE_STATUSES = {"Infeasible_Problem_Detected", "Restoration_Failed", "Not_Enough_Degrees_Of_Freedom",
                        "Search_Direction_Becomes_Too_Small", "Error_In_Step_Computation"}
 
+#: IPOPT return statuses of a run stopped by a limit (no proof either way)
+LIMIT_STATUSES = {"Maximum_Iterations_Exceeded", "Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded"}
+
 
 @dataclass
 class NlpSolution:

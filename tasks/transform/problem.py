@@ -61,6 +61,8 @@ EQ_KEYS = ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j")
 #: keys of the bound targets (achieved ≤ target)
 UB_KEYS = ("p_max_w",)
 TARGET_KEYS = EQ_KEYS + UB_KEYS
+#: objective functions of the NLP (see :class:`TransformOptions`)
+COSTS = ("jerk-change", "jerk")
 #: symbols used in messages
 SYMBOL = {"alpha": "α′", "beta": "β′", "gamma": "γ′", "p_avg_w": "P′_avg", "e_recup_j": "E′_recup",
           "p_max_w": "P′_max"}
@@ -128,6 +130,15 @@ class TransformOptions:
     max_cpu_s : IPOPT wall-clock limit. [s]
     print_level : IPOPT print level (0 = silent).
     three_step_iter : iteration limit of the three-step method.
+    cost : ``jerk`` — paper D's f(v) = ‖v̈‖²; ``jerk-change`` (default) — ‖(v − v_start)̈‖², the
+        jerk of the *modification*, so the original's shape (its ramps and cruises) is kept and
+        only smooth changes are added. Plain jerk is minimised by flattening the whole cycle:
+        from NEDC or FTP-75 IPOPT finds traces near standstill with a few tall peaks that meet
+        α, β, γ and keep every mode but no longer look like driving (see the report).
+    deviation_weight : weight w of an extra w·Σ(v − v_start)² term [1/s⁴]; the default 1e-3
+        makes the cost strictly convex (``jerk-change`` alone is blind to linear drifts), which
+        cuts IPOPT's iterations from 50–200 to 20–30. Set 0 with ``cost="jerk"`` for paper D's
+        objective exactly.
     """
 
     margin_mps: float = 1e-4
@@ -138,6 +149,8 @@ class TransformOptions:
     max_cpu_s: float = 120.0
     print_level: int = 0
     three_step_iter: int = 200
+    cost: str = "jerk-change"
+    deviation_weight: float = 1e-3
 
 
 def resistance_sym(veh: Vehicle, v: Any, ops: Any) -> Any:
@@ -233,9 +246,18 @@ class Problem:
         return (m * resistance_sym(self.veh, v, ops) + res_fixed + self.veh.mass_kg * a) * v
 
     def cost(self, v: Any, ops: Any) -> Any:
-        """Jerk: Σ (v_{i+1} − 2 v_i + v_{i−1})². [(m/s)²]"""
-        d2 = v[2:self.n] - 2 * v[1:self.n - 1] + v[0:self.n - 2]
-        return ops.sum(d2 * d2)
+        """Σ (w_{i+1} − 2 w_i + w_{i−1})² with w = v (``jerk``) or w = v − v_start (``jerk-change``),
+        plus ``deviation_weight`` · Σ (v − v_start)². [(m/s)²]"""
+        o = self.options
+        if o.cost not in COSTS:
+            raise InputError(f"unknown cost {o.cost!r}; use one of {list(COSTS)}")
+        w = v - self.v_start if o.cost == "jerk-change" else v
+        d2 = w[2:self.n] - 2 * w[1:self.n - 1] + w[0:self.n - 2]
+        f = ops.sum(d2 * d2)
+        if o.deviation_weight:
+            d = v - self.v_start
+            f = f + o.deviation_weight * ops.sum(d * d)
+        return f
 
     def inequalities(self, v: Any, ops: Any) -> tuple[Any, list[tuple[str, npt.NDArray[np.int64]]]]:
         """All inequality constraints g(v) ≤ 0 and the (name, sample index) of each block."""
@@ -341,6 +363,10 @@ def build_problem(cycle: Cycle, targets: dict[str, float], veh: Vehicle,
                   inserts: Sequence[tuple[Any, float]] = (), options: TransformOptions | None = None) -> Problem:
     """Set up a :class:`Problem`: free samples, wanted modes, targets checked for keys/values."""
     options = options or TransformOptions()
+    if options.cost not in COSTS:
+        raise InputError(f"unknown cost {options.cost!r}; use one of {list(COSTS)}", cost=options.cost)
+    if not options.v_max_mps > IDLE_SPEED_MPS + options.margin_mps:
+        raise InputError(f"v_max={options.v_max_mps!r} m/s must be above the idle speed")
     unknown = sorted(set(targets) - set(TARGET_KEYS))
     if unknown:
         raise InputError(f"unknown target(s) {unknown}; known: {list(TARGET_KEYS)}", targets=unknown)
