@@ -21,9 +21,11 @@ Starting from the TPM's counts (:class:`tasks.markov.tpm.TransitionMatrix`):
    until every state the chain can reach has a path back to standstill.
 4. Rows are renormalised (probabilities ∝ the remaining counts).
 
-The result is a compact CSR (:class:`Chain`) with one *row-shifted cumulative* array: for row r
-with remaining probabilities p_1…p_m the entries are r + (p_1), r + (p_1+p_2), …, r + 1. Drawing
-the next state of many chains at once is then a single ``np.searchsorted(cum, r + u)``.
+The result is a compact CSR (:class:`Chain`) with, per row, Walker/Vose **alias tables**
+(threshold q and alias next-state per entry): with one uniform u, x = u·m, i = ⌊x⌋, the next
+state is entry i if x − i < q_i, else its alias — O(1) per draw, so many chains advance together
+in a handful of numpy gathers per step. (The row-shifted cumulative array ``cum``, r + P_r(≤ j),
+is kept for reference and for baselines that use ``searchsorted``.)
 
 Playback (states → speed trace)
 -------------------------------
@@ -45,9 +47,19 @@ Reproducibility
 Candidate k of seed s draws its uniforms from its own generator
 ``np.random.Generator(np.random.PCG64(np.random.SeedSequence(s, spawn_key=(k,))))`` — the k-th
 child of ``SeedSequence(s).spawn(...)`` — in blocks of :data:`UNIFORM_BLOCK`, and uses its n-th
-uniform for its n-th step. Which chains share a vectorised step, how many there are, and which
-process runs them therefore do not change candidate k: the outcome of every k is a pure function
-of (TPM, limit, Δt, N, cap, s, k), and the selected set is the n smallest accepted k.
+uniform for its n-th step. Which chains share a vectorised step, how many there are (the
+stream ramps up from :data:`RAMP_FROM` chains to ``batch``), and which process runs them
+therefore do not change candidate k: the outcome of every k is a pure function of (TPM, limit,
+Δt, N, cap, s, k), and the selected set is the n smallest accepted k.
+
+Judging
+-------
+A finished chain is first *screened*: its α, β, γ are summed from per-(speed bin, speed bin)
+tables built once with :func:`tasks.vehicle.modes` (:class:`Screen`; equal to
+:func:`tasks.measures.abg` up to summation order); only chains within ψ (plus 10⁻⁹ relative
+slack) are judged on their trace by :func:`tasks.markov.select.evaluate_batch`, which is the
+decision of record (ψ and every further criterion), and accepted candidates are re-measured with
+:func:`tasks.measures.measure`.
 """
 
 from __future__ import annotations
@@ -85,6 +97,8 @@ IntArray = npt.NDArray[np.int64]
 UNIFORM_BLOCK = 1024
 #: default number of chains advanced together in one vectorised step
 DEFAULT_BATCH = 2048
+#: refills of the uniform blocks and the cap are checked every this many steps
+CHECK_EVERY = 16
 #: chains running at the start of a stream (doubling every N/2 steps up to the batch size)
 RAMP_FROM = 128
 #: a chain still moving after cap_factor · N samples is discarded
@@ -411,14 +425,19 @@ class ChainStream:
         self.states_generated = 0
 
     def __iter__(self) -> Iterator[tuple[int, npt.NDArray[np.int32] | None]]:
-        ch, B, S, cap = self.chain, UNIFORM_BLOCK, self.slots, self.cap
+        ch, B, S, cap, E = self.chain, UNIFORM_BLOCK, self.slots, self.cap, CHECK_EVERY
         off, deg, q = ch.indptr[:-1], np.diff(ch.indptr), ch.alias_q
         degf = deg.astype(float)
         # next state of alias entry e: pair[2e] if the draw is below q[e], else pair[2e + 1]
         pair = np.stack([ch.indices, ch.alias_next], axis=1).reshape(-1)
         standstill = ch.standstill
-        buf = np.empty(S * cap, dtype=np.int32)      # buffer row r of the traces: [r·cap, (r+1)·cap)
-        U = np.empty(S * B)                           # buffer row r of the uniforms: [r·B, (r+1)·B)
+        # Buffer row r holds a chain's trace ([r·C, (r+1)·C)) and the next BP values of its
+        # uniform stream ([r·BP, (r+1)·BP)). Refills and the cap are checked every E steps only,
+        # so rows have E spare entries; a refill moves the unused values to the front and appends
+        # fresh draws, keeping the stream order.
+        C, BP = cap + E, B + E
+        buf = np.empty(S * C, dtype=np.int32)
+        U = np.empty(S * BP)
         bgs: list[Any] = [None] * S
         cand_of_row = np.full(S, -1, dtype=np.int64)
         free = list(range(S - 1, -1, -1))            # unused buffer rows
@@ -432,8 +451,8 @@ class ChainStream:
             self.next_k += 1
             cand_of_row[r] = k
             bgs[r] = candidate_rng(self.seed, k)
-            bgs[r].random(out=U[r * B:(r + 1) * B])
-            buf[r * cap] = ch.start
+            bgs[r].random(out=U[r * BP:(r + 1) * BP])
+            buf[r * C] = ch.start
             return True
 
         def grow(count: int) -> IntArray:
@@ -447,9 +466,9 @@ class ChainStream:
         # ramps up from RAMP_FROM, doubling every n_min/2 steps, so a small request ends early.
         row = grow(min(S, RAMP_FROM))
         state = np.full(row.size, ch.start, dtype=np.int64)
-        bp = row * cap + 1
-        up = row * B
-        bmin, bcap, uend = row * cap + n_min, row * cap + cap, row * B + B
+        bp = row * C + 1
+        up = row * BP
+        bmin = row * C + n_min
         half = max(1, n_min // 2)
         step = 0
         while row.size:
@@ -462,24 +481,30 @@ class ChainStream:
             up += 1
             state = nxt
             self.states_generated += row.size
-            ended = standstill[nxt] & (bp >= bmin)
-            fin = ended | (bp >= bcap)
-            refill = up == uend
-            if refill.any():
-                for j in np.flatnonzero(refill).tolist():
-                    r = int(row[j])
-                    bgs[r].random(out=U[r * B:(r + 1) * B])
-                    up[j] = r * B
+            step += 1
+            fin = standstill[nxt] & (bp >= bmin)
+            check = step % E == 0
+            if check:
+                fin |= bp - row * C >= cap
+                used = up - row * BP
+                for j in np.flatnonzero(used >= B).tolist():
+                    r, o = int(row[j]), int(used[j])
+                    seg = U[r * BP:(r + 1) * BP]
+                    seg[:BP - o] = seg[o:]
+                    bgs[r].random(out=seg[BP - o:])
+                    up[j] = r * BP
             changed = False
             if fin.any():
                 keep = np.ones(row.size, dtype=bool)
                 for j in np.flatnonzero(fin).tolist():
                     r = int(row[j])
                     k = int(cand_of_row[r])
+                    n = int(bp[j]) - r * C
                     if k < self.limit:
-                        yield k, (buf[r * cap:int(bp[j])].copy() if ended[j] else None)
+                        # stopped at its first standstill after N samples, unless that came after the cap
+                        yield k, (buf[r * C:r * C + n].copy() if n <= cap and standstill[state[j]] else None)
                     if start(r):
-                        state[j], bp[j], up[j] = ch.start, r * cap + 1, r * B
+                        state[j], bp[j], up[j] = ch.start, r * C + 1, r * BP
                     else:
                         keep[j] = False
                         free.append(r)
@@ -488,19 +513,18 @@ class ChainStream:
                 if not keep.all():
                     row, state, bp, up = row[keep], state[keep], bp[keep], up[keep]
                     changed = True
-            step += 1
-            if free and step % 16 == 0 and self.next_k < self.limit:
+            if check and free and self.next_k < self.limit:
                 want = min(S, int(RAMP_FROM * 2.0 ** (step / half)))
                 if want > row.size:
                     new = grow(want - row.size)
                     if new.size:
                         row = np.concatenate([row, new])
                         state = np.concatenate([state, np.full(new.size, ch.start, dtype=np.int64)])
-                        bp = np.concatenate([bp, new * cap + 1])
-                        up = np.concatenate([up, new * B])
+                        bp = np.concatenate([bp, new * C + 1])
+                        up = np.concatenate([up, new * BP])
                         changed = True
             if changed:
-                bmin, bcap, uend = row * cap + n_min, row * cap + cap, row * B + B
+                bmin = row * C + n_min
             if self.deadline is not None and step % 64 == 0 and time.monotonic() > self.deadline:
                 raise _Timeout()
 
