@@ -139,3 +139,26 @@ def test_no_rig_listening_is_reported_not_raised():
                      rig_params=RigParams().with_(link={"silent_s": 0.3}))
     assert not run.completed and ("silent" in run.reason or "unreachable" in run.reason)
     assert len(run) == 0 or np.all(run.speed_mps == 0)
+
+
+def test_realtime_pacing_follows_the_wall_clock():
+    v = np.concatenate([np.zeros(2), np.linspace(0, 5, 6)])  # 7 s of cycle... keep 2 s of it
+    c = cycle_from_arrays("short", np.arange(3.0), v[:3])
+    with RigServer() as srv:
+        t0 = time.monotonic()
+        run = run_on_rig(c, rig=srv.url, rig_params=ROBUST.with_(link={"realtime": True}))
+        wall = time.monotonic() - t0
+    assert run.completed and run.link["lock_step"] is False
+    assert wall >= 2.0
+
+
+def test_cli_rig_run_against_no_rig_exits_4_with_reason(tmp_path, capsys):
+    import json
+
+    from equicycle.cli import main
+
+    code = main(["rig", "run", "nedc", "--rig", f"udp://127.0.0.1:{_free_port()}", "--json", "--no-store",
+                 "--out", str(tmp_path)])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 4 and out["completed"] is False and out["reason"]
+    assert out["fuel_l_per_100km"] is None and out["j2951"] is None

@@ -25,16 +25,23 @@ def rig_run(cycle: str = typer.Argument(..., help="library name or CSV/Parquet c
             warehouse: Optional[str] = typer.Option(None, "--warehouse", help="warehouse root (default "
                                                     "$EQUICYCLE_WAREHOUSE or data/warehouse)"),
             out: Path = typer.Option(Path("out/rig"), "--out", help="folder of the Parquet trace"),
+            realtime: bool = typer.Option(False, "--realtime", help="UDP: pace the lock-step loop to wall-clock "
+                                          "time (default: as fast as the link allows)"),
             json_out: bool = JSON) -> None:
-    """Drive CYCLE on the rig: completion, fuel, SAE J2951 metrics and tolerance-band violations."""
+    """Drive CYCLE on the rig: completion, fuel, SAE J2951 metrics and tolerance-band violations.
+
+    Exit code 4 when the run did not complete (the JSON still carries ``reason``)."""
     from tasks.cycles import resolve_cycle
+    from tasks.rig.params import load_rig_params
     from tasks.rig.runner import rig_metrics, run_on_rig
 
     c = resolve_cycle(cycle)
+    params = load_rig_params(str(rig_file) if rig_file else None)
+    if realtime:
+        params = params.with_(link={"realtime": True})
     with progress(enabled=not json_out) as p:
         task = p.add_task(f"{c.name} on {rig}", total=1.0)
-        run = run_on_rig(c, vehicle, rig, str(rig_file) if rig_file else None,
-                         on_progress=lambda f: p.update(task, completed=f))
+        run = run_on_rig(c, vehicle, rig, params, on_progress=lambda f: p.update(task, completed=f))
     m = rig_metrics(run)
     trace = run.write_trace(Path(out) / f"{c.name}_{run.run_id[:12]}.parquet")
     res = {k: m[k] for k in ("completed", "reason", "valid", "fuel_l_per_100km", "fuel_g", "distance_m", "j2951",
@@ -63,7 +70,7 @@ def rig_run(cycle: str = typer.Argument(..., help="library name or CSV/Parquet c
                                   ("packets", "drops", "reordered", "duplicates", "late")}], title="link"))
         console.print(f"trace: {trace}" + (f"; stored as rig_runs version {res['stored']['version']}" if store else ""))
     if not run.completed:
-        raise typer.Exit(4)
+        raise SystemExit(4)  # RigError's exit code; the result (with reason) is already printed
 
 
 @rig_app.command("serve")

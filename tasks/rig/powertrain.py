@@ -39,7 +39,7 @@ from tasks.rig.params import EngineParams, FuelParams, GearboxParams
 
 RPM_PER_RADPS = 30.0 / math.pi
 KMH = 1.0 / 3.6
-#: resolution of the precomputed full-load table [rpm]
+#: knot spacing of the precomputed full-load table (linear in between, so exact for knots on the grid) [rpm]
 _TABLE_RPM = 5.0
 
 
@@ -66,8 +66,11 @@ class Engine:
         """T_full(n) [N m]; 0 above the maximum speed (rev limiter)."""
         if n_rpm >= self.max_rpm:
             return 0.0
-        i = int(n_rpm * (1.0 / _TABLE_RPM))
-        return self._fl[i]
+        x = n_rpm * (1.0 / _TABLE_RPM)
+        i = int(x)
+        fl = self._fl
+        lo = fl[i]
+        return lo + (x - i) * (fl[i + 1] - lo)
 
     def friction_nm(self, n_rpm: float) -> float:
         """Friction torque fmep(n) V_d / 4π [N m]."""

@@ -1,0 +1,150 @@
+"""Benchmark of the rig stage: simulation speed, the UDP link (paper B's statistics), fuel study.
+
+In one process:
+
+1. **simulated rig** — NEDC-1220 (1220 s, 100 Hz control, 122,000 steps) with preset
+   paper-d: wall time and the ratio to real time; next to it the **baseline**, the same plant
+   stepped with numpy scalar calls (``np.interp`` for the full-load curve,
+   ``tasks.vehicle.resistance_n`` per step), timed on the first 300 s — the per-step cost ratio
+   says what the scalar tables save.
+2. **UDP lock-step** — the same run against ``equicycle rig serve`` in a subprocess on
+   loopback: wall time, ratio to the embedded run, and round-trip statistics as in paper B
+   (min, median, max, 99.9 %, drops, reordering), plus whether the metrics match (≤ 2 %).
+3. **fuel study** (paper C §4) — N Markov-generated cycles (TPM of the CMAP fleet in
+   ``../shared``): r² and MAPE on the validation half for the MTF components and the total MTF.
+
+Usage: ``python bench/rig.py [--quick] [--study N] [--duration S] [--seed K]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from tasks.cycles import cycle_from_arrays, library_cycle  # noqa: E402
+from tasks.rig.base import drive  # noqa: E402
+from tasks.rig.params import RigParams  # noqa: E402
+from tasks.rig.runner import rig_metrics, run_on_rig  # noqa: E402
+from tasks.rig.simulated import SimulatedRig  # noqa: E402
+from tasks.vehicle import load_vehicle, resistance_n  # noqa: E402
+
+
+class NumpyStepRig(SimulatedRig):
+    """Baseline: the same plant, but numpy scalar calls per step (the overhead to avoid)."""
+
+    name = "numpy-per-step"
+
+    def open(self, vehicle, params=None):
+        state = super().open(vehicle, params)
+        eng = self.engine
+        rpm = np.asarray(eng.p.full_load_rpm)
+        nm = np.asarray(eng.p.full_load_nm)
+        eng.full_load_nm = lambda n: float(np.interp(n, rpm, nm)) if n < eng.max_rpm else 0.0
+        self.res = lambda v: float(resistance_n(vehicle, np.float64(v)))
+        return state
+
+
+def _free_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def bench_sim() -> dict:
+    veh = load_vehicle("paper-d")
+    c = library_cycle("nedc-1220")
+    t0 = time.perf_counter()
+    run = run_on_rig(c, veh)
+    wall = time.perf_counter() - t0
+    m = rig_metrics(run)
+    short = cycle_from_arrays("nedc-300", c.t_s[:301], c.speed_mps[:301])
+    t0 = time.perf_counter()
+    fast = drive(SimulatedRig(), short, veh)
+    t_fast = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    base = drive(NumpyStepRig(), short, veh)
+    t_base = time.perf_counter() - t0
+    same = np.allclose(fast.trace["speed_mps"], base.trace["speed_mps"], atol=1e-9)
+    print(f"[sim] NEDC-1220 on the simulated rig: {wall:.2f} s wall for 1220 s (122,000 steps) "
+          f"-> {1220 / wall:.0f}x real time; {wall / 122000 * 1e6:.1f} us/step")
+    print(f"[sim] fuel {m['fuel_l_per_100km']:.2f} l/100 km ({m['fuel_g']:.0f} g), RMSSE "
+          f"{m['j2951']['rmsse_kmh']:.4f} km/h, tolerance violations {m['tolerance_violations']}")
+    print(f"[sim] first 300 s: scalar tables {t_fast:.3f} s vs numpy-per-step baseline {t_base:.3f} s "
+          f"-> ratio {t_base / t_fast:.1f}x (same trace: {same})")
+    return m
+
+
+def bench_udp(direct: dict) -> None:
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "equicycle", "rig", "serve", "--port", str(port)], cwd=ROOT,
+                            stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    try:
+        proc.stderr.readline()
+        params = RigParams().with_(link={"max_rtt_s": 1.0, "silent_s": 3.0, "reply_timeout_s": 0.25})
+        t0 = time.perf_counter()
+        run = run_on_rig("nedc-1220", rig=f"udp://127.0.0.1:{port}", rig_params=params)
+        wall = time.perf_counter() - t0
+    finally:
+        proc.terminate()
+        proc.wait()
+    m = rig_metrics(run)
+    lk = run.link
+    print(f"[udp] NEDC-1220 lock-step over loopback: {wall:.2f} s wall (completed={run.completed}) "
+          f"-> {wall / direct['wall_time_s']:.1f}x the embedded run, {1220 / wall:.0f}x real time")
+    print(f"[udp] round trips: {lk['packets']} packets, min {lk['rtt_min_ms']:.3f} ms, median "
+          f"{lk['rtt_median_ms']:.3f} ms, 99.9 % {lk['rtt_p999_ms']:.3f} ms, max {lk['rtt_max_ms']:.3f} ms, "
+          f"drops {lk['drops']}, reordered {lk['reordered']} (paper B: 0.20 / 0.22 / 0.27 / 2.17 ms, 0, 0)")
+    if m["valid"]:
+        dev = abs(m["fuel_g"] / direct["fuel_g"] - 1)
+        print(f"[udp] fuel {m['fuel_g']:.2f} g vs embedded {direct['fuel_g']:.2f} g (deviation {dev:.2e}); "
+              f"within 2 %: {dev <= 0.02}")
+
+
+def bench_study(n: int, duration_s: float, seed: int) -> None:
+    from tasks.rig.fuel_study import fuel_study, generate_study_cycles
+
+    t0 = time.perf_counter()
+    cycles, src = generate_study_cycles(n, seed=seed, duration_s=duration_s)
+    t_gen = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = fuel_study(cycles, "paper-d", None, seed=seed, out_dir=ROOT / "out" / "bench_rig")
+    t_run = time.perf_counter() - t0
+    s = res.summary
+    sim_s = sum(len(c) - 1 for c in cycles)
+    print(f"[study] {n} cycles ({src['source']}, {duration_s:.0f} s target, {sim_s} s driven) generated in "
+          f"{t_gen:.1f} s, driven in {t_run:.1f} s ({sim_s / t_run:.0f}x real time); {s['n_dropped']} dropped")
+    print(f"[study] validation ({s['n_fit']} fit / {s['n_validate']} validate): r² components "
+          f"{s['r2_components']:.3f} vs total {s['r2_total']:.3f}; MAPE {s['mape_components']:.4f} vs "
+          f"{s['mape_total']:.4f} (paper C: 0.68 / 0.09, 0.026 / 0.048); components better: "
+          f"{s['r2_components'] > s['r2_total']}; plot {s['plot']}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="30-cycle study")
+    ap.add_argument("--study", type=int, default=None, help="cycles in the fuel study (default 100, quick 30)")
+    ap.add_argument("--duration", type=float, default=300.0, help="target duration of generated cycles [s]")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-udp", action="store_true")
+    a = ap.parse_args()
+    m = bench_sim()
+    if not a.no_udp:
+        bench_udp(m)
+    n = a.study if a.study is not None else (30 if a.quick else 100)
+    if n:
+        bench_study(n, a.duration, a.seed)
+
+
+if __name__ == "__main__":
+    main()
