@@ -113,9 +113,6 @@ A_MAX_TOL_MPS2 = 1e-9
 # outcome codes of one candidate
 REJECTED, ACCEPTED, CAPPED = 0, 1, 2
 
-AMaxSpec = "None | float | Callable[[FloatArray], FloatArray] | tuple[Sequence[float], Sequence[float]] | Mapping"
-
-
 # ---------------------------------------------------------------------------------------
 # acceleration limit
 # ---------------------------------------------------------------------------------------
@@ -236,7 +233,7 @@ def compile_chain(tpm: TransitionMatrix, a_max: Any = None, vehicle: Vehicle | N
                   dt_s: float | None = None) -> Chain:
     """Compile ``tpm`` for generation under an acceleration limit (module docstring, steps 1–4).
 
-    Cached per (TPM object, limit values at the TPM's speeds, Δt), so repeated calls are free.
+    Cached per (TPM contents, limit values at the TPM's speeds, Δt), so repeated calls are free.
     Raises :class:`GenerationError` if the TPM has no transitions or the idle state cannot start
     a chain that returns to standstill.
     """
@@ -245,8 +242,8 @@ def compile_chain(tpm: TransitionMatrix, a_max: Any = None, vehicle: Vehicle | N
     n = tpm.n_states
     speed = np.asarray(tpm.speed_of(np.arange(n)), dtype=float)
     amax_state = np.asarray(fn(speed), dtype=float)
-    key = (id(tpm), tpm.counts.size, int(tpm.counts.sum()) if tpm.counts.size else 0, dt,
-           hash(amax_state.tobytes()))
+    key = (hash(np.asarray(tpm.indptr).tobytes()), hash(np.asarray(tpm.indices).tobytes()),
+           hash(np.asarray(tpm.counts).tobytes()), tpm.speed_bin_mps, tpm.n_accel, dt, hash(amax_state.tobytes()))
     hit = _CHAIN_CACHE.get(key)
     if hit is not None:
         return hit
