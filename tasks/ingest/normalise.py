@@ -143,7 +143,7 @@ def split_at_gaps(t: FloatArray, gap_s: float) -> list[slice]:
     if t.size == 0:
         return []
     cuts = np.flatnonzero(np.diff(t) > gap_s) + 1
-    bounds = np.r_[0, cuts, t.size]
+    bounds = np.concatenate(([0], cuts, [t.size]))
     return [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
 
 
@@ -156,7 +156,7 @@ def _interp_finite(grid: FloatArray, t: FloatArray, x: FloatArray) -> FloatArray
 
 def _bin_means(t: FloatArray, x: FloatArray, g0: float, n: int) -> tuple[FloatArray, FloatArray]:
     idx = np.floor(t - g0 + 0.5).astype(np.int64)
-    idx = np.clip(idx, 0, n - 1)
+    idx = np.minimum(np.maximum(idx, 0), n - 1)
     fin = np.isfinite(x)
     s = np.bincount(idx[fin], weights=x[fin], minlength=n)
     c = np.bincount(idx[fin], minlength=n).astype(float)
@@ -193,12 +193,19 @@ def resample_1hz(t: FloatArray, v: FloatArray, extras: dict[str, FloatArray], ra
         vv = _binned(grid, t, v, g0, n)
         ex = {k: _binned(grid, t, x, g0, n) for k, x in extras.items()}
     # grid points with no raw sample within 0.5 s were filled
-    j = np.searchsorted(t, grid)
-    left = np.abs(grid - t[np.clip(j - 1, 0, t.size - 1)])
-    right = np.abs(t[np.clip(j, 0, t.size - 1)] - grid)
-    filled = np.minimum(left, right) > 0.5 + 1e-9
-    runs = int(np.count_nonzero(np.diff(np.r_[0, filled.astype(np.int8)]) == 1))
-    return float(g0), vv, ex, {"resample": method, "filled_samples": int(filled.sum()), "gaps_filled": runs}
+    d = np.diff(t)
+    if method == "interp" and np.array_equal(t, np.floor(t)):
+        big = d[d > 1.0]  # whole-second stamps: a step of k s leaves k - 1 grid points to fill
+        n_filled, runs = int((big - 1.0).sum()), int(big.size)
+    else:
+        j = np.searchsorted(t, grid)
+        last = t.size - 1
+        left = np.abs(grid - t[np.maximum(j - 1, 0)])
+        right = np.abs(t[np.minimum(j, last)] - grid)
+        filled = np.minimum(left, right) > 0.5 + 1e-9
+        n_filled = int(filled.sum())
+        runs = int(np.count_nonzero(filled[1:] & ~filled[:-1]) + (1 if filled.size and filled[0] else 0))
+    return float(g0), vv, ex, {"resample": method, "filled_samples": n_filled, "gaps_filled": runs}
 
 
 def split_standstills(v: FloatArray, max_standstill_s: float | None) -> list[slice]:
@@ -216,7 +223,7 @@ def split_standstills(v: FloatArray, max_standstill_s: float | None) -> list[sli
     if max_standstill_s is None:
         return [slice(0, n)]
     # runs of standstill [zs, ze)
-    d = np.diff(np.r_[0, (~moving).astype(np.int8), 0])
+    d = np.diff(np.concatenate(([0], (~moving).astype(np.int8), [0])))
     zs, ze = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
     out: list[slice] = []
     start, end = 0, n

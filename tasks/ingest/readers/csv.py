@@ -16,10 +16,10 @@ usable row, or without the named columns, raises :class:`ReaderError`.
 
 from __future__ import annotations
 
+import csv as _csv
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import TYPE_CHECKING
-from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
 import numpy as np
 import numpy.typing as npt
@@ -96,26 +96,39 @@ def _clock_seconds(col: pa.ChunkedArray) -> npt.NDArray[np.float64]:
     return out
 
 
+def _parse_datetimes(col: pa.ChunkedArray, fmt: str | None) -> pa.ChunkedArray:
+    """Strings → Arrow timestamps (null where a cell does not parse); vectorised in pyarrow."""
+    s = pc.utf8_trim_whitespace(col.cast(pa.string()))
+    if fmt:
+        return pc.strptime(s, format=fmt, unit="us", error_is_null=True)
+    try:
+        return s.cast(pa.timestamp("us"))  # ISO 8601 without a zone
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+        import pandas as pd  # mixed or zoned stamps: pandas parses them, bad cells become NaT
+
+        ser = pd.to_datetime(s.to_pandas(), errors="coerce", utc=True, format="mixed")
+        return pa.chunked_array([pa.array(ser, pa.timestamp("us", tz="UTC"))])
+
+
 def _datetime_epoch(col: pa.ChunkedArray, fmt: str | None, tz: str | None, path: Path
                     ) -> npt.NDArray[np.float64]:
-    """Datetime strings → epoch seconds (UTC); naive stamps are in ``tz`` (default UTC)."""
-    import pandas as pd
+    """Datetime column → epoch seconds (UTC); naive stamps are in ``tz`` (default UTC).
 
-    if pa.types.is_timestamp(col.type):
-        ser = col.to_pandas()
-    else:
-        ser = pd.to_datetime(col.to_pandas(), format=fmt, errors="coerce")
-    if getattr(ser.dt, "tz", None) is None:
+    Ambiguous or non-existent local times (DST changes) take the earlier instant.
+    """
+    if not pa.types.is_timestamp(col.type):
+        col = _parse_datetimes(col, fmt)
+    if col.type.tz is None and tz and tz.upper() != "UTC":
         try:
-            zone = ZoneInfo(tz) if tz else timezone.utc
-        except (ZoneInfoNotFoundError, ValueError):
+            col = pc.assume_timezone(col, timezone=tz, ambiguous="earliest", nonexistent="earliest")
+        except (pa.ArrowInvalid, pa.ArrowNotImplementedError, pa.ArrowKeyError):
             raise ReaderError(f"{path}: unknown timezone {tz!r} in the profile; use an IANA name such as "
                               f"America/Chicago", file=str(path), timezone=tz) from None
-        ser = ser.dt.tz_localize(zone, ambiguous="NaT", nonexistent="NaT")
-    ser = ser.dt.tz_convert("UTC")
-    ns = ser.to_numpy(dtype="datetime64[ns]").astype("int64").astype(np.float64)
-    ns[ser.isna().to_numpy()] = np.nan
-    return ns / 1e9
+    us = col.cast(pa.timestamp("us", tz=col.type.tz)).cast(pa.int64())
+    out = us.fill_null(0).to_numpy().astype(np.float64) / 1e6
+    if us.null_count:
+        out[us.is_null().to_numpy(zero_copy_only=False)] = np.nan
+    return out
 
 
 def read_table(path: Path, spec: "SignalSpec", columns: list[str | int], notes: list[str] | None = None
@@ -148,12 +161,15 @@ def read_table(path: Path, spec: "SignalSpec", columns: list[str | int], notes: 
         return "skip"
 
     popts = pacsv.ParseOptions(delimiter=delim, invalid_row_handler=_skip)
+    if len(lines) <= spec.skip_rows or not lines[spec.skip_rows].strip():
+        raise ReaderError(f"{path}: no header line after skipping {spec.skip_rows} lines; check skip_rows/header "
+                          f"in the profile", file=str(path))
     try:
-        probe = pacsv.ParseOptions(delimiter=delim, invalid_row_handler=lambda row: "skip")
-        header_names = pacsv.open_csv(str(path), read_options=ropts, parse_options=probe).schema.names
-    except (pa.ArrowInvalid, pa.ArrowTypeError, UnicodeDecodeError, StopIteration, OSError) as e:
-        raise ReaderError(f"{path}: not a readable CSV ({_short(e)}); check delimiter/skip_rows/header in "
-                          f"the profile", file=str(path)) from None
+        first = next(_csv.reader([lines[spec.skip_rows].rstrip(b"\r").decode("utf-8")], delimiter=delim))
+    except (UnicodeDecodeError, _csv.Error) as e:
+        raise ReaderError(f"{path}: not a readable CSV header ({_short(e)}); check the file, its encoding (UTF-8) "
+                          f"and the profile's delimiter/skip_rows/header", file=str(path)) from None
+    header_names = first if spec.header else [f"f{i}" for i in range(len(first))]
     names = [n.lstrip("\ufeff") for n in header_names]
     mapping = {c: header_names[names.index(_resolve_column(names, c, "column", path))] for c in columns}
     # try numbers first (fast path); fall back to strings for columns that need parsing
