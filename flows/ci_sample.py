@@ -16,6 +16,10 @@ from equicycle.paths import SAMPLE_DIR
 from flows.order import cycle_order
 from flows.refresh import refresh_fleet_db
 
+#: the sample fleet: the CMAP Chicago GPS day files (the other samples are format tests)
+SAMPLE_SOURCES: list[dict[str, Any]] = [{"profile": str(SAMPLE_DIR / "profiles" / "cmap.yaml"),
+                                         "paths": [str(SAMPLE_DIR / "cmap")]}]
+
 #: a small order on the sample fleet: 2 urban cycles equivalent to NEDC-1220 (α, β, γ)
 CI_ORDER: dict[str, Any] = {
     "order_id": "ci-sample",
@@ -25,6 +29,7 @@ CI_ORDER: dict[str, Any] = {
     "psi": {"alpha": 0.1, "beta": 0.08, "gamma": 0.3},
     "n_cycles": 2,
     "duration_s": 600,
+    "max_tries": 20000,
     "seed": 7,
     "rig": {"target": "simulated"},
     "outputs": {"formats": ["parquet"], "report": True, "candidates": True},
@@ -32,12 +37,12 @@ CI_ORDER: dict[str, Any] = {
 
 
 @flow(name="ci-sample", log_prints=True)
-def ci_sample(work_dir: str | None = None, landing: str | None = None, order: dict[str, Any] | None = None,
-              dask: str | None = None) -> dict[str, Any]:
-    """Refresh a fresh warehouse under ``work_dir`` from ``landing`` (default ``data/sample``), then
-    run ``order`` (default :data:`CI_ORDER`); returns both results."""
+def ci_sample(work_dir: str | None = None, sources: list[dict[str, Any]] | None = None,
+              order: dict[str, Any] | None = None, dask: str | None = None) -> dict[str, Any]:
+    """Refresh a fresh warehouse under ``work_dir`` from ``sources`` (default :data:`SAMPLE_SOURCES`),
+    then run ``order`` (default :data:`CI_ORDER`); returns both results."""
     work = Path(work_dir) if work_dir else Path(tempfile.mkdtemp(prefix="equicycle-ci-"))
     wh = str(work / "warehouse")
-    refresh = refresh_fleet_db(landing=str(landing or SAMPLE_DIR), warehouse=wh, report_dir=str(work / "refresh"))
+    refresh = refresh_fleet_db(sources=sources or SAMPLE_SOURCES, warehouse=wh, report_dir=str(work / "refresh"))
     result = cycle_order(order or CI_ORDER, warehouse=wh, out=str(work / "out"), dask=dask)
     return {"work_dir": str(work), "warehouse": wh, "refresh": refresh, "order": result}

@@ -48,7 +48,8 @@ def _library_demo(out: Path, vehicle: str, json_out: bool) -> None:
 
 def demo(out: Path = typer.Option(Path("out"), "--out", help="output root"),
          order: Path = typer.Option(EXAMPLE_ORDER, "--order", help="order to run"),
-         landing: Path = typer.Option(SAMPLE_DIR, "--landing", help="fleet data to ingest"),
+         landing: Optional[Path] = typer.Option(None, "--landing",
+                                                help="landing folder to ingest (default: the CMAP sample fleet)"),
          warehouse: Optional[str] = typer.Option(None, "--warehouse", help="warehouse (default data/warehouse)"),
          dask_address: Optional[str] = typer.Option(None, "--dask-address", help="'local' or tcp://host:port"),
          vehicle: str = typer.Option("paper-d", "--vehicle", help="vehicle of the library-only demo"),
@@ -62,13 +63,15 @@ def demo(out: Path = typer.Option(Path("out"), "--out", help="output root"),
     from tasks.order.model import validate_order
 
     o = validate_order(order)
+    from flows.ci_sample import SAMPLE_SOURCES
     from flows.order import cycle_order
     from flows.refresh import refresh_fleet_db
 
     with prefect_session(json_out):
         if not json_out:
-            err_console.print(f"[bold]1/2[/] refreshing the fleet database from {landing}")
-        ref = refresh_fleet_db(landing=str(landing), warehouse=warehouse, report_dir=str(Path(out) / "refresh"))
+            err_console.print(f"[bold]1/2[/] refreshing the fleet database from {landing or SAMPLE_DIR / 'cmap'}")
+        ref = refresh_fleet_db(landing=str(landing) if landing else None, sources=None if landing else SAMPLE_SOURCES,
+                               warehouse=warehouse, report_dir=str(Path(out) / "refresh"))
         if not json_out:
             err_console.print(f"[bold]2/2[/] running order {o.order_id} on dataset version {ref['version_after']}")
         res = cycle_order(order=o.model_dump(mode="json"), warehouse=warehouse, out=str(out), dask=dask_address)

@@ -77,7 +77,7 @@ def report_task(stage_dir: str, order: dict[str, Any], targets: dict[str, float]
 @task(name="scan-sources")
 def scan_sources_task(warehouse: str | None, landing: str | None,
                       sources: list[dict[str, Any]] | None) -> dict[str, Any]:
-    groups = (steps.discover_sources(landing) if landing else []) + list(sources or [])
+    groups = (steps.discover_sources(landing) if landing else []) + steps.expand_sources(sources or [])
     fresh = steps.new_files(warehouse, groups)
     return {"groups": groups, "fresh": fresh, "n_files": sum(len(g["paths"]) for g in groups),
             "n_new": sum(len(g["paths"]) for g in fresh)}

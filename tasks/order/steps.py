@@ -335,6 +335,17 @@ def discover_sources(landing: str | Path) -> list[dict[str, Any]]:
     return [g for g in groups if g["paths"]]
 
 
+def expand_sources(sources: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Explicit ``[{"profile": PATH, "paths": [file or folder, ...]}]`` → groups of files."""
+    out = []
+    for i, g in enumerate(sources):
+        if not isinstance(g, dict) or "profile" not in g or "paths" not in g:
+            raise InputError(f"sources[{i}]: needs 'profile' and 'paths' (files or folders)", where=f"sources[{i}]")
+        paths = g["paths"] if isinstance(g["paths"], list) else [g["paths"]]
+        out.append({"profile": str(Path(g["profile"]).resolve()), "paths": _expand(paths, g["profile"])})
+    return [g for g in out if g["paths"]]
+
+
 def new_files(warehouse: str | None, groups: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     """The groups restricted to files whose sha256 the warehouse has not seen."""
     wh = open_warehouse(warehouse)

@@ -1,0 +1,157 @@
+"""The ``ci-sample`` and ``cycle-order`` flows end to end on the CMAP sample fleet (real Prefect).
+
+One session-wide ci-sample run (refresh a fresh warehouse from data/sample, then a 2-cycle
+order) is shared by the tests; each test then checks one property of the delivery, or runs
+another order against the same warehouse.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from equicycle.errors import OrderError
+from equicycle.paths import SAMPLE_DIR
+from tasks.cycles import library_cycle, read_cycle
+from tasks.measures import measure
+from tasks.order.manifest import read_manifest, verify_files
+from tasks.vehicle import load_vehicle
+
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(not (SAMPLE_DIR / "cmap").is_dir(),
+                                                   reason="data/sample/cmap is absent")]
+
+VEH = load_vehicle("paper-d")
+
+
+def _hashes(folder: Path) -> dict[str, str]:
+    return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file() and p.suffix in (".parquet", ".csv")
+            and p.parent.name in ("cycles", "candidates")}
+
+
+@pytest.fixture(scope="module")
+def ci_run(prefect_harness, tmp_path_factory):
+    from flows.ci_sample import ci_sample
+
+    work = tmp_path_factory.mktemp("ci")
+    return ci_sample(work_dir=str(work))
+
+
+def test_ci_sample_refreshes_the_warehouse_and_delivers_the_order(ci_run):
+    ref, res = ci_run["refresh"], ci_run["order"]
+    assert ref["version_before"] is None and ref["version_after"] == 0 and ref["n_new"] == 48
+    assert {t["category"] for t in ref["tpms"] if t["action"] == "built"} >= {"urban", "mixed"}
+    out = Path(res["out_dir"])
+    assert out.name == "ci-sample" and (out / "report.html").is_file() and (out / "manifest.json").is_file()
+    assert len(res["cycles"]) == 2 and all(Path(c["path"]).is_file() for c in res["cycles"])
+    assert not (out.parent / ".staging").exists() or not any((out.parent / ".staging").iterdir())
+
+
+def test_delivered_cycles_are_nedc_equivalent_when_re_measured(ci_run):
+    nedc = library_cycle("nedc-1220")
+    target = measure(VEH, nedc.speed_mps)
+    for c in ci_run["order"]["cycles"]:
+        cyc = read_cycle(c["path"])
+        m = measure(VEH, cyc.speed_mps, cyc.dt_s)
+        for k in ("alpha", "beta", "gamma"):
+            assert m[k] == pytest.approx(target[k], rel=1e-6), (c["name"], k)
+        assert cyc.speed_mps[0] == 0.0 and len(cyc) >= 600
+    report = json.loads(Path(ci_run["order"]["report_json"]).read_text())
+    assert report["passed"] is True
+    assert all(c["checks"]["modes_kept"] and c["checks"]["a_max_ok"] for c in report["cycles"])
+    assert all(c["rig"]["completed"] and c["rig"]["fuel_l_per_100km"] > 0 for c in report["cycles"])
+
+
+def test_manifest_records_lineage_and_file_hashes(ci_run):
+    out = Path(ci_run["order"]["out_dir"])
+    m = read_manifest(out)
+    assert m["warehouse"]["dataset_version"] == 0
+    assert m["warehouse"]["table_versions"]["at_pin"]["drives"] == 0
+    assert m["tpm"]["tpm_id"] == ci_run["order"]["tpm_id"] and m["tpm"]["category"] == "urban"
+    assert m["code"]["package"] == "equicycle" and m["code"]["version"]
+    assert m["seeds"]["order_seed"] == 7 and len(m["seeds"]["cycle_seeds"]) == 2
+    assert all(c["solver"]["status"] == "solved" and c["solver"]["iterations"] > 0 for c in m["cycles"])
+    assert all(c["rig"]["fuel_g"] > 0 for c in m["cycles"])
+    paths = {f["path"] for f in m["files"]}
+    assert {"report.html", "report.json", "tpm.parquet"} <= paths
+    assert any(p.startswith("cycles/") for p in paths) and any(p.startswith("rig/") for p in paths)
+    assert verify_files(out, m) == []
+
+
+def test_rerunning_the_order_reproduces_identical_cycle_files(ci_run, tmp_path):
+    from flows.ci_sample import CI_ORDER
+    from flows.order import cycle_order
+
+    first = Path(ci_run["order"]["out_dir"])
+    again = cycle_order(CI_ORDER | {"dataset_version": 0}, warehouse=ci_run["warehouse"], out=str(tmp_path))
+    h1, h2 = _hashes(first), _hashes(Path(again["out_dir"]))
+    assert h1 and h1 == h2
+
+
+def test_bad_order_fails_with_every_problem_before_any_work(ci_run, tmp_path):
+    from flows.order import cycle_order
+
+    bad = {"order_id": "bad", "category": "urban", "vehicle": "tesla", "targets": {"reference": "nedc-9999"},
+           "n_cycles": 0, "dataset_version": 99}
+    with pytest.raises(OrderError) as ei:
+        cycle_order(bad, warehouse=ci_run["warehouse"], out=str(tmp_path))
+    problems = ei.value.context["problems"]
+    assert len(problems) == 4 and any("dataset_version: 99" in p for p in problems)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_order_sees_its_pinned_version_while_a_refresh_commits(ci_run, tmp_path):
+    """Ingest more drives while an order runs: the order keeps the version it pinned."""
+    from flows.ci_sample import CI_ORDER
+    from flows.order import cycle_order
+    from tasks.ingest.ingest import ingest
+    from tasks.ingest.warehouse import Warehouse
+
+    wh_path = str(tmp_path / "wh")
+    vehicles = sorted((SAMPLE_DIR / "cmap").iterdir())
+    profile = SAMPLE_DIR / "profiles" / "cmap.yaml"
+    ingest(vehicles[:11], profile, wh_path, progress=False)
+    wh = Warehouse(wh_path)
+    v0, n0 = wh.version(), wh.drives().num_rows
+    out = tmp_path / "out"
+    result: dict = {}
+
+    def run():
+        try:
+            result["res"] = cycle_order(CI_ORDER | {"order_id": "pinned"}, warehouse=wh_path, out=str(out))
+        except BaseException as exc:  # noqa: BLE001 - re-raised below
+            result["err"] = exc
+
+    th = threading.Thread(target=run)
+    th.start()
+    deadline = time.monotonic() + 120
+    while not (out / ".staging").is_dir() and time.monotonic() < deadline:  # staging exists once pinned
+        time.sleep(0.05)
+    ingest(vehicles[11:], profile, wh_path, progress=False)  # the refresh commits v0 + 1
+    th.join(600)
+    assert "err" not in result, result.get("err")
+    assert wh.version() == v0 + 1 and wh.drives().num_rows > n0
+    m = read_manifest(result["res"]["out_dir"])
+    assert m["warehouse"]["dataset_version"] == v0
+    assert m["tpm"]["dataset_version"] == v0
+    from tasks.categorise import categorise
+
+    urban_v0 = categorise(wh, version=v0)["urban"]
+    urban_v1 = categorise(wh, version=v0 + 1)["urban"]
+    assert len(urban_v1) > len(urban_v0) and m["tpm"]["n_drives"] == len(urban_v0)
+
+
+def test_fan_out_on_a_local_two_worker_dask_cluster_gives_the_same_cycles(ci_run, tmp_path):
+    from flows.ci_sample import CI_ORDER
+    from flows.order import cycle_order
+
+    res = cycle_order(CI_ORDER | {"dataset_version": 0}, warehouse=ci_run["warehouse"], out=str(tmp_path),
+                      dask="local")
+    assert _hashes(Path(res["out_dir"])) == _hashes(Path(ci_run["order"]["out_dir"]))
+    assert read_manifest(res["out_dir"])["dask"] == "local"
