@@ -145,8 +145,8 @@ class TransformOptions:
     v_max_mps: float = 180.0 / 3.6
     decel_max_mps2: float | None = None
     tol: float = 1e-6
-    max_iter: int = 3000
-    max_cpu_s: float = 120.0
+    max_iter: int = 1000
+    max_cpu_s: float = 60.0
     print_level: int = 0
     three_step_iter: int = 200
     cost: str = "jerk-change"
