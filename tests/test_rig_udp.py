@@ -162,3 +162,26 @@ def test_cli_rig_run_against_no_rig_exits_4_with_reason(tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     assert code == 4 and out["completed"] is False and out["reason"]
     assert out["fuel_l_per_100km"] is None and out["j2951"] is None
+
+
+def test_server_stops_safely_when_the_client_goes_silent():
+    from tasks.rig.udp import UdpRig
+    from tasks.vehicle import PRESETS
+
+    with RigServer(client_timeout_s=0.3) as srv:
+        client = UdpRig(srv.host, srv.port)
+        client.open(PRESETS["paper-d"], ROBUST)
+        for _ in range(50):
+            client.step(0.5, 0.0)
+        assert srv.session_active
+        time.sleep(1.0)  # the client vanishes without STOP
+        assert not srv.session_active and srv.safe_stops == 1
+        client.sock.close()
+
+
+def test_prefect_task_runs_and_stores(tmp_path):
+    from tasks.rig.prefect_tasks import rig_run_task
+
+    out = rig_run_task.fn("nedc", "paper-d", warehouse=str(tmp_path / "wh"), trace_dir=str(tmp_path / "tr"))
+    assert out["completed"] and out["valid"] and out["stored"]["version"] == 0
+    assert Path(out["trace"]).is_file() and 6 < out["fuel_l_per_100km"] < 8

@@ -315,6 +315,9 @@ class RigServer:
         self.sessions = 0
         self.commands = 0
         self.dead = False
+        #: a client session is open (HELLO seen, no STOP / timeout since)
+        self.session_active = False
+        self.safe_stops = 0
 
     @property
     def url(self) -> str:
@@ -359,6 +362,8 @@ class RigServer:
                     self.log(f"client {peer} silent for {self.client_timeout_s:g} s: safe stop (pedals released)")
                     _safe_stop(rig)
                     rig, peer = None, None
+                    self.session_active = False
+                    self.safe_stops += 1
                 continue
             except OSError:
                 break
@@ -384,6 +389,7 @@ class RigServer:
                     rig = None
                     continue
                 peer, applied = addr, 0
+                self.session_active = True
                 self.sessions += 1
                 out_seq += 1
                 last_reply = pack(READY, out_seq, 0, t_send, STATE_PAYLOAD.pack(*state))
@@ -396,6 +402,7 @@ class RigServer:
                 continue
             if mtype == STOP:
                 _safe_stop(rig)
+                self.session_active = False
                 out_seq += 1
                 sock.sendto(pack(STOPPED, out_seq, seq, t_send, STATE_PAYLOAD.pack(*rig.last)), addr)
                 self.log(f"session {self.sessions} stopped after {applied} steps")
