@@ -38,6 +38,7 @@ class SignalSpec(BaseModel):
     message: str | int | None = None
     signal: str | None = None
     frame_id: int | None = None
+    allow_truncated: bool = False  # keep frames before a truncated/damaged record
     # ROS / MCAP
     topic: str | None = None
     field: str | None = None
