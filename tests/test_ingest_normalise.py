@@ -116,3 +116,33 @@ def test_drives_are_1hz_nonnegative_and_keep_distance(rate, n, seed):
         assert d.n_samples >= 1
         exact = np.trapezoid(v, t)
         assert abs(d.distance_m - exact) <= 2.0 * v.max() + 1e-9
+
+
+def _reference_drives(tr: RawTrace, seg: Segmentation) -> list[np.ndarray]:
+    """Per-piece reference built from the public helpers (what normalise() vectorises)."""
+    t, v, ex, _ = monotonic(tr.t_s, tr.speed_mps, tr.extras)
+    out = []
+    for piece in split_at_gaps(t, seg.gap_s):
+        _, vv, _, _ = resample_1hz(t[piece], v[piece], {}, tr.raw_rate_hz)
+        vv = np.abs(vv)
+        vv[vv < seg.standstill_mps] = 0.0
+        out += [vv[s] for s in split_standstills(vv, seg.standstill_split_s)]
+    return out
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(min_value=0, max_value=2**31 - 1), rate=st.sampled_from([1.0, 10.0]))
+def test_vectorised_normalise_equals_the_per_piece_reference(seed, rate):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(50, 3000))
+    steps = np.where(rng.random(n) < 0.02, rng.uniform(2, 80, n), 1.0 / rate)  # some gaps, some > gap_s
+    t = np.cumsum(steps)
+    v = np.where(rng.random(n) < 0.3, 0.0, np.abs(rng.normal(8, 5, n)))
+    v[int(n * 0.3):int(n * 0.3) + int(rng.integers(0, 400))] = 0.0  # a standstill, sometimes long
+    tr = RawTrace(t_s=t, speed_mps=v, raw_rate_hz=rate)
+    seg = Segmentation(gap_s=30, standstill_split_s=120)
+    got = [d.speed_mps for d in normalise(tr, seg).drives]
+    ref = _reference_drives(tr, seg)
+    assert len(got) == len(ref)
+    for a, b in zip(got, ref):
+        assert_allclose(a, b)

@@ -241,64 +241,156 @@ def split_standstills(v: FloatArray, max_standstill_s: float | None) -> list[sli
     return [s for s in out if moving[s].any()]
 
 
+def _resample_pieces(t: FloatArray, v: FloatArray, extras: dict[str, FloatArray], pieces: list[slice],
+                     rate: float | None) -> tuple[str, FloatArray, FloatArray, dict[str, FloatArray], npt.NDArray[np.int64],
+                                                  npt.NDArray[np.int64]]:
+    """Resample all pieces at once: method, grid times, speed, extras, grid offset and length per piece."""
+    method = "interp" if rate is None or rate <= INTERP_MAX_RATE_HZ else "bin_mean"
+    first = np.array([p.start for p in pieces])
+    last = np.array([p.stop - 1 for p in pieces])
+    if method == "interp":
+        g0, g1 = np.ceil(t[first] - 1e-9), np.floor(t[last] + 1e-9)
+        short = g1 < g0  # pieces shorter than one whole second: one sample at the nearest second
+        g0[short] = g1[short] = np.round(t[first][short])
+        lengths = (g1 - g0).astype(np.int64) + 1
+        off = np.concatenate(([0], np.cumsum(lengths)[:-1]))
+        grid = np.repeat(g0 - off, lengths) + np.arange(lengths.sum(), dtype=float)
+        vv = np.interp(grid, t, v)  # every grid point lies inside its own piece's time span
+        for i in np.flatnonzero(short):
+            vv[off[i]] = v[pieces[i]].mean()
+        ex = {}
+        for k, x in extras.items():  # per piece, so NaN stretches are never bridged across a gap
+            ex[k] = np.concatenate([_interp_finite(grid[o:o + n], t[p], x[p]) for p, o, n in zip(pieces, off, lengths)])
+        return method, grid, vv, ex, off, lengths
+    parts = [resample_1hz(t[p], v[p], {k: x[p] for k, x in extras.items()}, rate) for p in pieces]
+    lengths = np.array([r[1].size for r in parts], dtype=np.int64)
+    off = np.concatenate(([0], np.cumsum(lengths)[:-1]))
+    grid = np.concatenate([r[0] + np.arange(r[1].size, dtype=float) for r in parts])
+    vv = np.concatenate([r[1] for r in parts])
+    ex = {k: np.concatenate([r[2][k] for r in parts]) for k in extras}
+    return method, grid, vv, ex, off, lengths
+
+
+def _segments(vv: FloatArray, off: npt.NDArray[np.int64], lengths: npt.NDArray[np.int64],
+              max_standstill_s: float | None) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], int]:
+    """Drive [start, stop) indices on the concatenated grid: pieces cut at long standstills (as
+    :func:`split_standstills`, vectorised over pieces); segments without motion are dropped."""
+    total = vv.size
+    z = vv == 0
+    pstart = np.zeros(total, bool)
+    pstart[off] = True
+    pend = np.zeros(total, bool)
+    pend[off + lengths - 1] = True
+    prev_z = np.concatenate(([False], z[:-1]))
+    next_z = np.concatenate((z[1:], [False]))
+    rs = np.flatnonzero(z & (pstart | ~prev_z))
+    re = np.flatnonzero(z & (pend | ~next_z)) + 1
+    starts = off.copy()
+    ends = off + lengths
+    cuts: dict[int, list[tuple[int, int]]] = {}
+    if max_standstill_s is not None:
+        long = (re - rs) > max_standstill_s
+        pid_of = np.searchsorted(off, rs[long], side="right") - 1
+        for p, a, b in zip(pid_of.tolist(), rs[long].tolist(), re[long].tolist()):
+            if a == off[p]:
+                starts[p] = b - 1
+            elif b == off[p] + lengths[p]:
+                ends[p] = a + 1
+            else:
+                cuts.setdefault(p, []).append((a, b))
+    S, E = [], []
+    for p in range(len(off)):
+        cur = int(starts[p])
+        for a, b in cuts.get(p, ()):
+            S.append(cur)
+            E.append(a + 1)
+            cur = b - 1
+        S.append(cur)
+        E.append(int(ends[p]))
+    S_arr, E_arr = np.array(S, dtype=np.int64), np.array(E, dtype=np.int64)
+    cm = np.concatenate(([0], np.cumsum(~z)))
+    moving = (cm[E_arr] - cm[S_arr]) > 0
+    pieces_still = int(len(off) - len(np.unique(np.searchsorted(off, S_arr[moving], side="right"))))
+    return S_arr[moving], E_arr[moving], pieces_still
+
+
 def normalise(trace: RawTrace, seg: Segmentation | None = None) -> Normalised:
-    """Cut a raw trace into clean 1 Hz drives with quality flags (see the module docstring)."""
+    """Cut a raw trace into clean 1 Hz drives with quality flags (see the module docstring).
+
+    Vectorised over the pieces of the trace (a day of GPS data has dozens); the per-drive work
+    is only building the :class:`Drive` objects.
+    """
     seg = seg or Segmentation()
     n_raw = len(trace)
     t, v, extras, counts = monotonic(trace.t_s, trace.speed_mps, trace.extras)
     rate = trace.raw_rate_hz or median_rate_hz(t)
     neg = int((v < 0).sum())
     notes = list(trace.notes)
-    drives: list[Drive] = []
-    dropped_short = 0
-    dropped_still = 0
-    index = 0
-    for piece in split_at_gaps(t, seg.gap_s):
-        tp, vp = t[piece], v[piece]
-        ep = {k: x[piece] for k, x in extras.items()}
-        g0, vv, ex, rflags = resample_1hz(tp, vp, ep, rate)
-        vv = np.abs(vv)
-        vv[vv < seg.standstill_mps] = 0.0
-        parts = split_standstills(vv, seg.standstill_split_s)
-        if not parts:
-            dropped_still += 1
-        for sl in parts:
-            vd = vv[sl]
-            if (vd.size - 1) < seg.min_drive_s or vd.sum() < seg.min_distance_m:
-                dropped_short += 1
-                continue
-            t0 = g0 + sl.start
-            if trace.epoch:
-                start = datetime.fromtimestamp(t0, tz=timezone.utc)
-            elif trace.start_time is not None:
-                start = trace.start_time + timedelta(seconds=t0)
-            else:
-                start = None
-            a = np.diff(vd)
-            q: dict[str, Any] = {
-                "resample": rflags["resample"],
-                "raw_rate_hz": None if rate is None else round(float(rate), 4),
-                "raw_samples": int(piece.stop - piece.start),
-                "gaps_filled": int(rflags["gaps_filled"]),
-                "filled_samples": int(rflags["filled_samples"]),
-                "implausible_accel": int(np.count_nonzero(np.abs(a) > seg.implausible_accel_mps2)),
-                "max_abs_accel_mps2": float(np.abs(a).max()) if a.size else 0.0,
-                "dropped_samples": counts["dropped_samples"],
-                "duplicate_stamps": counts["duplicate_stamps"],
-                "out_of_order": counts["out_of_order"],
-                "negative_speed": neg,
-            }
-            if notes:
-                q["notes"] = notes
-            drives.append(Drive(index=index, t0_s=float(t0), speed_mps=vd.copy(),
-                                extras={k: x[sl].copy() for k, x in ex.items()}, start_time=start, quality=q))
-            index += 1
     if counts["duplicate_stamps"]:
         notes.append(f"merged {counts['duplicate_stamps']} samples with repeated time stamps (mean)")
     if counts["out_of_order"]:
         notes.append(f"sorted {counts['out_of_order']} out-of-order time stamps")
     if neg:
         notes.append(f"took |v| of {neg} negative speed samples (reversing)")
+    drive_notes = list(notes)
+    pieces = split_at_gaps(t, seg.gap_s)
+    drives: list[Drive] = []
+    dropped_short = dropped_still = 0
+    if pieces:
+        method, grid, vv, ex, off, lengths = _resample_pieces(t, v, extras, pieces, rate)
+        vv = np.abs(vv)
+        vv[vv < seg.standstill_mps] = 0.0
+        # grid points with no raw sample within 0.5 s were filled
+        pid = np.repeat(np.arange(len(pieces)), [p.stop - p.start for p in pieces])
+        g0 = grid[off]
+        k = np.rint(t - g0[pid]).astype(np.int64)
+        ok = (k >= 0) & (k < lengths[pid])
+        present = np.zeros(vv.size, bool)
+        present[off[pid[ok]] + k[ok]] = True
+        filled = ~present
+        S, E, dropped_still = _segments(vv, off, lengths, seg.standstill_split_s)
+        # per-drive statistics by cumulative sums over the concatenated grid
+        c_v = np.concatenate(([0.0], np.cumsum(vv)))
+        dist = c_v[E] - c_v[S]
+        keep = ((E - S) >= seg.min_drive_s) & (dist >= seg.min_distance_m)
+        dropped_short = int((~keep).sum())
+        S, E, dist = S[keep], E[keep], dist[keep]
+        if S.size:
+            a_abs = np.abs(np.diff(vv)) if vv.size > 1 else np.zeros(0)
+            c_bad = np.concatenate(([0], np.cumsum(a_abs > seg.implausible_accel_mps2)))
+            n_bad = c_bad[np.maximum(E - 1, S)] - c_bad[S]
+            a_pad = np.concatenate((a_abs, [0.0, 0.0]))
+            inter_a = np.empty(2 * S.size, dtype=np.int64)
+            inter_a[0::2], inter_a[1::2] = S, np.maximum(E - 1, S + 1)
+            amax = np.where(E - S >= 2, np.maximum.reduceat(a_pad, inter_a)[0::2], 0.0)
+            c_f = np.concatenate(([0], np.cumsum(filled)))
+            fstart = filled & ~np.concatenate(([False], filled[:-1]))
+            c_fs = np.concatenate(([0], np.cumsum(fstart)))
+            n_filled = c_f[E] - c_f[S]
+            n_runs = (c_fs[E] - c_fs[np.minimum(S + 1, E)]) + filled[S]
+            raw_lo = np.searchsorted(t, grid[S] - 0.5)
+            raw_hi = np.searchsorted(t, grid[E - 1] + 0.5, side="right")
+            rate_q = None if rate is None else round(float(rate), 4)
+            for i, (s0, e0) in enumerate(zip(S.tolist(), E.tolist())):
+                t0 = float(grid[s0])
+                if trace.epoch:
+                    start = datetime.fromtimestamp(t0, tz=timezone.utc)
+                elif trace.start_time is not None:
+                    start = trace.start_time + timedelta(seconds=t0)
+                else:
+                    start = None
+                q: dict[str, Any] = {
+                    "resample": method, "raw_rate_hz": rate_q, "raw_samples": int(raw_hi[i] - raw_lo[i]),
+                    "gaps_filled": int(n_runs[i]), "filled_samples": int(n_filled[i]),
+                    "implausible_accel": int(n_bad[i]), "max_abs_accel_mps2": float(amax[i]),
+                    "dropped_samples": counts["dropped_samples"], "duplicate_stamps": counts["duplicate_stamps"],
+                    "out_of_order": counts["out_of_order"], "negative_speed": neg,
+                }
+                if drive_notes:
+                    q["notes"] = drive_notes
+                drives.append(Drive(index=i, t0_s=t0, speed_mps=vv[s0:e0].copy(),
+                                    extras={kk: x[s0:e0].copy() for kk, x in ex.items()}, start_time=start,
+                                    quality=q))
     if dropped_still:
         notes.append(f"dropped {dropped_still} pieces without motion")
     if dropped_short:
