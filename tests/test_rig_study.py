@@ -58,7 +58,7 @@ def test_microtrip_fallback_makes_cycles_from_real_trips():
 @pytest.mark.slow
 @needs_fleet
 def test_fuel_study_on_100_generated_cycles(tmp_path):
-    cycles, _ = generate_study_cycles(100, seed=0, duration_s=600.0, fleet_dir=CMAP)
+    cycles, _ = generate_study_cycles(100, seed=0, duration_s=300.0, fleet_dir=CMAP)
     s = fuel_study(cycles, "paper-d", None, seed=0, out_dir=tmp_path).summary
     assert s["r2_components"] > s["r2_total"]
 

@@ -38,6 +38,7 @@ driver:
   ki_per_s2: 0.5
   feed_forward: true    # m a_ref + road load at the reference speed
   hold_brake: 0.3       # brake pedal while standing
+  pedal_lag_s: 0.1      # first-order lag of the pedal actuators (pedal robot), 0 = ideal
   abort_error_kmh: 15.0 # the run stops (incomplete) when |v_ref - v| exceeds this ...
   abort_after_s: 2.0    # ... for this long
 road:

@@ -11,6 +11,11 @@ gearbox, at the gear and engine speed the rig reports)::
     T_e = F r_w / (i_g η);  p = (T_e − T_min(n)) / (T_full(n) − T_min(n)) clipped to 0…1
     brake = (F_min − F) / (m a_brake,max) when F < F_min = T_min(n) i_g η / r_w, clipped to 0…1
 
+The pedals reach the commanded positions through a first-order lag of ``pedal_lag_s`` (the
+pedal robot's position loop, paper B; 0 = ideal actuators)::
+
+    p_k+1 = p_k + (p_cmd − p_k) · Δt / (τ + Δt)
+
 The integrator is frozen while a pedal is saturated in the direction of the error
 (anti-wind-up) and reset while standing. While the reference stands still and the car is
 (nearly) stopped, the driver releases the accelerator and holds the brake.
@@ -41,16 +46,29 @@ class PIDriver:
         self.f_brake_max = vehicle.mass_kg * params.brakes.max_decel_mps2
         self.res = scalar_resistance(vehicle, params.road.headwind_mps)
         self.integral = 0.0
+        self.lag = self.h / (d.pedal_lag_s + self.h)
+        self.accel = 0.0
+        self.brake = 0.0
 
     def reset(self) -> None:
         self.integral = 0.0
+        self.accel = self.brake = 0.0
+
+    def _actuate(self, accel: float, brake: float) -> tuple[float, float]:
+        k = self.lag
+        a = self.accel + (accel - self.accel) * k
+        b = self.brake + (brake - self.brake) * k
+        # a released pedal reaches its stop (no endless exponential tail)
+        self.accel = 0.0 if accel == 0.0 and a < 1e-3 else a
+        self.brake = 0.0 if brake == 0.0 and b < 1e-3 else b
+        return self.accel, self.brake
 
     def command(self, v_ref: float, v_ref_next: float, v: float, gear: int) -> tuple[float, float]:
         """Pedals for the step from t_k to t_k+1: reference now and next [m/s], measured speed [m/s],
         the rig's gear (0 = neutral)."""
         if v_ref <= 0.0 and v_ref_next <= 0.0 and v < 0.5:
             self.integral = 0.0
-            return 0.0, self.hold
+            return self._actuate(0.0, self.hold)
         m = self.m
         e = v_ref - v
         f = m * (self.kp * e + self.ki * self.integral)
@@ -80,4 +98,4 @@ class PIDriver:
         # anti-wind-up: integrate unless saturated in the direction of the error
         if not ((accel >= 1.0 and e > 0.0) or (brake >= 1.0 and e < 0.0)):
             self.integral += e * self.h
-        return accel, brake
+        return self._actuate(accel, brake)

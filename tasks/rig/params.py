@@ -99,6 +99,7 @@ class DriverParams(_Model):
     ki_per_s2: float = Field(0.5, ge=0, description="integral gain: force m·ki·∫e [1/s²]")
     feed_forward: bool = True
     hold_brake: float = Field(0.3, ge=0, le=1, description="brake pedal while standing still [-]")
+    pedal_lag_s: float = Field(0.1, ge=0, le=2, description="first-order lag of the pedal actuators (pedal robot) [s]")
     abort_error_kmh: float = Field(15.0, gt=0, description="stop the run when |v_ref − v| exceeds this ...")
     abort_after_s: float = Field(2.0, gt=0, description="... for this long [s]")
 

@@ -18,7 +18,6 @@ Python on floats, ~122,000 steps for 1220 s of cycle.
 
 from __future__ import annotations
 
-import math
 from typing import Callable
 
 import numpy as np
@@ -170,4 +169,4 @@ def engine_power_w(n_rpm: float, torque_nm: float) -> float:
     return torque_nm * n_rpm / RPM_PER_RADPS
 
 
-__all__ = ["SimulatedRig", "scalar_resistance", "grade_lookup", "engine_power_w", "math"]
+__all__ = ["SimulatedRig", "scalar_resistance", "grade_lookup", "engine_power_w"]
