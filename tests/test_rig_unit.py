@@ -182,3 +182,13 @@ def test_round_trip_stats_like_paper_b():
     assert s["rtt_min_ms"] == pytest.approx(0.2) and s["rtt_max_ms"] == pytest.approx(2.17)
     assert s["rtt_median_ms"] == pytest.approx(0.22) and s["drops"] == 1 and s["reordered"] == 2
     assert s["rtt_p999_ms"] <= s["rtt_max_ms"]
+
+
+def test_j2951_resamples_other_rates_to_10_hz():
+    t, v = _ramp_trace()
+    t20 = np.arange(0, 399.95, 0.05)
+    v20 = np.interp(t20, t, v)
+    a = j2951(PRESETS["paper-d"], t, v, 1.02 * v)
+    b = j2951(PRESETS["paper-d"], t20, v20, 1.02 * v20)
+    for k in ("er", "dr", "ascr", "iwr"):
+        assert b[k] == pytest.approx(a[k], rel=1e-3)
