@@ -119,8 +119,8 @@ def test_order_file_that_is_not_json_is_an_order_error(tmp_path):
 def test_inserts_convert_kmh_to_mps_and_time():
     o = validate_order({"order_id": "i", "category": "urban", "targets": {"reference": "nedc"},
                         "inserts": [{"t_start_s": 10, "speed_kmh": [36.0, 72.0]}]})
-    (v, t), = o.inserts_arrays()
-    assert v.tolist() == pytest.approx([10.0, 20.0]) and t.tolist() == [10.0, 11.0]
+    (v, t0), = o.inserts_arrays()
+    assert v == pytest.approx([10.0, 20.0]) and t0 == 10.0
 
 
 @settings(max_examples=40, deadline=None)
