@@ -192,3 +192,22 @@ def test_j2951_resamples_other_rates_to_10_hz():
     b = j2951(PRESETS["paper-d"], t20, v20, 1.02 * v20)
     for k in ("er", "dr", "ascr", "iwr"):
         assert b[k] == pytest.approx(a[k], rel=1e-3)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.tuples(st.floats(0, 1), st.floats(0, 1), st.integers(1, 300)), min_size=1, max_size=8))
+def test_simulated_rig_stays_physical_for_any_pedal_sequence(segments):
+    """Speed ≥ 0, fuel never decreases, engine speed within idle…max, gear 0…5."""
+    from tasks.rig.simulated import SimulatedRig
+
+    rig = SimulatedRig()
+    rig.open(PRESETS["paper-d"], RigParams())
+    fuel = 0.0
+    for accel, brake, steps in segments:
+        for _ in range(steps):
+            t, v, _tw, n, _te, rate, f, x, gear = rig.step(accel, brake)
+            assert v >= 0 and rate >= 0 and f >= fuel and 0 <= gear <= 5
+            assert 800 <= n <= 6500 * 1.2  # the rev limiter cuts torque above 6500 rpm
+            fuel = f
+    with pytest.raises(InputError, match="0…1"):
+        rig.step(1.2, 0.0)
