@@ -185,3 +185,22 @@ def test_prefect_task_runs_and_stores(tmp_path):
     out = rig_run_task.fn("nedc", "paper-d", warehouse=str(tmp_path / "wh"), trace_dir=str(tmp_path / "tr"))
     assert out["completed"] and out["valid"] and out["stored"]["version"] == 0
     assert Path(out["trace"]).is_file() and 6 < out["fuel_l_per_100km"] < 8
+
+
+def test_a_retransmitted_hello_gets_the_same_ready_and_no_new_session():
+    import json
+
+    from tasks.rig.udp import HELLO, READY, pack, unpack
+    from tasks.vehicle import PRESETS
+
+    body = json.dumps({"vehicle": PRESETS["paper-d"].to_dict(), "params": RigParams().model_dump(mode="json")}).encode()
+    with RigServer() as srv:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.settimeout(5.0)
+        s.connect((srv.host, srv.port))
+        s.send(pack(HELLO, 0, 0, 0, body))
+        s.send(pack(HELLO, 0, 0, 0, body))
+        r1, r2 = unpack(s.recv(4096)), unpack(s.recv(4096))
+        s.close()
+        assert r1[0] == r2[0] == READY and r1[1] == r2[1]
+        assert srv.sessions == 1

@@ -350,6 +350,7 @@ class RigServer:
         out_seq = 0
         last_reply = b""
         last_payload = b""
+        hello_body = b""
         prev_reply = b""
         last_cmd_t = time.monotonic()
         f = self.faults
@@ -375,6 +376,9 @@ class RigServer:
                 sock.sendto(pack(ERROR, out_seq, 0, 0, str(exc).encode()), addr)
                 continue
             if mtype == HELLO:
+                if rig is not None and addr == peer and applied == 0 and body == hello_body:
+                    sock.sendto(last_reply, addr)  # a retransmitted HELLO: same READY, no new session
+                    continue
                 try:
                     cfg = json.loads(body.decode())
                     veh_d = dict(cfg["vehicle"])
@@ -388,7 +392,7 @@ class RigServer:
                     sock.sendto(pack(ERROR, out_seq, seq, t_send, f"bad HELLO: {exc}".encode()), addr)
                     rig = None
                     continue
-                peer, applied = addr, 0
+                peer, applied, hello_body = addr, 0, body
                 self.session_active = True
                 self.sessions += 1
                 out_seq += 1
