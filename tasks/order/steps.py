@@ -190,19 +190,23 @@ def rig_one(equivalent: dict[str, Any], vehicle: Any, rig: str, rig_params: dict
     return {"name": equivalent["name"], "path": str(p), **metrics}
 
 
-def category_sa_points(tpm_path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(v [m/s], a [m/s²], samples) of every visited TPM state: the category's SA distribution."""
-    from tasks.markov.tpm import TransitionMatrix
+def category_sa_points(warehouse: str | None, category: str, filters: dict[str, Any] | None,
+                       dataset_version: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(v [m/s], forward acceleration [m/s²], weight 1) of every sample of the category's drives
+    at the pinned version: the category's speed–acceleration distribution, unbinned."""
+    from tasks.categorise import categorise
+    from tasks.report.figures import cycles_sa_points
 
-    tpm = TransitionMatrix.load(tpm_path)
-    occ = np.asarray(tpm.occupancy())
-    states = np.flatnonzero(occ > 0)
-    return tpm.speed_of(states), tpm.accel_of(states), occ[states].astype(float)
+    wh = open_warehouse(warehouse)
+    members = categorise(wh, filters, dataset_version, categories=[category])[category]
+    v, a = cycles_sa_points([sp for _, sp in wh.iter_drive_speeds(dataset_version, drive_ids=members)])
+    return v, a, np.ones_like(v)
 
 
 def write_order_report(stage_dir: str, order: dict[str, Any], targets: dict[str, float], tpm: dict[str, Any],
                        candidates: Sequence[dict[str, Any]], equivalents: Sequence[dict[str, Any]],
-                       rig_runs: Sequence[dict[str, Any] | None], pinned: dict[str, Any]) -> dict[str, Any]:
+                       rig_runs: Sequence[dict[str, Any] | None], pinned: dict[str, Any],
+                       warehouse: str | None = None) -> dict[str, Any]:
     """Build the validation report from the delivered files; returns a short summary."""
     from tasks.order.model import Order
     from tasks.report import build_report
@@ -225,7 +229,8 @@ def write_order_report(stage_dir: str, order: dict[str, Any], targets: dict[str,
                       "transform": {k: eq.get(k) for k in ("status", "iterations", "solve_s", "rel_dev",
                                                            "modes_kept", "a_max_ok", "method")},
                       "rig": None if not rig or rig.get("skipped") else rig})
-    sa = category_sa_points(tpm["path"]) if tpm.get("path") else None
+    sa = category_sa_points(warehouse if warehouse is not None else pinned.get("warehouse"), o.category_name(),
+                            o.filters, int(pinned["dataset_version"]))
     meta = {"dataset_version": pinned.get("dataset_version"), "tpm_id": tpm.get("tpm_id"),
             "seed": o.seed, "psi": o.psi.model_dump(), "reference": o.targets.reference}
     doc = build_report(stage_dir, order_id=o.order_id, vehicle=veh, targets=targets, items=items, reference=ref,

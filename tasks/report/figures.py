@@ -25,9 +25,11 @@ from matplotlib.colors import LogNorm  # noqa: E402
 from tasks.vehicle import a_max_mps2  # noqa: E402
 
 KMH = 3.6
-#: bins of the speed–acceleration distributions: 2 km/h × 0.25 m/s²
+#: bins of the speed–acceleration distributions: 2 km/h × 1 km/h/s. The acceleration bins are
+#: centred on multiples of 1 km/h/s (= 1/3.6 m/s²) so that Markov traces, whose speeds lie on the
+#: TPM's 1 km/h grid, do not alias into empty bins.
 SA_SPEED_EDGES_KMH = np.arange(0.0, 162.0, 2.0)
-SA_ACCEL_EDGES_MPS2 = np.arange(-4.0, 4.0 + 1e-9, 0.25)
+SA_ACCEL_EDGES_MPS2 = (np.arange(-15, 16) - 0.5) / 3.6
 
 COLORS = {"reference": "0.45", "candidate": "tab:blue", "equivalent": "tab:red"}
 

@@ -254,7 +254,7 @@ def _render_html(doc: dict[str, Any], figs: dict[str, bytes | None]) -> str:
         d = doc.get("sa_hellinger_to_category") or {}
         dist = ("; Hellinger distance to the category: " + ", ".join(f"{k} {v:.3f}" for k, v in d.items())) if d else ""
         parts += ["<h2>3. Speed–acceleration frequency distributions</h2>",
-                  f"<p>Share of samples per 2 km/h × 0.25 m/s² bin (log colour){dist}.</p>",
+                  f"<p>Share of samples per 2 km/h × 1 km/h/s (0.278 m/s²) bin, acceleration (v_(k+1) − v_k)/Δt (log colour){dist}.</p>",
                   _img(figs["sa_distributions"], "speed-accel distributions")]
     parts.append("<h2>4. Statistics (paper C Table 4 style)</h2>")
     parts.append(_html_table(doc["table4"], ["label", *TABLE4_KEYS],
