@@ -1,19 +1,22 @@
 """Benchmark: paper D's transformation instances with CasADi + IPOPT beside scipy.optimize (SLSQP).
 
-For every instance (P1, P2 ×3–4, P3 variants) the same problem — the same cost, constraints
+For every instance (a small one-ECE-15 problem that SLSQP can finish, P1, P2 ×3–4, P3 variants) the same problem — the same cost, constraints
 and scaling from :mod:`tasks.transform.problem`, evaluated with numpy — is given to
 ``scipy.optimize.minimize(method="SLSQP")`` with finite-difference gradients (what a Python
-user would reach for), in the same run, right after our solve. The baseline is capped at
+user would reach for), in the same run, right after our solve. SLSQP is stopped at its first
+iterate that passes the same re-measured acceptance check as ours (targets within 1e-6, modes,
+a_max), so both times are "time to an accepted cycle". The baseline is capped at
 ``--baseline-s`` seconds (it runs in a child process that is terminated at the deadline); when
-it stops unconverged its time is a *lower bound*, and the printed speed-up (≥) is one too. The three-step method is run as
-well and what it reaches is printed. Plots of original vs transformed go to ``--plots``.
+it stops unconverged its time is a *lower bound*, and the printed speed-up (≥) is one too.
+The three-step method is run as well and what it reaches is printed. Plots of original vs
+transformed go to ``--plots``.
 
 Also printed: the largest E_recup reachable with P_avg = 4.0 kW, P_max ≤ 40 kW and α, β, γ
 kept (an IPOPT maximisation), which shows why paper D's P3 (E_recup +20 %) is infeasible with
 our discretisation of the measures.
 
-Run: ``.venv/bin/python bench/transform.py`` (≈ 1 min) or ``--quick`` (≈ 15 s); a longer
-``--baseline-s 60`` gives SLSQP more rope (and a larger lower bound on the speed-up).
+Run: ``.venv/bin/python bench/transform.py`` (≈ 1 min) or ``--quick`` (≈ 40 s); a longer
+``--baseline-s 60`` gives SLSQP more rope on the full-size instances (a larger lower bound).
 """
 
 from __future__ import annotations
@@ -58,10 +61,14 @@ def instances(quick: bool):
     t_ftp = targets_from_cycle(ftp, VEH)
     e0 = power_measures(VEH, nedc.speed_mps)["e_recup_j"]
     seg = max_accel_segment(70 * KMH, 120 * KMH, 17)
-    out = [("P1 nedc + 70→120 km/h", nedc, t_nedc, [(seg, 1072.0)]),
+    ece = Cycle("ece15", nedc.speed_mps[40:236])  # one ECE-15 (195 s): small enough for SLSQP to finish
+    t_ece = targets_from_cycle(ece, VEH)
+    t_ece = {"alpha": 1.03 * t_ece["alpha"], "beta": t_ece["beta"], "gamma": 0.98 * t_ece["gamma"]}
+    out = [("small: one ECE-15, α+3 %, γ−2 %", ece, t_ece, []),
+           ("P1 nedc + 70→120 km/h", nedc, t_nedc, [(seg, 1072.0)]),
            ("P2 ftp75 → nedc", ftp, t_nedc, [])]
     if quick:
-        return out
+        return out[:2]
     out += [("P2 nedc → ftp75", nedc, t_ftp, []),
             ("P2 udds → nedc", library_cycle("udds"), t_nedc, [])]
     if CMAP_DAY.is_file():
@@ -86,13 +93,23 @@ def _slsqp_child(cycle, targets, inserts, max_iter: int, queue) -> None:
         return p.equalities(p.full(x, NP), NP)
 
     lo = 1e-2 + p.options.margin_mps
+    state = {"nit": 0, "ok_at": None, "x": p.x_start()}
     t0 = time.perf_counter()
+
+    def cb(xk, *args) -> None:
+        # stop at the first iterate that passes the same re-measured acceptance check as ours
+        state["nit"] += 1
+        state["x"] = np.array(xk)
+        if check_result(p, p.full(xk, NP)).ok:
+            state["ok_at"] = time.perf_counter() - t0
+            raise StopIteration
+
     r = minimize(f, p.x_start(), method="SLSQP", bounds=[(lo, p.options.v_max_mps)] * p.free_idx.size,
                  constraints=[{"type": "ineq", "fun": g}, {"type": "eq", "fun": h}],
-                 options={"maxiter": max_iter, "ftol": 1e-12})
-    dt = time.perf_counter() - t0
-    rep = check_result(p, p.full(r.x, NP))
-    queue.put((dt, bool(r.success) and rep.ok, rep.max_abs_rel_dev, int(r.nit)))
+                 options={"maxiter": max_iter, "ftol": 1e-12}, callback=cb)
+    dt = state["ok_at"] if state["ok_at"] is not None else time.perf_counter() - t0
+    rep = check_result(p, p.full(state["x"] if state["ok_at"] is not None else r.x, NP))
+    queue.put((dt, rep.ok, rep.max_abs_rel_dev, state["nit"]))
 
 
 def scipy_baseline(cycle, targets, inserts, budget_s: float, max_iter: int):
@@ -144,12 +161,15 @@ def max_erecup_at_4kw():
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="P1 and one P2 instance only, shorter baseline budget")
-    ap.add_argument("--baseline-s", type=float, default=None, help="time budget of each SLSQP run [s] (default 6, quick 4)")
+    ap.add_argument("--quick", action="store_true", help="the small instance and P1 only")
+    ap.add_argument("--baseline-s", type=float, default=4.0,
+                    help="time budget of each SLSQP run on the full-size instances [s]")
+    ap.add_argument("--small-baseline-s", type=float, default=30.0,
+                    help="time budget of SLSQP on the small instance, which it can finish [s]")
     ap.add_argument("--baseline-iter", type=int, default=200, help="SLSQP iteration cap")
     ap.add_argument("--plots", type=Path, default=ROOT / "out" / "transform", help="folder for the plots")
     args = ap.parse_args(argv)
-    budget = args.baseline_s if args.baseline_s is not None else (4.0 if args.quick else 6.0)
+    budget = args.baseline_s
     args.plots.mkdir(parents=True, exist_ok=True)
     hdr = (f"{'instance':40s} {'n_free':>6s} {'ipopt it':>8s} {'ours s':>7s} {'cpu s':>6s} {'max|dev|':>9s} "
            f"{'modes':>5s} | {'SLSQP s':>8s} {'conv':>5s} {'its':>4s} {'max|dev|':>9s} | {'speed-up':>9s} | "
@@ -161,7 +181,8 @@ def main(argv=None) -> int:
         res = transform(c, t, VEH, inserts=ins)
         plot_transform(c, res.cycle, VEH, args.plots / f"instance{i}.png", title=name,
                        segments=res.extra.get("segments"))
-        b_s, b_ok, b_dev, b_nit = scipy_baseline(c, t, ins, budget, args.baseline_iter)
+        b_s, b_ok, b_dev, b_nit = scipy_baseline(c, t, ins, args.small_baseline_s if i == 0 else budget,
+                                                 args.baseline_iter)
         ratio = b_s / res.solve_s
         ratios.append((ratio, b_ok))
         ts_dev, ts_modes = "-", "-"
@@ -173,8 +194,10 @@ def main(argv=None) -> int:
               f"{b_dev:9.1e} | {('≥' if not b_ok else ' ') + f'{ratio:.0f}x':>9s} | {ts_dev:>15s} {ts_modes:>5s}",
               flush=True)
     worst = min(r for r, _ in ratios)
-    print(f"\nspeed-up over SLSQP (finite differences, capped at {budget:g} s): min {worst:.0f}x"
-          + (" (lower bound: SLSQP did not converge within its budget)" if not any(ok for _, ok in ratios) else ""))
+    done = [r for r, ok in ratios if ok]
+    print(f"\nspeed-up over SLSQP (finite differences): min {worst:.0f}x over all instances "
+          f"(≥: SLSQP stopped unaccepted at its {budget:g} s budget); measured where SLSQP finished: "
+          + (", ".join(f"{r:.0f}x" for r in done) if done else "none"))
     if not args.quick:
         e, e0, st, ok = max_erecup_at_4kw()
         print(f"P3 check: max E_recup with P_avg = 4.0 kW, P_max ≤ 40 kW, α β γ and modes kept = {e / 1e6:.4f} MJ "

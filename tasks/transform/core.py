@@ -77,7 +77,8 @@ class TransformResult:
         return {"status": self.status, "method": self.method, "solver_status": self.solver_status,
                 "target": self.target, "achieved": self.achieved, "rel_dev": self.rel_dev,
                 "modes_kept": self.modes_kept, "a_max_ok": self.a_max_ok, "solve_s": self.solve_s,
-                "build_s": self.build_s, "cpu_s": self.extra.get("cpu_s"), "iterations": self.iterations, "n_free": self.n_free,
+                "build_s": self.build_s, "cpu_s": self.extra.get("cpu_s"), "iterations": self.iterations,
+                "n_free": self.n_free,
                 "n_fixed": self.n_fixed,
                 "mode_violations": len(self.check.mode_violations) if self.check else None,
                 "max_abs_rel_dev": self.check.max_abs_rel_dev if self.check else None}
@@ -167,7 +168,8 @@ def transform(cycle: Cycle, targets: Mapping[str, float], vehicle: Vehicle | str
                            a_max_ok=rep.a_max_ok, solve_s=solve_s, iterations=iters, cycle=out, method=method,
                            solver_status=status, build_s=build_s, n_free=int(p.free_idx.size),
                            n_fixed=int(p.n - p.free_idx.size), check=rep,
-                           extra={"cpu_s": cpu_s, "segments": p.segments, "fixed_mode_violations": [int(i) for i in bad_fixed]})
+                           extra={"cpu_s": cpu_s, "segments": p.segments,
+                                  "fixed_mode_violations": [int(i) for i in bad_fixed]})
 
 
 def _raise_for_nlp(p: Problem, sol: Any, rep: CheckReport, bad_fixed: Any) -> None:

@@ -127,11 +127,13 @@ def check_feasible(p: Problem) -> Bounds:
         if not 0.0 < t["beta"] <= 1.0:
             _raise("beta", f"β′={_fmt(t['beta'])} is outside (0, 1]: β is the traction share of the distance")
         if t["beta"] > hi:
-            _raise("beta", f"β′={_fmt(t['beta'])} is above what the fixed traction set allows (max β = {_fmt(hi)}): "
+            _raise("beta", f"β′={_fmt(t['beta'])} is above what the fixed traction set allows "
+                           f"(max β = {_fmt(hi)}): "
                            f"the {int((p.want != TRACTION).sum())} non-traction samples keep at least their "
                            "minimum distance; lower β′ or use a cycle with fewer braking samples")
         if t["beta"] < lo:
-            _raise("beta", f"β′={_fmt(t['beta'])} is below what the fixed traction set allows (min β = {_fmt(lo)}): "
+            _raise("beta", f"β′={_fmt(t['beta'])} is below what the fixed traction set allows "
+                           f"(min β = {_fmt(lo)}): "
                            "traction samples cannot go slower than coasting allows; raise β′")
     if "alpha" in t:
         lo, hi = b.alpha
