@@ -82,3 +82,20 @@ def test_infeasible_requests_end_with_a_clear_message(fleet_wh, tmp_path, capsys
     assert code == 3 and doc["error"] == "GenerationError" and "no drives" in doc["message"]
     code, doc = _run(capsys, "--category", "mixed", "--tpm", "abc", "--target", "nedc-1220", *base)
     assert code == 2 and "exactly one of --category" in doc["message"]
+
+
+def test_urban_nedc_candidate_is_the_same_for_any_workers_and_batch(fleet_wh, tmp_path, capsys):
+    """Acceptance slice: category urban, NEDC-1220 targets, paper ψ (10 candidates take ~10⁶ tries; see report)."""
+    args = ["--category", "urban", "--target", "nedc-1220", "--n", "1", "--seed", "1", "--warehouse", fleet_wh]
+    code, a = _run(capsys, *args, "--out", str(tmp_path / "a"))
+    assert code == 0, a
+    code, b = _run(capsys, *args, "--out", str(tmp_path / "b"), "--workers", "2", "--batch", "300")
+    assert code == 0, b
+    assert a["tried"] == b["tried"] and a["candidates"][0]["k"] == b["candidates"][0]["k"]
+    pa_, pb = a["candidates"][0]["path"], b["candidates"][0]["path"]
+    assert open(pa_, "rb").read() == open(pb, "rb").read()
+    v = read_cycle(pa_).speed_mps
+    m = measure(VEH, v)
+    assert v[0] == 0 and v[-1] == 0 and np.all(acceleration(v)[1:] <= a_max_mps2(v[:-1]) + 1e-9)
+    for key, psi in zip(("alpha", "beta", "gamma"), (0.06, 0.04, 0.24)):
+        assert abs(1 - m[key] / a["targets"][key]) <= psi

@@ -58,6 +58,8 @@ def generate_cmd(
                                                                                    "version"),
     rules: Optional[Path] = typer.Option(None, "--rules", help="with --category: YAML file of user categories"),
     workers: int = typer.Option(1, "--workers", help="processes (the result does not depend on it)"),
+    batch: int = typer.Option(2048, "--batch", help="chains advanced together per process (no effect on the "
+                                                    "result)"),
     max_tries: int = typer.Option(200_000, "--max-tries", help="give up after judging this many candidates"),
     time_budget: Optional[float] = typer.Option(None, "--time-budget", help="give up after this many seconds"),
     cap_factor: float = typer.Option(3.0, "--cap-factor", help="discard chains still moving after this × "
@@ -126,7 +128,7 @@ def generate_cmd(
             bar.update(task, completed=min(accepted, n), description=f"candidates (tried {tried})")
 
         res = generate_candidates(tpm, targets, veh, psi=psi, duration_s=duration, n=n, seed=seed, criteria=crit,
-                                  workers=workers, max_tries=max_tries, a_max=_a_max(a_max), cap_factor=cap_factor,
+                                  workers=workers, batch=batch, max_tries=max_tries, a_max=_a_max(a_max), cap_factor=cap_factor,
                                   time_budget_s=time_budget, partial_ok=partial, progress=on_progress)
         bar.update(task, completed=res.accepted, description=f"candidates (tried {res.tried})")
     paths = write_candidates(res, out)
