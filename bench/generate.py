@@ -83,6 +83,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer candidates and seeds (≈ 15 s)")
     ap.add_argument("--duration", type=float, default=1220.0)
     ap.add_argument("--batch", type=int, default=2048)
+    ap.add_argument("--max-tries", type=int, default=50_000, help="per seed, for the time to the first candidate")
     args = ap.parse_args()
     n_vec, n_base, n_seeds = (2000, 20, 5) if args.quick else (8000, 60, 11)
 
@@ -99,27 +100,31 @@ def main() -> None:
 
     # 1. vectorised
     stream = ChainStream(ch, 1, 0, n_vec, n_min, cap, slots=args.batch)
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     done = sum(1 for _ in stream)
-    vec_s = time.perf_counter() - t
+    vec_s, vec_cpu = time.perf_counter() - t, time.process_time() - c
     vec_rate = stream.states_generated / vec_s
     # 2. baseline, same chain, same streams
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     states = baseline_loop(tpm, ch, 1, range(n_base), n_min, cap)
-    base_s = time.perf_counter() - t
+    base_s, base_cpu = time.perf_counter() - t, time.process_time() - c
     base_rate = states / base_s
     print(f"vectorised : {stream.states_generated:>10d} states ({done} chains) in {vec_s:6.2f} s = "
-          f"{vec_rate / 1e6:6.2f} M states/s")
-    print(f"python loop: {states:>10d} states ({n_base} chains) in {base_s:6.2f} s = {base_rate / 1e6:6.3f} M states/s")
+          f"{vec_rate / 1e6:6.2f} M states/s wall, {stream.states_generated / vec_cpu / 1e6:6.2f} M states/CPU-s")
+    print(f"python loop: {states:>10d} states ({n_base} chains) in {base_s:6.2f} s = {base_rate / 1e6:6.3f} M states/s "
+          f"wall, {states / base_cpu / 1e6:6.3f} M states/CPU-s")
     print(f"ratio vectorised / loop: {vec_rate / base_rate:.1f} x   (goal ≥ 5 M states/s per core)")
 
     # 3. generation + selection end to end (screened α, β, γ sums; exact check of the survivors)
     veh = PRESETS["paper-d"]
     tg = targets_from("nedc-1220", veh)
+    c = time.process_time()
     r = generate_candidates(tpm, tg, veh, psi=(0.06, 0.04, 0.24), duration_s=args.duration, n=10**9, seed=2,
                             batch=args.batch, max_tries=n_vec, partial_ok=True)
-    print(f"generate+select: {r.tried} candidates judged, {r.accepted} accepted ({100 * r.acceptance_rate:.2f} %) "
-          f"in {r.seconds:.2f} s = {r.states_generated / r.seconds / 1e6:.2f} M states/s")
+    cpu = time.process_time() - c
+    print(f"generate+select: {r.tried} candidates judged, {r.accepted} accepted ({100 * r.acceptance_rate:.4f} %) "
+          f"in {r.seconds:.2f} s = {r.states_generated / r.seconds / 1e6:.2f} M states/s wall, "
+          f"{r.states_generated / cpu / 1e6:.2f} M states/CPU-s")
 
     # 4. time to the first NEDC-equivalent candidate
     times, tried, acc = [], 0, 0
@@ -127,7 +132,7 @@ def main() -> None:
         t = time.perf_counter()
         try:
             r = generate_candidates(tpm, tg, veh, psi=(0.06, 0.04, 0.24), duration_s=args.duration, n=1, seed=seed,
-                                    batch=args.batch, max_tries=50_000, time_budget_s=60)
+                                    batch=args.batch, max_tries=args.max_tries, time_budget_s=60)
         except Exception as exc:  # noqa: BLE001 - report and continue
             print(f"  seed {seed}: {type(exc).__name__}: {str(exc)[:160]}")
             times.append(time.perf_counter() - t)
@@ -137,7 +142,7 @@ def main() -> None:
         acc += r.accepted
     print(f"first NEDC-equivalent candidate (ψ 0.06/0.04/0.24, {args.duration:g} s): median {np.median(times):.3f} s "
           f"over {n_seeds} seeds (min {min(times):.3f}, max {max(times):.3f}); acceptance "
-          f"{acc}/{tried} = {100 * acc / max(tried, 1):.2f} %   (goal ≤ 1 s)")
+          f"{acc}/{tried} = {100 * acc / max(tried, 1):.3f} %   (goal ≤ 1 s)")
 
 
 if __name__ == "__main__":
