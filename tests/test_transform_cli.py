@@ -64,7 +64,7 @@ def test_infeasible_target_exits_non_zero_without_output(tmp_path, capsys):
 
 def test_ipopt_infeasibility_is_a_typed_error_too(tmp_path, capsys):
     out = tmp_path / "never.parquet"
-    code, doc = run_json(capsys, ["transform", "nedc-1220", "--gamma", "2.0", "--out", str(out)])
+    code, doc = run_json(capsys, ["transform", "nedc-1220", "--beta", "0.9995", "--out", str(out)])
     assert code == 3 and not out.exists()
     assert doc["error"] == "InfeasibleTargetError" and "IPOPT" in doc["message"]
 

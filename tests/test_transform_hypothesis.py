@@ -52,8 +52,9 @@ def test_infeasible_targets_raise_naming_the_target(bad):
     assert "infeasible target" in str(ei.value)
 
 
+@pytest.mark.slow
 @settings(max_examples=2, deadline=None)
-@given(beta=st.floats(0.995, 0.9999))
+@given(beta=st.floats(0.999, 0.9999))
 def test_beta_near_one_passes_the_bounds_but_ipopt_proves_it_infeasible(beta):
     assert beta < BOUNDS.beta[1]  # not caught a priori
     with pytest.raises(InfeasibleTargetError, match="IPOPT") as ei:

@@ -222,7 +222,8 @@ def _raise_for_nlp(p: Problem, sol: Any, rep: CheckReport, bad_fixed: Any) -> No
         detail.append("fixed samples moved")
     raise SolverError(f"the transformation did not converge ({sol.status} after {sol.iterations} iterations): "
                       + "; ".join(detail or ["the re-measured result failed its checks"])
-                      + "; try a larger max_iter/max_cpu_s or targets closer to the cycle's own",
+                      + "; the targets may be infeasible together (IPOPT could not prove it either way): "
+                      "try targets closer to the cycle's own, or a larger max_iter/max_cpu_s",
                       solver_status=sol.status, iterations=sol.iterations)
 
 
