@@ -18,12 +18,12 @@ import numpy.typing as npt
 from equicycle.errors import InfeasibleTargetError, InputError, SolverError
 from tasks.cycles import Cycle
 from tasks.measures import measure
-from tasks.transform.check import CheckReport, check_result, describe_mode_violations
+from tasks.transform.check import CheckReport, achieved_measures, check_result, describe_mode_violations
 from tasks.transform.feasibility import check_feasible, fixed_mode_violations
 from tasks.transform.nlp import INFEASIBLE_STATUSES, LIMIT_STATUSES, solve_nlp
 from tasks.transform.problem import EQ_KEYS, SYMBOL, TARGET_KEYS, Problem, TransformOptions, build_problem
 from tasks.transform.three_step import solve_three_step
-from tasks.vehicle import KMH, Vehicle, a_max_mps2, load_vehicle
+from tasks.vehicle import Vehicle, a_max_mps2, load_vehicle
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -172,6 +172,16 @@ def transform(cycle: Cycle, targets: Mapping[str, float], vehicle: Vehicle | str
                                   "fixed_mode_violations": [int(i) for i in bad_fixed]})
 
 
+def _moved(p: Problem) -> str:
+    """'; from the input: E′_recup +20.0 %, …' — which targets were moved, and how far."""
+    start = achieved_measures(p, p.v_start)
+    moved = [(k, p.targets[k] / start[k] - 1.0) for k in p.targets if start[k] and k != "p_max_w"]
+    moved = [(k, d) for k, d in moved if abs(d) > 1e-6]
+    moved.sort(key=lambda kd: -abs(kd[1]))
+    return ("; targets moved from the input cycle: " + ", ".join(f"{SYMBOL[k]} {d:+.1%}" for k, d in moved)
+            if moved else "")
+
+
 def _raise_for_nlp(p: Problem, sol: Any, rep: CheckReport, bad_fixed: Any) -> None:
     """Translate an unsuccessful IPOPT run (or a failed re-measurement) into a typed error."""
     if bad_fixed.size:
@@ -201,7 +211,8 @@ def _raise_for_nlp(p: Problem, sol: Any, rep: CheckReport, bad_fixed: Any) -> No
             others = [SYMBOL[k] for k in keys if k != key]
             reason = (f"IPOPT found no trace meeting {SYMBOL[key]}={p.targets[key]:.6g} together with "
                       f"{', '.join(others) if others else 'the kept modes'} (it stopped {worst_eq[1]:.2e} away "
-                      f"relatively; {sol.status}); relax {SYMBOL[key]} or one of the other targets")
+                      f"relatively; {sol.status}); relax {SYMBOL[key]} or one of the other targets"
+                      + _moved(p))
         elif worst_in is not None:
             key = worst_in[0]
             reason = (f"IPOPT cannot keep the {worst_in[0]} constraint at sample {worst_in[1]} "
@@ -227,4 +238,4 @@ def _raise_for_nlp(p: Problem, sol: Any, rep: CheckReport, bad_fixed: Any) -> No
                       solver_status=sol.status, iterations=sol.iterations)
 
 
-__all__ = ["METHODS", "TransformResult", "max_accel_segment", "targets_from_cycle", "transform", "KMH"]
+__all__ = ["METHODS", "TransformResult", "max_accel_segment", "targets_from_cycle", "transform"]
