@@ -80,7 +80,9 @@ def read_delivered_cycle(paths: Sequence[str], name: str | None = None) -> Cycle
 # order steps
 # ---------------------------------------------------------------------------------------
 def new_staging_dir(out_root: str | Path, order_id: str) -> str:
-    d = Path(out_root) / ".staging" / f"{order_id}-{uuid.uuid4().hex[:10]}"
+    """A fresh staging folder under ``<out_root>/.staging`` (absolute, so that paths derived
+    from it stay valid whatever the working directory of a task is)."""
+    d = Path(out_root).resolve() / ".staging" / f"{order_id}-{uuid.uuid4().hex[:10]}"
     d.mkdir(parents=True, exist_ok=False)
     return str(d)
 
