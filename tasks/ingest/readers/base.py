@@ -90,3 +90,18 @@ def median_rate_hz(t_s: npt.ArrayLike) -> float | None:
     if d.size == 0:
         return None
     return float(1.0 / np.median(d))
+
+
+def interp_onto(t_dst: npt.NDArray[np.float64], t_src: npt.NDArray[np.float64],
+                v_src: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """Linear interpolation of an extra signal (t_src, v_src) onto the speed times ``t_dst``.
+
+    Non-finite samples are ignored, the source is sorted by time, and times outside the source's
+    span get NaN (no extrapolation).
+    """
+    ok = np.isfinite(t_src) & np.isfinite(v_src)
+    if not ok.any():
+        return np.full(np.shape(t_dst), np.nan)
+    order = np.argsort(t_src[ok], kind="stable")
+    ts, vs = t_src[ok][order], v_src[ok][order]
+    return np.interp(t_dst, ts, vs, left=np.nan, right=np.nan)

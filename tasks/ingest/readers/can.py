@@ -55,7 +55,7 @@ import numpy as np
 import numpy.typing as npt
 
 from tasks.ingest.dbc import MessageRef, find_signal, load_dbc, parse_message_ref, speed_unit_factor
-from tasks.ingest.readers.base import EXTRA_KEYS, RawTrace, ReaderError, median_rate_hz
+from tasks.ingest.readers.base import EXTRA_KEYS, RawTrace, ReaderError, interp_onto, median_rate_hz
 
 if TYPE_CHECKING:
     from cantools.database.can import Message as DbcMessage
@@ -195,7 +195,7 @@ def decode_log(path: str | Path, dbc: str | Path, message: MessageRef, signal: s
             notes.extend(enotes)
         for key, _m, _s, efactor in targets:
             if key != "speed":
-                extra_arrays[key] = _interp_onto(t_speed, te, vals[key] * efactor)
+                extra_arrays[key] = interp_onto(t_speed, te, vals[key] * efactor)
 
     t = t_speed
     epoch, start_time = _epoch_of(t)
@@ -559,14 +559,6 @@ def _extra_target(key: str, spec: "SignalSpec", speed_dbc: str | Path, resolver)
     return msg, sig.name, factor * (1.0 if spec.scale is None else float(spec.scale)), notes
 
 
-def _interp_onto(t: npt.NDArray[np.float64], te: npt.NDArray[np.float64], ve: npt.NDArray[np.float64]
-                 ) -> npt.NDArray[np.float64]:
-    ok = np.isfinite(te) & np.isfinite(ve)
-    if not ok.any():
-        return np.full(t.size, np.nan)
-    order = np.argsort(te[ok], kind="stable")
-    x, y = te[ok][order], ve[ok][order]
-    return np.interp(t, x, y, left=np.nan, right=np.nan)
 
 
 def _epoch_of(t: npt.NDArray[np.float64]) -> tuple[bool, datetime | None]:

@@ -50,7 +50,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
-from tasks.ingest.readers.base import RawTrace, ReaderError, median_rate_hz
+from tasks.ingest.readers.base import RawTrace, ReaderError, interp_onto, median_rate_hz
 from tasks.ingest.readers.fields import (
     extract_fields,
     get_path,
@@ -673,13 +673,6 @@ def _fix_speed(p: Path, tm: TopicMessages, t: np.ndarray, vals: dict[str, np.nda
     return t_mid, v, ext
 
 
-def _interp_onto(t_dst: np.ndarray, t_src: np.ndarray, v_src: np.ndarray) -> np.ndarray:
-    ok = np.isfinite(t_src) & np.isfinite(v_src)
-    if not ok.any():
-        return np.full(t_dst.shape, np.nan)
-    order = np.argsort(t_src[ok], kind="stable")
-    ts, vs = t_src[ok][order], v_src[ok][order]
-    return np.interp(t_dst, ts, vs, left=np.nan, right=np.nan)
 
 
 def _build_trace(p: Path, profile: "SourceProfile", data: dict[str, TopicMessages], available: dict[str, str],
@@ -697,10 +690,10 @@ def _build_trace(p: Path, profile: "SourceProfile", data: dict[str, TopicMessage
             te = _times(p, tm, spec, vals, stamp, notes, key)
             src = {"lat_deg": "latitude", "lon_deg": "longitude", "elevation_m": "altitude"}[key]
             ok = vals["status.status"] >= 0
-            extras[key] = _interp_onto(t, te[ok], vals[src][ok])
+            extras[key] = interp_onto(t, te[ok], vals[src][ok])
             continue
         te, ve, _, _ = _read_signal(p, key, spec, data, available, notes)
-        extras[key] = _interp_onto(t, te, ve)
+        extras[key] = interp_onto(t, te, ve)
     finite_t = t[np.isfinite(t)]
     epoch = bool(finite_t.size) and float(finite_t.min()) > EPOCH_MIN_S
     start = datetime.fromtimestamp(float(finite_t.min()), tz=UTC) if epoch else None
