@@ -1,6 +1,6 @@
 """Benchmark: paper D's transformation instances with CasADi + IPOPT beside scipy.optimize (SLSQP).
 
-For every instance (a small one-ECE-15 problem that SLSQP can finish, P1, P2 ×3–4, P3 variants) the same problem — the same cost, constraints
+For every instance (a small one-ECE-15 problem that SLSQP can finish, P1, P2 ×3–4, P3 as in the paper) the same problem — the same cost, constraints
 and scaling from :mod:`tasks.transform.problem`, evaluated with numpy — is given to
 ``scipy.optimize.minimize(method="SLSQP")`` with finite-difference gradients (what a Python
 user would reach for), in the same run, right after our solve. SLSQP is stopped at its first
@@ -12,8 +12,9 @@ The three-step method is run as well and what it reaches is printed. Plots of or
 transformed go to ``--plots``.
 
 Also printed: the largest E_recup reachable with P_avg = 4.0 kW, P_max ≤ 40 kW and α, β, γ
-kept (an IPOPT maximisation), which shows why paper D's P3 (E_recup +20 %) is infeasible with
-our discretisation of the measures.
+kept (an IPOPT maximisation), i.e. how much room paper D's P3 (E_recup +20 %) has with the
+energy-consistent power of :func:`tasks.vehicle.power_w` (+27.6 %; the older backward-difference
+F(v, a)·v reached only +15.4 %, which made P3 infeasible).
 
 Run: ``.venv/bin/python bench/transform.py`` (≈ 1 min) or ``--quick`` (≈ 40 s); a longer
 ``--baseline-s 60`` gives SLSQP more rope on the full-size instances (a larger lower bound).
@@ -73,9 +74,10 @@ def instances(quick: bool):
             ("P2 udds → nedc", library_cycle("udds"), t_nedc, [])]
     if CMAP_DAY.is_file():
         out.append(("P2 cmap drive → nedc", cmap_trip(CMAP_DAY, 8), t_nedc, []))
-    out += [("P3a E_recup+20%, P_max≤40kW", nedc, {**t_nedc, "e_recup_j": 1.2 * e0, "p_max_w": 40e3}, []),
-            ("P3b P_avg=4kW, P_max≤40kW, E_recup+10%", nedc,
-             {**t_nedc, "e_recup_j": 1.1 * e0, "p_max_w": 40e3, "p_avg_w": 4000.0}, [])]
+    out += [("P3 E_recup+20%, P_avg=4kW, P_max≤40kW", nedc,
+             {**t_nedc, "e_recup_j": 1.2 * e0, "p_max_w": 40e3, "p_avg_w": 4000.0}, []),
+            ("P3 E_recup=1.597MJ P_avg=4kW P_max≤40kW", nedc,
+             {**t_nedc, "e_recup_j": 1.597e6, "p_max_w": 40e3, "p_avg_w": 4000.0}, [])]
     return out
 
 
@@ -202,7 +204,7 @@ def main(argv=None) -> int:
         e, e0, st, ok = max_erecup_at_4kw()
         print(f"P3 check: max E_recup with P_avg = 4.0 kW, P_max ≤ 40 kW, α β γ and modes kept = {e / 1e6:.4f} MJ "
               f"= {e / e0 - 1:+.1%} of NEDC's {e0 / 1e6:.4f} MJ ({st}, checked: {ok}); paper D's +20 % needs "
-              f"{1.2 * e0 / 1e6:.4f} MJ")
+              f"{1.2 * e0 / 1e6:.4f} MJ (paper: 1.597 MJ)")
     print(f"plots: {args.plots}")
     return 0
 

@@ -14,7 +14,10 @@ set T of :func:`tasks.vehicle.modes`::
 
 γ is the kinetic energy gained during traction per metre: summed over one traction run the
 terms telescope to [v²/2] from the speed before the run to its last speed. The form is
-separable per sample, which keeps the transformation's Hessian banded.
+separable per sample, which keeps the transformation's Hessian banded. Power uses the same
+kinetic-energy form for its inertial part (:func:`tasks.vehicle.power_w`)::
+
+    P_k = (F_air(v_k) + F_roll(v_k)) v_k + m (v_k² − v_{k−1}²)/(2Δt)
 """
 
 from __future__ import annotations
@@ -89,7 +92,12 @@ def mtf(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0) -> dict[str, Any]:
 
 
 def power_measures(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0) -> dict[str, Any]:
-    """P_avg [W] over the whole cycle, P_max [W], E_recup [J] (energy lost in braking)."""
+    """P_avg [W] over the whole cycle, P_max [W], E_recup [J] (energy lost in braking).
+
+    With P_k of :func:`tasks.vehicle.power_w` (energy-consistent: resistive power plus the
+    kinetic-energy rate m (v_k² − v_{k−1}²)/(2Δt)): P_avg = Σ P_k Δt / (n Δt),
+    P_max = max P_k, E_recup = −Σ_{k∈braking} P_k Δt.
+    """
     v = np.asarray(v, dtype=float)
     p = power_w(veh, v, dt)
     m = modes(veh, v, dt)

@@ -230,10 +230,37 @@ def acceleration(v: npt.ArrayLike, dt: float = 1.0) -> FloatArray:
     return (v - previous(v)) / dt
 
 
+def tractive_power_w(veh: Vehicle, v: Any, v_prev: Any, f_res_n: Any, dt: float = 1.0) -> Any:
+    """The power formula of :func:`power_w` from its pieces, for numpy arrays or CasADi symbols. [W]
+
+    ``P_k = f_res,k v_k + m (v_k² − v_{k−1}²) / (2Δt)`` with ``f_res_n`` = F_air + F_roll
+    (+ F_climb) at v_k [N] and ``v_prev`` = v_{k−1} [m/s]. Plain arithmetic only, so the
+    transformation NLP calls it on CasADi expressions and sees exactly this definition.
+    """
+    return f_res_n * v + veh.mass_kg * (v * v - v_prev * v_prev) / (2.0 * dt)
+
+
 def power_w(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0, grade: npt.ArrayLike = 0.0) -> FloatArray:
-    """Tractive power P_k = F(v_k, a_k) v_k. [W]"""
+    """Tractive power at every sample, energy-consistent discretisation. [W]
+
+    ::
+
+        P_k = (F_air(v_k) + F_roll(v_k) (+ F_climb)) v_k + m (v_k² − v_{k−1}²) / (2Δt)
+
+    (v_{−1} := v_0, so P_0 has no inertial term). The inertial part is the exact rate of
+    change of kinetic energy over the step k−1 → k, i.e. m a_k (v_k + v_{k−1})/2 with the
+    backward-difference a_k of :func:`acceleration` (the same step the modes describe). Why
+    not F(v_k, a_k) v_k: m a_k v_k = m (v_k² − v_{k−1}²)/(2Δt) + m (v_k − v_{k−1})²/(2Δt), a
+    spurious always-positive term that adds traction energy and removes braking energy
+    (NEDC-1220, paper-d: E_recup 1.271 MJ, −4.5 % from paper D's 1.331 MJ, and paper D's P3
+    became infeasible). With the kinetic-energy form the inertial power telescopes: over a
+    cycle from standstill to standstill it sums to 0 (P_avg is the mean resistive power),
+    and over a traction run to [v²/2]·m, the same form as γ = Σ_T (v_k² − v_{k−1}²)/2 / x_tot
+    of :func:`tasks.measures.abg`. NEDC-1220 with ``paper-d``: E_recup 1.365 MJ (−2.5 %),
+    P_avg 3.66 kW, P_max 42.1 kW.
+    """
     v = np.asarray(v, dtype=float)
-    return road_load_n(veh, v, acceleration(v, dt), grade) * v
+    return tractive_power_w(veh, v, previous(v), resistance_n(veh, v, grade), dt)
 
 
 # ---------------------------------------------------------------------------------------

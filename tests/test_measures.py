@@ -63,6 +63,23 @@ def test_nedc_1220_matches_the_papers_anchor():
     assert_allclose([m["mtf_air_n"], m["mtf_roll_n"], m["mtf_m_n"]], [176, 175, 178], atol=1.5)
 
 
+def test_nedc_1220_power_measures_are_pinned():
+    """Energy-consistent power (tasks.vehicle.power_w). Paper D's P3 implies a base E_recup of
+    1.597/1.2 = 1.331 MJ; ours is 2.5 % above it (the backward-difference F(v, a)·v gave 1.271 MJ)."""
+    c = library_cycle("nedc-1220")
+    p = power_measures(PAPER_D, c.speed_mps)
+    assert_allclose(p["e_recup_j"], 1.3647e6, rtol=1e-4)
+    assert_allclose(p["p_avg_w"], 3660.1, rtol=1e-4)
+    assert_allclose(p["p_max_w"], 42099.1, rtol=1e-4)
+    assert abs(p["e_recup_j"] / (1.597e6 / 1.2) - 1) < 0.03
+    # the inertial power telescopes over the cycle (standstill to standstill), so P_avg is the
+    # mean resistive power: Σ (F_air + F_roll) v Δt / T = (MTF_air + MTF_roll) x_tot / T
+    m = measure(PAPER_D, c.speed_mps)
+    assert_allclose(p["p_avg_w"] * m["duration_s"],
+                    (PAPER_D.k_air * (c.speed_mps**3).sum() + PAPER_D.f_roll_n * c.speed_mps[c.speed_mps > 1e-2].sum()),
+                    rtol=1e-9)
+
+
 @pytest.mark.parametrize("name,km", [("udds", 11.99), ("ftp75", 17.77), ("hwfet", 16.51), ("us06", 12.89),
                                      ("wltc-3b", 23.27), ("wltc-3a", 23.19), ("nedc", 11.02),
                                      ("cadc-urban", 4.87), ("cadc-rural", 17.27), ("cadc-motorway-130", 28.74)])

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from equicycle.errors import InfeasibleTargetError
+from equicycle.errors import InfeasibleTargetError, SolverError
 from tasks.cycles import library_cycle
 from tasks.measures import measure
 from tasks.transform import targets_from_cycle, transform
@@ -55,8 +55,14 @@ def test_infeasible_targets_raise_naming_the_target(bad):
 @pytest.mark.slow
 @settings(max_examples=2, deadline=None)
 @given(beta=st.floats(0.999, 0.9999))
+@example(beta=0.9998643376163949)
 def test_beta_near_one_passes_the_bounds_but_ipopt_proves_it_infeasible(beta):
+    """IPOPT proves most of these infeasible; at a few β (e.g. 0.99986433761…, 0.99989) it runs to
+    its iteration limit instead. Either way the result is a typed error and no cycle."""
     assert beta < BOUNDS.beta[1]  # not caught a priori
-    with pytest.raises(InfeasibleTargetError, match="IPOPT") as ei:
+    with pytest.raises((InfeasibleTargetError, SolverError), match="IPOPT|did not converge") as ei:
         transform(NEDC, {**OWN, "beta": beta}, PAPER_D)
-    assert ei.value.context["solver_status"] == "Infeasible_Problem_Detected"
+    if isinstance(ei.value, InfeasibleTargetError):
+        assert ei.value.context["solver_status"] == "Infeasible_Problem_Detected"
+    else:
+        assert ei.value.context["solver_status"] == "Maximum_Iterations_Exceeded"

@@ -88,25 +88,29 @@ def test_p2_real_cmap_drive_to_nedc(nedc_abg, tmp_path):
     assert_accepted(res, c, tmp_path, "P2-cmap-to-nedc")
 
 
-def test_p3_raised_recuperation_and_capped_power_keeps_abg(nedc, nedc_abg, tmp_path):
+def test_p3_as_in_the_paper_raised_recuperation_average_power_4kw_capped_power(nedc, nedc_abg, tmp_path):
+    """Paper D P3 literally: E_recup +20 %, P_avg = 4.0 kW, P_max ≤ 40 kW, α β γ and every mode kept."""
     e0 = power_measures(PAPER_D, nedc.speed_mps)["e_recup_j"]
-    res = transform(nedc, {**nedc_abg, "e_recup_j": 1.2 * e0, "p_max_w": 40e3}, PAPER_D)
-    assert_accepted(res, nedc, tmp_path, "P3a-erecup+20-pmax40k")
+    res = transform(nedc, {**nedc_abg, "e_recup_j": 1.2 * e0, "p_max_w": 40e3, "p_avg_w": 4000.0}, PAPER_D)
+    assert_accepted(res, nedc, tmp_path, "P3-erecup+20-pavg4k-pmax40k")
+    m = power_measures(PAPER_D, res.cycle.speed_mps)
+    assert abs(m["e_recup_j"] / e0 - 1.2) < 1e-5 and abs(m["p_avg_w"] - 4000.0) < 4e-3
+    assert m["p_max_w"] <= 40e3 * (1 + 1e-7)
 
 
-def test_p3_average_power_4kw_with_capped_power_and_more_recuperation(nedc, nedc_abg, tmp_path):
-    e0 = power_measures(PAPER_D, nedc.speed_mps)["e_recup_j"]
-    res = transform(nedc, {**nedc_abg, "e_recup_j": 1.1 * e0, "p_max_w": 40e3, "p_avg_w": 4000.0}, PAPER_D)
-    assert_accepted(res, nedc, tmp_path, "P3b-pavg4k-pmax40k-erecup+10")
+def test_p3_with_the_papers_absolute_recuperation_1_597_mj(nedc, nedc_abg, tmp_path):
+    """The paper's own numbers: E_recup = 1.597 MJ (+17 % on our base of 1.365 MJ), P_avg 4.0 kW, P_max ≤ 40 kW."""
+    res = transform(nedc, {**nedc_abg, "e_recup_j": 1.597e6, "p_max_w": 40e3, "p_avg_w": 4000.0}, PAPER_D)
+    assert_accepted(res, nedc, tmp_path, "P3-erecup1.597MJ-pavg4k-pmax40k")
 
 
-def test_p3_as_in_the_paper_is_infeasible_with_our_discretisation(nedc, nedc_abg):
-    """E_recup +20 % together with P_avg = 4.0 kW: P_avg·T = E_trac − E_recup, and with α, β, γ and
-    the modes kept the traction energy cannot grow enough (max E_recup at P_avg = 4 kW ≈ +15 %, see
+def test_p3_beyond_the_reachable_recuperation_is_infeasible(nedc, nedc_abg):
+    """E_recup +35 % with P_avg = 4.0 kW: P_avg·T = E_trac − E_recup, and with α, β, γ and the modes
+    kept the traction energy cannot grow enough (max E_recup at P_avg = 4 kW ≈ +27.6 %, see
     bench/transform.py); IPOPT proves local infeasibility and the error names the target."""
     e0 = power_measures(PAPER_D, nedc.speed_mps)["e_recup_j"]
     with pytest.raises(InfeasibleTargetError, match="infeasible target") as ei:
-        transform(nedc, {**nedc_abg, "e_recup_j": 1.2 * e0, "p_max_w": 40e3, "p_avg_w": 4000.0}, PAPER_D)
+        transform(nedc, {**nedc_abg, "e_recup_j": 1.35 * e0, "p_max_w": 40e3, "p_avg_w": 4000.0}, PAPER_D)
     assert ei.value.context["target"] in {"alpha", "beta", "gamma", "p_avg_w", "e_recup_j"}
     assert ei.value.context["solver_status"] == "Infeasible_Problem_Detected"
 

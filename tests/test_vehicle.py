@@ -19,8 +19,10 @@ from tasks.vehicle import (
     acceleration,
     load_vehicle,
     modes,
+    power_w,
     resistance_n,
     road_load_n,
+    tractive_power_w,
     v_coast,
 )
 
@@ -136,3 +138,30 @@ def test_errors_survive_pickling():
     except VehicleError as exc:
         back = pickle.loads(pickle.dumps(exc))
         assert type(back) is VehicleError and str(back) == str(exc) and back.context == exc.context
+
+
+def test_power_is_resistive_power_plus_the_kinetic_energy_rate_by_hand():
+    v = np.array([0.0, 2.0, 5.0, 5.0, 3.0])
+    dt = 0.5
+    m = PAPER_D.mass_kg
+    want = resistance_n(PAPER_D, v) * v + m * (v**2 - np.r_[v[0], v[:-1]] ** 2) / (2 * dt)
+    assert_allclose(power_w(PAPER_D, v, dt), want, rtol=1e-14)
+    # sample 2 by hand: (k_air·25 + m g c_r)·5 + m (25 − 4)/(2·0.5)
+    assert_allclose(power_w(PAPER_D, v, dt)[2], (PAPER_D.k_air * 25 + PAPER_D.f_roll_n) * 5 + m * 21.0)
+    # the inertial part is m a_k (v_k + v_{k−1})/2, not m a_k v_k
+    a = acceleration(v, dt)
+    assert_allclose(power_w(PAPER_D, v, dt) - resistance_n(PAPER_D, v) * v, m * a * (v + np.r_[v[0], v[:-1]]) / 2)
+    # batches along the last axis, and the shared formula is the same function
+    assert_allclose(power_w(PAPER_D, np.stack([v, v]), dt)[1], want)
+    assert_allclose(tractive_power_w(PAPER_D, v, np.r_[v[0], v[:-1]], resistance_n(PAPER_D, v), dt), want)
+
+
+def test_inertial_power_telescopes_to_the_kinetic_energy_change():
+    rng = np.random.default_rng(7)
+    v = np.r_[0.0, np.abs(np.cumsum(rng.normal(0, 1.0, 300))), 0.0]
+    dt = 1.0
+    inertial = (power_w(PAPER_D, v, dt) - resistance_n(PAPER_D, v) * v) * dt
+    # standstill to standstill: the inertial energy sums to zero
+    assert abs(inertial.sum()) < 1e-6
+    # over any stretch j..k it is the kinetic-energy difference m (v_k² − v_{j−1}²)/2
+    assert_allclose(inertial[50:201].sum(), PAPER_D.mass_kg * (v[200] ** 2 - v[49] ** 2) / 2, rtol=1e-10)

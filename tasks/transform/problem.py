@@ -51,6 +51,7 @@ from tasks.vehicle import (
     modes,
     power_w,
     resistance_n,
+    tractive_power_w,
     v_coast,
 )
 
@@ -231,19 +232,19 @@ class Problem:
         return ops.cat([v[0], v[0:self.n - 1]])
 
     def power(self, v: Any, ops: Any) -> Any:
-        """P_i = (F_air + F_roll + m a_i) v_i with backward a_i (as tasks.vehicle.power_w).
+        """P_i = (F_air + F_roll) v_i + m (v_i² − v_{i−1}²)/(2Δt), as tasks.vehicle.power_w.
 
-        numpy: the foundation's :func:`tasks.vehicle.power_w` itself. CasADi: the road
+        numpy: the foundation's :func:`tasks.vehicle.power_w` itself. CasADi: the
+        foundation's :func:`tasks.vehicle.tractive_power_w` (the same formula) with the road
         load of moving samples from :func:`resistance_sym` on free samples (always moving)
         and the constant foundation value on fixed samples.
         """
         if ops is NP:
             return power_w(self.veh, v, self.dt)
-        vp = self._prev(v, ops)
-        a = (v - vp) / self.dt
         m = ca.DM(self.free.astype(float))
         res_fixed = ca.DM(resistance_n(self.veh, self.v_start) * (~self.free))
-        return (m * resistance_sym(self.veh, v, ops) + res_fixed + self.veh.mass_kg * a) * v
+        f_res = m * resistance_sym(self.veh, v, ops) + res_fixed
+        return tractive_power_w(self.veh, v, self._prev(v, ops), f_res, self.dt)
 
     def cost(self, v: Any, ops: Any) -> Any:
         """Σ (w_{i+1} − 2 w_i + w_{i−1})² with w = v (``jerk``) or w = v − v_start (``jerk-change``),
