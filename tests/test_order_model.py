@@ -36,7 +36,12 @@ def test_committed_json_schema_equals_the_export_from_the_model():
 def test_example_order_validates_against_the_committed_json_schema():
     import jsonschema
 
-    jsonschema.Draft202012Validator(order_json_schema()).validate(json.loads(EXAMPLE.read_text()))
+    validator = jsonschema.Draft202012Validator(order_json_schema())
+    example = json.loads(EXAMPLE.read_text())
+    assert list(validator.iter_errors(example)) == []
+    # and the schema is not vacuous: an order without its id, or with a wrong type, is rejected
+    assert list(validator.iter_errors({k: v for k, v in example.items() if k != "order_id"}))
+    assert list(validator.iter_errors({**example, "n_cycles": "three"}))
 
 
 def test_bad_order_lists_every_problem_at_once():
