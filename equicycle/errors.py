@@ -110,3 +110,9 @@ class RigError(EquicycleError):
 
 class OrderError(InputError):
     """A cycle order with one or more problems; ``problems`` lists all of them."""
+
+
+class OrderFailedError(EquicycleError):
+    """An order ran but its deliverables failed the validation checks (kept for inspection)."""
+
+    exit_code = 3

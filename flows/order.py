@@ -16,9 +16,17 @@ from typing import Any
 from prefect import flow, get_run_logger
 from prefect.runtime import flow_run
 
+from equicycle.errors import OrderFailedError
 from flows._runners import task_runner
 from tasks.order import steps
-from tasks.order.manifest import build_manifest, derive_seeds, file_entries, table_versions, write_manifest
+from tasks.order.manifest import (
+    build_manifest,
+    derive_seeds,
+    file_entries,
+    retry_seed,
+    table_versions,
+    write_manifest,
+)
 from tasks.order.model import Order, load_order_data
 from tasks.order.prefect_tasks import (
     generate_task,
@@ -48,26 +56,48 @@ def validated_category(o: dict[str, Any]) -> str:
 @flow(name="cycle-order-fanout", flow_run_name="fan-out {order_id}")
 def order_fanout(order_id: str, order: dict[str, Any], targets: dict[str, float], tpm_path: str, seeds: list[int],
                  stage_dir: str) -> dict[str, Any]:
-    """Per cycle i: generate (seed_i) → transform → rig, as futures, so cycles run side by side."""
+    """Per cycle i: generate (seed_i) → transform → rig, as futures, so cycles run side by side.
+
+    A candidate whose transformation fails (an infeasible target for that candidate, or the
+    solver giving up) is replaced by a fresh one, up to ``steps.TRANSFORM_ATTEMPTS`` candidates
+    per cycle, with seeds ``retry_seed(seed_i, attempt)``; every attempt is recorded.
+    """
     o = order
     formats = o["outputs"]["formats"]
     psi = (o["psi"]["alpha"], o["psi"]["beta"], o["psi"]["gamma"])
     inserts = Order.model_validate(o).inserts_arrays()
     rig = o["rig"]["target"]
-    cand_f, eq_f, rig_f = [], [], []
-    for i, seed in enumerate(seeds):
-        name = steps.cycle_name(order_id, i)
-        cand_dir = steps.CANDIDATES_DIR if o["outputs"]["candidates"] else ".work/candidates"
+    cand_dir = steps.CANDIDATES_DIR if o["outputs"]["candidates"] else ".work/candidates"
+    names = [steps.cycle_name(order_id, i) for i in range(len(seeds))]
+
+    def attempt(i: int, seed: int):
         c = generate_task.submit(tpm_path, targets, o["vehicle"], psi, o["duration_s"], seed, o["max_tries"],
-                                 str(Path(stage_dir) / cand_dir / name), formats)
+                                 str(Path(stage_dir) / cand_dir / names[i]), formats)
         e = transform_task.submit(c, targets, o["vehicle"], inserts, o["transform_method"],
-                                  str(Path(stage_dir) / steps.CYCLES_DIR / name), formats)
-        cand_f.append(c)
-        eq_f.append(e)
-        if rig != "none":
-            rig_f.append(rig_task.submit(e, o["vehicle"], rig, o["rig"]["params"],
-                                         str(Path(stage_dir) / steps.RIG_DIR / f"{name}.json")))
-    return {"candidates": [f.result() for f in cand_f], "equivalents": [f.result() for f in eq_f],
+                                  str(Path(stage_dir) / steps.CYCLES_DIR / names[i]), formats)
+        return c, e
+
+    pending = [attempt(i, seed) for i, seed in enumerate(seeds)]
+    cands: list[dict[str, Any]] = []
+    eqs: list[dict[str, Any]] = []
+    for i, (c, e) in enumerate(pending):
+        c_res, e_res = c.result(), e.result()
+        tries = [{"seed": c_res.get("seed"), "k": c_res.get("k"), "status": e_res.get("status"),
+                  "error": e_res.get("error")}]
+        n = 1
+        while not steps.transformed_ok(e_res) and n < steps.TRANSFORM_ATTEMPTS:
+            c2, e2 = attempt(i, retry_seed(seeds[i], n))
+            c_res, e_res = c2.result(), e2.result()
+            tries.append({"seed": c_res.get("seed"), "k": c_res.get("k"), "status": e_res.get("status"),
+                          "error": e_res.get("error")})
+            n += 1
+        e_res["attempts"] = tries
+        cands.append(c_res)
+        eqs.append(e_res)
+    rig_f = [rig_task.submit(e, o["vehicle"], rig, o["rig"]["params"],
+                             str(Path(stage_dir) / steps.RIG_DIR / f"{names[i]}.json"))
+             for i, e in enumerate(eqs)] if rig != "none" else []
+    return {"candidates": cands, "equivalents": eqs,
             "rig": [f.result() for f in rig_f] if rig_f else [None] * len(seeds)}
 
 
@@ -119,6 +149,7 @@ def cycle_order(order: dict[str, Any] | str, warehouse: str | None = None, out: 
                                                                                  "capped", "seconds", "rel_dev")},
                           "solver": {k: e.get(k) for k in ("status", "iterations", "solve_s", "rel_dev",
                                                            "modes_kept", "a_max_ok", "method", "error")},
+                          "attempts": e.get("attempts"),
                           "rig": r})
     timings["total"] = time.perf_counter() - t_start
     manifest = build_manifest(
@@ -126,7 +157,8 @@ def cycle_order(order: dict[str, Any] | str, warehouse: str | None = None, out: 
         tables={"at_pin": pinned["table_versions"], "at_delivery": table_versions(pinned["warehouse"]),
                 "samples_version_of_dataset": pinned.get("samples_version")},
         tpm={k: v for k, v in tpm.items() if k != "path"} | {"file": "tpm.parquet"},
-        seeds={"order_seed": o["seed"], "cycle_seeds": seeds, "derivation": "numpy SeedSequence(order_seed).spawn(n)"},
+        seeds={"order_seed": o["seed"], "cycle_seeds": seeds, "derivation": "numpy SeedSequence(order_seed).spawn(n); "
+               "a replacement candidate after a failed transformation uses SeedSequence([seed_i, attempt])"},
         generation={"tried": sum(c.get("tried") or 0 for c in fan["candidates"]),
                     "seconds": sum(c.get("seconds") or 0.0 for c in fan["candidates"])},
         cycles=per_cycle, files=files, timings_s=timings,
@@ -147,4 +179,11 @@ def cycle_order(order: dict[str, Any] | str, warehouse: str | None = None, out: 
     if rep.get("report_html"):
         publish_report_task(result["report_json"], order_id)
     log.info("order %s delivered to %s (report passed: %s)", order_id, final, rep.get("passed"))
+    if rep.get("passed") is False:
+        failed = [c["name"] for c in result["cycles"] if c.get("status") != "solved"]
+        raise OrderFailedError(
+            f"order {order_id}: the validation checks failed ({len(failed)} of {len(result['cycles'])} cycles not "
+            f"equivalent: {', '.join(failed) or 'see the report'}); the delivery is kept for inspection at "
+            f"{result['out_dir']}, report {result['report_html']}",
+            order_id=order_id, out_dir=result["out_dir"], report_html=result["report_html"], failed=failed)
     return result

@@ -155,3 +155,28 @@ def test_fan_out_on_a_local_two_worker_dask_cluster_gives_the_same_cycles(ci_run
                       dask="local")
     assert _hashes(Path(res["out_dir"])) == _hashes(Path(ci_run["order"]["out_dir"]))
     assert read_manifest(res["out_dir"])["dask"] == "local"
+
+
+def test_an_order_whose_targets_no_candidate_can_meet_is_retried_then_fails_loudly(ci_run, tmp_path):
+    """β′ = 0.9995 needs nearly every moving sample in traction: each candidate's transformation
+    fails, a replacement is tried (TRANSFORM_ATTEMPTS in all), and the order ends in an
+    OrderFailedError naming the delivery, which is kept and says FAILED — never a success."""
+    from equicycle.errors import OrderFailedError
+    from flows.ci_sample import CI_ORDER
+    from flows.order import cycle_order
+    from tasks.order.steps import TRANSFORM_ATTEMPTS
+
+    order = CI_ORDER | {"order_id": "no-way", "n_cycles": 1, "rig": {"target": "none"},
+                        "targets": {"reference": "nedc-1220", "beta": 0.9995},
+                        "psi": {"alpha": 1.0, "beta": 0.5, "gamma": 1.0}}
+    with pytest.raises(OrderFailedError) as ei:
+        cycle_order(order, warehouse=ci_run["warehouse"], out=str(tmp_path))
+    assert ei.value.context["failed"] == ["no-way-01"]
+    out = Path(ei.value.context["out_dir"])
+    manifest = read_manifest(out)
+    attempts = manifest["cycles"][0]["attempts"]
+    assert len(attempts) == TRANSFORM_ATTEMPTS
+    assert len({a["seed"] for a in attempts}) == TRANSFORM_ATTEMPTS
+    assert all(a["status"] != "solved" and a["error"] for a in attempts)
+    assert manifest["report_passed"] is False
+    assert json.loads((out / "report.json").read_text())["passed"] is False

@@ -70,6 +70,14 @@ def derive_seeds(seed: int, n: int) -> list[int]:
     return [int(s.generate_state(1, dtype=np.uint64)[0] >> np.uint64(1)) for s in ss.spawn(n)]
 
 
+def retry_seed(seed: int, attempt: int) -> int:
+    """Seed of replacement candidate ``attempt`` (≥ 1) of a cycle whose seed is ``seed``."""
+    if attempt == 0:
+        return int(seed)
+    ss = np.random.SeedSequence([int(seed), int(attempt)])
+    return int(ss.generate_state(1, dtype=np.uint64)[0] >> np.uint64(1))
+
+
 def table_versions(root: str, names: Iterable[str] = KNOWN_TABLES) -> dict[str, int]:
     """Current version of every Delta table ``<root>/<name>`` that exists (local path or URI)."""
     from deltalake import DeltaTable

@@ -52,6 +52,15 @@ def open_warehouse(warehouse: str | None):
     return Warehouse(warehouse)
 
 
+#: candidates tried per ordered cycle before it is reported as failed
+TRANSFORM_ATTEMPTS = 3
+
+
+def transformed_ok(equivalent: dict[str, Any]) -> bool:
+    """Whether a transformation step delivered an equivalent cycle."""
+    return equivalent.get("status") == "solved" and bool(equivalent.get("paths"))
+
+
 def cycle_name(order_id: str, i: int) -> str:
     return f"{order_id}-{i + 1:02d}"
 
