@@ -19,6 +19,15 @@ import equicycle.commands as _commands
 from equicycle import __version__
 from equicycle.errors import EquicycleError
 from equicycle.output import emit_json, err_console
+from rich.markup import escape
+
+try:  # typer ≥ 0.25 vendors click as typer._click; its usage errors are not click's classes
+    from typer._click.exceptions import ClickException as _TyperClickException
+except ImportError:  # pragma: no cover - older typer uses click itself
+    _TyperClickException = None
+import click as _click
+
+_CLICK_ERRORS = tuple(c for c in (_TyperClickException, _click.exceptions.ClickException) if c is not None)
 
 app = typer.Typer(name="equicycle", help="Design equivalent driving cycles from real fleet data.",
                   no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
@@ -52,20 +61,27 @@ def main(argv: list[str] | None = None) -> int:
         if json_mode:
             emit_json({"ok": False, **exc.to_dict()})
         else:
-            err_console.print(f"[bold red]error[/]: {exc}")
+            err_console.print(f"[bold red]error[/]: {escape(str(exc))}")
         return exc.exit_code
     except (typer.Exit, SystemExit) as exc:  # typer.Exit carries exit_code
         return int(getattr(exc, "exit_code", getattr(exc, "code", 0)) or 0)
-    except typer.Abort:
+    except (typer.Abort, KeyboardInterrupt):
         err_console.print("aborted")
         return 130
-    except Exception as exc:  # click usage errors
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
+    except _CLICK_ERRORS as exc:  # usage errors: unknown option, missing argument, bad value
+        if json_mode:
+            emit_json({"ok": False, "error": type(exc).__name__, "message": exc.format_message()})
+        else:
             exc.show()
-            return exc.exit_code
-        raise
+        return exc.exit_code
+    except OSError as exc:  # a file that cannot be read or written: one line, not a traceback
+        msg = f"{exc.filename}: {exc.strerror}" if exc.filename and exc.strerror else str(exc)
+        msg += " (check the path and its permissions)"
+        if json_mode:
+            emit_json({"ok": False, "error": type(exc).__name__, "message": msg, "file": exc.filename})
+        else:
+            err_console.print(f"[bold red]error[/]: {escape(msg)}")
+        return 2
     return 0
 
 

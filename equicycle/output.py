@@ -13,6 +13,7 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
+from rich.text import Text
 
 #: human output goes to stderr when --json is on, so stdout stays pure JSON
 console = Console(stderr=False)
@@ -47,15 +48,18 @@ def table(rows: list[dict[str, Any]], columns: list[str] | None = None, title: s
     fmt = fmt or {}
     t = Table(title=title, show_lines=False)
     for c in columns:
-        t.add_column(c, justify="right" if rows and isinstance(rows[0].get(c), (int, float)) else "left")
+        # ids (drive_id, tpm_id, ...) are never cut to "fb8245…": the user copies them into the next command
+        ids = [str(r[c]) for r in rows if r.get(c) is not None] if c.endswith("_id") else []
+        t.add_column(Text(c), justify="right" if rows and isinstance(rows[0].get(c), (int, float)) else "left",
+                     min_width=min(max(map(len, ids)), 24) if ids else None, no_wrap=bool(ids))
     for r in rows:
         cells = []
         for c in columns:
             v = r.get(c)
             if isinstance(v, float):
-                cells.append(format(v, fmt.get(c, ".4g")))
-            else:
-                cells.append("" if v is None else str(v))
+                cells.append(Text(format(v, fmt.get(c, ".4g"))))
+            else:  # Text: a value is never read as rich markup ("[g]", "[l/100 km]", "[a, b]" stay visible)
+                cells.append(Text("" if v is None else str(v)))
         t.add_row(*cells)
     return t
 

@@ -148,7 +148,22 @@ def _speed_column(columns: list[str], speed_column: str | None, speed_unit: str 
     if "speed" in columns and speed_unit:
         return "speed", speed_factor(speed_unit)
     raise CycleError(f"no speed column: expected 'speed_mps', 'speed_kmh' or 'speed_mph' "
-                     f"(or name one and give its unit); columns: {columns}")
+                     f"(or a column 'speed' and its unit, e.g. --speed-unit kmh); columns: {columns}")
+
+
+def _float_column(tab: Any, col: str, p: Path) -> np.ndarray:
+    """A column as float; a non-numeric cell is a CycleError naming the file, column and row."""
+    raw = tab.column(col).to_numpy(zero_copy_only=False)
+    try:
+        return np.asarray(raw, dtype=float)
+    except (TypeError, ValueError):
+        for i, x in enumerate(raw):
+            try:
+                float(x)
+            except (TypeError, ValueError):
+                raise CycleError(f"{p}: column {col!r} holds {x!r} at data row {i + 1}, not a number; "
+                                 f"fix or remove that row", where=str(p), column=col, sample=i) from None
+        raise
 
 
 def cycle_from_arrays(name: str, t_s: npt.ArrayLike, speed_mps: npt.ArrayLike, source: str = "") -> Cycle:
@@ -199,10 +214,13 @@ def read_cycle(path: str | Path, name: str | None = None, speed_unit: str | None
     except Exception as exc:  # noqa: BLE001 - any reader error becomes one clear message
         raise CycleError(f"{p}: cannot read cycle file: {exc}") from None
     cols = tab.column_names
-    scol, sfac = _speed_column(cols, speed_column, speed_unit)
-    v = np.asarray(tab.column(scol).to_numpy(zero_copy_only=False), dtype=float) * sfac
+    try:
+        scol, sfac = _speed_column(cols, speed_column, speed_unit)
+    except CycleError as exc:
+        raise CycleError(f"{p}: {exc.message}", **exc.context) from None
+    v = _float_column(tab, scol, p) * sfac
     if time_column in cols:
-        t = np.asarray(tab.column(time_column).to_numpy(zero_copy_only=False), dtype=float) * time_factor(time_unit)
+        t = _float_column(tab, time_column, p) * time_factor(time_unit)
     else:
         t = np.arange(v.size, dtype=float)
     return cycle_from_arrays(name, t, v, source=str(p))

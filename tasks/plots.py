@@ -16,6 +16,20 @@ from tasks.vehicle import BRAKING, TRACTION, Vehicle, modes  # noqa: E402
 KMH = 3.6
 
 
+def check_image_path(out: str | Path) -> Path:
+    """``out`` as a Path if matplotlib can write its suffix, else an InputError (call before long work)."""
+    from equicycle.errors import InputError
+
+    out = Path(out)
+    formats = sorted(plt.figure().canvas.get_supported_filetypes())
+    plt.close("all")
+    suffix = out.suffix.lower().lstrip(".")
+    if suffix not in formats:
+        raise InputError(f"plot file {out}: cannot write a {out.suffix or 'suffix-less'!s} image; "
+                         f"use a name ending in .png or .svg (or one of {', '.join(formats)})", where=str(out))
+    return out
+
+
 def _shade(ax, t, mask, color, label):
     """Shade the time spans where ``mask`` is true (one span per run)."""
     if not mask.any():
@@ -35,7 +49,7 @@ def plot_cycle(t_s: np.ndarray, speed_mps: np.ndarray, veh: Vehicle, out: str | 
     ``overlays`` are extra (label, t_s, speed_mps) traces drawn on top (e.g. original vs
     transformed).
     """
-    out = Path(out)
+    out = check_image_path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     m = modes(veh, speed_mps, dt_s)
     fig, ax = plt.subplots(figsize=(11, 3.6), dpi=110)

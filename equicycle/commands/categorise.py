@@ -72,6 +72,10 @@ def tpm_show(tpm_id: str = typer.Argument(..., help="TPM id from `equicycle tpm 
     from tasks.categorise.plots import plot_occupancy
     from tasks.categorise.tpm_store import load_tpm, summary
 
+    if out is not None:
+        from tasks.plots import check_image_path
+
+        check_image_path(out)
     tpm = load_tpm(_wh(warehouse), tpm_id)
     s = summary(tpm)
     s.pop("reused", None)

@@ -28,18 +28,31 @@ def ingest_cmd(paths: List[Path] = typer.Argument(..., help="log files or folder
                profile: Path = typer.Option(..., "--profile", "-p", help="source profile (YAML or JSON)"),
                warehouse: Optional[str] = WAREHOUSE, json_out: bool = JSON) -> None:
     """Ingest logs (CAN, MCAP, ROS1/ROS2 bags, CSV) into the warehouse as one atomic commit."""
+    from equicycle.errors import InputError
     from tasks.ingest.ingest import ingest
 
+    missing = [str(p) for p in paths if not p.exists()]
+    if missing:  # a mistyped path is the user's error, not a file to quarantine
+        raise InputError(f"no such file or folder: {', '.join(missing)}; nothing was ingested", where="ingest",
+                         paths=missing)
     res = ingest(paths, profile, warehouse, progress=(not json_out) and sys.stderr.isatty())
     out = res.to_dict()
+    failed = bool(res.quarantined) and not res.ingested and not res.duplicates
     if json_out:
         emit_json(out)
-        return
-    console.print(f"ingested {len(res.ingested)} files → {len(res.drive_ids)} drives, {res.n_samples} samples; "
-                  f"{len(res.duplicates)} duplicates, {len(res.quarantined)} quarantined; "
-                  f"dataset version {res.table_version}")
-    if res.quarantined:
-        console.print(table(res.quarantined, ["file", "error", "reason"], title="quarantined"))
+    else:
+        console.print(f"ingested {len(res.ingested)} files → {len(res.drive_ids)} drives, {res.n_samples} samples; "
+                      f"{len(res.duplicates)} duplicates, {len(res.quarantined)} quarantined; "
+                      f"dataset version {res.table_version}")
+        if res.quarantined:
+            console.print(table(res.quarantined, ["file", "error", "reason"], title="quarantined"))
+        if not (res.ingested or res.duplicates or res.quarantined):
+            err_console.print(f"no log files found in {', '.join(map(str, paths))} for this profile "
+                              f"(check its format / include / exclude)")
+        if failed:
+            err_console.print("every file was quarantined: fix the profile or the files above and ingest again")
+    if failed:
+        raise SystemExit(2)  # nothing went in: a script must not take this for a success
 
 
 @drives_app.command("list")

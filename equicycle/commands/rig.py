@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+from rich.markup import escape
 
 from equicycle.output import console, emit_json, err_console, progress, table
 
@@ -36,6 +37,10 @@ def rig_run(cycle: str = typer.Argument(..., help="library name or CSV/Parquet c
     from tasks.rig.runner import rig_metrics, run_on_rig
 
     c = resolve_cycle(cycle)
+    if rig != "simulated":  # a bad --rig is an input error before any progress bar or trace
+        from tasks.rig.udp import parse_rig_url
+
+        parse_rig_url(rig)
     params = load_rig_params(str(rig_file) if rig_file else None)
     if realtime:
         params = params.with_(link={"realtime": True})
@@ -56,7 +61,7 @@ def rig_run(cycle: str = typer.Argument(..., help="library name or CSV/Parquet c
     if json_out:
         emit_json(res)
     else:
-        status = "[green]completed[/]" if run.completed else f"[bold red]INCOMPLETE[/]: {run.reason}"
+        status = "[green]completed[/]" if run.completed else f"[bold red]INCOMPLETE[/]: {escape(str(run.reason))}"
         console.print(f"{c.name} on {run.rig} with {run.vehicle}: {status}")
         if m["valid"]:
             rows = [{"metric": "fuel [l/100 km]", "value": m["fuel_l_per_100km"]},
@@ -68,7 +73,11 @@ def rig_run(cycle: str = typer.Argument(..., help="library name or CSV/Parquet c
         if run.link:
             console.print(table([{k: v for k, v in run.link.items() if k.startswith("rtt") or k in
                                   ("packets", "drops", "reordered", "duplicates", "late")}], title="link"))
-        console.print(f"trace: {trace}" + (f"; stored as rig_runs version {res['stored']['version']}" if store else ""))
+        console.print(escape(f"trace: {trace}") + (f"; stored as rig_runs version {res['stored']['version']}"
+                                                   if store else ""))
+        if not run.completed and run.link is not None and not run.link.get("packets"):
+            err_console.print(f"no reply from {escape(rig)}: is the rig (or `equicycle rig serve --port PORT`) "
+                              f"running there, and is the port right?")
     if not run.completed:
         raise SystemExit(4)  # RigError's exit code; the result (with reason) is already printed
 

@@ -46,6 +46,10 @@ def transform_cmd(
     """
     veh = load_vehicle(vehicle)
     c = resolve_cycle(cycle)
+    if plot is not None:  # a bad plot name fails now, not after the solve and the output file
+        from tasks.plots import check_image_path
+
+        check_image_path(plot)
     if len(insert) != len(at):
         raise InputError(f"{len(insert)} --insert file(s) but {len(at)} --at time(s); give one --at per --insert")
     targets = targets_from_cycle(resolve_cycle(target) if target else c, veh)
