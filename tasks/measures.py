@@ -57,7 +57,9 @@ def check_speed(v: npt.ArrayLike, dt: float = 1.0, where: str = "cycle") -> Floa
     bad = ~np.isfinite(arr)
     if bad.any():
         idx = int(np.flatnonzero(bad.reshape(-1))[0]) % arr.shape[-1]
-        raise CycleError(f"{where}: speed is NaN or infinite at sample {idx} ({int(bad.sum())} such samples)",
+        n_bad = int(bad.sum())
+        raise CycleError(f"{where}: speed is NaN or infinite at sample {idx} "
+                         f"({n_bad} such sample{'s' if n_bad != 1 else ''})",
                          where=where, sample=idx)
     neg = arr < 0
     if neg.any():
