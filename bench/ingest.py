@@ -4,12 +4,15 @@ For each file: ``bare`` is the library alone iterating every record without deco
 (pyarrow.csv.read_csv; python-can's reader; rosbags' rosbag1 / rosbag2 Reader.messages(), also
 plain sqlite3 over the db3 messages table as a second, harder baseline; mcap's iter_messages()); ``reader`` is our reader (decode the speed
 signal into a RawTrace); ``reader+norm`` adds normalisation to 1 Hz drives. Each is timed best of
-``--repeat`` runs (warm caches: DBC parse and rosbags type generation are cached across files, as
-in a fleet ingest). The ratio is bare time / our time (≥ 0.5 is the goal). A full ``ingest()``
+``--repeat`` runs, the three interleaved round by round so that a burst of load on a shared machine
+hits all of them alike (warm caches: DBC parse and rosbags type generation are cached across files,
+as in a fleet ingest). Both sides read the same bytes: for ``.csv.zst`` files pyarrow.csv
+decompresses on both sides (it detects the suffix), so decompression is counted on both. The ratio is bare time / our time (≥ 0.5 is the goal). A full ``ingest()``
 into a fresh warehouse (sha256 + read + normalise + Delta commits) is timed once per format.
 
-    .venv/bin/python bench/ingest.py            # ~40 s on a loaded 2-core box
+    .venv/bin/python bench/ingest.py            # ~30 s on a loaded 2-core box
     .venv/bin/python bench/ingest.py --quick    # one repeat
+    .venv/bin/python bench/ingest.py --only csv # rows whose name contains "csv"
 """
 
 from __future__ import annotations
@@ -85,7 +88,9 @@ def bare_mcap(p: Path) -> None:
 def cases() -> list[tuple[str, list[Path], Path, object]]:
     out = []
     cmap_shared = sorted((SHARED / "real_world" / "cmap_subset").glob("*/2*.csv"))
-    out.append(("csv (CMAP day files)", cmap_shared or sorted((SAMPLE / "cmap").glob("*/2*.csv.zst")),
+    if cmap_shared:
+        out.append(("csv (CMAP day files)", cmap_shared, PROFILES / "cmap.yaml", bare_csv))
+    out.append(("csv.zst (CMAP sample, zstd)", sorted((SAMPLE / "cmap").glob("*/2*.csv.zst")),
                 PROFILES / "cmap.yaml", bare_csv))
     gt = SHARED / "can" / "logs" / "eldominio_gt350_vsslog.trc"
     if gt.is_file():
@@ -108,32 +113,38 @@ def cases() -> list[tuple[str, list[Path], Path, object]]:
     return out
 
 
-def best(fn, repeat: int) -> float:
-    ts = []
+def best(fns, repeat: int) -> list[float]:
+    """Best time of each function over ``repeat`` rounds; every round runs each function once."""
+    ts = [float("inf")] * len(fns)
     for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return min(ts)
+        for i, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            fn()
+            ts[i] = min(ts[i], time.perf_counter() - t0)
+    return ts
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5, help="rounds; the best of each is kept (default 5)")
     ap.add_argument("--quick", action="store_true", help="one repeat")
+    ap.add_argument("--only", default=None, help="run only the rows whose name contains this text")
     args = ap.parse_args()
     repeat = 1 if args.quick else args.repeat
     print(f"{'format':34s} {'MB':>6s} {'bare MB/s':>10s} {'reader MB/s':>12s} {'ratio':>6s} "
           f"{'+norm MB/s':>11s} {'ratio':>6s} {'ingest MB/s':>12s}")
     worst = None
     for name, files, prof_path, bare in cases():
+        if args.only and args.only not in name:
+            continue
         prof = load_profile(prof_path)
         mb = sum(f.stat().st_size for f in files) / 1e6
         for f in files:  # warm-up: DBC parse, type generation, OS cache
             read_source(f, prof)
-        t_bare = best(lambda: [bare(f) for f in files], repeat)
-        t_read = best(lambda: [read_source(f, prof) for f in files], repeat)
-        t_norm = best(lambda: [normalise(read_source(f, prof)[1], prof.segmentation) for f in files], repeat)
+        t_bare, t_read, t_norm = best([lambda: [bare(f) for f in files],
+                                       lambda: [read_source(f, prof) for f in files],
+                                       lambda: [normalise(read_source(f, prof)[1], prof.segmentation) for f in files]],
+                                      repeat)
         with tempfile.TemporaryDirectory() as d:
             t0 = time.perf_counter()
             res = ingest(files, prof, d, progress=False)

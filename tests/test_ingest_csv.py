@@ -133,3 +133,61 @@ def test_format_detection_by_suffix(tmp_path):
     assert detect_format(tmp_path / "bag") == "rosbag2"
     with pytest.raises(ReaderError, match="cannot tell the format"):
         detect_format("a.xyz")
+
+
+def _assume_tz_reference(stamps: list[str], tz: str) -> np.ndarray:
+    """Epoch seconds of naive local stamps by pyarrow's assume_timezone on every stamp (the reference)."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    loc = pc.assume_timezone(pa.array(stamps).cast(pa.timestamp("s")), timezone=tz, ambiguous="earliest",
+                             nonexistent="earliest")
+    return loc.cast(pa.int64()).to_numpy().astype(np.float64)
+
+
+@pytest.mark.parametrize("tz, first, n, step_s", [
+    ("America/Chicago", "2007-08-22 07:14:25", 3000, 1),     # no transition: the constant-offset path
+    ("America/Chicago", "2007-03-11 00:30:00", 400, 30),     # spring forward (02:00-03:00 does not exist)
+    ("America/Chicago", "2007-11-04 00:10:00", 300, 30),     # fall back (01:00-02:00 happens twice)
+    ("America/Chicago", "2007-12-31 23:00:00", 200, 60),     # across the new year
+    ("Australia/Lord_Howe", "2007-10-28 01:00:00", 200, 60),  # a 30-minute DST shift
+    ("Asia/Kathmandu", "2007-06-01 00:00:00", 100, 900),      # a +05:45 zone
+    ("Europe/Berlin", "2007-10-28 02:59:30", 3, 30),          # a file that starts inside the repeated hour
+])
+def test_local_time_zones_match_assume_timezone_on_every_stamp(tmp_path, tz, first, n, step_s):
+    """The reader's one-offset shortcut for spans without a DST change gives exactly what
+    pyarrow's assume_timezone gives stamp by stamp, and spans with a change still convert per stamp."""
+    from datetime import datetime, timedelta
+
+    t0 = datetime.fromisoformat(first)
+    stamps = [(t0 + timedelta(seconds=i * step_s)).strftime("%Y-%m-%d %H:%M:%S") for i in range(n)]
+    f = tmp_path / "day.csv"
+    f.write_text("timestamp,speed_mph\n" + "".join(f"{s},{i % 40}\n" for i, s in enumerate(stamps)))
+    tr = _read(f, time_column="timestamp", time_unit="datetime", timezone=tz, speed_column="speed_mph",
+               speed_unit="mph")
+    np.testing.assert_array_equal(tr.t_s, _assume_tz_reference(stamps, tz))
+
+
+def test_unknown_time_zone_is_a_reader_error(tmp_path):
+    f = tmp_path / "day.csv"
+    f.write_text("timestamp,speed_mph\n2007-08-22 07:14:25,1\n2007-08-22 07:14:26,2\n")
+    with pytest.raises(ReaderError, match="unknown timezone"):
+        _read(f, time_column="timestamp", time_unit="datetime", timezone="Mars/Olympus", speed_column="speed_mph",
+              speed_unit="mph")
+
+
+def test_block_size_does_not_change_the_table(tmp_path, monkeypatch):
+    """Small blocks only split the parse across threads: a column whose type widens late (ints, then a
+    float; numbers, then text) reads the same as with one block for the whole file."""
+    import tasks.ingest.readers.csv as rc
+
+    rows = [f"{i},{i % 50}" for i in range(30000)]
+    f = tmp_path / "late.csv"
+    f.write_text("t,v\n" + "\n".join(rows + ["30000,3.5", "30001,n/a", "30002,"]) + "\n")
+    assert rc._block_size(f) < f.stat().st_size  # several blocks by default
+    a = _read(f, time_column="t", time_unit="s", speed_column="v", speed_unit="mps")
+    monkeypatch.setattr(rc, "_block_size", lambda path, nbytes=None: 1 << 24)
+    b = _read(f, time_column="t", time_unit="s", speed_column="v", speed_unit="mps")
+    np.testing.assert_array_equal(a.t_s, b.t_s)
+    np.testing.assert_array_equal(a.speed_mps, b.speed_mps)
+    assert a.notes == b.notes == ["dropped 2 of 30003 rows with unparsable time or speed"]

@@ -106,24 +106,35 @@ class Normalised:
 def monotonic(t: FloatArray, v: FloatArray, extras: dict[str, FloatArray]
               ) -> tuple[FloatArray, FloatArray, dict[str, FloatArray], dict[str, int]]:
     """Drop non-finite samples, sort by time, merge equal stamps into their mean."""
+    return _monotonic(t, v, extras)[:4]
+
+
+def _monotonic(t: FloatArray, v: FloatArray, extras: dict[str, FloatArray]
+               ) -> tuple[FloatArray, FloatArray, dict[str, FloatArray], dict[str, int], FloatArray | None]:
+    """:func:`monotonic`, also returning the time steps of the result when it computed them anyway."""
     t = np.asarray(t, dtype=float)
     v = np.asarray(v, dtype=float)
     ok = np.isfinite(t) & np.isfinite(v)
-    dropped = int((~ok).sum())
+    dropped = int(ok.size - np.count_nonzero(ok))
     if dropped:
         t, v = t[ok], v[ok]
         extras = {k: x[ok] for k, x in extras.items()}
-    out_of_order = int((np.diff(t) < 0).sum()) if t.size > 1 else 0
+    d = (t[1:] - t[:-1])
+    if d.size == 0 or d.min() > 0:  # the usual case: strictly increasing already
+        return t, v, extras, {"dropped_samples": dropped, "out_of_order": 0, "duplicate_stamps": 0}, d
+    out_of_order = int(np.count_nonzero(d < 0))
     if out_of_order:
         order = np.argsort(t, kind="stable")
         t, v = t[order], v[order]
         extras = {k: x[order] for k, x in extras.items()}
+        d = (t[1:] - t[:-1])
     dup = 0
     if t.size > 1:
-        new = np.r_[True, np.diff(t) > 0]
-        dup = int((~new).sum())
+        step = d > 0
+        dup = int(step.size - np.count_nonzero(step))
         if dup:
-            starts = np.flatnonzero(new)
+            new = np.concatenate(([True], step))
+            starts = _nz(new)
             counts = np.diff(np.r_[starts, t.size])
             v = np.add.reduceat(v, starts) / counts
             merged = {}
@@ -135,14 +146,20 @@ def monotonic(t: FloatArray, v: FloatArray, extras: dict[str, FloatArray]
                     merged[k] = np.where(c > 0, s / np.maximum(c, 1), np.nan)
             extras = merged
             t = t[starts]
-    return t, v, extras, {"dropped_samples": dropped, "out_of_order": out_of_order, "duplicate_stamps": dup}
+            d = None
+    return t, v, extras, {"dropped_samples": dropped, "out_of_order": out_of_order, "duplicate_stamps": dup}, d
 
 
-def split_at_gaps(t: FloatArray, gap_s: float) -> list[slice]:
-    """Slices of ``t`` (sorted) between steps longer than ``gap_s``."""
+def _nz(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.int64]:
+    """Indices of the True entries of a 1-D mask (np.flatnonzero without its wrapper overhead)."""
+    return mask.nonzero()[0]
+
+
+def split_at_gaps(t: FloatArray, gap_s: float, d: FloatArray | None = None) -> list[slice]:
+    """Slices of ``t`` (sorted) between steps longer than ``gap_s`` (``d``: the steps, if known)."""
     if t.size == 0:
         return []
-    cuts = np.flatnonzero(np.diff(t) > gap_s) + 1
+    cuts = _nz((t[1:] - t[:-1] if d is None else d) > gap_s) + 1
     bounds = np.concatenate(([0], cuts, [t.size]))
     return [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
 
@@ -256,8 +273,9 @@ def _resample_pieces(t: FloatArray, v: FloatArray, extras: dict[str, FloatArray]
         off = np.concatenate(([0], np.cumsum(lengths)[:-1]))
         grid = np.repeat(g0 - off, lengths) + np.arange(lengths.sum(), dtype=float)
         vv = np.interp(grid, t, v)  # every grid point lies inside its own piece's time span
-        for i in np.flatnonzero(short):
-            vv[off[i]] = v[pieces[i]].mean()
+        if short.any():
+            for i in _nz(short):
+                vv[off[i]] = v[pieces[i]].mean()
         ex = {}
         for k, x in extras.items():  # per piece, so NaN stretches are never bridged across a gap
             ex[k] = np.concatenate([_interp_finite(grid[o:o + n], t[p], x[p]) for p, o, n in zip(pieces, off, lengths)])
@@ -276,21 +294,23 @@ def _segments(vv: FloatArray, off: npt.NDArray[np.int64], lengths: npt.NDArray[n
     """Drive [start, stop) indices on the concatenated grid: pieces cut at long standstills (as
     :func:`split_standstills`, vectorised over pieces); segments without motion are dropped."""
     total = vv.size
-    z = vv == 0
-    pstart = np.zeros(total, bool)
-    pstart[off] = True
-    pend = np.zeros(total, bool)
-    pend[off + lengths - 1] = True
-    prev_z = np.concatenate(([False], z[:-1]))
-    next_z = np.concatenate((z[1:], [False]))
-    rs = np.flatnonzero(z & (pstart | ~prev_z))
-    re = np.flatnonzero(z & (pend | ~next_z)) + 1
+    mov = vv.nonzero()[0]  # moving samples (vv >= 0 here)
     starts = off.copy()
     ends = off + lengths
     cuts: dict[int, list[tuple[int, int]]] = {}
-    if max_standstill_s is not None:
+    if max_standstill_s is not None and _has_long_standstill(mov, total, max_standstill_s):
+        # standstill runs [rs, re) within pieces (a run that spans a piece boundary is two runs)
+        z = vv == 0
+        pstart = np.zeros(total, bool)
+        pstart[off] = True
+        pend = np.zeros(total, bool)
+        pend[off + lengths - 1] = True
+        prev_z = np.concatenate(([False], z[:-1]))
+        next_z = np.concatenate((z[1:], [False]))
+        rs = _nz(z & (pstart | ~prev_z))
+        re = _nz(z & (pend | ~next_z)) + 1
         long = (re - rs) > max_standstill_s
-        pid_of = np.searchsorted(off, rs[long], side="right") - 1
+        pid_of = off.searchsorted(rs[long], side="right") - 1
         for p, a, b in zip(pid_of.tolist(), rs[long].tolist(), re[long].tolist()):
             if a == off[p]:
                 starts[p] = b - 1
@@ -298,20 +318,41 @@ def _segments(vv: FloatArray, off: npt.NDArray[np.int64], lengths: npt.NDArray[n
                 ends[p] = a + 1
             else:
                 cuts.setdefault(p, []).append((a, b))
-    S, E = [], []
-    for p in range(len(off)):
-        cur = int(starts[p])
-        for a, b in cuts.get(p, ()):
+    if cuts:
+        S, E = [], []
+        for p in range(len(off)):
+            cur = int(starts[p])
+            for a, b in cuts.get(p, ()):
+                S.append(cur)
+                E.append(a + 1)
+                cur = b - 1
             S.append(cur)
-            E.append(a + 1)
-            cur = b - 1
-        S.append(cur)
-        E.append(int(ends[p]))
-    S_arr, E_arr = np.array(S, dtype=np.int64), np.array(E, dtype=np.int64)
-    cm = np.concatenate(([0], np.cumsum(~z)))
-    moving = (cm[E_arr] - cm[S_arr]) > 0
-    pieces_still = int(len(off) - len(np.unique(np.searchsorted(off, S_arr[moving], side="right"))))
+            E.append(int(ends[p]))
+        S_arr, E_arr = np.array(S, dtype=np.int64), np.array(E, dtype=np.int64)
+    else:
+        S_arr, E_arr = starts.astype(np.int64, copy=False), ends.astype(np.int64, copy=False)
+    moving = _count_in(mov, S_arr, E_arr) > 0
+    pid = off.searchsorted(S_arr[moving], side="right")  # sorted: S_arr is increasing
+    pieces_with_motion = int(np.count_nonzero((pid[1:] - pid[:-1]))) + 1 if pid.size else 0
+    pieces_still = int(len(off) - pieces_with_motion)
     return S_arr[moving], E_arr[moving], pieces_still
+
+
+def _has_long_standstill(mov: npt.NDArray[np.int64], n: int, max_len: float) -> bool:
+    """Whether a trace of ``n`` samples, moving at the indices ``mov``, stands still for more than
+    ``max_len`` samples in a row (ignoring piece boundaries, which only cut runs shorter: without
+    such a run no piece has a long standstill)."""
+    if mov.size == 0:
+        return n > max_len
+    if mov[0] > max_len or n - 1 - mov[-1] > max_len:
+        return True
+    return mov.size > 1 and int((mov[1:] - mov[:-1]).max()) - 1 > max_len
+
+
+def _count_in(idx: npt.NDArray[np.int64], S: npt.NDArray[np.int64], E: npt.NDArray[np.int64]
+              ) -> npt.NDArray[np.int64]:
+    """How many of the sorted indices ``idx`` fall in each [S, E) (cheaper than a cumsum of a mask)."""
+    return idx.searchsorted(E) - idx.searchsorted(S)
 
 
 def normalise(trace: RawTrace, seg: Segmentation | None = None) -> Normalised:
@@ -322,9 +363,9 @@ def normalise(trace: RawTrace, seg: Segmentation | None = None) -> Normalised:
     """
     seg = seg or Segmentation()
     n_raw = len(trace)
-    t, v, extras, counts = monotonic(trace.t_s, trace.speed_mps, trace.extras)
+    t, v, extras, counts, d = _monotonic(trace.t_s, trace.speed_mps, trace.extras)
     rate = trace.raw_rate_hz or median_rate_hz(t)
-    neg = int((v < 0).sum())
+    neg = int(np.count_nonzero(v < 0)) if v.size and v.min() < 0 else 0
     notes = list(trace.notes)
     if counts["duplicate_stamps"]:
         notes.append(f"merged {counts['duplicate_stamps']} samples with repeated time stamps (mean)")
@@ -333,12 +374,12 @@ def normalise(trace: RawTrace, seg: Segmentation | None = None) -> Normalised:
     if neg:
         notes.append(f"took |v| of {neg} negative speed samples (reversing)")
     drive_notes = list(notes)
-    pieces = split_at_gaps(t, seg.gap_s)
+    pieces = split_at_gaps(t, seg.gap_s, d)
     drives: list[Drive] = []
     dropped_short = dropped_still = 0
     if pieces:
         method, grid, vv, ex, off, lengths = _resample_pieces(t, v, extras, pieces, rate)
-        vv = np.abs(vv)
+        np.abs(vv, out=vv)  # vv is a fresh array
         vv[vv < seg.standstill_mps] = 0.0
         # grid points with no raw sample within 0.5 s were filled
         pid = np.repeat(np.arange(len(pieces)), [p.stop - p.start for p in pieces])
@@ -346,7 +387,10 @@ def normalise(trace: RawTrace, seg: Segmentation | None = None) -> Normalised:
         k = np.rint(t - g0[pid]).astype(np.int64)
         ok = (k >= 0) & (k < lengths[pid])
         present = np.zeros(vv.size, bool)
-        present[off[pid[ok]] + k[ok]] = True
+        if ok.all():
+            present[off[pid] + k] = True
+        else:
+            present[off[pid[ok]] + k[ok]] = True
         filled = ~present
         S, E, dropped_still = _segments(vv, off, lengths, seg.standstill_split_s)
         # per-drive statistics by cumulative sums over the concatenated grid
@@ -356,40 +400,46 @@ def normalise(trace: RawTrace, seg: Segmentation | None = None) -> Normalised:
         dropped_short = int((~keep).sum())
         S, E, dist = S[keep], E[keep], dist[keep]
         if S.size:
-            a_abs = np.abs(np.diff(vv)) if vv.size > 1 else np.zeros(0)
-            c_bad = np.concatenate(([0], np.cumsum(a_abs > seg.implausible_accel_mps2)))
-            n_bad = c_bad[np.maximum(E - 1, S)] - c_bad[S]
-            a_pad = np.concatenate((a_abs, [0.0, 0.0]))
+            nd = max(vv.size - 1, 0)
+            a_pad = np.zeros(nd + 2)  # |Δv| per step, padded with two zeros for reduceat
+            a_abs = a_pad[:nd]
+            np.subtract(vv[1:], vv[:-1], out=a_abs)
+            np.abs(a_abs, out=a_abs)
+            n_bad = _count_in(_nz(a_abs > seg.implausible_accel_mps2), S, np.maximum(E - 1, S))
             inter_a = np.empty(2 * S.size, dtype=np.int64)
             inter_a[0::2], inter_a[1::2] = S, np.maximum(E - 1, S + 1)
             amax = np.where(E - S >= 2, np.maximum.reduceat(a_pad, inter_a)[0::2], 0.0)
-            c_f = np.concatenate(([0], np.cumsum(filled)))
-            fstart = filled & ~np.concatenate(([False], filled[:-1]))
-            c_fs = np.concatenate(([0], np.cumsum(fstart)))
-            n_filled = c_f[E] - c_f[S]
-            n_runs = (c_fs[E] - c_fs[np.minimum(S + 1, E)]) + filled[S]
-            raw_lo = np.searchsorted(t, grid[S] - 0.5)
-            raw_hi = np.searchsorted(t, grid[E - 1] + 0.5, side="right")
+            f_idx = _nz(filled)  # filled grid points are few: count them by index
+            fs_idx = f_idx[np.concatenate(([True], (f_idx[1:] - f_idx[:-1]) > 1))] if f_idx.size else f_idx  # run starts
+            n_filled = _count_in(f_idx, S, E)
+            n_runs = _count_in(fs_idx, np.minimum(S + 1, E), E) + filled[S]
+            raw_lo = t.searchsorted(grid[S] - 0.5)
+            raw_hi = t.searchsorted(grid[E - 1] + 0.5, side="right")
             rate_q = None if rate is None else round(float(rate), 4)
+            n_raw_l = (raw_hi - raw_lo).tolist()
+            n_runs_l, n_filled_l, n_bad_l, amax_l = n_runs.tolist(), n_filled.tolist(), n_bad.tolist(), amax.tolist()
+            t0_l = grid[S].tolist()
+            utc = timezone.utc
             for i, (s0, e0) in enumerate(zip(S.tolist(), E.tolist())):
-                t0 = float(grid[s0])
+                t0 = t0_l[i]
                 if trace.epoch:
-                    start = datetime.fromtimestamp(t0, tz=timezone.utc)
+                    start = datetime.fromtimestamp(t0, tz=utc)
                 elif trace.start_time is not None:
                     start = trace.start_time + timedelta(seconds=t0)
                 else:
                     start = None
                 q: dict[str, Any] = {
-                    "resample": method, "raw_rate_hz": rate_q, "raw_samples": int(raw_hi[i] - raw_lo[i]),
-                    "gaps_filled": int(n_runs[i]), "filled_samples": int(n_filled[i]),
-                    "implausible_accel": int(n_bad[i]), "max_abs_accel_mps2": float(amax[i]),
+                    "resample": method, "raw_rate_hz": rate_q, "raw_samples": n_raw_l[i],
+                    "gaps_filled": n_runs_l[i], "filled_samples": n_filled_l[i],
+                    "implausible_accel": n_bad_l[i], "max_abs_accel_mps2": amax_l[i],
                     "dropped_samples": counts["dropped_samples"], "duplicate_stamps": counts["duplicate_stamps"],
                     "out_of_order": counts["out_of_order"], "negative_speed": neg,
                 }
                 if drive_notes:
                     q["notes"] = drive_notes
                 drives.append(Drive(index=i, t0_s=t0, speed_mps=vv[s0:e0].copy(),
-                                    extras={kk: x[s0:e0].copy() for kk, x in ex.items()}, start_time=start,
+                                    extras={kk: x[s0:e0].copy() for kk, x in ex.items()} if ex else {},
+                                    start_time=start,
                                     quality=q))
     if dropped_still:
         notes.append(f"dropped {dropped_still} pieces without motion")

@@ -17,7 +17,8 @@ usable row, or without the named columns, raises :class:`ReaderError`.
 from __future__ import annotations
 
 import csv as _csv
-from datetime import datetime, timezone
+from datetime import datetime, timedelta, timezone
+from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -118,17 +119,88 @@ def _datetime_epoch(col: pa.ChunkedArray, fmt: str | None, tz: str | None, path:
     """
     if not pa.types.is_timestamp(col.type):
         col = _parse_datetimes(col, fmt)
+    n_null = col.null_count
+    scale = _US_PER_UNIT.get(col.type.unit)
+    if n_null == 0 and scale is not None:  # the plain case in numpy (exact, no Arrow casts)
+        us = None
+        raw = col.to_numpy().view(np.int64) * scale
+    else:
+        us = col.cast(pa.timestamp("us", tz=col.type.tz)).cast(pa.int64())
+        raw = (us.fill_null(0) if n_null else us).to_numpy()
     if col.type.tz is None and tz and tz.upper() != "UTC":
-        try:
-            col = pc.assume_timezone(col, timezone=tz, ambiguous="earliest", nonexistent="earliest")
-        except (pa.ArrowInvalid, pa.ArrowNotImplementedError, pa.ArrowKeyError):
-            raise ReaderError(f"{path}: unknown timezone {tz!r} in the profile; use an IANA name such as "
-                              f"America/Chicago", file=str(path), timezone=tz) from None
-    us = col.cast(pa.timestamp("us", tz=col.type.tz)).cast(pa.int64())
-    out = us.fill_null(0).to_numpy().astype(np.float64) / 1e6
-    if us.null_count:
-        out[us.is_null().to_numpy(zero_copy_only=False)] = np.nan
+        off = _constant_offset_us(raw, us, tz, path) if n_null < len(raw) else 0
+        if off is None:  # a DST change inside the span: the per-stamp conversion
+            try:
+                loc = pc.assume_timezone(col, timezone=tz, ambiguous="earliest", nonexistent="earliest")
+            except (pa.ArrowInvalid, pa.ArrowNotImplementedError, pa.ArrowKeyError):
+                raise _bad_timezone(path, tz) from None
+            raw = loc.cast(pa.timestamp("us", tz=tz)).cast(pa.int64()).fill_null(0).to_numpy()
+        elif off:
+            raw = raw - off
+    out = raw.astype(np.float64) / 1e6
+    if n_null:
+        out[col.is_null().to_numpy(zero_copy_only=False)] = np.nan
     return out
+
+
+_US_PER_UNIT = {"s": 1_000_000, "ms": 1_000, "us": 1}
+
+
+def _bad_timezone(path: Path, tz: str) -> ReaderError:
+    return ReaderError(f"{path}: unknown timezone {tz!r} in the profile; use an IANA name such as "
+                       f"America/Chicago", file=str(path), timezone=tz)
+
+
+_HOUR_US = 3600 * 1_000_000
+
+
+@lru_cache(maxsize=64)
+def _hourly_offsets(tz: str, year: int) -> tuple[int, npt.NDArray[np.int64]] | None:
+    """UTC offsets [us] of ``tz`` at every whole local hour of ``year`` (± 2 days), from
+    ``pc.assume_timezone`` (the rules, not any file's data, are cached); None for an unknown zone.
+
+    Returns the local time of the first probe [us since the epoch] and the offsets.
+    """
+    start = int((datetime(year, 1, 1) - datetime(1970, 1, 1)).total_seconds()) * 1_000_000 - 2 * 24 * _HOUR_US
+    probes = start + _HOUR_US * np.arange((366 + 4) * 24, dtype=np.int64)
+    try:
+        utc = pc.assume_timezone(pa.array(probes, pa.timestamp("us")), timezone=tz, ambiguous="earliest",
+                                 nonexistent="earliest")
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError, pa.ArrowKeyError):
+        return None
+    return start, probes - utc.cast(pa.int64()).to_numpy()
+
+
+def _constant_offset_us(local_us: npt.NDArray[np.int64], us: pa.ChunkedArray | None, tz: str, path: Path
+                        ) -> int | None:
+    """The UTC offset of ``tz`` [us] if it is the same over the whole span of the naive local stamps
+    (and for two hours either side), else None.
+
+    A day file never crosses a DST change, so one subtraction replaces ``assume_timezone`` on every
+    stamp: the zone's offsets at every whole local hour (from ``pc.assume_timezone``, cached per
+    zone and year) are looked up over the span; if they all agree there is no transition in it (no
+    zone changes its offset twice within an hour), no stamp is ambiguous or non-existent, and
+    ``local - offset`` is exactly what ``assume_timezone`` gives each stamp.
+    """
+    if us is not None and us.null_count:
+        mm = pc.min_max(us)
+        lo, hi = mm["min"].as_py(), mm["max"].as_py()
+    else:
+        lo, hi = int(local_us.min()), int(local_us.max())
+    try:
+        year = (datetime(1970, 1, 1) + timedelta(microseconds=lo)).year
+    except OverflowError:
+        return None
+    table = _hourly_offsets(tz, year)
+    if table is None:
+        raise _bad_timezone(path, tz)
+    start, offs = table
+    i0, i1 = (lo - start) // _HOUR_US - 2, (hi - start) // _HOUR_US + 3
+    if i0 < 0 or i1 > offs.size:  # the span leaves the cached year: decide per stamp
+        return None
+    window = offs[i0:i1]
+    o = int(window[0])
+    return o if int(window.min()) == o == int(window.max()) else None
 
 
 def read_table(path: Path, spec: "SignalSpec", columns: list[str | int], notes: list[str] | None = None
@@ -138,11 +210,23 @@ def read_table(path: Path, spec: "SignalSpec", columns: list[str | int], notes: 
     Rows with the wrong number of fields are skipped and counted in ``notes`` (a file cut in the
     middle of its last line shows up here).
     """
+    source: str | pa.BufferReader = str(path)  # what pyarrow.csv parses
+    whole = _file_size(path) <= _IN_MEMORY_MAX
     try:
         with pa.input_stream(str(path), compression="detect") as fh:  # .csv.gz/.bz2/.zst are decompressed
-            head = fh.read(65536)
+            if whole:  # decompress once: the head and the table come from the same buffer
+                data = fh.read_buffer()
+                head = data[:65536].to_pybytes()
+                source = pa.BufferReader(data)
+            else:
+                head = fh.read(65536)
     except (OSError, pa.ArrowException) as e:
-        raise ReaderError(f"{path}: cannot open or decompress: {_short(e)}", file=str(path)) from None
+        try:  # the start decompresses, the rest does not: a truncated or corrupt compressed stream
+            with pa.input_stream(str(path), compression="detect") as fh:
+                fh.read(65536)
+        except (OSError, pa.ArrowException):
+            raise ReaderError(f"{path}: cannot open or decompress: {_short(e)}", file=str(path)) from None
+        raise ReaderError(f"{path}: cannot read ({_short(e)}); the file may be truncated", file=str(path)) from None
     if not head.strip():
         raise ReaderError(f"{path}: the file is empty", file=str(path))
     if b"\x00" in head:
@@ -150,10 +234,10 @@ def read_table(path: Path, spec: "SignalSpec", columns: list[str | int], notes: 
                           f"profile's format", file=str(path))
     if head.startswith(b"\xef\xbb\xbf"):
         head = head[3:]
-    lines = head.split(b"\n")
+    lines = head.split(b"\n", spec.skip_rows + 1)  # only the header line (and those before it) are used
     delim = spec.delimiter or _sniff_delimiter(b"\n".join(lines[spec.skip_rows:spec.skip_rows + 1]) or head)
     ropts = pacsv.ReadOptions(skip_rows=spec.skip_rows, autogenerate_column_names=not spec.header,
-                              block_size=1 << 22)
+                              block_size=_block_size(path, data.size if whole else None))
     bad_rows: list[int] = []
 
     def _skip(row: pacsv.InvalidRow) -> str:
@@ -176,13 +260,13 @@ def read_table(path: Path, spec: "SignalSpec", columns: list[str | int], notes: 
     wanted = list(dict.fromkeys(mapping.values()))
     try:
         copts = pacsv.ConvertOptions(include_columns=wanted, strings_can_be_null=True)
-        tab = pacsv.read_csv(str(path), read_options=ropts, parse_options=popts, convert_options=copts)
+        tab = pacsv.read_csv(_rewind(source), read_options=ropts, parse_options=popts, convert_options=copts)
     except (pa.ArrowInvalid, pa.ArrowTypeError):  # a later block does not fit the inferred type
         bad_rows.clear()
         copts = pacsv.ConvertOptions(include_columns=wanted, column_types={c: pa.string() for c in wanted},
                                      strings_can_be_null=True)
         try:
-            tab = pacsv.read_csv(str(path), read_options=ropts, parse_options=popts, convert_options=copts)
+            tab = pacsv.read_csv(_rewind(source), read_options=ropts, parse_options=popts, convert_options=copts)
         except (pa.ArrowInvalid, pa.ArrowTypeError, UnicodeDecodeError, OSError) as e:
             raise ReaderError(f"{path}: CSV parse error ({_short(e)})", file=str(path)) from None
     except OSError as e:  # truncated or corrupt compressed stream, I/O error
@@ -194,6 +278,47 @@ def read_table(path: Path, spec: "SignalSpec", columns: list[str | int], notes: 
         notes.append(f"skipped {n} malformed rows (wrong number of fields; a cut last line means the file is "
                      f"truncated)")
     return tab, mapping
+
+
+#: pyarrow.csv parses blocks in parallel: a few blocks per file keep both cores busy on a day file
+#: (~250 kB), while blocks of 1 MB keep the per-block overhead low on big files
+_BLOCK_MIN, _BLOCK_MAX = 1 << 16, 1 << 20
+#: rough expansion of a compressed CSV, to size the blocks of .gz/.bz2/.zst files
+_COMPRESSED_RATIO = 4
+#: files up to this size (on disk) are decompressed once into memory and parsed from there [bytes]
+_IN_MEMORY_MAX = 256 << 20
+
+
+def _file_size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return 0
+
+
+def _rewind(source: str | pa.BufferReader) -> str | pa.BufferReader:
+    if not isinstance(source, str):
+        source.seek(0)
+    return source
+
+
+def _block_size(path: Path, nbytes: int | None = None) -> int:
+    """Block size for pyarrow.csv: about a quarter of the (decompressed) file, within 64 kB … 1 MB.
+
+    The block size only changes how the parse is split across threads; pyarrow infers each column's
+    type over all blocks (and re-converts earlier blocks if a later one needs a wider type), so the
+    table is the same for any block size.
+    """
+    if nbytes is not None:
+        size = nbytes
+    else:
+        try:
+            size = path.stat().st_size
+        except OSError:
+            return _BLOCK_MAX
+        if path.suffix.lower() in (".gz", ".bz2", ".zst", ".lz4", ".zstd"):
+            size *= _COMPRESSED_RATIO
+    return int(min(max(size // 4, _BLOCK_MIN), _BLOCK_MAX))
 
 
 def _short(e: Exception) -> str:
@@ -256,4 +381,25 @@ def read(path: Path, profile: "SourceProfile") -> RawTrace:
     if epoch:
         start_time = datetime.fromtimestamp(float(np.min(t)), tz=timezone.utc)
     return RawTrace(t_s=t, speed_mps=v, extras=extras, start_time=start_time, notes=notes,
-                    raw_rate_hz=median_rate_hz(t), epoch=epoch)
+                    raw_rate_hz=_rate_hz(t), epoch=epoch)
+
+
+def _rate_hz(t: npt.NDArray[np.float64]) -> float | None:
+    """:func:`median_rate_hz` without its sort when the stamps are already in order (the usual case)."""
+    d = np.diff(t)
+    if not (d >= 0).all():
+        return median_rate_hz(t)
+    d = d[d > 0]
+    if d.size == 0:
+        return None
+    n, k = d.size, d.size // 2
+    m = d[k]  # the usual case: most steps are one nominal step, and the median is that step
+    below, equal = np.count_nonzero(d < m), np.count_nonzero(d == m)
+    if below <= (k if n % 2 else k - 1) and k < below + equal:  # the middle order statistic(s) == m
+        return float(1.0 / m)
+    if n % 2:  # else np.median by partition, without its generic overhead (same value)
+        med = np.partition(d, k)[k]
+    else:
+        part = np.partition(d, (k - 1, k))
+        med = np.mean(part[k - 1:k + 1])
+    return float(1.0 / med)
