@@ -146,3 +146,33 @@ def test_vectorised_normalise_equals_the_per_piece_reference(seed, rate):
     assert len(got) == len(ref)
     for a, b in zip(got, ref):
         assert_allclose(a, b)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(min_value=0, max_value=2**31 - 1), rate=st.sampled_from([1.0, 10.0]),
+       whole_seconds=st.booleans())
+def test_per_drive_quality_counts_equal_a_direct_count_on_each_drive(seed, rate, whole_seconds):
+    """The vectorised flags (filled samples and their runs, implausible steps, max |a|, raw samples)
+    equal the same quantities counted directly on each drive's own 1 Hz grid."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(20, 2000))
+    steps = np.where(rng.random(n) < 0.05, rng.uniform(1.5, 60, n), 1.0 / rate)
+    if whole_seconds and rate == 1.0:
+        steps = np.ceil(steps)
+    t = 1.2e9 + np.cumsum(steps) + (0.0 if whole_seconds else rng.uniform(0.01, 0.99))
+    v = np.where(rng.random(n) < 0.2, 0.0, np.abs(rng.normal(8, 6, n)))
+    v[int(n * 0.5):int(n * 0.5) + int(rng.integers(0, 500))] = 0.0
+    tr = RawTrace(t_s=t, speed_mps=v, raw_rate_hz=rate, epoch=True)
+    seg = Segmentation(gap_s=30, standstill_split_s=120, implausible_accel_mps2=3.0)
+    for d in normalise(tr, seg).drives:
+        grid = d.t0_s + np.arange(d.n_samples)
+        near = np.abs(grid[:, None] - t[None, :]).min(axis=1)
+        filled = near > 0.5 + 1e-9
+        q = d.quality
+        assert q["filled_samples"] == int(filled.sum())
+        assert q["gaps_filled"] == int(np.count_nonzero(filled & ~np.r_[False, filled[:-1]]))
+        a = np.abs(np.diff(d.speed_mps))
+        assert q["implausible_accel"] == int((a > 3.0).sum())
+        assert q["max_abs_accel_mps2"] == (float(a.max()) if a.size else 0.0)
+        assert q["raw_samples"] == int(((t >= grid[0] - 0.5) & (t <= grid[-1] + 0.5)).sum())
+        assert d.start_time == datetime.fromtimestamp(d.t0_s, tz=timezone.utc)

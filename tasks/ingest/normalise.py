@@ -394,8 +394,8 @@ def normalise(trace: RawTrace, seg: Segmentation | None = None) -> Normalised:
         filled = ~present
         S, E, dropped_still = _segments(vv, off, lengths, seg.standstill_split_s)
         # per-drive statistics by cumulative sums over the concatenated grid
-        c_v = np.concatenate(([0.0], np.cumsum(vv)))
-        dist = c_v[E] - c_v[S]
+        c_v = np.cumsum(vv)  # Σ vv[:j] is c_v[j - 1] (0 for j = 0)
+        dist = c_v[E - 1] - np.where(S > 0, c_v[np.maximum(S - 1, 0)], 0.0)
         keep = ((E - S) >= seg.min_drive_s) & (dist >= seg.min_distance_m)
         dropped_short = int((~keep).sum())
         S, E, dist = S[keep], E[keep], dist[keep]
