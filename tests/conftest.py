@@ -5,6 +5,8 @@
 tests that run flows or tasks with Prefect request it, so the unit tests stay fast (starting
 the harness takes a few seconds).
 
+Under ``CI`` the hypothesis profile ``ci`` (derandomised) is loaded.
+
 ``shared_data`` — the folder ``../shared/data`` beside the repository (test data under
 licences that forbid copying it into the repo); tests that use it skip when it is absent.
 
@@ -19,6 +21,13 @@ import tempfile
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# CI runs the property tests with a fixed derandomised search (same examples every run, so a
+# green CI is reproducible); locally they explore new random examples each run.
+settings.register_profile("ci", derandomize=True, print_blob=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"

@@ -6,7 +6,7 @@ from datetime import datetime, timezone
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
@@ -151,6 +151,7 @@ def test_vectorised_normalise_equals_the_per_piece_reference(seed, rate):
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(min_value=0, max_value=2**31 - 1), rate=st.sampled_from([1.0, 10.0]),
        whole_seconds=st.booleans())
+@example(seed=21669025, rate=10.0, whole_seconds=True)  # a 10 Hz sample exactly half-way between grid points
 def test_per_drive_quality_counts_equal_a_direct_count_on_each_drive(seed, rate, whole_seconds):
     """The vectorised flags (filled samples and their runs, implausible steps, max |a|, raw samples)
     equal the same quantities counted directly on each drive's own 1 Hz grid."""

@@ -384,13 +384,20 @@ def normalise(trace: RawTrace, seg: Segmentation | None = None) -> Normalised:
         # grid points with no raw sample within 0.5 s were filled
         pid = np.repeat(np.arange(len(pieces)), [p.stop - p.start for p in pieces])
         g0 = grid[off]
-        k = np.rint(t - g0[pid]).astype(np.int64)
+        x = t - g0[pid]
+        k = np.rint(x).astype(np.int64)
         ok = (k >= 0) & (k < lengths[pid])
         present = np.zeros(vv.size, bool)
         if ok.all():
             present[off[pid] + k] = True
         else:
             present[off[pid[ok]] + k[ok]] = True
+        # a sample exactly half-way between two grid points is within 0.5 s of both (rint keeps one)
+        tie = np.flatnonzero(np.abs(np.abs(x - k) - 0.5) <= 1e-9)
+        if tie.size:
+            k2 = 2 * np.floor(x[tie]).astype(np.int64) + 1 - k[tie]  # the other neighbour
+            ok2 = (k2 >= 0) & (k2 < lengths[pid[tie]])
+            present[off[pid[tie][ok2]] + k2[ok2]] = True
         filled = ~present
         S, E, dropped_still = _segments(vv, off, lengths, seg.standstill_split_s)
         # per-drive statistics by cumulative sums over the concatenated grid
