@@ -83,7 +83,7 @@ def demo(out: Path = typer.Option(Path("out"), "--out", help="output root"),
              "path": c.get("path")} for c in res["cycles"]]
     console.print(table(rows, title=f"order {res['order_id']}", fmt={"fuel_l_per_100km": ".2f"}))
     console.print(f"checks {'passed' if res['passed'] else 'FAILED'}; manifest: {res['manifest']}")
-    console.print(f"report: {res['report_html']}")
+    console.print(f"report: {Path(res['report_html']).resolve()}")
 
 
 def register(app: typer.Typer) -> None:
