@@ -249,3 +249,86 @@ def test_cli_json_ingest_list_export_versions(tmp_path, capsys):
     assert main(["drives", "export", "nope-0000", "--out", str(tmp_path / "x.csv"), "-w", w, "--json"]) == 2
     err = json.loads(capsys.readouterr().out)
     assert err["ok"] is False and err["error"] == "WarehouseError"
+
+
+def test_two_concurrent_ingests_of_overlapping_files_commit_each_file_once(tmp_path):
+    import threading
+
+    root = tmp_path / "wh"
+    a = [CMAP / "4033363_1", CMAP / "4115766_2"]
+    b = [CMAP / "4115766_2", CMAP / "4116361_1"]
+    barrier = threading.Barrier(2, timeout=60)
+    entered: set[int] = set()
+
+    def first_file(_p):  # both runs have taken their duplicate snapshot before either commits
+        if threading.get_ident() not in entered:
+            entered.add(threading.get_ident())
+            barrier.wait()
+
+    results, errors = {}, []
+
+    def run(name, paths):
+        try:
+            results[name] = ingest(paths, PROFILES / "cmap.yaml", root, progress=False, on_file=first_file)
+        except BaseException as e:  # noqa: BLE001 - reported below
+            errors.append(e)
+
+    threads = [threading.Thread(target=run, args=(n, p)) for n, p in (("a", a), ("b", b))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120)
+    assert not errors, errors
+    ra, rb = results["a"], results["b"]
+    wh = Warehouse(root)
+    assert sorted([ra.table_version, rb.table_version]) == [0, 1]
+    # the shared file went in once, through whichever run committed first; the other reports it
+    shared = {r["sha256"] for r in ra.ingested} & {r["sha256"] for r in rb.ingested}
+    assert shared == set()
+    late = [d for r in (ra, rb) for d in r.duplicates]
+    assert len(late) == 1 and late[0]["committed_meanwhile"] is True and "4115766_2" in late[0]["file"]
+    files = wh.files()
+    assert files.num_rows == len(set(files["sha256"].to_pylist())) == len(ra.ingested) + len(rb.ingested) == 3
+    d = wh.drives()
+    assert d.num_rows == len(set(d["drive_id"].to_pylist())) == len(ra.drive_ids) + len(rb.drive_ids)
+    assert set(d["source_sha256"].to_pylist()) <= set(files["sha256"].to_pylist())
+    assert wh.orphan_samples() == 0
+    s = wh.samples(columns=["speed_mps"]).to_pandas()
+    expected = d.to_pandas().set_index("drive_id")["n_samples"]
+    pd.testing.assert_series_equal(s.groupby("drive_id").size().sort_index(), expected.sort_index(),
+                                   check_names=False)
+    h = {e["ingest_id"]: e for e in wh.history()}
+    loser = ra if ra.duplicates else rb
+    assert h[loser.ingest_id]["n_duplicates"] == 1 and h[loser.ingest_id]["n_drives"] == len(loser.drive_ids)
+
+
+def test_orphans_of_a_killed_run_are_cleaned_up_and_pinned_versions_read_the_same(tmp_path, capsys):
+    from deltalake import DeltaTable
+
+    root = tmp_path / "wh"
+    ingest([CMAP / "4033363_1"], PROFILES / "cmap.yaml", root, progress=False)
+    script = tmp_path / "kill.py"
+    script.write_text(_KILL_SCRIPT.format(root=str(ROOT)))
+    proc = subprocess.run([sys.executable, str(script), str(PROFILES / "cmap.yaml"), str(root),
+                           str(CMAP / "4116361_1")], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 137, proc.stderr
+    ingest([CMAP / "4115766_2"], PROFILES / "cmap.yaml", root, progress=False)
+    wh = Warehouse(root)
+    assert wh.version() == 1
+    pinned = {v: (wh.drives(version=v), wh.samples(version=v)) for v in (0, 1)}
+    killed_rows = DeltaTable(wh.table_path("samples"), version=1).to_pyarrow_table(
+        columns=["k"], engine="datafusion").num_rows - pinned[0][1].num_rows
+    assert killed_rows > 0 and wh.orphan_samples() == killed_rows
+    sv = DeltaTable(wh.table_path("samples")).version()
+    assert main(["warehouse", "cleanup", "-w", str(root), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["rows_removed"] == killed_rows and out["samples_version"] == sv + 1
+    assert out["dataset_version"] == wh.version() == 1 and wh.orphan_samples() == 0
+    for v, (dv, sv_) in pinned.items():
+        assert wh.drives(version=v).equals(dv) and wh.samples(version=v).equals(sv_)
+    assert wh.samples().equals(pinned[1][1])
+    # the killed batch re-ingests cleanly afterwards
+    again = ingest([CMAP / "4116361_1"], PROFILES / "cmap.yaml", root, progress=False)
+    assert again.table_version == 2 and len(again.ingested) == 1 and wh.orphan_samples() == 0
+    assert main(["warehouse", "cleanup", "-w", str(root)]) == 0
+    assert "0 orphan samples" in capsys.readouterr().out

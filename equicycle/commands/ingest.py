@@ -1,4 +1,4 @@
-"""``equicycle ingest``, ``equicycle drives list|export`` and ``equicycle warehouse versions``."""
+"""``equicycle ingest``, ``equicycle drives list|export`` and ``equicycle warehouse versions|cleanup``."""
 
 from __future__ import annotations
 
@@ -112,6 +112,21 @@ def warehouse_versions(warehouse: Optional[str] = WAREHOUSE, json_out: bool = JS
         return
     console.print(table(hist, ["version", "timestamp", "operation", "ingest_id", "n_files", "n_drives", "n_samples",
                                "n_duplicates", "n_quarantined"], title=f"warehouse {wh.root}"))
+
+
+@warehouse_app.command("cleanup")
+def warehouse_cleanup(warehouse: Optional[str] = WAREHOUSE, json_out: bool = JSON) -> None:
+    """Delete orphan samples (left by ingests killed before their drives commit). No VACUUM: every
+    dataset version stays readable and unchanged; adds a samples-table version, not a dataset version."""
+    from tasks.ingest.warehouse import Warehouse
+
+    res = Warehouse(warehouse).cleanup_orphans()
+    if json_out:
+        emit_json(res)
+        return
+    console.print(f"removed {res['rows_removed']} orphan samples ({res['drives_removed']} drive/ingest groups); "
+                  f"samples-table version {res['samples_version_before']} → {res['samples_version']}; "
+                  f"dataset version {res['dataset_version']} unchanged")
 
 
 def register(app: typer.Typer) -> None:

@@ -7,8 +7,10 @@ For each file (folders are expanded; a folder with ``metadata.yaml`` is one ROS 
 3. read it with the profile's reader, normalise it to 1 Hz drives (:mod:`.normalise`);
 4. on *any* exception from 1–3, *quarantine* it with the reason and go on with the next file.
 
-Then everything is committed at once (:meth:`Warehouse.commit_ingest`): samples, then drives
-(= the new dataset version), then quarantine and file records.
+Then everything is committed at once (:meth:`Warehouse.commit`): samples, then drives
+(= the new dataset version), then quarantine and file records. The commit holds the warehouse's
+commit lock and re-checks the sha256s first, so a file another ingest committed while this one was
+reading is reported as a duplicate (``committed_meanwhile: true``), not committed twice.
 
 Example
 -------
@@ -235,7 +237,17 @@ def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfi
     meta = {"ingest_id": ingest_id, "n_files": len(files), "n_ingested": len(res.ingested),
             "n_duplicates": len(res.duplicates), "n_quarantined": len(res.quarantined),
             "n_drives": drives.num_rows, "n_samples": samples.num_rows}
-    res.table_version = wh.commit_ingest(samples, drives, quarantine, files_tab, meta=meta)
+    # guarded commit: files another run committed since `known` was read are dropped, reported as duplicates
+    out = wh.commit(samples, drives, quarantine, files_tab, meta=meta)
+    res.table_version = out.version
+    if out.dropped_sha256:
+        kept = []
+        for r in res.ingested:
+            if r["sha256"] in out.dropped_sha256:
+                res.duplicates.append({"file": r["file"], "sha256": r["sha256"], "committed_meanwhile": True})
+            else:
+                kept.append(r)
+        res.ingested = kept
     return res
 
 

@@ -20,6 +20,26 @@ Versioning contract
 * Reading an older version (``version=3``) reads the drives table at 3 and the samples table at
   the version recorded in drives@3's commit, so pinned reads are reproducible.
 
+Concurrent ingests
+------------------
+Delta appends are blind (two appends never conflict), so optimistic concurrency alone cannot stop
+two runs that started from the same snapshot from both committing the same file. For a local
+warehouse, a commit therefore holds an exclusive ``fcntl.flock`` on ``<root>/.commit.lock`` (only
+around the re-check and the commits, not while files are read; the kernel drops it if the process
+dies). Under the lock :meth:`Warehouse.commit` re-reads the latest drives and files tables and
+drops every file whose sha256 another run committed meanwhile (reported as duplicates). On a URI
+(object store) there is no lock: the re-check is repeated immediately before the drives commit
+(a narrower window, not a guarantee; files dropped then leave orphan samples). Transient
+``CommitFailedError`` from ``deltalake`` is retried a bounded number of times.
+
+Orphans and cleanup
+-------------------
+:meth:`Warehouse.orphan_samples` counts samples rows whose ``(drive_id, ingest_id)`` is not in the
+latest drives table; :meth:`Warehouse.cleanup_orphans` deletes them (a Delta ``DELETE``, under the
+commit lock): it adds a samples-table version but no dataset version, and every pinned dataset
+version still reads the same samples (its recorded samples version is untouched). VACUUM is never
+run, so time travel keeps working.
+
 Example
 -------
 >>> wh = Warehouse("data/warehouse")
@@ -31,7 +51,11 @@ Example
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
+import time
+from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Sequence
@@ -41,7 +65,7 @@ import numpy.typing as npt
 import pyarrow as pa
 import pyarrow.compute as pc
 from deltalake import CommitProperties, DeltaTable, write_deltalake
-from deltalake.exceptions import DeltaError, TableNotFoundError
+from deltalake.exceptions import CommitFailedError, DeltaError, TableNotFoundError
 
 from equicycle.errors import WarehouseError
 from equicycle.paths import default_warehouse
@@ -55,8 +79,25 @@ TABLES = {"samples": SAMPLES_SCHEMA, "drives": DRIVES_SCHEMA, "quarantine": QUAR
 SAMPLES_VERSION_KEY = "equicycle.samples_version"
 
 
+#: lock file under a local warehouse root, held around the duplicate re-check and the commits
+LOCK_NAME = ".commit.lock"
+
+#: attempts of one Delta commit on CommitFailedError (concurrent writers)
+COMMIT_ATTEMPTS = 5
+
+
 def _is_uri(path: str) -> bool:
     return "://" in path
+
+
+@dataclass
+class CommitOutcome:
+    """What :meth:`Warehouse.commit` did: the dataset version and the files it dropped as duplicates."""
+
+    version: int | None
+    dropped_sha256: set[str] = field(default_factory=set)
+    dropped_drive_ids: list[str] = field(default_factory=list)
+    samples_version: int | None = None
 
 
 class Warehouse:
@@ -229,17 +270,43 @@ class Warehouse:
         return sorted(out, key=lambda r: r["version"], reverse=True)
 
     # ------------------------------------------------------------------ write API (ingest stage)
+    @contextlib.contextmanager
+    def commit_lock(self) -> Iterator[bool]:
+        """Exclusive lock for commits to a local warehouse (yields True); a no-op on URIs (yields False).
+
+        ``fcntl.flock`` on ``<root>/.commit.lock``: works between processes and between threads (each
+        call opens its own file description) and is released by the kernel if the holder dies.
+        """
+        if _is_uri(self.root):
+            yield False
+            return
+        Path(self.root).mkdir(parents=True, exist_ok=True)
+        with open(Path(self.root) / LOCK_NAME, "a+b") as fh:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+            try:
+                yield True
+            finally:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
     def _append(self, name: str, tab: pa.Table, meta: dict[str, str] | None = None) -> int:
         schema = TABLES[name]
         tab = _conform(tab, schema)
         if not _is_uri(self.root):
             Path(self.root).mkdir(parents=True, exist_ok=True)
-        try:
-            write_deltalake(self.table_path(name), tab, mode="append", storage_options=self.storage_options,
-                            commit_properties=CommitProperties(custom_metadata=meta or {}))
-        except (DeltaError, OSError) as e:
-            raise WarehouseError(f"warehouse {self.root}: cannot append to table {name}: {e}; the previous "
-                                 f"dataset version is unchanged", table=name) from None
+        for attempt in range(COMMIT_ATTEMPTS):
+            try:
+                write_deltalake(self.table_path(name), tab, mode="append", storage_options=self.storage_options,
+                                commit_properties=CommitProperties(custom_metadata=meta or {}))
+                break
+            except CommitFailedError as e:  # a concurrent writer won the race: appends are safe to retry
+                if attempt == COMMIT_ATTEMPTS - 1:
+                    raise WarehouseError(f"warehouse {self.root}: append to table {name} kept conflicting with "
+                                         f"concurrent writers ({e}); the previous dataset version is unchanged, "
+                                         f"ingest again", table=name) from None
+                time.sleep(0.05 * 2 ** attempt)
+            except (DeltaError, OSError) as e:
+                raise WarehouseError(f"warehouse {self.root}: cannot append to table {name}: {e}; the previous "
+                                     f"dataset version is unchanged", table=name) from None
         dt = self._table(name)
         assert dt is not None
         return int(dt.version())
@@ -256,19 +323,149 @@ class Warehouse:
 
         Returns the new dataset version (or the unchanged one if there were no drives).
         ``meta`` (str-able values) goes into the commit metadata under ``equicycle.<key>``.
+        No duplicate check (see :meth:`commit` for the guarded form the ingest loop uses).
         """
-        m = {f"equicycle.{k}": str(v) for k, v in (meta or {}).items()}
-        version = self.version()
-        if drives.num_rows:
-            sv = self._append_samples(samples, m)
-            dm = dict(m)
-            dm[SAMPLES_VERSION_KEY] = "none" if sv is None else str(sv)
-            version = self._append_drives(drives, dm)
-        if quarantine is not None and quarantine.num_rows:
-            self._append("quarantine", quarantine, m)
+        return self.commit(samples, drives, quarantine, files, meta, dedupe=False).version
+
+    def commit(self, samples: pa.Table, drives: pa.Table, quarantine: pa.Table | None = None,
+               files: pa.Table | None = None, meta: dict[str, Any] | None = None,
+               dedupe: bool = True) -> CommitOutcome:
+        """Commit one ingest run under the commit lock, dropping files committed meanwhile by another run.
+
+        With ``dedupe``, the latest drives and files tables are re-read under the lock and every
+        drives/samples/files row of a file whose sha256 is already there is dropped from this commit
+        (``CommitOutcome.dropped_sha256``). Counts in ``meta`` (``n_drives``, ``n_samples``,
+        ``n_ingested``, ``n_duplicates``) are corrected for what was dropped.
+        """
+        meta = dict(meta or {})
+        out = CommitOutcome(version=None)
+        with self.commit_lock() as locked:
+            if dedupe:
+                samples, drives, files = self._drop_known(samples, drives, files, out)
+            m = self._meta(meta, samples, drives, out)
+            out.version = self.version()
+            if drives.num_rows:
+                sv = self._append_samples(samples, m)
+                out.samples_version = sv
+                if dedupe and not locked:  # no lock on object stores: re-check right before the dataset commit
+                    n_before = len(out.dropped_sha256)
+                    _, drives, files = self._drop_known(samples.slice(0, 0), drives, files, out)
+                    if len(out.dropped_sha256) != n_before:
+                        m = self._meta(meta, samples.filter(pc.is_in(samples["drive_id"], value_set=pa.array(
+                            drives["drive_id"].to_pylist(), pa.string()))), drives, out)
+                if drives.num_rows:
+                    dm = dict(m)
+                    dm[SAMPLES_VERSION_KEY] = "none" if sv is None else str(sv)
+                    out.version = self._append_drives(drives, dm)
+            if quarantine is not None and quarantine.num_rows:
+                self._append("quarantine", quarantine, m)
+            if files is not None and files.num_rows:
+                self._append("files", files, m)
+        return out
+
+    @staticmethod
+    def _meta(meta: dict[str, Any], samples: pa.Table, drives: pa.Table, out: CommitOutcome) -> dict[str, str]:
+        m = dict(meta)
+        if out.dropped_sha256:
+            if "n_drives" in m:
+                m["n_drives"] = drives.num_rows
+            if "n_samples" in m:
+                m["n_samples"] = samples.num_rows
+            if "n_ingested" in m:
+                m["n_ingested"] = int(m["n_ingested"]) - len(out.dropped_sha256)
+            if "n_duplicates" in m:
+                m["n_duplicates"] = int(m["n_duplicates"]) + len(out.dropped_sha256)
+        return {f"equicycle.{k}": str(v) for k, v in m.items()}
+
+    def _drop_known(self, samples: pa.Table, drives: pa.Table, files: pa.Table | None, out: CommitOutcome
+                    ) -> tuple[pa.Table, pa.Table, pa.Table | None]:
+        """Drop rows of files whose sha256 is already in the latest drives/files tables."""
+        mine = set(drives["source_sha256"].to_pylist())
+        if files is not None:
+            mine.update(files["sha256"].to_pylist())
+        if not mine:
+            return samples, drives, files
+        dup = mine & self.known_sha256()
+        if not dup:
+            return samples, drives, files
+        out.dropped_sha256 |= dup
+        dup_arr = pa.array(sorted(dup), pa.string())
+        gone = pc.is_in(drives["source_sha256"], value_set=dup_arr)
+        gone_ids = drives.filter(gone)["drive_id"]
+        out.dropped_drive_ids.extend(gone_ids.to_pylist())
+        drives = drives.filter(pc.invert(gone))
+        if samples.num_rows:
+            samples = samples.filter(pc.invert(pc.is_in(samples["drive_id"],
+                                                        value_set=pa.array(gone_ids.to_pylist(), pa.string()))))
         if files is not None and files.num_rows:
-            self._append("files", files, m)
-        return version
+            files = files.filter(pc.invert(pc.is_in(files["sha256"], value_set=dup_arr)))
+        return samples, drives, files
+
+    # ------------------------------------------------------------------ orphans
+    def _orphan_pairs(self) -> tuple[DeltaTable | None, pa.Table]:
+        """The latest samples table and its orphan (drive_id, ingest_id, n) groups."""
+        st = self._table("samples")
+        empty = pa.table({"drive_id": pa.array([], pa.string()), "ingest_id": pa.array([], pa.string()),
+                          "n": pa.array([], pa.int64())})
+        if st is None:
+            return None, empty
+        pairs = _read(st, ["drive_id", "ingest_id"]).group_by(["drive_id", "ingest_id"]).aggregate(
+            [([], "count_all")]).rename_columns(["drive_id", "ingest_id", "n"])
+        d = self.drives(columns=["drive_id", "ingest_id"])
+        key = pc.binary_join_element_wise(pairs["drive_id"], pairs["ingest_id"], "\x1f")
+        ok = pc.binary_join_element_wise(d["drive_id"], d["ingest_id"], "\x1f")
+        orphans = pairs.filter(pc.invert(pc.is_in(key, value_set=ok)))
+        return st, orphans.sort_by([("drive_id", "ascending"), ("ingest_id", "ascending")])
+
+    def orphan_samples(self) -> int:
+        """Number of samples rows (latest samples version) that no drives row commits: left by killed runs."""
+        _, orphans = self._orphan_pairs()
+        return int(pc.sum(orphans["n"]).as_py() or 0)
+
+    def cleanup_orphans(self) -> dict[str, Any]:
+        """Delete orphan samples rows (a Delta DELETE on the samples table, under the commit lock).
+
+        Adds a samples-table version, not a dataset version; pinned dataset versions read the samples
+        version recorded at their commit, so they are unchanged. Never VACUUMs (that would break
+        time travel). Returns rows_removed, drives_removed (orphan (drive_id, ingest_id) groups),
+        samples_version_before / samples_version and dataset_version.
+        """
+        with self.commit_lock():
+            for attempt in range(COMMIT_ATTEMPTS):
+                st, orphans = self._orphan_pairs()
+                before = None if st is None else int(st.version())
+                res: dict[str, Any] = {"warehouse": self.root, "rows_removed": 0, "drives_removed": 0,
+                                       "samples_version_before": before, "samples_version": before,
+                                       "dataset_version": self.version()}
+                if st is None or orphans.num_rows == 0:
+                    return res
+                by_ingest: dict[str, list[str]] = {}
+                for did, iid in zip(orphans["drive_id"].to_pylist(), orphans["ingest_id"].to_pylist()):
+                    by_ingest.setdefault(iid, []).append(did)
+                pred = " OR ".join(f"(ingest_id = {_sql_str(iid)} AND drive_id IN "
+                                   f"({', '.join(_sql_str(d) for d in dids)}))" for iid, dids in by_ingest.items())
+                try:
+                    metrics = st.delete(pred, commit_properties=CommitProperties(
+                        custom_metadata={"equicycle.operation": "cleanup_orphans"}))
+                except CommitFailedError as e:
+                    if attempt == COMMIT_ATTEMPTS - 1:
+                        raise WarehouseError(f"warehouse {self.root}: orphan cleanup kept conflicting with "
+                                             f"concurrent writers ({e}); nothing was deleted, run it again",
+                                             table="samples") from None
+                    time.sleep(0.05 * 2 ** attempt)
+                    continue
+                except (DeltaError, OSError) as e:
+                    raise WarehouseError(f"warehouse {self.root}: cannot delete orphan samples: {e}; "
+                                         f"nothing was deleted", table="samples") from None
+                st2 = self._table("samples")
+                res.update(rows_removed=int(metrics.get("num_deleted_rows", pc.sum(orphans["n"]).as_py())),
+                           drives_removed=orphans.num_rows, samples_version=int(st2.version()) if st2 else None)
+                return res
+        raise AssertionError("unreachable")
+
+
+def _sql_str(s: str) -> str:
+    return "'" + str(s).replace("'", "''") + "'"
 
 
 def _read(dt: DeltaTable, columns: Sequence[str] | None = None, filters: Any = None) -> pa.Table:
@@ -313,4 +510,4 @@ def json_str(obj: Any) -> str:
     return json.dumps(jsonable(obj), sort_keys=True, separators=(",", ":"))
 
 
-__all__ = ["Warehouse", "TABLES", "SAMPLES_VERSION_KEY", "utcnow", "json_str"]
+__all__ = ["Warehouse", "CommitOutcome", "TABLES", "SAMPLES_VERSION_KEY", "LOCK_NAME", "utcnow", "json_str"]
