@@ -19,7 +19,6 @@ Usage: ``python bench/rig.py [--quick] [--study N] [--duration S] [--seed K]``
 from __future__ import annotations
 
 import argparse
-import socket
 import subprocess
 import sys
 import time
@@ -35,6 +34,7 @@ from tasks.rig.base import drive  # noqa: E402
 from tasks.rig.params import RigParams  # noqa: E402
 from tasks.rig.runner import rig_metrics, run_on_rig  # noqa: E402
 from tasks.rig.simulated import SimulatedRig  # noqa: E402
+from tasks.rig.udp import free_udp_port  # noqa: E402
 from tasks.vehicle import load_vehicle, resistance_n  # noqa: E402
 
 
@@ -51,14 +51,6 @@ class NumpyStepRig(SimulatedRig):
         eng.full_load_nm = lambda n: float(np.interp(n, rpm, nm)) if n < eng.max_rpm else 0.0
         self.res = lambda v: float(resistance_n(vehicle, np.float64(v)))
         return state
-
-
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def bench_sim() -> dict:
@@ -86,7 +78,7 @@ def bench_sim() -> dict:
 
 
 def bench_udp(direct: dict) -> None:
-    port = _free_port()
+    port = free_udp_port()
     proc = subprocess.Popen([sys.executable, "-m", "equicycle", "rig", "serve", "--port", str(port)], cwd=ROOT,
                             stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
     try:

@@ -15,7 +15,7 @@ import pytest
 from tasks.cycles import cycle_from_arrays, library_cycle
 from tasks.rig.params import RigParams
 from tasks.rig.runner import rig_metrics, run_on_rig
-from tasks.rig.udp import Faults, RigServer
+from tasks.rig.udp import Faults, RigServer, free_udp_port
 
 REPO = Path(__file__).resolve().parents[1]
 #: generous link limits for the tests that are not about delay (CI machines are shared)
@@ -56,16 +56,8 @@ def test_nedc_over_udp_matches_the_embedded_rig():
     assert link["stop_acknowledged"]
 
 
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 def test_killing_the_server_mid_run_gives_an_incomplete_run_with_reason():
-    port = _free_port()
+    port = free_udp_port()
     proc = subprocess.Popen([sys.executable, "-m", "equicycle", "rig", "serve", "--port", str(port)], cwd=REPO,
                             stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
     try:
@@ -135,7 +127,7 @@ def test_a_silent_rig_stops_the_run():
 
 
 def test_no_rig_listening_is_reported_not_raised():
-    run = run_on_rig(_ece(), rig=f"udp://127.0.0.1:{_free_port()}",
+    run = run_on_rig(_ece(), rig=f"udp://127.0.0.1:{free_udp_port()}",
                      rig_params=RigParams().with_(link={"silent_s": 0.3}))
     assert not run.completed and ("silent" in run.reason or "unreachable" in run.reason)
     assert len(run) == 0 or np.all(run.speed_mps == 0)
@@ -157,7 +149,7 @@ def test_cli_rig_run_against_no_rig_exits_4_with_reason(tmp_path, capsys):
 
     from equicycle.cli import main
 
-    code = main(["rig", "run", "nedc", "--rig", f"udp://127.0.0.1:{_free_port()}", "--json", "--no-store",
+    code = main(["rig", "run", "nedc", "--rig", f"udp://127.0.0.1:{free_udp_port()}", "--json", "--no-store",
                  "--out", str(tmp_path)])
     out = json.loads(capsys.readouterr().out)
     assert code == 4 and out["completed"] is False and out["reason"]

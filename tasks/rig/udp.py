@@ -447,3 +447,10 @@ class RigServer:
             if f.reorder_every and replies % f.reorder_every == 0 and prev_reply:
                 sock.sendto(prev_reply, addr)
         self.log("rig server stopped")
+
+
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    """A UDP port on ``host`` that is free right now (for a loopback rig server in tests/benches)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
