@@ -569,6 +569,7 @@ class Candidate:
     measures: dict[str, Any]
     rel_dev: dict[str, float]          # θ/θ′ − 1 for alpha, beta, gamma (signed)
     sa_distance: float | None = None
+    how: str = "rejection"             # rejection (chains or excursions) or mcmc
 
     @property
     def file_name(self) -> str:
@@ -579,7 +580,7 @@ class Candidate:
         return {"k": self.k, "alpha": m["alpha"], "beta": m["beta"], "gamma": m["gamma"], "rel_dev": self.rel_dev,
                 "duration_s": m["duration_s"], "distance_m": m["distance_m"],
                 "mean_pos_speed_kmh": m["mean_pos_speed_mps"] * 3.6, "idle_share": m["idle_share"],
-                "sa_distance": self.sa_distance}
+                "sa_distance": self.sa_distance, "how": self.how}
 
 
 @dataclass
@@ -749,7 +750,8 @@ def generate_candidates(tpm: TransitionMatrix, targets: Any, vehicle: Any = None
                         max_tries: int = DEFAULT_MAX_TRIES, a_max: Any = None,
                         cap_factor: float = DEFAULT_CAP_FACTOR, time_budget_s: float | None = None,
                         partial_ok: bool = False, chunk: int | None = None,
-                        progress: Callable[[int, int], None] | None = None) -> GenerationResult:
+                        progress: Callable[[int, int], None] | None = None, method: str = "conditioned",
+                        pool_seed: int | None = None, max_share: float | None = None) -> GenerationResult:
     """Generate Markov cycles from ``tpm`` and keep the first ``n`` that meet the criteria.
 
     tpm : the category's transition matrix.
@@ -770,9 +772,18 @@ def generate_candidates(tpm: TransitionMatrix, targets: Any, vehicle: Any = None
     time_budget_s : give up after this wall-clock time. [s]
     partial_ok : return fewer than ``n`` candidates instead of raising when max_tries runs out.
     progress : callback(tried, accepted) called now and then.
+    method : ``"conditioned"`` (default: the chain conditioned on the window, sampled at the
+        excursion level, :mod:`tasks.markov.conditioned`) or ``"rejection"`` (step whole chains,
+        keep those inside). Both sample the same law; conditioned is orders of magnitude faster
+        where the window is far from the category.
+    pool_seed : conditioned: seed of the excursion pool (default ``seed``). Orders pass their
+        root seed, so the cycles of one order share one pool.
+    max_share : conditioned: the largest share of samples two candidates may take from the same
+        pool excursions (default :data:`tasks.markov.conditioned.MAX_SHARE`).
 
     Returns the ``n`` accepted candidates with the smallest k, with ``tried`` = k_n + 1
-    (every k ≤ k_n judged), so the result is the same for any ``workers``/``batch``.
+    (every k ≤ k_n judged), so the result is the same for any ``workers``/``batch``. With the
+    conditioned method k numbers sampler runs, and ``meta["sampler"]`` holds its statistics.
     Raises :class:`GenerationError` on ψ = 0, an empty TPM, chains that never return to
     standstill, or fewer than ``n`` candidates within max_tries / the time budget.
     """
@@ -794,10 +805,16 @@ def generate_candidates(tpm: TransitionMatrix, targets: Any, vehicle: Any = None
         grid = {"speed_bin_mps": tpm.speed_bin_mps, "accel_bin_mps2": tpm.accel_bin_mps2,
                 "n_speed": tpm.n_speed, "n_accel": tpm.n_accel, "accel_offset": tpm.accel_offset}
         crit = crit.normalised(tpm.n_speed, tpm.n_accel)
-    job = _Job(chain, veh, tg, ps, crit, int(seed), n_min, cap, int(batch), grid)
     deadline = None if time_budget_s is None else time.monotonic() + float(time_budget_s)
     n = int(n)
     max_tries = int(max_tries)
+    if method == "conditioned":
+        return _generate_conditioned(tpm, chain, veh, tg, ps, crit, grid, n_min, cap, int(seed), n,
+                                     int(seed if pool_seed is None else pool_seed), max_share, max_tries, deadline,
+                                     partial_ok, progress, t0, float(duration_s), time_budget_s, cap_factor)
+    if method != "rejection":
+        raise InputError(f"method={method!r}: use 'conditioned' or 'rejection'", where="method")
+    job = _Job(chain, veh, tg, ps, crit, int(seed), n_min, cap, int(batch), grid)
 
     chunks: list[_ChunkResult] = []
     timed_out = False
@@ -849,12 +866,62 @@ def generate_candidates(tpm: TransitionMatrix, targets: Any, vehicle: Any = None
               "gamma": m["gamma"] / tg.gamma - 1.0}
         cands.append(Candidate(k, int(seed), cyc, m, rd, sad))
     capped = int((codes[:tried] == CAPPED).sum())
-    meta = {"tpm_id": tpm.meta.get("tpm_id"), "category": tpm.meta.get("category"),
+    meta = {"method": "rejection", "tpm_id": tpm.meta.get("tpm_id"), "category": tpm.meta.get("category"),
             "dataset_version": tpm.meta.get("dataset_version"), "vehicle": veh.name, "n_min_samples": n_min,
             "cap_samples": cap, "workers": int(workers), "batch": int(batch), "chain": chain.info,
             "criteria": crit.describe() if crit is not None else {}}
     return GenerationResult(cands, tried, len(cands), capped, elapsed, states, tg, ps, int(seed), float(duration_s),
                             meta)
+
+
+def _generate_conditioned(tpm: TransitionMatrix, chain: Chain, veh: Vehicle, tg: Targets,
+                          ps: tuple[float, float, float], crit: Criteria | None, grid: Any, n_min: int, cap: int,
+                          seed: int, n: int, pool_seed: int, max_share: float | None, max_runs: int,
+                          deadline: float | None, partial_ok: bool, progress: Callable[[int, int], None] | None,
+                          t0: float, duration_s: float, time_budget_s: float | None,
+                          cap_factor: float) -> GenerationResult:
+    """:func:`generate_candidates` with ``method="conditioned"`` (:mod:`tasks.markov.conditioned`)."""
+    from tasks.markov import conditioned as cond
+
+    share_cap = cond.MAX_SHARE if max_share is None else float(max_share)
+    if not (0.0 <= share_cap <= 1.0):
+        raise InputError(f"max_share={max_share!r} must be in [0, 1]", where="max_share")
+    where = f"TPM {tpm.meta.get('tpm_id', tpm.meta.get('category', '?'))}"
+    sel, stats, closest, why = cond.sample_candidates(
+        chain, veh, tg, ps, crit, grid, n_min, cap, seed, n, pool_seed, cond.pool_size_for(tpm),
+        max_share=share_cap, max_runs=max_runs, deadline=deadline, progress=progress)
+    if why is not None and (not partial_ok or not sel):
+        near = ""
+        if closest is not None and math.isfinite(closest.score):
+            rd = ", ".join(f"{name} {100 * d:+.1f} %" for name, d in zip(("α", "β", "γ"), closest.rel))
+            near = (f"; the closest trace (run k={closest.k}) deviates {rd} (ψ = {', '.join(f'{p:g}' for p in ps)}"
+                    + (", and misses a window" if closest.score > 1 and np.all(np.abs(closest.rel) <= ps) else "")
+                    + ")")
+        if "time budget" in why:
+            why = f"the time budget of {time_budget_s:g} s ran out"
+        raise GenerationError(
+            f"{where}: found {len(sel)} of {n} candidates after {stats['runs']} sampler runs ({why}; "
+            f"{stats['trials']} excursion-level trials, {stats['proposals']} MCMC proposals){near}. Loosen ψ or the "
+            "windows, or use a category whose drives resemble the target", where=where, tried=stats["runs"],
+            accepted=len(sel), wanted=n, method="conditioned")
+    cands = []
+    for d in sel:
+        k = d.sample.k
+        v = chain.speed_mps[d.states]
+        cyc = Cycle(f"cand_s{seed}_k{k:05d}", v, chain.dt_s, 0.0,
+                    source=f"markov-conditioned {tpm.meta.get('tpm_id', tpm.meta.get('category', ''))} seed {seed} "
+                           f"k {k} pool {pool_seed}")
+        m = measure(veh, v, chain.dt_s, where=cyc.name)
+        rd = {"alpha": m["alpha"] / tg.alpha - 1.0, "beta": m["beta"] / tg.beta - 1.0,
+              "gamma": m["gamma"] / tg.gamma - 1.0}
+        cands.append(Candidate(k, seed, cyc, m, rd, d.sa_distance, how=d.sample.how))
+    tried = (sel[-1].sample.k + 1) if len(sel) == n else stats["runs"]
+    meta = {"method": "conditioned", "tpm_id": tpm.meta.get("tpm_id"), "category": tpm.meta.get("category"),
+            "dataset_version": tpm.meta.get("dataset_version"), "vehicle": veh.name, "n_min_samples": n_min,
+            "cap_samples": cap, "workers": 1, "chain": chain.info,
+            "criteria": crit.describe() if crit is not None else {}, "pool_seed": pool_seed, "sampler": stats}
+    return GenerationResult(cands, tried, len(cands), 0, time.perf_counter() - t0, int(stats["pool"]["samples"]),
+                            tg, ps, seed, duration_s, meta)
 
 
 def _run_parallel(job: _Job, n: int, max_tries: int, workers: int, chunk: int, deadline: float | None,

@@ -1,0 +1,828 @@
+"""Conditioned Markov generation: the category's chain conditioned on the selection window.
+
+:func:`tasks.markov.generate.generate_candidates` with ``method="rejection"`` steps whole chains
+and keeps those that land in the window; on a category far from the target (urban drives against
+NEDC) only about 1 chain in 10⁵ does. This module samples the *same* law — the compiled chain's
+stopped trace, conditioned on the window — without stepping a chain per try.
+
+The argument
+------------
+**Regeneration.** Let x_0 = ι be the idle state (v, a) = (0, 0) and x_1, x_2, … the chain. Call t
+an *arrival* when x_t = ι and x_{t−1} ≠ ι. Arrival times are stopping times at which the chain is
+in ι, so by the strong Markov property the pieces between consecutive arrivals,
+
+    E_i = (x_{A_{i−1}+1}, …, x_{A_i})        (A_0 = 0),
+
+are independent and identically distributed (the *excursion law*): d ≥ 0 idle samples (the
+dwell), then moving samples, ending with the arrival in ι. Every excursion has length L ≥ 2.
+
+**Additive measures.** Each sample's contribution to the measures depends only on its own and its
+predecessor's speed bin (:class:`tasks.markov.generate.Screen`, built with
+:func:`tasks.vehicle.modes`): the row w(v_{t−1}, v_t) = [T·v_t³, T·v_t, T·(v_t² − v_{t−1}²)/2, v_t,
+1{v_t = 0}] with T = 1 on traction samples. The first sample of every excursion follows an idle
+sample (speed exactly 0), so an excursion's sums S(E) = Σ_{t∈E} w do not depend on what came
+before, and for the trace x_0 … x_n
+
+    α = ΣA/ΣX,  β = ΣB/ΣX,  γ = ΣG/(ΣX·Δt),  distance = ΣX·Δt,  idle share = (1 + ΣZ)/(n + 1),
+    mean positive speed = ΣX/(n + 1 − 1 − ΣZ)
+
+are plain sums over its excursions (x_0 is idle and adds only to Z).
+
+**The stop rule, exactly.** The generator stops at the first standstill sample (speed bin 0) at
+index t ≥ N − 1 (N = duration / Δt) and discards traces longer than the cap. With C_i = L_1 + … + L_i,
+let j be the first excursion with C_j ≥ N − 1 and r = N − 1 − C_{j−1} ∈ [1, L_j]; the trace is
+E_1 … E_{j−1} followed by E_j cut at its first standstill position p ≥ r (it exists: E_j ends in
+ι). Its length is n + 1 = C_{j−1} + p + 1 and its sums are Σ_{i<j} S(E_i) + S_{≤p}(E_j). Each pool
+excursion therefore keeps the positions of its standstill samples and the prefix sums there
+(:class:`ExcursionPool`), and one ``searchsorted`` finds p. An excursion still moving after
+``cap`` samples is stored cut there and closed with a marker arrival at position cap + 1: any
+trace that would need it further is longer than the cap and is discarded, as in the plain
+generator, so nothing beyond the cap is ever needed.
+
+**Pool.** Excursions are drawn once per (compiled chain, pool seed) by stepping the chain in
+:data:`POOL_LANES` lanes, lane ℓ with its own stream ``SeedSequence(pool_seed, spawn_key=(POOL_KEY,
+ℓ))``, each lane producing exactly ``per_lane`` excursions (a fixed count, not "until a sample
+budget", which would bias towards short excursions). Conditionally on the pool, the sampler below
+is exact for the chain whose excursion law is the pool's empirical law; the pool holds ≈
+:data:`POOL_SAMPLES` samples (tens of thousands of excursions, far more driving than the fleet), and
+the Kolmogorov–Smirnov tests in ``tests/test_generate_conditioned.py`` compare against plain chains.
+
+**Rejection at the excursion level** (exact). Candidate k draws trials from its own stream
+``SeedSequence(seed, spawn_key=(COND_KEY, k))``: a trial is a sequence of pool indices drawn
+uniformly with replacement, cut by the stop rule; it costs a few gathers and additions instead of
+N chain steps. The first trial inside the window is the candidate — an exact draw from the
+conditioned law.
+
+**MCMC where rejection is too rare.** If no trial of the first :data:`REJECTION_TRIALS` is inside,
+candidate k runs a Metropolis–Hastings chain on the excursion sequence x = (E_1, E_2, …) from its
+closest trial (streams ``(COND_KEY, k, 1)`` for moves and ``(COND_KEY, k, 2)`` for the sequence's
+tail). With m(x) = j(x) the number of excursions the stopped trace touches, a move picks
+i ~ Uniform{1 … m(x)} and proposes E_i' from the pool (the excursion law). The target π is the
+prior (iid excursions) restricted to the window W; the proposal density ratio cancels the prior, so
+
+    accept with probability  1_W(x') · min(1, m(x) / m(x'))
+
+which satisfies detailed balance for π (the m-ratio corrects the state-dependent choice of i).
+Excursions beyond the stop never enter W, so they are prior draws carried along. Proposals are
+evaluated :data:`PROPOSALS_PER_ROUND` at a time against the current state and the first accepted
+one is applied; later proposals of that round are discarded unseen, which is the sequential
+algorithm with fresh draws. Before the chain is inside W it descends (a proposal is taken when it
+does not increase the distance to W); once inside it runs :data:`BURN_SWEEPS` × m accepted moves
+before the state is taken, so every excursion has been redrawn several times from its conditional.
+
+**Diversity.** Candidates of one request are independent runs, but a narrow window can make them
+pick the same rare excursions of the pool. The *share* of two candidates is the number of samples
+they take from the same pool excursions divided by the shorter trace's samples; a candidate whose
+share with an earlier selected one exceeds ``max_share`` is skipped. The largest share among the
+selected candidates is reported.
+
+**Reproducibility.** Candidate k's outcome is a pure function of (TPM, limit, Δt, N, cap, pool
+seed, pool size, seed, k, window): the selected set is the n smallest k that succeed, whatever the
+batch size or the number of workers.
+
+Every accepted candidate is then materialised (its state sequence played back) and judged on its
+trace by :func:`tasks.markov.select.evaluate_batch`, the decision of record, like the plain
+generator's survivors.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from tasks.markov.select import Criteria, Targets, evaluate_batch
+from tasks.vehicle import TRACTION, Vehicle, modes
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+#: samples a pool holds, approximately (sizing only; the count per lane is fixed)
+POOL_SAMPLES = 1 << 22
+#: lanes stepped together while drawing a pool (part of the reproducibility contract)
+POOL_LANES = 1024
+#: spawn-key tags of the pool's and the candidates' streams
+POOL_KEY = 0x706F6F6C
+COND_KEY = 0x636F6E64
+#: trials evaluated per vectorised block of one candidate
+TRIAL_BLOCK = 8192
+#: exact excursion-level rejection trials per candidate before it falls back to MCMC
+REJECTION_TRIALS = 8192
+#: MCMC proposals evaluated per round against the current state
+PROPOSALS_PER_ROUND = 128
+#: MCMC proposals per candidate before it gives up
+MCMC_MAX_PROPOSALS = 1 << 20
+#: proposals inside the window that measure a chain's acceptance before its burn-in is fixed
+CALIBRATION_PROPOSALS = 2048
+#: rounds without an accepted move after which a chain still outside the window gives up
+STALL_ROUNDS = 200
+#: burn-in inside the window: proposals for this many expected accepted moves per excursion of the trace
+BURN_SWEEPS = 10
+#: a request stops when this many runs in a row found nothing and none has succeeded
+FAIL_RUNS = 8
+#: a request stops when this many runs in a row added no candidate (failed or overlapping)
+STALE_RUNS = 64
+#: default bound on the share of samples two candidates of one request take from the same excursions
+MAX_SHARE = 0.2
+#: uniforms refilled per lane while drawing a pool
+_UNIFORM_BLOCK = 1024
+_CHECK_EVERY = 16
+# sums columns
+_A, _B, _G, _X, _Z = range(5)
+
+
+# ---------------------------------------------------------------------------------------
+# the pool
+# ---------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class ExcursionPool:
+    """Excursions of a compiled chain (module docstring), with their sums for one vehicle.
+
+    states, offsets : CSR of the excursions' state ids (excursion e is states[offsets[e]:offsets[e+1]]).
+    length : L_e, samples of each excursion (its last is the arrival in the idle state).
+    sums : (M, 5) sums of the rows [T v³, T v, T Δ(v²)/2, v, 1{v=0}] over each excursion.
+    ss_key, ss_pos, ss_prefix : every standstill sample of every excursion, sorted by
+        ``e · stride + local position`` (positions 1-based), with the prefix sums up to it.
+    overlong : excursions cut at the cap (closed by a marker arrival at position cap + 1).
+    """
+
+    states: npt.NDArray[np.int32]
+    offsets: IntArray
+    length: IntArray
+    sums: FloatArray
+    ss_key: IntArray
+    ss_pos: IntArray
+    ss_prefix: FloatArray
+    stride: int
+    overlong: npt.NDArray[np.bool_]
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def size(self) -> int:
+        return int(self.length.size)
+
+    def trace_states(self, excursions: IntArray, stop_pos: int, start: int) -> npt.NDArray[np.int32]:
+        """The state sequence x_0 … x_n of excursions E_1 … E_j cut at local position ``stop_pos`` of E_j."""
+        ex = np.asarray(excursions, dtype=np.int64)
+        parts = [np.array([start], dtype=np.int32)]
+        parts += [self.states[self.offsets[e]:self.offsets[e + 1]] for e in ex[:-1].tolist()]
+        last = int(ex[-1])
+        parts.append(self.states[self.offsets[last]:self.offsets[last] + int(stop_pos)])
+        return np.concatenate(parts)
+
+
+def _walk_lanes(chain: Any, pool_seed: int, lanes: int, per_lane: int,
+                cap: int) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.bool_]]:
+    """Step ``lanes`` chains from the idle state until each has ``per_lane`` arrivals.
+
+    Returns the lanes' samples x_1 … (x_0 = idle implied), concatenated in lane order, and a flag
+    on every sample that ends an excursion. An excursion with ``cap`` samples and no arrival gets
+    a marker arrival (an idle sample) at position cap + 1.
+    """
+    ch = chain
+    B, E = _UNIFORM_BLOCK, _CHECK_EVERY
+    BP = B + E
+    off, deg, q = ch.indptr[:-1], np.diff(ch.indptr), ch.alias_q
+    degf = deg.astype(float)
+    pair = np.stack([ch.indices, ch.alias_next], axis=1).reshape(-1)
+    idle = int(ch.start)
+    rngs = [np.random.Generator(np.random.PCG64(np.random.SeedSequence(int(pool_seed), spawn_key=(POOL_KEY, lane))))
+            for lane in range(lanes)]
+    U = np.empty(lanes * BP)
+    for lane, g in enumerate(rngs):
+        g.random(out=U[lane * BP:(lane + 1) * BP])
+    width = max(4 * cap, 1024)
+    buf = np.empty((lanes, width), dtype=np.int32)
+    ends = np.zeros((lanes, width), dtype=bool)
+    row = np.arange(lanes, dtype=np.int64)          # active lanes
+    state = np.full(lanes, idle, dtype=np.int64)
+    wp = np.zeros(lanes, dtype=np.int64)            # samples written per active lane
+    local = np.zeros(lanes, dtype=np.int64)         # samples of the current excursion
+    moved = np.zeros(lanes, dtype=bool)
+    done = np.zeros(lanes, dtype=np.int64)
+    up = row * BP
+    written = np.zeros(lanes, dtype=np.int64)       # final sample counts, by lane
+    step = 0
+    while row.size:
+        if int(wp.max()) >= width:
+            grow = np.empty((lanes, 2 * width), dtype=np.int32)
+            grow[:, :width] = buf
+            grow_e = np.zeros((lanes, 2 * width), dtype=bool)
+            grow_e[:, :width] = ends
+            buf, ends, width = grow, grow_e, 2 * width
+        x = U[up] * degf[state]
+        i = x.astype(np.int64)
+        e = off[state] + i
+        nxt = pair[2 * e + (x - i >= q[e])]
+        nxt = np.where(local >= cap, idle, nxt)     # marker arrival after cap samples without one
+        up += 1
+        buf[row, wp] = nxt
+        local += 1
+        arrival = (nxt == idle) & (moved | (local > cap))
+        ends[row, wp] = arrival
+        wp += 1
+        moved = (moved | (nxt != idle)) & ~arrival
+        local[arrival] = 0
+        done += arrival
+        state = nxt
+        step += 1
+        fin = done >= per_lane
+        if fin.any() or step % E == 0:
+            used = up - row * BP
+            for jj in np.flatnonzero(used >= B).tolist():
+                r, o = int(row[jj]), int(used[jj])
+                seg = U[r * BP:(r + 1) * BP]
+                seg[:BP - o] = seg[o:]
+                rngs[r].random(out=seg[BP - o:])
+                up[jj] = r * BP
+            if fin.any():
+                written[row[fin]] = wp[fin]
+                keep = ~fin
+                row, state, wp, local, moved, done, up = (a[keep] for a in (row, state, wp, local, moved, done, up))
+    return (np.concatenate([buf[lane, :written[lane]] for lane in range(lanes)]),
+            np.concatenate([ends[lane, :written[lane]] for lane in range(lanes)]))
+
+
+def _pair_table(chain: Any, vehicle: Vehicle) -> FloatArray:
+    """Rows w(v_prev, v) of the module docstring for every (speed bin, speed bin) pair, (n_speed², 5)."""
+    v = chain.bin_speed_mps
+    vi = np.repeat(v, v.size)
+    vj = np.tile(v, v.size)
+    trac = (modes(vehicle, np.stack([vi, vj], axis=1), chain.dt_s)[:, 1] == TRACTION).astype(float)
+    return np.stack([trac * vj**3, trac * vj, trac * 0.5 * (vj**2 - vi**2), vj, (vj == 0).astype(float)], axis=1)
+
+
+_POOL_STATES: dict[tuple, tuple[Any, dict[str, Any]]] = {}
+_POOL_LOCK = threading.Lock()
+
+
+def pool_size_for(tpm: Any, lanes: int = POOL_LANES, samples: int = POOL_SAMPLES) -> int:
+    """Excursions per lane: ≈ ``samples`` in all, from the TPM's mean excursion length.
+
+    The mean is the observed samples per arrival in the idle state (transitions into (0, 0)
+    from another state); a deterministic function of the TPM, so the pool is too.
+    """
+    idle = int(tpm.idle_state)
+    rows = np.repeat(np.arange(tpm.n_states), np.diff(tpm.indptr))
+    into = (np.asarray(tpm.indices) == idle) & (rows != idle)
+    arrivals = float(np.asarray(tpm.counts)[into].sum())
+    mean_len = float(np.asarray(tpm.counts).sum()) / max(arrivals, 1.0)
+    return int(min(4096, max(8, math.ceil(samples / (lanes * max(mean_len, 2.0))))))
+
+
+def build_pool(chain: Any, vehicle: Vehicle, pool_seed: int, per_lane: int, cap: int,
+               lanes: int = POOL_LANES) -> ExcursionPool:
+    """The excursion pool of ``chain`` for ``vehicle`` (states cached per chain, seed, size and cap)."""
+    key = (id(chain), int(pool_seed), int(lanes), int(per_lane), int(cap))
+    with _POOL_LOCK:  # order tasks run in threads: draw each pool once
+        hit = _POOL_STATES.get(key)
+        if hit is None or hit[0] is not chain:
+            t0 = time.perf_counter()
+            flat, is_end = _walk_lanes(chain, int(pool_seed), int(lanes), int(per_lane), int(cap))
+            walk_s = time.perf_counter() - t0
+            if len(_POOL_STATES) > 4:
+                _POOL_STATES.clear()
+            hit = (chain, {"flat": flat, "ends": is_end, "walk_seconds": walk_s})
+            _POOL_STATES[key] = hit
+    flat = hit[1]["flat"]
+    t0 = time.perf_counter()
+    idle = int(chain.start)
+    prev = np.concatenate([[idle], flat[:-1]])
+    ends = np.flatnonzero(hit[1]["ends"])
+    starts = np.concatenate([[0], ends[:-1] + 1])
+    prev[starts] = idle                               # every excursion follows an idle sample
+    length = ends - starts + 1
+    m = length.size
+    offsets = np.concatenate([[0], np.cumsum(length)]).astype(np.int64)
+    sb = chain.speed_bin
+    ns = int(chain.bin_speed_mps.size)
+    pair_idx = sb[prev] * ns + sb[flat]
+    table = _pair_table(chain, vehicle)
+    exc_of = np.repeat(np.arange(m, dtype=np.int64), length)
+    local = np.arange(flat.size, dtype=np.int64) - offsets[exc_of] + 1
+    ss = np.flatnonzero(sb[flat] == 0)
+    sums = np.empty((m, 5))
+    prefix = np.empty((ss.size, 5))
+    for c in range(5):
+        w = table[pair_idx, c]
+        cs = np.cumsum(w)
+        base = np.concatenate([[0.0], cs])[offsets[:-1]]
+        sums[:, c] = cs[ends] - base
+        prefix[:, c] = cs[ss] - base[exc_of[ss]]
+    stride = int(cap) + 2
+    overlong = length > cap
+    info = {"excursions": int(m), "samples": int(flat.size), "lanes": int(lanes), "per_lane": int(per_lane),
+            "pool_seed": int(pool_seed), "mean_length": float(length.mean()), "overlong": int(overlong.sum()),
+            "walk_seconds": hit[1]["walk_seconds"], "sums_seconds": time.perf_counter() - t0}
+    return ExcursionPool(states=flat, offsets=offsets, length=length.astype(np.int64), sums=sums,
+                         ss_key=exc_of[ss] * stride + local[ss], ss_pos=local[ss], ss_prefix=prefix,
+                         stride=stride, overlong=overlong, info=info)
+
+
+# ---------------------------------------------------------------------------------------
+# the window
+# ---------------------------------------------------------------------------------------
+class Window:
+    """The selection window on the excursion sums: ψ on α, β, γ plus :class:`Criteria` windows.
+
+    :meth:`score` is 0 … 1 inside (the largest |θ/θ′ − 1|/ψ) and > 1 outside, growing with the
+    distance to the window, so a chain outside can descend towards it.
+    """
+
+    def __init__(self, targets: Targets, psi: tuple[float, float, float], criteria: Criteria | None, dt: float,
+                 cap: int) -> None:
+        self.target = np.asarray(targets.as_tuple(), dtype=float)
+        self.psi = np.asarray(psi, dtype=float)
+        self.limit = self.psi * (1 + 1e-9) + 1e-12   # as Screen: the trace check decides the edge
+        self.dt = float(dt)
+        self.cap = int(cap)
+        self.windows: list[tuple[str, float | None, float | None]] = []
+        c = criteria
+        if c is not None:
+            for name in ("duration_s", "idle_share", "distance_m", "mean_pos_speed_mps"):
+                w = getattr(c, name)
+                if w is not None:
+                    self.windows.append((name, w[0], w[1]))
+
+    def rel(self, tot: FloatArray) -> FloatArray:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            th = np.stack([tot[..., _A] / tot[..., _X], tot[..., _B] / tot[..., _X],
+                           tot[..., _G] / (tot[..., _X] * self.dt)], axis=-1)
+            return th / self.target - 1.0
+
+    def score(self, n: IntArray, tot: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(score, rel) for traces of n + 1 samples... n given as the trace length (samples)."""
+        rel = self.rel(tot)
+        sc = np.max(np.abs(rel) / self.limit, axis=-1)
+        sc = np.where(np.isfinite(sc) & (tot[..., _X] > 0), sc, np.inf)
+        if self.windows:
+            length = n.astype(float)
+            extra = np.zeros(sc.shape)
+            for name, lo, hi in self.windows:
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    if name == "duration_s":
+                        q = length * self.dt
+                    elif name == "idle_share":
+                        q = (tot[..., _Z] + 1.0) / length
+                    elif name == "distance_m":
+                        q = tot[..., _X] * self.dt
+                    else:
+                        q = np.nan_to_num(tot[..., _X] / (length - 1.0 - tot[..., _Z]))
+                scale = max(abs(lo or 0.0), abs(hi or 0.0), 1e-9)
+                if lo is not None:
+                    extra += np.maximum(lo - q, 0.0) / scale
+                if hi is not None:
+                    extra += np.maximum(q - hi, 0.0) / scale
+            sc = np.where(extra > 0, np.maximum(sc, 1.0) + 1.0 + extra, sc)
+        sc = np.where(n > self.cap, np.inf, sc)
+        return sc, rel
+
+
+# ---------------------------------------------------------------------------------------
+# trials: excursion sequences cut by the stop rule
+# ---------------------------------------------------------------------------------------
+def _cut(pool: ExcursionPool, e_stop: IntArray, c_prev: IntArray, n_min: int) -> tuple[IntArray, IntArray, FloatArray]:
+    """Stop in excursion ``e_stop`` entered after ``c_prev`` samples: (local stop p, trace length, partial sums)."""
+    r = (n_min - 1) - c_prev
+    at = np.searchsorted(pool.ss_key, e_stop * pool.stride + r, side="left")
+    p = pool.ss_pos[at]
+    return p, c_prev + p + 1, pool.ss_prefix[at]
+
+
+def evaluate_sequences(pool: ExcursionPool, idx: IntArray, n_min: int) -> tuple[IntArray, IntArray, IntArray, FloatArray]:
+    """Stop rule on rows of pool indices (T, K), each long enough (C_K ≥ N − 1).
+
+    Returns (j: index of the stopping excursion, p: its local stop, trace length n, sums (T, 5)).
+    """
+    L = pool.length[idx]
+    C = np.cumsum(L, axis=1)
+    t = np.arange(idx.shape[0])
+    j = np.argmax(C >= n_min - 1, axis=1)
+    c_prev = np.where(j > 0, C[t, np.maximum(j - 1, 0)], 0)
+    S = pool.sums[idx]                                # (T, K, 5)
+    before = np.where((np.arange(idx.shape[1])[None, :] < j[:, None])[:, :, None], S, 0.0).sum(axis=1)
+    p, n, part = _cut(pool, idx[t, j], c_prev, n_min)
+    return j, p, n, before + part
+
+
+def _draw_sequences(rng: np.random.Generator, pool: ExcursionPool, rows: int, width: int, n_min: int) -> IntArray:
+    """``rows`` sequences of pool indices, each extended until it covers N − 1 samples."""
+    idx = rng.integers(0, pool.size, size=(rows, width))
+    while True:
+        short = np.flatnonzero(pool.length[idx].sum(axis=1) < n_min - 1)
+        if short.size == 0:
+            return idx
+        more = rng.integers(0, pool.size, size=(short.size, width))
+        pad = np.full((rows, width), -1, dtype=np.int64)
+        pad[short] = more
+        idx = np.concatenate([idx, pad], axis=1)
+        # rows that were long enough keep -1 tails: point them at an excursion (never reached)
+        idx[idx < 0] = 0
+
+
+# ---------------------------------------------------------------------------------------
+# one request
+# ---------------------------------------------------------------------------------------
+@dataclass
+class Sample:
+    """One conditioned draw: candidate k's excursion sequence, its stop and how it was found."""
+
+    k: int
+    excursions: IntArray            # E_1 … E_j (pool indices)
+    stop_pos: int                   # local stop position in E_j
+    length: int                     # samples of the trace
+    score: float                    # ≤ 1 inside the window
+    rel: FloatArray
+    how: str                        # "rejection" or "mcmc"
+    trials: int = 0
+    proposals: int = 0
+    moves: int = 0
+    burn_in_complete: bool = True
+
+    def usage(self, pool: ExcursionPool) -> dict[int, int]:
+        """Samples this trace takes from each pool excursion."""
+        out: dict[int, int] = {}
+        ex = self.excursions.tolist()
+        for i, e in enumerate(ex):
+            out[e] = out.get(e, 0) + (int(pool.length[e]) if i < len(ex) - 1 else int(self.stop_pos))
+        return out
+
+
+def share(a: dict[int, int], b: dict[int, int], len_a: int, len_b: int) -> float:
+    """Samples two traces take from the same pool excursions, over the shorter trace's samples."""
+    common = sum(min(n, b[e]) for e, n in a.items() if e in b)
+    return common / max(1, min(len_a, len_b))
+
+
+class _ShareIndex:
+    """Selected candidates' pool usage, indexed by excursion, for :func:`share` against all of them."""
+
+    def __init__(self) -> None:
+        self.by_excursion: dict[int, list[tuple[int, int]]] = {}   # e → [(candidate, samples)]
+        self.lengths: list[int] = []
+        self.max_share = 0.0
+        self.sum_shares = 0.0
+
+    def _common(self, use: dict[int, int]) -> dict[int, int]:
+        common: dict[int, int] = {}
+        for e, m in use.items():
+            for c, mc in self.by_excursion.get(e, ()):
+                common[c] = common.get(c, 0) + min(m, mc)
+        return common
+
+    def largest(self, use: dict[int, int], length: int) -> float:
+        common = self._common(use)
+        return max((s / max(1, min(length, self.lengths[c])) for c, s in common.items()), default=0.0)
+
+    def add(self, use: dict[int, int], length: int, largest: float) -> None:
+        common = self._common(use)
+        self.sum_shares += sum(s / max(1, min(length, self.lengths[c])) for c, s in common.items())
+        c = len(self.lengths)
+        self.lengths.append(int(length))
+        for e, m in use.items():
+            self.by_excursion.setdefault(e, []).append((c, m))
+        self.max_share = max(self.max_share, largest)
+
+    @property
+    def mean_share(self) -> float:
+        n = len(self.lengths)
+        return self.sum_shares / (n * (n - 1) / 2) if n > 1 else 0.0
+
+
+class ConditionedSampler:
+    """Candidates of one request: rejection at the excursion level, MCMC where that is too rare."""
+
+    def __init__(self, chain: Any, pool: ExcursionPool, window: Window, n_min: int, seed: int,
+                 rejection_trials: int = REJECTION_TRIALS, max_proposals: int = MCMC_MAX_PROPOSALS,
+                 burn_sweeps: int = BURN_SWEEPS) -> None:
+        self.chain, self.pool, self.window, self.n_min, self.seed = chain, pool, window, int(n_min), int(seed)
+        self.rejection_trials = int(rejection_trials)
+        self.max_proposals = int(max_proposals)
+        self.burn_sweeps = int(burn_sweeps)
+        self.capped_trials = 0
+        mean = float(pool.length.mean())
+        self.width = int(math.ceil(1.5 * (n_min - 1) / mean)) + 8
+
+    def _rng(self, k: int, sub: int | None = None) -> np.random.Generator:
+        key = (COND_KEY, int(k)) if sub is None else (COND_KEY, int(k), int(sub))
+        return np.random.Generator(np.random.PCG64(np.random.SeedSequence(self.seed, spawn_key=key)))
+
+    # -- exact rejection ------------------------------------------------------------------
+    def reject(self, k: int, deadline: float | None = None) -> tuple[Sample | None, Sample | None]:
+        """(inside sample or None, closest trial) of candidate k's first ``rejection_trials`` trials.
+
+        Trials are evaluated in blocks of 64, 256, … up to :data:`TRIAL_BLOCK` (the first inside
+        trial in stream order is the same whatever the blocks). With ``rejection_trials = 0`` one
+        trial is drawn as the MCMC start and never accepted here.
+        """
+        rng = self._rng(k)
+        best: Sample | None = None
+        done = 0
+        block = 64
+        budget = max(1, self.rejection_trials)
+        while done < budget:
+            T = min(block, TRIAL_BLOCK, budget - done)
+            block *= 4
+            idx = _draw_sequences(rng, self.pool, T, self.width, self.n_min)
+            j, p, n, tot = evaluate_sequences(self.pool, idx, self.n_min)
+            sc, rel = self.window.score(n, tot)
+            self.capped_trials += int(np.count_nonzero(n > self.window.cap))
+            inside = np.flatnonzero(sc <= 1.0) if self.rejection_trials > 0 else np.empty(0, dtype=np.int64)
+            if inside.size:
+                t = int(inside[0])
+                return (Sample(k, idx[t, :j[t] + 1].copy(), int(p[t]), int(n[t]), float(sc[t]), rel[t], "rejection",
+                               trials=done + t + 1), None)
+            t = int(np.argmin(sc))
+            if best is None or sc[t] < best.score:
+                best = Sample(k, idx[t, :j[t] + 1].copy(), int(p[t]), int(n[t]), float(sc[t]), rel[t], "closest")
+            done += T
+            if deadline is not None and time.monotonic() > deadline:
+                break
+        if best is not None:
+            best.trials = done
+        return None, best
+
+    # -- MCMC -----------------------------------------------------------------------------
+    def mcmc(self, starts: list[Sample], accept: Callable[[Sample], bool] | None = None,
+             deadline: float | None = None) -> list[Sample]:
+        """Run one MH chain per start (vectorised across chains); a start's ``excursions`` is its whole row."""
+        pool, win, n_min = self.pool, self.window, self.n_min
+        C = len(starts)
+        if C == 0:
+            return []
+        P = PROPOSALS_PER_ROUND
+        g_move = [self._rng(s.k, 1) for s in starts]
+        g_tail = [self._rng(s.k, 2) for s in starts]
+        W = max(int(max(s.excursions.size for s in starts)), self.width)
+        X = np.zeros((C, W), dtype=np.int64)
+        for c, s in enumerate(starts):
+            X[c, :s.excursions.size] = s.excursions
+            if s.excursions.size < W:
+                X[c, s.excursions.size:] = g_tail[c].integers(0, pool.size, size=W - s.excursions.size)
+
+        def rebuild(rows: IntArray) -> None:
+            CL[rows] = np.cumsum(pool.length[X[rows]], axis=1)
+            CS[rows] = np.cumsum(pool.sums[X[rows]], axis=1)
+
+        CL = np.zeros((C, W), dtype=np.int64)
+        CS = np.zeros((C, W, 5))
+        rebuild(np.arange(C))
+
+        def state_of(rows: IntArray) -> tuple[IntArray, IntArray, IntArray, FloatArray]:
+            j = np.argmax(CL[rows] >= n_min - 1, axis=1)
+            c_prev = np.where(j > 0, CL[rows, np.maximum(j - 1, 0)], 0)
+            before = np.where((j > 0)[:, None], CS[rows, np.maximum(j - 1, 0)], 0.0)
+            p, n, part = _cut(pool, X[rows, j], c_prev, n_min)
+            return j, p, n, before + part
+
+        def ensure_tail() -> None:
+            nonlocal X, CL, CS, W
+            all_rows = np.arange(C)
+            j = np.argmax(CL >= n_min - 1, axis=1)
+            if np.all(CL[all_rows, -1] - CL[all_rows, j] >= n_min - 1):
+                return
+            add = W
+            more = np.stack([g_tail[c].integers(0, pool.size, size=add) for c in range(C)])
+            X = np.concatenate([X, more], axis=1)
+            W += add
+            CL = np.zeros((C, W), dtype=np.int64)
+            CS = np.zeros((C, W, 5))
+            rebuild(all_rows)
+            ensure_tail()
+
+        ensure_tail()
+        rows_all = np.arange(C)
+        j, p, n, tot = state_of(rows_all)
+        sc, rel = win.score(n, tot)
+        # phases: 0 descend, 1 calibrate, 2 burn in, 3 done, 4 gave up. Inside the window the
+        # state is taken at a fixed proposal count (a horizon fixed when the phase starts), never
+        # "after so many accepted moves": that would sample the jump chain, which under-weights
+        # states where most proposals are refused (the window's edges).
+        phase = np.zeros(C, dtype=np.int64)
+        horizon = np.zeros(C, dtype=np.int64)
+        props = np.zeros(C, dtype=np.int64)
+        moves = np.zeros(C, dtype=np.int64)             # accepted moves inside the window
+        cal_moves = np.zeros(C, dtype=np.int64)
+        idle_rounds = np.zeros(C, dtype=np.int64)
+        out: list[Sample | None] = [None] * C
+        Lp, Sp = pool.length, pool.sums
+        B0 = CALIBRATION_PROPOSALS
+
+        def enter(rows: IntArray) -> None:
+            phase[rows] = 1
+            horizon[rows] = props[rows] + B0
+            cal_moves[rows] = moves[rows]
+
+        enter(np.flatnonzero(sc <= 1.0))
+        while True:
+            act = np.flatnonzero(phase <= 2)
+            if act.size == 0:
+                break
+            if deadline is not None and time.monotonic() > deadline:
+                break
+            u = np.stack([g_move[c].random((P, 3)) for c in act.tolist()])      # (A, P, 3)
+            ja = j[act]
+            i = np.minimum((u[:, :, 0] * (ja[:, None] + 1)).astype(np.int64), ja[:, None])   # 0 … j
+            e = np.minimum((u[:, :, 1] * pool.size).astype(np.int64), pool.size - 1)
+            ra = act[:, None]
+            xi = X[ra, i]
+            delta = Lp[e] - Lp[xi]
+            # new stop j' = first column ≥ i with CL ≥ N − 1 − Δ (columns before i are unchanged and < N − 1)
+            big = int(CL[act, -1].max()) + 2 * (self.window.cap + 2) + 4
+            flat = (CL[act] + (np.arange(act.size) * big)[:, None]).ravel()
+            q = (n_min - 1 - delta) + (np.arange(act.size) * big)[:, None]
+            jn = np.searchsorted(flat, q, side="left") - (np.arange(act.size) * W)[:, None]
+            jn = np.maximum(jn, i)
+            moved_before = i < jn
+            jm1 = np.maximum(jn - 1, 0)
+            c_prev = np.where(jn > 0, CL[ra, jm1] + np.where(moved_before, delta, 0), 0)
+            before = np.where((jn > 0)[..., None], CS[ra, jm1], 0.0)
+            before = before - np.where(moved_before[..., None], Sp[xi] - Sp[e], 0.0)
+            e_stop = np.where(jn == i, e, X[ra, jn])
+            pp, nn, part = _cut(pool, e_stop, c_prev, n_min)
+            scn, _ = win.score(nn, before + part)
+            inside_now = phase[act] >= 1
+            ok_in = (scn <= 1.0) & (u[:, :, 2] * (jn + 1) < (ja[:, None] + 1))
+            ok_out = scn <= sc[act][:, None]
+            ok = np.where(inside_now[:, None], ok_in, ok_out)
+            # inside, a round never runs past the chain's horizon
+            limit = np.where(inside_now, np.minimum(P, horizon[act] - props[act]), P)
+            ok &= np.arange(P)[None, :] < limit[:, None]
+            any_ok = ok.any(axis=1)
+            first = np.argmax(ok, axis=1)
+            props[act] += np.where(any_ok, first + 1, limit)
+            idle_rounds[act] = np.where(any_ok, 0, idle_rounds[act] + 1)
+            for a in np.flatnonzero(any_ok).tolist():
+                c = int(act[a])
+                f = int(first[a])
+                X[c, i[a, f]] = e[a, f]
+            moved_rows = act[any_ok]
+            if moved_rows.size:
+                rebuild(moved_rows)
+                ensure_tail()
+                jj, pp2, nn2, tt2 = state_of(moved_rows)
+                j[moved_rows], p[moved_rows], n[moved_rows], tot[moved_rows] = jj, pp2, nn2, tt2
+                s2, r2 = win.score(nn2, tt2)
+                sc[moved_rows], rel[moved_rows] = s2, r2
+                moves[moved_rows[phase[moved_rows] >= 1]] += 1
+                enter(moved_rows[(phase[moved_rows] == 0) & (s2 <= 1.0)])
+            # calibration over: the burn-in horizon from the acceptance seen inside the window
+            for c in np.flatnonzero((phase == 1) & (props >= horizon)).tolist():
+                acc = max(int(moves[c] - cal_moves[c]), 1) / B0
+                phase[c] = 2
+                horizon[c] = props[c] + int(math.ceil(self.burn_sweeps * (j[c] + 1) / acc))
+            for c in np.flatnonzero((phase == 2) & (props >= horizon)).tolist():
+                s = Sample(starts[c].k, X[c, :j[c] + 1].copy(), int(p[c]), int(n[c]), float(sc[c]), rel[c].copy(),
+                           "mcmc", trials=starts[c].trials, proposals=int(props[c]), moves=int(moves[c]))
+                if accept is None or accept(s):
+                    out[c] = s
+                    phase[c] = 3
+                else:
+                    horizon[c] = props[c] + B0                 # refused by the trace check: a later state
+            gave_up = ((phase <= 2) & (props >= self.max_proposals)) | ((phase == 0) & (idle_rounds >= STALL_ROUNDS))
+            for c in np.flatnonzero(gave_up).tolist():
+                if phase[c] >= 1:
+                    s = Sample(starts[c].k, X[c, :j[c] + 1].copy(), int(p[c]), int(n[c]), float(sc[c]),
+                               rel[c].copy(), "mcmc", trials=starts[c].trials, proposals=int(props[c]),
+                               moves=int(moves[c]), burn_in_complete=False)
+                    if accept is None or accept(s):
+                        out[c] = s
+                phase[c] = 4
+        # what a chain that found nothing came closest to (for the error message)
+        for c in range(C):
+            if out[c] is None and sc[c] < starts[c].score:
+                starts[c].score, starts[c].rel = float(sc[c]), rel[c].copy()
+            starts[c].proposals = int(props[c])
+        return out  # type: ignore[return-value]
+
+
+@dataclass
+class Drawn:
+    """A selected candidate: its sample, state sequence and speed–acceleration distance."""
+
+    sample: Sample
+    states: npt.NDArray[np.int32]
+    sa_distance: float | None
+
+
+def sample_candidates(chain: Any, vehicle: Vehicle, targets: Targets, psi: tuple[float, float, float],
+                      criteria: Criteria | None, grid: Any, n_min: int, cap: int, seed: int, n: int,
+                      pool_seed: int, per_lane: int, max_share: float = MAX_SHARE, max_runs: int = 10**6,
+                      deadline: float | None = None, progress: Callable[[int, int], None] | None = None,
+                      lanes: int = POOL_LANES, rejection_trials: int = REJECTION_TRIALS,
+                      burn_sweeps: int = BURN_SWEEPS) -> tuple[list[Drawn], dict[str, Any], Sample | None, str | None]:
+    """The ``n`` lowest candidates k that succeed (module docstring), in waves of runs.
+
+    Returns (selected, sampler statistics, closest failed run, why it stopped short or None).
+    """
+    t0 = time.perf_counter()
+    pool = build_pool(chain, vehicle, pool_seed, per_lane, cap, lanes)
+    t_pool = time.perf_counter() - t0
+    win = Window(targets, psi, criteria, chain.dt_s, cap)
+    smp = ConditionedSampler(chain, pool, win, n_min, seed, rejection_trials=rejection_trials,
+                             burn_sweeps=burn_sweeps)
+    stats = {"method": "conditioned", "pool": pool.info, "pool_seconds": t_pool, "runs": 0, "by_rejection": 0,
+             "by_mcmc": 0, "failed_runs": 0, "trials": 0, "proposals": 0, "moves": 0, "burn_in_incomplete": 0,
+             "record_rejected": 0, "overlap_rejected": 0, "max_share": max_share}
+    selected: list[Drawn] = []
+    overlap = _ShareIndex()
+    closest: Sample | None = None
+    fails_in_row = 0
+    since_last = 0
+    next_k = 0
+    why: str | None = None
+
+    def judge(s: Sample) -> Drawn | None:
+        st = pool.trace_states(s.excursions, s.stop_pos, chain.start)
+        v = chain.speed_mps[st]
+        ok, _, sad = evaluate_batch(vehicle, [v], chain.dt_s, targets, psi, criteria, grid)
+        if not ok[0]:
+            return None
+        return Drawn(s, st, None if sad is None else float(sad[0]))
+
+    while len(selected) < n:
+        if next_k >= max_runs:
+            why = f"max_tries={max_runs} sampler runs were made"
+            break
+        if deadline is not None and time.monotonic() > deadline:
+            why = "the time budget ran out"
+            break
+        wave = range(next_k, min(max_runs, next_k + min(64, max(4, 2 * (n - len(selected)) + 2))))
+        next_k = wave.stop
+        found: dict[int, Drawn] = {}
+        starts: list[Sample] = []
+        for k in wave:
+            s, best = smp.reject(k, deadline)
+            stats["trials"] += (s.trials if s is not None else (best.trials if best is not None else 0))
+            if s is not None:
+                d = judge(s)
+                if d is not None:
+                    found[k] = d
+                    stats["by_rejection"] += 1
+                else:
+                    stats["record_rejected"] += 1
+            elif best is not None:
+                starts.append(best)
+        memo: dict[int, Drawn] = {}
+
+        def accept(s: Sample) -> bool:
+            d = judge(s)
+            if d is None:
+                stats["record_rejected"] += 1
+                return False
+            memo[s.k] = d
+            return True
+
+        for st, res in zip(starts, smp.mcmc(starts, accept, deadline)):
+            stats["proposals"] += st.proposals
+            if res is not None:
+                found[st.k] = memo[st.k]
+                stats["by_mcmc"] += 1
+                stats["moves"] += res.moves
+                stats["burn_in_incomplete"] += int(not res.burn_in_complete)
+            elif closest is None or st.score < closest.score:
+                closest = st
+        stats["runs"] = next_k
+        for k in wave:
+            d = found.get(k)
+            since_last += 1
+            if d is None:
+                stats["failed_runs"] += 1
+                fails_in_row += 1
+                continue
+            fails_in_row = 0
+            use = d.sample.usage(pool)
+            worst = overlap.largest(use, d.sample.length)
+            if worst > max_share:
+                stats["overlap_rejected"] += 1
+                continue
+            since_last = 0
+            selected.append(d)
+            overlap.add(use, d.sample.length, worst)
+            if len(selected) == n:
+                break
+        if progress is not None:
+            progress(stats["runs"], len(selected))
+        if not selected and fails_in_row >= FAIL_RUNS:
+            why = f"{fails_in_row} sampler runs in a row found no trace inside the window"
+            break
+        if since_last >= STALE_RUNS:
+            why = (f"{since_last} sampler runs in a row added no candidate ({stats['failed_runs']} runs found no "
+                   f"trace inside the window, {stats['overlap_rejected']} shared more than max_share = {max_share:g} "
+                   "of their samples with an earlier candidate)")
+            break
+    stats["share_max"] = overlap.max_share
+    stats["share_mean"] = overlap.mean_share
+    stats["capped_trials"] = smp.capped_trials
+    stats["seconds"] = time.perf_counter() - t0
+    return selected, stats, closest, why if len(selected) < n else None
+
+
+__all__ = ["BURN_SWEEPS", "ConditionedSampler", "Drawn", "ExcursionPool", "MAX_SHARE", "Sample", "Window",
+           "build_pool", "evaluate_sequences", "pool_size_for", "sample_candidates", "share"]
