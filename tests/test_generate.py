@@ -243,6 +243,9 @@ def test_chains_that_never_stop_within_the_cap_end_with_a_clear_error():
     drives = [np.r_[np.zeros(3), np.linspace(0, 15, 10), np.full(10**6, 15.0), np.linspace(15, 0, 10), 0.0]]
     t = build_tpm(drives, category="long-cruise")
     with pytest.raises(GenerationError, match="none of 500 chains returned to standstill within the cap"):
+        generate_candidates(t, (200.0, 0.8, 0.1), VEH, duration_s=100, n=1, seed=0, cap_factor=2.0,
+                            method="rejection")
+    with pytest.raises(GenerationError, match="excursion-level trials returned to standstill within the cap of 200"):
         generate_candidates(t, (200.0, 0.8, 0.1), VEH, duration_s=100, n=1, seed=0, cap_factor=2.0)
 
 
@@ -357,10 +360,18 @@ def test_parallel_processes_give_the_serial_result(cmap_tpm):
 
 def test_unreachable_target_and_time_budget_end_with_a_clear_error(cmap_tpm):
     with pytest.raises(GenerationError, match="found 0 of 2 candidates after 300 tries.*closest"):
-        generate_candidates(cmap_tpm, (3000.0, 0.86, 0.11), VEH, duration_s=600, n=2, seed=0, max_tries=300)
+        generate_candidates(cmap_tpm, (3000.0, 0.86, 0.11), VEH, duration_s=600, n=2, seed=0, max_tries=300,
+                            method="rejection")
     with pytest.raises(GenerationError, match="time budget"):
         generate_candidates(cmap_tpm, (3000.0, 0.86, 0.11), VEH, duration_s=600, n=2, seed=0,
-                            max_tries=10**7, time_budget_s=0.5)
+                            max_tries=10**7, time_budget_s=0.5, method="rejection")
+    # conditioned: the window cannot be reached; the error names the closest trace it found
+    with pytest.raises(GenerationError, match=r"found 0 of 2 candidates after \d+ sampler runs.*no trace inside the "
+                                              r"window.*closest trace \(run k=\d+\) deviates α -\d+\.\d %") as exc:
+        generate_candidates(cmap_tpm, (3000.0, 0.86, 0.11), VEH, duration_s=600, n=2, seed=0)
+    assert exc.value.context["method"] == "conditioned"
+    with pytest.raises(GenerationError, match="time budget of 0.5 s ran out"):
+        generate_candidates(cmap_tpm, (3000.0, 0.86, 0.11), VEH, duration_s=600, n=2, seed=0, time_budget_s=0.5)
 
 
 def test_partial_ok_returns_what_was_found(cmap_tpm):

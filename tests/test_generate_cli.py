@@ -73,8 +73,14 @@ def test_infeasible_requests_end_with_a_clear_message(fleet_wh, tmp_path, capsys
     code, doc = _run(capsys, "--category", "mixed", "--target", "nedc-1220", "--psi", "0,0.04,0.24", *base)
     assert code == 3 and doc["error"] == "GenerationError" and "exactly" in doc["message"]
     code, doc = _run(capsys, "--category", "mixed", "--alpha", "3000", "--beta", "0.86", "--gamma", "0.11",
-                     "--max-tries", "300", "--n", "2", *base)
+                     "--max-tries", "300", "--n", "2", "--method", "rejection", *base)
     assert code == 3 and "found 0 of 2 candidates after 300 tries" in doc["message"]
+    code, doc = _run(capsys, "--category", "mixed", "--alpha", "3000", "--beta", "0.86", "--gamma", "0.11",
+                     "--n", "2", *base)
+    assert code == 3 and "found 0 of 2 candidates after" in doc["message"] and "closest trace" in doc["message"]
+    assert doc["method"] == "conditioned"
+    code, doc = _run(capsys, "--category", "mixed", "--target", "nedc-1220", "--method", "gibbs", *base)
+    assert code == 2 and "--method 'gibbs'" in doc["message"]
     rules = tmp_path / "rules.yaml"
     rules.write_text("version: 1\ncategories:\n  nothing:\n    description: no drive is this fast\n"
                      "    where: {stat: max_speed_kmh, min: 1000}\n")
@@ -92,6 +98,7 @@ def test_urban_nedc_candidate_is_the_same_for_any_workers_and_batch(fleet_wh, tm
     code, b = _run(capsys, *args, "--out", str(tmp_path / "b"), "--workers", "2", "--batch", "300")
     assert code == 0, b
     assert a["tried"] == b["tried"] and a["candidates"][0]["k"] == b["candidates"][0]["k"]
+    assert a["method"] == "conditioned" and a["sampler"]["runs"] >= 1 and 0 <= a["sampler"]["share_max"] <= 0.2
     pa_, pb = a["candidates"][0]["path"], b["candidates"][0]["path"]
     assert open(pa_, "rb").read() == open(pb, "rb").read()
     v = read_cycle(pa_).speed_mps

@@ -76,6 +76,14 @@ def generate_cmd(
                                                          "within this total-variation distance of the category's"),
     partial: bool = typer.Option(False, "--partial", help="write what was found instead of failing when fewer "
                                                           "than N candidates are found"),
+    method: str = typer.Option("conditioned", "--method", help="conditioned (the chain conditioned on the window, "
+                                                               "sampled by excursions; default) or rejection "
+                                                               "(step whole chains, keep those inside)"),
+    pool_seed: Optional[int] = typer.Option(None, "--pool-seed", help="conditioned: seed of the excursion pool "
+                                                                       "(default: --seed)"),
+    max_share: Optional[float] = typer.Option(None, "--max-share", help="conditioned: largest share of samples two "
+                                                                        "candidates may take from the same "
+                                                                        "excursions (default 0.2)"),
     json_out: bool = JSON,
 ) -> None:
     """Generate candidate cycles from a category's Markov chain and keep those meeting ψ."""
@@ -83,6 +91,8 @@ def generate_cmd(
     from tasks.markov.select import Criteria, Targets, category_sa_histogram
     from tasks.vehicle import load_vehicle
 
+    if method not in ("conditioned", "rejection"):
+        raise InputError(f"--method {method!r}: use conditioned or rejection", where="method")
     if (category is None) == (tpm_id is None):
         raise InputError("give exactly one of --category NAME or --tpm TPM_ID", where="generate")
     explicit = [alpha, beta, gamma]
@@ -129,7 +139,8 @@ def generate_cmd(
 
         res = generate_candidates(tpm, targets, veh, psi=psi, duration_s=duration, n=n, seed=seed, criteria=crit,
                                   workers=workers, batch=batch, max_tries=max_tries, a_max=_a_max(a_max), cap_factor=cap_factor,
-                                  time_budget_s=time_budget, partial_ok=partial, progress=on_progress)
+                                  time_budget_s=time_budget, partial_ok=partial, progress=on_progress,
+                                  method=method, pool_seed=pool_seed, max_share=max_share)
         bar.update(task, completed=res.accepted, description=f"candidates (tried {res.tried})")
     paths = write_candidates(res, out)
     cands = [{"path": str(p), **c.summary()} for p, c in zip(paths, res.candidates)]
@@ -137,17 +148,39 @@ def generate_cmd(
            "acceptance_rate": res.acceptance_rate, "seconds": res.seconds, "seed": seed,
            "tpm_id": tpm.meta.get("tpm_id"), "category": tpm.meta.get("category"),
            "dataset_version": tpm.meta.get("dataset_version"), "targets": res.targets.as_dict(),
-           "psi": list(res.psi), "vehicle": veh.name, "states_generated": res.states_generated}
+           "psi": list(res.psi), "vehicle": veh.name, "states_generated": res.states_generated,
+           "method": method}
+    if method == "conditioned":
+        doc["sampler"] = _sampler_summary(res.meta["sampler"])
     if json_out:
         emit_json(doc)
         return
     rows = [{"file": Path(c["path"]).name, "alpha": c["alpha"], "beta": c["beta"], "gamma": c["gamma"],
              "dα %": 100 * c["rel_dev"]["alpha"], "dβ %": 100 * c["rel_dev"]["beta"],
              "dγ %": 100 * c["rel_dev"]["gamma"], "duration_s": c["duration_s"],
-             "distance_km": c["distance_m"] / 1000.0} for c in cands]
-    console.print(table(rows, title=f"{res.accepted} candidates of {res.tried} tried "
-                                    f"({100 * res.acceptance_rate:.2f} %) in {res.seconds:.2f} s",
+             "distance_km": c["distance_m"] / 1000.0, "found by": c["how"]} for c in cands]
+    if method == "conditioned":
+        st = res.meta["sampler"]
+        title = (f"{res.accepted} candidates (conditioned: {st['by_rejection']} by excursion-level rejection, "
+                 f"{st['by_mcmc']} by MCMC, of {st['runs']} runs) in {res.seconds:.2f} s; largest excursion share "
+                 f"{100 * st['share_max']:.1f} %")
+    else:
+        title = (f"{res.accepted} candidates of {res.tried} tried ({100 * res.acceptance_rate:.2f} %) "
+                 f"in {res.seconds:.2f} s")
+    console.print(table(rows, title=title,
                         fmt={"dα %": "+.2f", "dβ %": "+.2f", "dγ %": "+.2f", "distance_km": ".2f"}))
+
+
+def _sampler_summary(st: dict) -> dict:
+    """The conditioned sampler's statistics for --json: runs, how each was found, work done, overlap, seconds."""
+    pool = st["pool"]
+    return {"runs": st["runs"], "by_rejection": st["by_rejection"], "by_mcmc": st["by_mcmc"],
+            "failed_runs": st["failed_runs"], "trials": st["trials"], "proposals": st["proposals"],
+            "moves": st["moves"], "burn_in_incomplete": st["burn_in_incomplete"],
+            "record_rejected": st["record_rejected"], "overlap_rejected": st["overlap_rejected"],
+            "max_share": st["max_share"], "share_max": st["share_max"], "share_mean": st["share_mean"],
+            "capped_trials": st["capped_trials"], "seconds": st["seconds"], "pool_seconds": st["pool_seconds"],
+            "pool": {k: pool[k] for k in ("excursions", "samples", "pool_seed", "mean_length", "overlong")}}
 
 
 def register(app: typer.Typer) -> None:

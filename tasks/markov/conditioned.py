@@ -262,18 +262,19 @@ _POOL_STATES: dict[tuple, tuple[Any, dict[str, Any]]] = {}
 _POOL_LOCK = threading.Lock()
 
 
-def pool_size_for(tpm: Any, lanes: int = POOL_LANES, samples: int = POOL_SAMPLES) -> int:
+def pool_size_for(tpm: Any, cap: int, lanes: int = POOL_LANES, samples: int = POOL_SAMPLES) -> int:
     """Excursions per lane: ≈ ``samples`` in all, from the TPM's mean excursion length.
 
     The mean is the observed samples per arrival in the idle state (transitions into (0, 0)
-    from another state); a deterministic function of the TPM, so the pool is too.
+    from another state), at most cap + 1 (an excursion is cut there); a deterministic function
+    of the TPM, so the pool is too.
     """
     idle = int(tpm.idle_state)
     rows = np.repeat(np.arange(tpm.n_states), np.diff(tpm.indptr))
     into = (np.asarray(tpm.indices) == idle) & (rows != idle)
     arrivals = float(np.asarray(tpm.counts)[into].sum())
-    mean_len = float(np.asarray(tpm.counts).sum()) / max(arrivals, 1.0)
-    return int(min(4096, max(8, math.ceil(samples / (lanes * max(mean_len, 2.0))))))
+    mean_len = min(float(np.asarray(tpm.counts).sum()) / max(arrivals, 1.0), cap + 1.0)
+    return int(min(4096, max(4, math.ceil(samples / (lanes * max(mean_len, 2.0))))))
 
 
 def build_pool(chain: Any, vehicle: Vehicle, pool_seed: int, per_lane: int, cap: int,
@@ -649,7 +650,7 @@ class ConditionedSampler:
             scn, _ = win.score(nn, before + part)
             inside_now = phase[act] >= 1
             ok_in = (scn <= 1.0) & (u[:, :, 2] * (jn + 1) < (ja[:, None] + 1))
-            ok_out = scn <= sc[act][:, None]
+            ok_out = (scn <= sc[act][:, None]) & np.isfinite(scn)
             ok = np.where(inside_now[:, None], ok_in, ok_out)
             # inside, a round never runs past the chain's horizon
             limit = np.where(inside_now, np.minimum(P, horizon[act] - props[act]), P)
@@ -724,6 +725,10 @@ def sample_candidates(chain: Any, vehicle: Vehicle, targets: Targets, psi: tuple
     t0 = time.perf_counter()
     pool = build_pool(chain, vehicle, pool_seed, per_lane, cap, lanes)
     t_pool = time.perf_counter() - t0
+    if not np.any(pool.sums[:, _X] > 0):
+        stats0 = {"method": "conditioned", "pool": pool.info, "pool_seconds": t_pool, "runs": 0, "trials": 0,
+                  "proposals": 0}
+        return [], stats0, None, "no excursion of the chain ever leaves standstill (the drives never move)"
     win = Window(targets, psi, criteria, chain.dt_s, cap)
     smp = ConditionedSampler(chain, pool, win, n_min, seed, rejection_trials=rejection_trials,
                              burn_sweeps=burn_sweeps)

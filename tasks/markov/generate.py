@@ -589,7 +589,8 @@ class GenerationResult:
 
     tried : candidates k = 0 … tried−1 were generated and judged (all of them, deterministically).
     accepted : how many of those met every criterion (= len(candidates) unless partial).
-    capped : how many never returned to standstill within the cap (discarded).
+    capped : how many never returned to standstill within the cap (discarded); with the
+        conditioned method, how many excursion-level trials were longer than the cap.
     seconds : wall-clock time. [s]
     """
 
@@ -888,7 +889,7 @@ def _generate_conditioned(tpm: TransitionMatrix, chain: Chain, veh: Vehicle, tg:
         raise InputError(f"max_share={max_share!r} must be in [0, 1]", where="max_share")
     where = f"TPM {tpm.meta.get('tpm_id', tpm.meta.get('category', '?'))}"
     sel, stats, closest, why = cond.sample_candidates(
-        chain, veh, tg, ps, crit, grid, n_min, cap, seed, n, pool_seed, cond.pool_size_for(tpm),
+        chain, veh, tg, ps, crit, grid, n_min, cap, seed, n, pool_seed, cond.pool_size_for(tpm, cap),
         max_share=share_cap, max_runs=max_runs, deadline=deadline, progress=progress)
     if why is not None and (not partial_ok or not sel):
         near = ""
@@ -899,6 +900,11 @@ def _generate_conditioned(tpm: TransitionMatrix, chain: Chain, veh: Vehicle, tg:
                     + ")")
         if "time budget" in why:
             why = f"the time budget of {time_budget_s:g} s ran out"
+        if stats.get("trials") and stats.get("capped_trials") == stats["trials"]:
+            raise GenerationError(
+                f"{where}: none of {stats['trials']} excursion-level trials returned to standstill within the cap of "
+                f"{cap} samples ({cap_factor:g} × {n_min}); use a longer cap_factor or duration, or drives that stop",
+                where=where, tried=stats["trials"], capped=stats["trials"], method="conditioned")
         raise GenerationError(
             f"{where}: found {len(sel)} of {n} candidates after {stats['runs']} sampler runs ({why}; "
             f"{stats['trials']} excursion-level trials, {stats['proposals']} MCMC proposals){near}. Loosen ψ or the "
@@ -920,7 +926,8 @@ def _generate_conditioned(tpm: TransitionMatrix, chain: Chain, veh: Vehicle, tg:
             "dataset_version": tpm.meta.get("dataset_version"), "vehicle": veh.name, "n_min_samples": n_min,
             "cap_samples": cap, "workers": 1, "chain": chain.info,
             "criteria": crit.describe() if crit is not None else {}, "pool_seed": pool_seed, "sampler": stats}
-    return GenerationResult(cands, tried, len(cands), 0, time.perf_counter() - t0, int(stats["pool"]["samples"]),
+    return GenerationResult(cands, tried, len(cands), int(stats.get("capped_trials", 0)), time.perf_counter() - t0,
+                            int(stats["pool"]["samples"]),
                             tg, ps, seed, duration_s, meta)
 
 
