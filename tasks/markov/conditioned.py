@@ -146,7 +146,8 @@ class ExcursionPool:
 
     states, offsets : CSR of the excursions' state ids (excursion e is states[offsets[e]:offsets[e+1]]).
     length : L_e, samples of each excursion (its last is the arrival in the idle state).
-    sums : (M, 5) sums of the rows [T v³, T v, T Δ(v²)/2, v, 1{v=0}] over each excursion.
+    sums : (M, 5) sums of the rows [T v³, T v, T Δ(v²)/2, v, 1{v=0}] over each excursion, as exact
+        integers in units of ``scale`` (:func:`_pair_table`).
     ss_key, ss_pos, ss_prefix : every standstill sample of every excursion, sorted by
         ``e · stride + local position`` (positions 1-based), with the prefix sums up to it.
     overlong : excursions cut at the cap (closed by a marker arrival at position cap + 1).
@@ -161,6 +162,7 @@ class ExcursionPool:
     ss_prefix: FloatArray
     stride: int
     overlong: npt.NDArray[np.bool_]
+    scale: FloatArray
     info: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -249,13 +251,22 @@ def _walk_lanes(chain: Any, pool_seed: int, lanes: int, per_lane: int,
             np.concatenate([ends[lane, :written[lane]] for lane in range(lanes)]))
 
 
-def _pair_table(chain: Any, vehicle: Vehicle) -> FloatArray:
-    """Rows w(v_prev, v) of the module docstring for every (speed bin, speed bin) pair, (n_speed², 5)."""
+def _pair_table(chain: Any, vehicle: Vehicle) -> tuple[IntArray, FloatArray]:
+    """Rows w(v_prev, v) of the module docstring for every (speed bin, speed bin) pair, as integers.
+
+    Speeds are bin centres v = i·w (w the speed bin), so with T the traction flag of the pair the
+    rows are exact integers [T i³, T i, T (i² − i_prev²), i, 1{i = 0}] times the scale
+    [w³, w, w²/2, w, 1]: every sum over excursions, and every MCMC update of one, is exact in
+    int64, and only the final ratios are rounded.
+    """
     v = chain.bin_speed_mps
-    vi = np.repeat(v, v.size)
-    vj = np.tile(v, v.size)
-    trac = (modes(vehicle, np.stack([vi, vj], axis=1), chain.dt_s)[:, 1] == TRACTION).astype(float)
-    return np.stack([trac * vj**3, trac * vj, trac * 0.5 * (vj**2 - vi**2), vj, (vj == 0).astype(float)], axis=1)
+    ib = np.arange(v.size, dtype=np.int64)
+    ii = np.repeat(ib, v.size)
+    jj = np.tile(ib, v.size)
+    trac = (modes(vehicle, np.stack([v[ii], v[jj]], axis=1), chain.dt_s)[:, 1] == TRACTION).astype(np.int64)
+    table = np.stack([trac * jj**3, trac * jj, trac * (jj**2 - ii**2), jj, (jj == 0).astype(np.int64)], axis=1)
+    w = float(v[1]) if v.size > 1 else 1.0
+    return table, np.array([w**3, w, w * w / 2.0, w, 1.0])
 
 
 _POOL_STATES: dict[tuple, tuple[Any, dict[str, Any]]] = {}
@@ -304,16 +315,16 @@ def build_pool(chain: Any, vehicle: Vehicle, pool_seed: int, per_lane: int, cap:
     sb = chain.speed_bin
     ns = int(chain.bin_speed_mps.size)
     pair_idx = sb[prev] * ns + sb[flat]
-    table = _pair_table(chain, vehicle)
+    table, scale = _pair_table(chain, vehicle)
     exc_of = np.repeat(np.arange(m, dtype=np.int64), length)
     local = np.arange(flat.size, dtype=np.int64) - offsets[exc_of] + 1
     ss = np.flatnonzero(sb[flat] == 0)
-    sums = np.empty((m, 5))
-    prefix = np.empty((ss.size, 5))
+    sums = np.empty((m, 5), dtype=np.int64)
+    prefix = np.empty((ss.size, 5), dtype=np.int64)
     for c in range(5):
-        w = table[pair_idx, c]
+        w = np.ascontiguousarray(table[:, c])[pair_idx]
         cs = np.cumsum(w)
-        base = np.concatenate([[0.0], cs])[offsets[:-1]]
+        base = np.concatenate([[0], cs])[offsets[:-1]]
         sums[:, c] = cs[ends] - base
         prefix[:, c] = cs[ss] - base[exc_of[ss]]
     stride = int(cap) + 2
@@ -323,7 +334,7 @@ def build_pool(chain: Any, vehicle: Vehicle, pool_seed: int, per_lane: int, cap:
             "walk_seconds": hit[1]["walk_seconds"], "sums_seconds": time.perf_counter() - t0}
     return ExcursionPool(states=flat, offsets=offsets, length=length.astype(np.int64), sums=sums,
                          ss_key=exc_of[ss] * stride + local[ss], ss_pos=local[ss], ss_prefix=prefix,
-                         stride=stride, overlong=overlong, info=info)
+                         stride=stride, overlong=overlong, scale=scale, info=info)
 
 
 # ---------------------------------------------------------------------------------------
@@ -337,7 +348,8 @@ class Window:
     """
 
     def __init__(self, targets: Targets, psi: tuple[float, float, float], criteria: Criteria | None, dt: float,
-                 cap: int) -> None:
+                 cap: int, scale: FloatArray) -> None:
+        self.scale = np.asarray(scale, dtype=float)
         self.target = np.asarray(targets.as_tuple(), dtype=float)
         self.psi = np.asarray(psi, dtype=float)
         self.limit = self.psi * (1 + 1e-9) + 1e-12   # as Screen: the trace check decides the edge
@@ -357,8 +369,9 @@ class Window:
                            tot[..., _G] / (tot[..., _X] * self.dt)], axis=-1)
             return th / self.target - 1.0
 
-    def score(self, n: IntArray, tot: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """(score, rel) for traces of n + 1 samples... n given as the trace length (samples)."""
+    def score(self, n: IntArray, tot_int: IntArray) -> tuple[FloatArray, FloatArray]:
+        """(score, rel) of traces of ``n`` samples whose integer sums are ``tot_int`` (units of ``scale``)."""
+        tot = tot_int * self.scale
         rel = self.rel(tot)
         sc = np.max(np.abs(rel) / self.limit, axis=-1)
         sc = np.where(np.isfinite(sc) & (tot[..., _X] > 0), sc, np.inf)
@@ -399,7 +412,7 @@ def _cut(pool: ExcursionPool, e_stop: IntArray, c_prev: IntArray, n_min: int) ->
 def evaluate_sequences(pool: ExcursionPool, idx: IntArray, n_min: int) -> tuple[IntArray, IntArray, IntArray, FloatArray]:
     """Stop rule on rows of pool indices (T, K), each long enough (C_K ≥ N − 1).
 
-    Returns (j: index of the stopping excursion, p: its local stop, trace length n, sums (T, 5)).
+    Returns (j: index of the stopping excursion, p: its local stop, trace length n, integer sums (T, 5)).
     """
     L = pool.length[idx]
     C = np.cumsum(L, axis=1)
@@ -407,7 +420,7 @@ def evaluate_sequences(pool: ExcursionPool, idx: IntArray, n_min: int) -> tuple[
     j = np.argmax(C >= n_min - 1, axis=1)
     c_prev = np.where(j > 0, C[t, np.maximum(j - 1, 0)], 0)
     S = pool.sums[idx]                                # (T, K, 5)
-    before = np.where((np.arange(idx.shape[1])[None, :] < j[:, None])[:, :, None], S, 0.0).sum(axis=1)
+    before = np.where((np.arange(idx.shape[1])[None, :] < j[:, None])[:, :, None], S, 0).sum(axis=1)
     p, n, part = _cut(pool, idx[t, j], c_prev, n_min)
     return j, p, n, before + part
 
@@ -572,13 +585,13 @@ class ConditionedSampler:
             CS[rows] = np.cumsum(pool.sums[X[rows]], axis=1)
 
         CL = np.zeros((C, W), dtype=np.int64)
-        CS = np.zeros((C, W, 5))
+        CS = np.zeros((C, W, 5), dtype=np.int64)
         rebuild(np.arange(C))
 
         def state_of(rows: IntArray) -> tuple[IntArray, IntArray, IntArray, FloatArray]:
             j = np.argmax(CL[rows] >= n_min - 1, axis=1)
             c_prev = np.where(j > 0, CL[rows, np.maximum(j - 1, 0)], 0)
-            before = np.where((j > 0)[:, None], CS[rows, np.maximum(j - 1, 0)], 0.0)
+            before = np.where((j > 0)[:, None], CS[rows, np.maximum(j - 1, 0)], 0)
             p, n, part = _cut(pool, X[rows, j], c_prev, n_min)
             return j, p, n, before + part
 
@@ -593,7 +606,7 @@ class ConditionedSampler:
             X = np.concatenate([X, more], axis=1)
             W += add
             CL = np.zeros((C, W), dtype=np.int64)
-            CS = np.zeros((C, W, 5))
+            CS = np.zeros((C, W, 5), dtype=np.int64)
             rebuild(all_rows)
             ensure_tail()
 
@@ -643,8 +656,8 @@ class ConditionedSampler:
             moved_before = i < jn
             jm1 = np.maximum(jn - 1, 0)
             c_prev = np.where(jn > 0, CL[ra, jm1] + np.where(moved_before, delta, 0), 0)
-            before = np.where((jn > 0)[..., None], CS[ra, jm1], 0.0)
-            before = before - np.where(moved_before[..., None], Sp[xi] - Sp[e], 0.0)
+            before = np.where((jn > 0)[..., None], CS[ra, jm1], 0)
+            before = before - np.where(moved_before[..., None], Sp[xi] - Sp[e], 0)
             e_stop = np.where(jn == i, e, X[ra, jn])
             pp, nn, part = _cut(pool, e_stop, c_prev, n_min)
             scn, _ = win.score(nn, before + part)
@@ -729,7 +742,7 @@ def sample_candidates(chain: Any, vehicle: Vehicle, targets: Targets, psi: tuple
         stats0 = {"method": "conditioned", "pool": pool.info, "pool_seconds": t_pool, "runs": 0, "trials": 0,
                   "proposals": 0}
         return [], stats0, None, "no excursion of the chain ever leaves standstill (the drives never move)"
-    win = Window(targets, psi, criteria, chain.dt_s, cap)
+    win = Window(targets, psi, criteria, chain.dt_s, cap, pool.scale)
     smp = ConditionedSampler(chain, pool, win, n_min, seed, rejection_trials=rejection_trials,
                              burn_sweeps=burn_sweeps)
     stats = {"method": "conditioned", "pool": pool.info, "pool_seconds": t_pool, "runs": 0, "by_rejection": 0,

@@ -891,6 +891,9 @@ def _generate_conditioned(tpm: TransitionMatrix, chain: Chain, veh: Vehicle, tg:
     sel, stats, closest, why = cond.sample_candidates(
         chain, veh, tg, ps, crit, grid, n_min, cap, seed, n, pool_seed, cond.pool_size_for(tpm, cap),
         max_share=share_cap, max_runs=max_runs, deadline=deadline, progress=progress)
+    if why is not None and why.startswith("no excursion"):
+        raise GenerationError(f"{where}: the chain never leaves standstill ({why}); choose a category whose drives "
+                              "move", where=where, method="conditioned")
     if why is not None and (not partial_ok or not sel):
         near = ""
         if closest is not None and math.isfinite(closest.score):

@@ -1,0 +1,243 @@
+"""Conditioned Markov generation (:mod:`tasks.markov.conditioned`): exact in law, inside the window, reproducible.
+
+The law tests compare, with two-sample Kolmogorov–Smirnov tests at fixed seeds, the conditioned
+sampler's cycles against plain chain runs (``method="rejection"``) — with an unbounded window
+(≥ 2000 draws each) and with a window that cuts the law off-centre, where the MCMC alone (no
+excursion-level rejection) must reproduce what rejection of whole chains keeps.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.stats import ks_2samp
+
+from equicycle.errors import GenerationError
+from tasks.markov import conditioned as cond
+from tasks.markov.generate import _lengths, compile_chain, generate_candidates, write_candidates
+from tasks.markov.select import Criteria, Targets, category_sa_histogram, sa_distance, targets_from
+from tasks.markov.tpm import build_tpm
+from tasks.measures import abg, measure
+from tasks.vehicle import PRESETS, a_max_mps2, acceleration
+
+VEH = PRESETS["paper-d"]
+CMAP = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real_world" / "cmap_subset"
+LAW = ("alpha", "beta", "gamma", "duration_s", "distance_m", "stops")
+
+
+@pytest.fixture(scope="module")
+def cmap_tpm():
+    if not CMAP.is_dir():
+        pytest.skip("shared CMAP data not available")
+    import pandas as pd
+
+    drives = []
+    for f in sorted(CMAP.glob("*/*-*-*.csv"))[:24]:
+        df = pd.read_csv(f)
+        v = np.clip(df["speed_mph"].to_numpy(float) * 0.44704, 0, None)
+        drives += [s for s in np.split(v, np.flatnonzero(df["timestep"].to_numpy() > 1)) if s.size >= 2]
+    return build_tpm(drives, category="cmap-sample", tpm_id="cmap-sample")
+
+
+@pytest.fixture(scope="module")
+def setup(cmap_tpm):
+    ch = compile_chain(cmap_tpm, vehicle=VEH)
+    n_min, cap = _lengths(600, 1.0, 3.0)
+    pool = cond.build_pool(ch, VEH, 7, cond.pool_size_for(cmap_tpm, cap), cap)
+    return ch, n_min, cap, pool
+
+
+def _law(cands) -> np.ndarray:
+    return np.array([[c.measures[k] for k in LAW] for c in cands], dtype=float)
+
+
+def _law_of_states(ch, drawn) -> np.ndarray:
+    out = []
+    for d in drawn:
+        m = measure(VEH, ch.speed_mps[d.states])
+        out.append([m[k] for k in LAW])
+    return np.array(out, dtype=float)
+
+
+# ------------------------------------------------------------------------------- the pool
+def test_pool_excursions_follow_idle_and_end_at_their_first_arrival(setup):
+    ch, n_min, cap, pool = setup
+    idle = ch.start
+    assert pool.size == pool.info["lanes"] * pool.info["per_lane"]
+    assert np.array_equal(np.diff(pool.offsets), pool.length) and np.all(pool.length >= 2)
+    rng = np.random.default_rng(0)
+    for e in rng.choice(pool.size, 300, replace=False).tolist():
+        s = pool.states[pool.offsets[e]:pool.offsets[e + 1]]
+        prev = np.r_[idle, s[:-1]]
+        arrivals = np.flatnonzero((s == idle) & (prev != idle))
+        if pool.overlong[e]:
+            assert s.size == cap + 1 and s[-1] == idle and arrivals.size <= 1
+        else:
+            assert arrivals.tolist() == [s.size - 1]       # ends at its first arrival, none before
+        # sums equal the measures' own definitions on the excursion played back after an idle sample
+        v = ch.speed_mps[np.r_[idle, s]]
+        a, b, g = abg(VEH, v)
+        sums = pool.sums[e] * pool.scale
+        x = v.sum()
+        assert sums[3] == pytest.approx(x, rel=1e-13)
+        if x == 0:                                          # a creep that never leaves speed bin 0
+            assert np.all(pool.sums[e, :4] == 0)
+            continue
+        assert sums[0] / x == pytest.approx(a, rel=1e-12)
+        assert sums[1] / x == pytest.approx(b, rel=1e-12)
+        assert sums[2] / x == pytest.approx(g, rel=1e-12, abs=1e-15)
+        assert pool.sums[e, 4] == np.count_nonzero(v[1:] == 0)
+
+
+def test_the_pool_is_the_same_whoever_draws_it(setup, cmap_tpm):
+    ch, n_min, cap, pool = setup
+    cond._POOL_STATES.clear()
+    again = cond.build_pool(ch, VEH, 7, pool.info["per_lane"], cap)
+    assert np.array_equal(again.states, pool.states) and np.array_equal(again.sums, pool.sums)
+    other = cond.build_pool(ch, VEH, 8, pool.info["per_lane"], cap)
+    assert not np.array_equal(other.states[:1000], pool.states[:1000])
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), duration=st.integers(2, 1500))
+def test_the_stop_rule_on_excursion_sums_equals_the_played_back_trace(setup, seed, duration):
+    """Trials cut by the stop rule give exactly the trace a chain would: length, standstill end, sums."""
+    ch, _, cap, pool = setup
+    n_min = max(2, duration)
+    rng = np.random.default_rng(seed)
+    idx = cond._draw_sequences(rng, pool, 8, 4, n_min)
+    j, p, n, tot = cond.evaluate_sequences(pool, idx, n_min)
+    for t in range(idx.shape[0]):
+        full = np.concatenate([[ch.start]] + [pool.states[pool.offsets[e]:pool.offsets[e + 1]] for e in idx[t]])
+        # the plain generator's rule: first standstill sample at index ≥ N − 1
+        stop = next(i for i in range(n_min - 1, full.size) if ch.standstill[full[i]])
+        assert n[t] == stop + 1
+        states = pool.trace_states(idx[t, :j[t] + 1], int(p[t]), ch.start)
+        assert np.array_equal(states, full[:stop + 1])
+        v = ch.speed_mps[states]
+        sums = tot[t] * pool.scale
+        assert sums[3] == pytest.approx(v.sum(), rel=1e-13)
+        assert tot[t, 4] + 1 == np.count_nonzero(v == 0)
+        if v.sum() > 0:
+            a, b, g = abg(VEH, v)
+            assert sums[0] / sums[3] == pytest.approx(a, rel=1e-12)
+            assert sums[1] / sums[3] == pytest.approx(b, rel=1e-12)
+            assert sums[2] / sums[3] == pytest.approx(g, rel=1e-12, abs=1e-15)
+
+
+def test_excursions_longer_than_the_cap_are_cut_and_traces_through_them_discarded():
+    drives = [np.r_[np.zeros(5), np.linspace(0, 15, 10), np.full(400, 15.0), np.linspace(15, 0, 10), np.zeros(5)]
+              for _ in range(3)] + [np.r_[np.zeros(5), np.linspace(0, 8, 6), np.linspace(8, 0, 6), np.zeros(5)]] * 30
+    t = build_tpm(drives, category="cruise")
+    res = generate_candidates(t, (1.0, 1.0, 1.0), VEH, psi=1e6, duration_s=30, n=50, seed=2, cap_factor=4.0,
+                              max_share=1.0)
+    assert res.meta["sampler"]["pool"]["overlong"] > 0 and res.capped > 0
+    for c in res.candidates:
+        v = c.cycle.speed_mps
+        assert 30 <= v.size <= 120 and v[0] == 0 and v[-1] == 0
+
+
+# ------------------------------------------------------------------------------- the law
+def test_unbounded_window_gives_the_plain_chain_law(cmap_tpm):
+    kw = dict(psi=1e9, duration_s=600, n=2000)
+    plain = generate_candidates(cmap_tpm, "nedc-1220", VEH, seed=3, method="rejection", **kw)
+    condi = generate_candidates(cmap_tpm, "nedc-1220", VEH, seed=4, max_share=1.0, **kw)
+    assert condi.meta["sampler"]["by_rejection"] >= 2000 and condi.meta["sampler"]["by_mcmc"] == 0
+    a, b = _law(plain.candidates), _law(condi.candidates)
+    for i, name in enumerate(LAW):
+        assert ks_2samp(a[:, i], b[:, i]).pvalue > 1e-3, name
+
+
+def test_inside_a_window_the_mcmc_alone_gives_what_rejection_of_whole_chains_keeps(cmap_tpm, setup):
+    """A window off the law's centre (≈ 6 % of chains pass): MCMC only (no excursion-level rejection).
+
+    Taking the state after a number of *accepted* moves samples the jump chain and failed this
+    test (β p ≈ 0.003); the state at a fixed proposal count passes.
+    """
+    ch, n_min, cap, _ = setup
+    tg = Targets(520.0, 0.86, 0.10)
+    psi = (0.15, 0.03, 0.15)
+    rj = generate_candidates(cmap_tpm, tg, VEH, psi=psi, duration_s=600, n=600, seed=5, method="rejection")
+    assert 0.01 < rj.acceptance_rate < 0.2
+    sel, stats, _, why = cond.sample_candidates(ch, VEH, tg, psi, None, None, n_min, cap, 6, 600, 6,
+                                                cond.pool_size_for(cmap_tpm, cap), max_share=1.0,
+                                                rejection_trials=0)
+    assert why is None and stats["by_rejection"] == 0 and stats["by_mcmc"] >= 600
+    a, b = _law(rj.candidates), _law_of_states(ch, sel)
+    for i, name in enumerate(LAW):
+        assert ks_2samp(a[:, i], b[:, i]).pvalue > 1e-3, name
+
+
+# ------------------------------------------------------------------------------- the window
+def test_every_candidate_is_inside_the_window_when_re_measured(cmap_tpm):
+    tg = targets_from("nedc-1220", VEH)
+    sa = category_sa_histogram(cmap_tpm)
+    crit = Criteria(idle_share=(0.05, 0.3), distance_m=(4000, 12000), mean_pos_speed_mps=(8.0, None),
+                    duration_s=(600, 1000), sa_hist=sa, sa_max_distance=0.8)
+    grid = {"speed_bin_mps": cmap_tpm.speed_bin_mps, "accel_bin_mps2": cmap_tpm.accel_bin_mps2,
+            "n_speed": cmap_tpm.n_speed, "n_accel": cmap_tpm.n_accel, "accel_offset": cmap_tpm.accel_offset}
+    for psi, criteria in (((0.06, 0.04, 0.24), None), ((0.01, 0.01, 0.05), None), ((0.06, 0.04, 0.24), crit)):
+        res = generate_candidates(cmap_tpm, tg, VEH, psi=psi, duration_s=600, n=5, seed=9, criteria=criteria)
+        assert res.accepted == 5 and res.meta["method"] == "conditioned"
+        for c in res.candidates:
+            v = c.cycle.speed_mps
+            m = measure(VEH, v)
+            for key, p in zip(("alpha", "beta", "gamma"), psi):
+                assert abs(1 - m[key] / getattr(tg, key)) <= p
+            assert v[0] == 0 and v[-1] == 0 and v.size >= 600
+            assert np.all(acceleration(v)[1:] <= a_max_mps2(v[:-1]) + 1e-9)
+            if criteria is not None:
+                assert 0.05 <= m["idle_share"] <= 0.3 and 4000 <= m["distance_m"] <= 12000
+                assert m["mean_pos_speed_mps"] >= 8.0 and 600 <= m["duration_s"] <= 1000
+                assert sa_distance(v, sa, grid) <= 0.8 + 1e-12
+
+
+def test_share_is_the_common_samples_over_the_shorter_trace():
+    a = {1: 100, 2: 50, 3: 10}          # excursion → samples taken
+    b = {2: 20, 3: 10, 4: 300}
+    assert cond.share(a, b, 161, 331) == pytest.approx((20 + 10) / 161)
+    assert cond.share(a, {}, 161, 1) == 0.0
+
+
+def test_candidates_do_not_share_more_than_max_share(cmap_tpm, setup):
+    ch, n_min, cap, pool = setup
+    tg = targets_from("nedc-1220", VEH)
+    sel, stats, _, why = cond.sample_candidates(ch, VEH, tg, (0.02, 0.02, 0.1), None, None, n_min, cap, 1, 8, 7,
+                                                pool.info["per_lane"], max_share=0.1)
+    assert why is None and len(sel) == 8 and stats["share_max"] <= 0.1
+    uses = [(d.sample.usage(pool), d.sample.length) for d in sel]
+    shares = [cond.share(uses[a][0], uses[b][0], uses[a][1], uses[b][1])
+              for a in range(len(uses)) for b in range(a + 1, len(uses))]
+    assert max(shares) == pytest.approx(stats["share_max"]) and max(shares) <= 0.1
+    for d, (use, length) in zip(sel, uses):
+        assert sum(use.values()) + 1 == length == d.states.size   # every sample but x_0 from some excursion
+    # without the bound the same request may reuse more; it is reported either way
+    _, loose, _, _ = cond.sample_candidates(ch, VEH, tg, (0.02, 0.02, 0.1), None, None, n_min, cap, 1, 8, 7,
+                                            pool.info["per_lane"], max_share=1.0)
+    assert loose["overlap_rejected"] == 0 and loose["share_max"] >= stats["share_max"]
+
+
+def test_the_same_seed_gives_byte_identical_files_and_k_does_not_depend_on_n(cmap_tpm, tmp_path):
+    kw = dict(psi=(0.02, 0.02, 0.1), duration_s=600, seed=21)
+    r1 = generate_candidates(cmap_tpm, "nedc-1220", VEH, n=3, **kw)
+    r2 = generate_candidates(cmap_tpm, "nedc-1220", VEH, n=3, batch=97, workers=2, **kw)
+    r5 = generate_candidates(cmap_tpm, "nedc-1220", VEH, n=5, **kw)
+    p1 = write_candidates(r1, tmp_path / "a")
+    p2 = write_candidates(r2, tmp_path / "b")
+    assert [p.read_bytes() for p in p1] == [p.read_bytes() for p in p2]
+    assert [c.k for c in r5.candidates[:3]] == [c.k for c in r1.candidates]
+    for a, b in zip(r1.candidates, r5.candidates):
+        assert np.array_equal(a.cycle.speed_mps, b.cycle.speed_mps)
+    other = generate_candidates(cmap_tpm, "nedc-1220", VEH, n=3, pool_seed=99, **kw)
+    assert not np.array_equal(other.candidates[0].cycle.speed_mps, r1.candidates[0].cycle.speed_mps)
+    assert other.meta["pool_seed"] == 99 and r1.meta["pool_seed"] == 21
+
+
+def test_an_idle_only_chain_is_a_clear_error():
+    t = build_tpm([np.zeros(5)], category="idle-only")
+    with pytest.raises(GenerationError, match="never leaves standstill"):
+        generate_candidates(t, (300.0, 0.8, 0.1), VEH, duration_s=20, n=1, seed=0)
