@@ -29,6 +29,7 @@ from tasks.order.manifest import (
 )
 from tasks.order.model import Order, load_order_data
 from tasks.order.prefect_tasks import (
+    generate_all_task,
     generate_task,
     pin_dataset_task,
     prepare_tpm_task,
@@ -56,7 +57,7 @@ def validated_category(o: dict[str, Any]) -> str:
 @flow(name="cycle-order-fanout", flow_run_name="fan-out {order_id}")
 def order_fanout(order_id: str, order: dict[str, Any], targets: dict[str, float], tpm_path: str, seeds: list[int],
                  stage_dir: str) -> dict[str, Any]:
-    """Per cycle i: generate (seed_i) → transform → rig, as futures, so cycles run side by side.
+    """Generate all cycles' candidates in one request, then per cycle transform → rig, as futures.
 
     A candidate whose transformation fails (an infeasible target for that candidate, or the
     solver giving up) is replaced by a fresh one, up to ``steps.TRANSFORM_ATTEMPTS`` candidates
@@ -70,24 +71,29 @@ def order_fanout(order_id: str, order: dict[str, Any], targets: dict[str, float]
     cand_dir = steps.CANDIDATES_DIR if o["outputs"]["candidates"] else ".work/candidates"
     names = [steps.cycle_name(order_id, i) for i in range(len(seeds))]
 
-    def attempt(i: int, seed: int):
-        c = generate_task.submit(tpm_path, targets, o["vehicle"], psi, o["duration_s"], seed, o["max_tries"],
-                                 str(Path(stage_dir) / cand_dir / names[i]), formats)
-        e = transform_task.submit(c, targets, o["vehicle"], inserts, o["transform_method"],
-                                  str(Path(stage_dir) / steps.CYCLES_DIR / names[i]), formats)
-        return c, e
+    method = o["generation_method"]
+    stems = [str(Path(stage_dir) / cand_dir / nm) for nm in names]
 
-    pending = [attempt(i, seed) for i, seed in enumerate(seeds)]
+    def transform(i: int, c: Any):
+        return transform_task.submit(c, targets, o["vehicle"], inserts, o["transform_method"],
+                                     str(Path(stage_dir) / steps.CYCLES_DIR / names[i]), formats)
+
+    # one request for all cycles (seed = the order's), so the sampler keeps them apart
+    first = generate_all_task(tpm_path, targets, o["vehicle"], psi, o["duration_s"], o["seed"], o["max_tries"],
+                              stems, formats, method, o["seed"], len(stems))
+    pending = [(c, transform(i, c)) for i, c in enumerate(first)]
     cands: list[dict[str, Any]] = []
     eqs: list[dict[str, Any]] = []
-    for i, (c, e) in enumerate(pending):
-        c_res, e_res = c.result(), e.result()
+    for i, (c_res, e) in enumerate(pending):
+        e_res = e.result()
         tries = [{"seed": c_res.get("seed"), "k": c_res.get("k"), "status": e_res.get("status"),
                   "error": e_res.get("error")}]
         n = 1
         while not steps.transformed_ok(e_res) and n < steps.TRANSFORM_ATTEMPTS:
-            c2, e2 = attempt(i, retry_seed(seeds[i], n))
-            c_res, e_res = c2.result(), e2.result()
+            c2 = generate_task.submit(tpm_path, targets, o["vehicle"], psi, o["duration_s"], retry_seed(seeds[i], n),
+                                      o["max_tries"], stems[i], formats, method, o["seed"])
+            c_res = c2.result()
+            e_res = transform(i, c_res).result()
             tries.append({"seed": c_res.get("seed"), "k": c_res.get("k"), "status": e_res.get("status"),
                           "error": e_res.get("error")})
             n += 1
@@ -146,7 +152,9 @@ def cycle_order(order: dict[str, Any] | str, warehouse: str | None = None, out: 
     per_cycle = []
     for c, e, r in zip(fan["candidates"], fan["equivalents"], fan["rig"]):
         per_cycle.append({"name": e["name"], "candidate": {k: c.get(k) for k in ("seed", "k", "tried", "accepted",
-                                                                                 "capped", "seconds", "rel_dev")},
+                                                                                 "capped", "seconds", "rel_dev",
+                                                                                 "method", "how", "pool_seed",
+                                                                                 "sampler")},
                           "solver": {k: e.get(k) for k in ("status", "iterations", "solve_s", "rel_dev",
                                                            "modes_kept", "a_max_ok", "method", "error")},
                           "attempts": e.get("attempts"),
@@ -157,8 +165,10 @@ def cycle_order(order: dict[str, Any] | str, warehouse: str | None = None, out: 
         tables={"at_pin": pinned["table_versions"], "at_delivery": table_versions(pinned["warehouse"]),
                 "samples_version_of_dataset": pinned.get("samples_version")},
         tpm={k: v for k, v in tpm.items() if k != "path"} | {"file": "tpm.parquet"},
-        seeds={"order_seed": o["seed"], "cycle_seeds": seeds, "derivation": "numpy SeedSequence(order_seed).spawn(n); "
-               "a replacement candidate after a failed transformation uses SeedSequence([seed_i, attempt])"},
+        seeds={"order_seed": o["seed"], "cycle_seeds": seeds, "derivation": "the candidates are the n lowest "
+               "accepted k of one request with the order seed (conditioned: pool seed = order seed); a replacement "
+               "candidate after a failed transformation uses SeedSequence([seed_i, attempt]) with seed_i from "
+               "numpy SeedSequence(order_seed).spawn(n)"},
         generation={"tried": sum(c.get("tried") or 0 for c in fan["candidates"]),
                     "seconds": sum(c.get("seconds") or 0.0 for c in fan["candidates"])},
         cycles=per_cycle, files=files, timings_s=timings,

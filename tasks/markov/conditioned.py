@@ -284,8 +284,11 @@ def pool_size_for(tpm: Any, cap: int, lanes: int = POOL_LANES, samples: int = PO
     rows = np.repeat(np.arange(tpm.n_states), np.diff(tpm.indptr))
     into = (np.asarray(tpm.indices) == idle) & (rows != idle)
     arrivals = float(np.asarray(tpm.counts)[into].sum())
-    mean_len = min(float(np.asarray(tpm.counts).sum()) / max(arrivals, 1.0), cap + 1.0)
-    return int(min(4096, max(4, math.ceil(samples / (lanes * max(mean_len, 2.0))))))
+    mean_len = float(np.asarray(tpm.counts).sum()) / arrivals if arrivals > 0 else cap + 1.0
+    mean_len = min(max(mean_len, 2.0), cap + 1.0)
+    per_lane = math.ceil(samples / (lanes * mean_len))
+    # whatever the estimate, a pool never exceeds 16 × samples (every excursion cut at the cap)
+    return int(max(4, min(per_lane, 4096, (16 * samples) // (lanes * (cap + 1)))))
 
 
 def build_pool(chain: Any, vehicle: Vehicle, pool_seed: int, per_lane: int, cap: int,

@@ -110,7 +110,12 @@ class Order(_Strict):
     n_cycles: int = Field(3, ge=1, le=1000)
     duration_s: float = Field(1220.0, gt=0, le=86400, description="target duration of the generated cycles [s]")
     seed: int = Field(0, ge=0, le=2**63 - 1)
-    max_tries: int = Field(200_000, ge=1, description="generated cycles allowed per delivered candidate")
+    max_tries: int = Field(200_000, ge=1, description="rejection: generated cycles allowed; conditioned: sampler "
+                                                      "runs allowed")
+    generation_method: Literal["conditioned", "rejection"] = Field(
+        "conditioned", description="conditioned: the category's chain conditioned on the psi window, sampled by "
+                                   "excursions (exact rejection, MCMC where that is rare); rejection: step whole "
+                                   "chains and keep those inside")
     transform_method: str = Field("nlp", description="transformation method: nlp (paper D) or three-step (baseline)")
     inserts: list[Insert] = Field(default_factory=list)
     rig: RigSpec = Field(default_factory=RigSpec)

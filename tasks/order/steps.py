@@ -132,27 +132,55 @@ def prepare_tpm(warehouse: str | None, category: str | None, filters: dict[str, 
                      "dead_end_policy": meta.get("dead_end_policy")})
 
 
-def generate_one(tpm_path: str, targets: dict[str, float], vehicle: Any, psi: Sequence[float], duration_s: float,
-                 seed: int, max_tries: int, out_stem: str, formats: Sequence[str] = ("parquet",),
-                 workers: int = 1) -> dict[str, Any]:
-    """Generate one Markov candidate with ``seed`` (the first accepted k) and write it."""
+def generate_candidates_for(tpm_path: str, targets: dict[str, float], vehicle: Any, psi: Sequence[float],
+                           duration_s: float, seed: int, max_tries: int, out_stems: Sequence[str],
+                           formats: Sequence[str] = ("parquet",), method: str = "conditioned",
+                           pool_seed: int | None = None, workers: int = 1) -> list[dict[str, Any]]:
+    """Generate ``len(out_stems)`` Markov candidates in one request with ``seed`` and write them.
+
+    One request, so the conditioned sampler keeps the candidates apart (``max_share``). Candidate i
+    is the i-th lowest accepted k; the request's statistics (tries, sampler, seconds) are on the
+    first entry only, so sums over entries count the work once.
+    """
     from tasks.markov.generate import generate_candidates
     from tasks.markov.tpm import TransitionMatrix
 
     tpm = TransitionMatrix.load(tpm_path)
     veh = load_vehicle(vehicle)
     abg = {k: float(targets[k]) for k in ("alpha", "beta", "gamma")}
-    res = generate_candidates(tpm, abg, veh, psi=tuple(psi), duration_s=float(duration_s), n=1, seed=int(seed),
-                              max_tries=int(max_tries), workers=int(workers))
-    c = res.candidates[0]
-    name = Path(out_stem).name
-    cyc = Cycle(name, c.cycle.speed_mps, c.cycle.dt_s, 0.0, source=c.cycle.source)
-    md = {"equicycle.kind": "candidate", "equicycle.seed": int(seed), "equicycle.k": int(c.k),
-          "equicycle.tpm_id": tpm.meta.get("tpm_id") or ""}
-    paths = write_cycle_files(cyc, Path(out_stem), formats, md)
-    return jsonable({"name": name, "paths": paths, "seed": int(seed), "k": int(c.k), "tried": res.tried,
-                     "accepted": res.accepted, "capped": res.capped, "seconds": res.seconds,
-                     "rel_dev": c.rel_dev, "samples": len(cyc)})
+    res = generate_candidates(tpm, abg, veh, psi=tuple(psi), duration_s=float(duration_s), n=len(out_stems),
+                              seed=int(seed), max_tries=int(max_tries), workers=int(workers), method=method,
+                              pool_seed=pool_seed)
+    sampler = res.meta.get("sampler")
+    out = []
+    for i, (c, stem) in enumerate(zip(res.candidates, out_stems)):
+        name = Path(stem).name
+        cyc = Cycle(name, c.cycle.speed_mps, c.cycle.dt_s, 0.0, source=c.cycle.source)
+        md = {"equicycle.kind": "candidate", "equicycle.seed": int(seed), "equicycle.k": int(c.k),
+              "equicycle.tpm_id": tpm.meta.get("tpm_id") or "", "equicycle.method": method}
+        if method == "conditioned":
+            md["equicycle.pool_seed"] = int(res.meta["pool_seed"])
+        paths = write_cycle_files(cyc, Path(stem), formats, md)
+        entry = {"name": name, "paths": paths, "seed": int(seed), "k": int(c.k), "method": method, "how": c.how,
+                 "rel_dev": c.rel_dev, "samples": len(cyc),
+                 "tried": res.tried if i == 0 else 0, "accepted": res.accepted if i == 0 else 0,
+                 "capped": res.capped if i == 0 else 0, "seconds": res.seconds if i == 0 else 0.0}
+        if sampler is not None:
+            entry["pool_seed"] = int(res.meta["pool_seed"])
+            if i == 0:
+                entry["sampler"] = {k: sampler[k] for k in ("runs", "by_rejection", "by_mcmc", "trials", "proposals",
+                                                            "share_max", "share_mean", "max_share", "pool_seconds",
+                                                            "seconds")}
+        out.append(jsonable(entry))
+    return out
+
+
+def generate_one(tpm_path: str, targets: dict[str, float], vehicle: Any, psi: Sequence[float], duration_s: float,
+                 seed: int, max_tries: int, out_stem: str, formats: Sequence[str] = ("parquet",),
+                 method: str = "conditioned", pool_seed: int | None = None, workers: int = 1) -> dict[str, Any]:
+    """Generate one Markov candidate with ``seed`` (the first accepted k) and write it."""
+    return generate_candidates_for(tpm_path, targets, vehicle, psi, duration_s, seed, max_tries, [out_stem], formats,
+                                   method, pool_seed, workers)[0]
 
 
 def transform_one(candidate: dict[str, Any], targets: dict[str, float], vehicle: Any,
