@@ -83,7 +83,7 @@ def generate_cmd(
                                                                        "(default: --seed)"),
     max_share: Optional[float] = typer.Option(None, "--max-share", help="conditioned: largest share of samples two "
                                                                         "candidates may take from the same "
-                                                                        "excursions (default 0.2)"),
+                                                                        "excursions (default 0.1)"),
     json_out: bool = JSON,
 ) -> None:
     """Generate candidate cycles from a category's Markov chain and keep those meeting ψ."""

@@ -129,7 +129,7 @@ FAIL_RUNS = 8
 #: a request stops when this many runs in a row added no candidate (failed or overlapping)
 STALE_RUNS = 64
 #: default bound on the share of samples two candidates of one request take from the same excursions
-MAX_SHARE = 0.2
+MAX_SHARE = 0.1
 #: uniforms refilled per lane while drawing a pool
 _UNIFORM_BLOCK = 1024
 _CHECK_EVERY = 16

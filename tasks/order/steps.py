@@ -242,6 +242,17 @@ def category_sa_points(warehouse: str | None, category: str, filters: dict[str, 
     return v, a, np.ones_like(v)
 
 
+def _generation_summary(method: str, candidates: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """How the candidates were drawn: method, per candidate how it was found, the sampler's overlap."""
+    out: dict[str, Any] = {"method": method, "found_by": [c.get("how") for c in candidates]}
+    sampler = next((c["sampler"] for c in candidates if c.get("sampler")), None)
+    if sampler:
+        out.update({"pool_seed": candidates[0].get("pool_seed"), "sampler_runs": sampler["runs"],
+                    "largest_excursion_share": round(float(sampler["share_max"]), 4),
+                    "max_share": sampler["max_share"], "seconds": round(float(sampler["seconds"]), 3)})
+    return out
+
+
 def write_order_report(stage_dir: str, order: dict[str, Any], targets: dict[str, float], tpm: dict[str, Any],
                        candidates: Sequence[dict[str, Any]], equivalents: Sequence[dict[str, Any]],
                        rig_runs: Sequence[dict[str, Any] | None], pinned: dict[str, Any],
@@ -271,7 +282,8 @@ def write_order_report(stage_dir: str, order: dict[str, Any], targets: dict[str,
     sa = category_sa_points(warehouse if warehouse is not None else pinned.get("warehouse"), o.category_name(),
                             o.filters, int(pinned["dataset_version"]))
     meta = {"dataset_version": pinned.get("dataset_version"), "tpm_id": tpm.get("tpm_id"),
-            "seed": o.seed, "psi": o.psi.model_dump(), "reference": o.targets.reference}
+            "seed": o.seed, "psi": o.psi.model_dump(), "reference": o.targets.reference,
+            "generation": _generation_summary(o.generation_method, candidates)}
     doc = build_report(stage_dir, order_id=o.order_id, vehicle=veh, targets=targets, items=items, reference=ref,
                        category=o.category_label(), category_sa=sa, meta=meta)
     return {"report_html": str(Path(stage_dir) / "report.html"), "report_json": str(Path(stage_dir) / "report.json"),
