@@ -1,27 +1,29 @@
-"""Benchmark: Markov generation throughput and time to the first NEDC-equivalent candidate.
+"""Benchmark: conditioned generation beside rejection, on the same TPMs, in one process.
 
-Runs, in one process and on the same compiled chain (a TPM built with the real ``build_tpm``
-from the CMAP sample fleet in ``../shared/data``, categorised by mean positive speed as in
-METHOD §4):
+The setting of the conditioned-generation issue: the whole sample fleet ``data/sample/cmap`` ingested
+with its default profile (``--fleet sample``), or the raw CMAP day files of
+``../shared/data/real_world/cmap_subset`` through a minimal CSV profile (``cycle_sec`` [s],
+``speed_mph``; ``--fleet raw``), categorised as in METHOD §4; preset paper-d, NEDC-1220 targets,
+duration 1220 s. Printed, each row beside its baseline:
 
-1. **vectorised** — :class:`tasks.markov.generate.ChainStream` (alias tables, one PCG64 stream
-   per candidate, many chains per numpy step);
-2. **baseline** — a straightforward per-step Python loop: for each candidate, for each step,
-   take the row of the current state, draw ``rng.random()`` from the same per-candidate
-   generator and pick the next state with ``np.searchsorted`` on that row's cumulative
-   probabilities.
+1. **time per accepted candidate**, conditioned (``--n`` candidates) against rejection of whole
+   chains (``method="rejection"``, run for at most ``--rejection-budget`` seconds), for urban →
+   NEDC at the paper's ψ, urban → NEDC at ψ = (0.01, 0.01, 0.05) and mixed → NEDC at the paper's ψ,
+   with the ratio;
+2. **realism cost**: the Hellinger distance of the speed–acceleration distribution (the report's
+   bins) of plain chain draws and of conditioned candidates to the category's drives;
+3. **how far the transformation moves a candidate**: RMS of v_eq − v_cand [km/h] after the NLP
+   transformation to exact NEDC-1220 equivalence, at loose ψ = (0.1, 0.08, 0.3), the paper's and tight.
+4. raw chain stepping: the vectorised stream against a per-step Python loop (states per second).
 
-Both report Markov states per second on one core; the ratio is printed. Then the median
-wall-clock time of ``generate_candidates(..., n=1)`` over several seeds with NEDC-1220 targets
-(preset paper-d, ψ = 0.06, 0.04, 0.24) is measured, with the acceptance rate.
-
-Usage: ``python bench/generate.py [--category all|urban|mixed|highway] [--quick]``
+Usage: ``python bench/generate.py [--fleet sample|raw] [--quick] [--n 10]``
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -30,32 +32,36 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from equicycle.errors import GenerationError  # noqa: E402
+from tasks.categorise.categories import categorise  # noqa: E402
+from tasks.categorise.tpm_store import get_or_build_tpm  # noqa: E402
+from tasks.ingest.ingest import ingest  # noqa: E402
+from tasks.ingest.warehouse import Warehouse  # noqa: E402
 from tasks.markov.generate import ChainStream, candidate_rng, compile_chain, generate_candidates  # noqa: E402
 from tasks.markov.select import targets_from  # noqa: E402
-from tasks.markov.tpm import build_tpm  # noqa: E402
-from tasks.vehicle import PRESETS  # noqa: E402
+from tasks.report.figures import cycles_sa_points, hellinger, sa_histogram  # noqa: E402
+from tasks.transform import transform  # noqa: E402
+from tasks.vehicle import KMH, PRESETS  # noqa: E402
 
-CMAP = ROOT.parent / "shared" / "data" / "real_world" / "cmap_subset"
-LIMITS_KMH = {"urban": (0.0, 40.0), "mixed": (40.0, 72.0), "highway": (72.0, np.inf), "all": (0.0, np.inf)}
-
-
-def cmap_drives(category: str) -> list[np.ndarray]:
-    import pandas as pd
-
-    if not CMAP.is_dir():
-        sys.exit(f"CMAP sample fleet not found at {CMAP}")
-    lo, hi = LIMITS_KMH[category]
-    out = []
-    for f in sorted(CMAP.glob("*/*-*-*.csv")):
-        df = pd.read_csv(f)
-        v = np.clip(df["speed_mph"].to_numpy(float) * 0.44704, 0, None)
-        for seg in np.split(v, np.flatnonzero(df["timestep"].to_numpy() > 1)):
-            if seg.size >= 2 and (seg > 0).any() and lo < seg[seg > 0].mean() * 3.6 <= hi:
-                out.append(seg)
-    return out
+RAW = ROOT.parent / "shared" / "data" / "real_world" / "cmap_subset"
+PAPER, TIGHT, LOOSE = (0.06, 0.04, 0.24), (0.01, 0.01, 0.05), (0.1, 0.08, 0.3)
+RAW_PROFILE = {"name": "cmap-raw-minimal", "format": "csv", "exclude": ["trips.csv*"],
+               "speed": {"time_column": "cycle_sec", "time_unit": "s", "speed_column": "speed_mph",
+                         "speed_unit": "mph"}}
 
 
-def baseline_loop(tpm, ch, seed: int, ks: range, n_min: int, cap: int) -> int:
+def build_warehouse(fleet: str, root: Path) -> Warehouse:
+    if fleet == "sample":
+        ingest([ROOT / "data" / "sample" / "cmap"], ROOT / "data" / "sample" / "profiles" / "cmap.yaml", str(root),
+               progress=False)
+    else:
+        if not RAW.is_dir():
+            sys.exit(f"raw CMAP day files not found at {RAW}")
+        ingest([RAW], RAW_PROFILE, str(root), progress=False)
+    return Warehouse(str(root))
+
+
+def baseline_loop(ch, seed: int, ks: range, n_min: int, cap: int) -> int:
     """Per-step Python loop over the same masked chain; returns the number of states generated."""
     probs = ch.probs()
     rows = {}
@@ -77,72 +83,111 @@ def baseline_loop(tpm, ch, seed: int, ks: range, n_min: int, cap: int) -> int:
     return total
 
 
+def per_candidate(tpm, tg, veh, psi, n: int, seed: int, budget_s: float) -> dict:
+    """Conditioned (n candidates) and rejection (≤ budget) on the same TPM: seconds per accepted candidate."""
+    t = time.perf_counter()
+    cond = generate_candidates(tpm, tg, veh, psi=psi, duration_s=1220, n=n, seed=seed)
+    cond_s = time.perf_counter() - t
+    t = time.perf_counter()
+    try:
+        rej = generate_candidates(tpm, tg, veh, psi=psi, duration_s=1220, n=n, seed=seed, method="rejection",
+                                  max_tries=2_000_000, time_budget_s=budget_s, partial_ok=True)
+    except GenerationError as exc:   # nothing at all within the budget
+        rej = exc.context.get("tried", 0)
+    rej_s = time.perf_counter() - t
+    return {"cond": cond, "cond_s": cond_s, "rej": rej, "rej_s": rej_s}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--category", default="all", choices=sorted(LIMITS_KMH))
-    ap.add_argument("--quick", action="store_true", help="fewer candidates and seeds (≈ 15 s)")
-    ap.add_argument("--duration", type=float, default=1220.0)
-    ap.add_argument("--batch", type=int, default=2048)
-    ap.add_argument("--max-tries", type=int, default=50_000, help="per seed, for the time to the first candidate")
+    ap.add_argument("--fleet", choices=("sample", "raw"), default="sample")
+    ap.add_argument("--n", type=int, default=10, help="candidates per request")
+    ap.add_argument("--quick", action="store_true", help="shorter rejection budget, fewer transformations")
+    ap.add_argument("--rejection-budget", type=float, default=None, help="seconds of rejection per request")
     args = ap.parse_args()
-    n_vec, n_base, n_seeds = (2000, 20, 5) if args.quick else (8000, 60, 11)
-
-    t0 = time.perf_counter()
-    drives = cmap_drives(args.category)
-    tpm = build_tpm(drives, category=args.category)
-    t1 = time.perf_counter()
-    ch = compile_chain(tpm)
-    t2 = time.perf_counter()
-    print(f"category {args.category}: {len(drives)} drives, {tpm.meta['n_transitions']} transitions, "
-          f"{ch.info['n_transitions']} kept after a_max mask / pruning; build {t1 - t0:.2f} s, compile {t2 - t1:.3f} s")
-    n_min = int(round(args.duration))
-    cap = int(np.ceil(3 * n_min))
-
-    # 1. vectorised
-    stream = ChainStream(ch, 1, 0, n_vec, n_min, cap, slots=args.batch)
-    t, c = time.perf_counter(), time.process_time()
-    done = sum(1 for _ in stream)
-    vec_s, vec_cpu = time.perf_counter() - t, time.process_time() - c
-    vec_rate = stream.states_generated / vec_s
-    # 2. baseline, same chain, same streams
-    t, c = time.perf_counter(), time.process_time()
-    states = baseline_loop(tpm, ch, 1, range(n_base), n_min, cap)
-    base_s, base_cpu = time.perf_counter() - t, time.process_time() - c
-    base_rate = states / base_s
-    print(f"vectorised : {stream.states_generated:>10d} states ({done} chains) in {vec_s:6.2f} s = "
-          f"{vec_rate / 1e6:6.2f} M states/s wall, {stream.states_generated / vec_cpu / 1e6:6.2f} M states/CPU-s")
-    print(f"python loop: {states:>10d} states ({n_base} chains) in {base_s:6.2f} s = {base_rate / 1e6:6.3f} M states/s "
-          f"wall, {states / base_cpu / 1e6:6.3f} M states/CPU-s")
-    print(f"ratio vectorised / loop: {vec_rate / base_rate:.1f} x   (goal ≥ 5 M states/s per core)")
-
-    # 3. generation + selection end to end (screened α, β, γ sums; exact check of the survivors)
+    budget = args.rejection_budget or (20.0 if args.quick else 60.0)
     veh = PRESETS["paper-d"]
     tg = targets_from("nedc-1220", veh)
-    c = time.process_time()
-    r = generate_candidates(tpm, tg, veh, psi=(0.06, 0.04, 0.24), duration_s=args.duration, n=10**9, seed=2,
-                            batch=args.batch, max_tries=n_vec, partial_ok=True)
-    cpu = time.process_time() - c
-    print(f"generate+select: {r.tried} candidates judged, {r.accepted} accepted ({100 * r.acceptance_rate:.4f} %) "
-          f"in {r.seconds:.2f} s = {r.states_generated / r.seconds / 1e6:.2f} M states/s wall, "
-          f"{r.states_generated / cpu / 1e6:.2f} M states/CPU-s")
 
-    # 4. time to the first NEDC-equivalent candidate
-    times, tried, acc = [], 0, 0
-    for seed in range(n_seeds):
+    with tempfile.TemporaryDirectory(prefix="equicycle-bench-") as tmp:
+        t0 = time.perf_counter()
+        wh = build_warehouse(args.fleet, Path(tmp) / "wh")
+        cats = categorise(wh, categories=["urban", "mixed"])
+        tpms = {c: get_or_build_tpm(wh, c) for c in ("urban", "mixed")}
+        print(f"fleet {args.fleet}: {wh.drives(columns=['drive_id']).num_rows} drives; urban {len(cats['urban'])} "
+              f"drives, mixed {len(cats['mixed'])} drives; warehouse + TPMs in {time.perf_counter() - t0:.1f} s")
+
+        # 1. time per accepted candidate -----------------------------------------------------
+        print(f"\n1. time per accepted candidate (NEDC-1220, paper-d, 1220 s; rejection run ≤ {budget:g} s)")
+        print(f"   {'request':<28} {'conditioned':>26} {'rejection':>34} {'ratio':>8}")
+        results = {}
+        for label, cat, psi in (("urban, paper ψ", "urban", PAPER), ("urban, ψ 0.01/0.01/0.05", "urban", TIGHT),
+                                ("mixed, paper ψ", "mixed", PAPER)):
+            r = per_candidate(tpms[cat], tg, veh, psi, args.n, 1, budget)
+            results[label] = r
+            c, rej = r["cond"], r["rej"]
+            st = c.meta["sampler"]
+            c_per = r["cond_s"] / c.accepted
+            ctext = f"{c.accepted} in {r['cond_s']:6.2f} s = {c_per:6.3f} s"
+            if not isinstance(rej, int) and rej.accepted:
+                r_per = r["rej_s"] / rej.accepted
+                rtext = f"{rej.accepted} in {r['rej_s']:6.1f} s = {r_per:7.2f} s ({rej.tried} chains)"
+                ratio = f"{r_per / c_per:7.1f}x"
+            else:
+                rtext = f"0 in {r['rej_s']:6.1f} s ({rej} chains)"
+                ratio = f"> {r['rej_s'] / c_per:5.0f}x"
+            print(f"   {label:<28} {ctext:>26} {rtext:>34} {ratio:>8}")
+            print(f"      conditioned: {st['by_rejection']} by excursion rejection, {st['by_mcmc']} by MCMC, "
+                  f"{st['runs']} runs, {st['trials']} trials, {st['proposals']} proposals, pool "
+                  f"{st['pool']['excursions']} excursions in {st['pool_seconds']:.2f} s; largest share "
+                  f"{100 * st['share_max']:.1f} % (bound {100 * st['max_share']:.0f} %)")
+
+        # 2. realism ----------------------------------------------------------------------------
+        print("\n2. realism: Hellinger distance of the speed–acceleration distribution to the category's drives")
+        for cat in ("urban", "mixed"):
+            drives = [sp for _, sp in wh.iter_drive_speeds(None, drive_ids=cats[cat])]
+            h_cat = sa_histogram(*cycles_sa_points(drives))
+            key = f"{cat}, paper ψ"
+            conds = results[key]["cond"].candidates
+            m = len(conds)
+            plain = generate_candidates(tpms[cat], tg, veh, psi=1e9, duration_s=1220, n=20 * m, seed=3,
+                                        method="rejection").candidates
+
+            def dist(cands) -> float:
+                return hellinger(h_cat, sa_histogram(*cycles_sa_points([c.cycle.speed_mps for c in cands])))
+
+            d_plain = [dist(plain[i:i + m]) for i in range(0, len(plain), m)]
+            print(f"   {cat:<6}: plain chain draws {np.mean(d_plain):.3f} ± {np.std(d_plain):.3f} (20 sets of {m} "
+                  f"cycles), conditioned on NEDC at the paper's ψ {dist(conds):.3f} ({m} cycles)")
+
+        # 3. how far the transformation moves the candidates --------------------------------------
+        n_tr = 3 if args.quick else 5
+        print(f"\n3. RMS of v_eq − v_cand after the NLP transformation to exact NEDC-1220 equivalence "
+              f"(urban, {n_tr} candidates each)")
+        target = {"alpha": tg.alpha, "beta": tg.beta, "gamma": tg.gamma}
+        for label, psi in (("loose 0.1/0.08/0.3", LOOSE), ("paper 0.06/0.04/0.24", PAPER),
+                           ("tight 0.01/0.01/0.05", TIGHT)):
+            res = generate_candidates(tpms["urban"], tg, veh, psi=psi, duration_s=1220, n=n_tr, seed=11)
+            rms, solve = [], []
+            for c in res.candidates:
+                tr = transform(c.cycle, target, veh)
+                rms.append(float(np.sqrt(np.mean((tr.cycle.speed_mps - c.cycle.speed_mps) ** 2))) / KMH)
+                solve.append(tr.solve_s)
+            print(f"   {label:<22}: RMS {np.mean(rms):5.2f} km/h (min {min(rms):.2f}, max {max(rms):.2f}); "
+                  f"IPOPT {np.mean(solve):.2f} s each")
+
+        # 4. raw chain stepping -----------------------------------------------------------------
+        ch = compile_chain(tpms["urban"], vehicle=veh)
+        n_vec, n_base = (2000, 20) if args.quick else (8000, 60)
+        stream = ChainStream(ch, 1, 0, n_vec, 1220, 3660)
         t = time.perf_counter()
-        try:
-            r = generate_candidates(tpm, tg, veh, psi=(0.06, 0.04, 0.24), duration_s=args.duration, n=1, seed=seed,
-                                    batch=args.batch, max_tries=args.max_tries, time_budget_s=60)
-        except Exception as exc:  # noqa: BLE001 - report and continue
-            print(f"  seed {seed}: {type(exc).__name__}: {str(exc)[:160]}")
-            times.append(time.perf_counter() - t)
-            continue
-        times.append(time.perf_counter() - t)
-        tried += r.tried
-        acc += r.accepted
-    print(f"first NEDC-equivalent candidate (ψ 0.06/0.04/0.24, {args.duration:g} s): median {np.median(times):.3f} s "
-          f"over {n_seeds} seeds (min {min(times):.3f}, max {max(times):.3f}); acceptance "
-          f"{acc}/{tried} = {100 * acc / max(tried, 1):.3f} %   (goal ≤ 1 s)")
+        sum(1 for _ in stream)
+        vec = stream.states_generated / (time.perf_counter() - t)
+        t = time.perf_counter()
+        states = baseline_loop(ch, 1, range(n_base), 1220, 3660)
+        base = states / (time.perf_counter() - t)
+        print(f"\n4. chain stepping (urban): vectorised {vec / 1e6:.2f} M states/s, per-step loop "
+              f"{base / 1e6:.3f} M states/s, ratio {vec / base:.1f}x")
 
 
 if __name__ == "__main__":

@@ -97,6 +97,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from equicycle.errors import GenerationError
 from tasks.markov.select import Criteria, Targets, evaluate_batch
 from tasks.vehicle import TRACTION, Vehicle, modes
 
@@ -105,6 +106,8 @@ IntArray = npt.NDArray[np.int64]
 
 #: samples a pool holds, approximately (sizing only; the count per lane is fixed)
 POOL_SAMPLES = 1 << 22
+#: a pool whose excursions turn out this much longer than the TPM's estimate is refused (never cut short)
+POOL_SAMPLES_LIMIT = 8 * POOL_SAMPLES
 #: lanes stepped together while drawing a pool (part of the reproducibility contract)
 POOL_LANES = 1024
 #: spawn-key tags of the pool's and the candidates' streams
@@ -212,6 +215,11 @@ def _walk_lanes(chain: Any, pool_seed: int, lanes: int, per_lane: int,
     written = np.zeros(lanes, dtype=np.int64)       # final sample counts, by lane
     step = 0
     while row.size:
+        if step % 256 == 0 and int(wp.sum() + written.sum()) > POOL_SAMPLES_LIMIT:
+            raise GenerationError(
+                f"the chain's excursions (standstill to standstill) are far longer than its TPM suggests: a pool of "
+                f"{lanes} × {per_lane} excursions passed {POOL_SAMPLES_LIMIT} samples; use method 'rejection' for "
+                "this category", where="conditioned", lanes=lanes, per_lane=per_lane)
         if int(wp.max()) >= width:
             grow = np.empty((lanes, 2 * width), dtype=np.int32)
             grow[:, :width] = buf
@@ -286,9 +294,7 @@ def pool_size_for(tpm: Any, cap: int, lanes: int = POOL_LANES, samples: int = PO
     arrivals = float(np.asarray(tpm.counts)[into].sum())
     mean_len = float(np.asarray(tpm.counts).sum()) / arrivals if arrivals > 0 else cap + 1.0
     mean_len = min(max(mean_len, 2.0), cap + 1.0)
-    per_lane = math.ceil(samples / (lanes * mean_len))
-    # whatever the estimate, a pool never exceeds 16 × samples (every excursion cut at the cap)
-    return int(max(4, min(per_lane, 4096, (16 * samples) // (lanes * (cap + 1)))))
+    return int(max(4, min(math.ceil(samples / (lanes * mean_len)), 4096)))
 
 
 def build_pool(chain: Any, vehicle: Vehicle, pool_seed: int, per_lane: int, cap: int,
