@@ -158,7 +158,7 @@ def generate_cmd(
     rows = [{"file": Path(c["path"]).name, "alpha": c["alpha"], "beta": c["beta"], "gamma": c["gamma"],
              "dα %": 100 * c["rel_dev"]["alpha"], "dβ %": 100 * c["rel_dev"]["beta"],
              "dγ %": 100 * c["rel_dev"]["gamma"], "duration_s": c["duration_s"],
-             "distance_km": c["distance_m"] / 1000.0, "found by": c["how"]} for c in cands]
+             "distance_km": c["distance_m"] / 1000.0} for c in cands]
     if method == "conditioned":
         st = res.meta["sampler"]
         title = (f"{res.accepted} candidates (conditioned: {st['by_rejection']} by excursion-level rejection, "
