@@ -162,7 +162,9 @@ def test_a_tpm_without_transitions_or_without_a_way_back_is_a_generation_error()
     ch = compile_chain(t2)  # (0,0) → (0,0) only: valid chain, but a cycle that never moves …
     assert ch.info["n_transitions"] == 1
     with pytest.raises(GenerationError, match="found 0 of 1"):
-        generate_candidates(t2, (300.0, 0.8, 0.1), VEH, duration_s=20, n=1, seed=0, max_tries=50)
+        generate_candidates(t2, (300.0, 0.8, 0.1), VEH, duration_s=20, n=1, seed=0, max_tries=50, method="rejection")
+    with pytest.raises(GenerationError, match="never leaves standstill"):
+        generate_candidates(t2, (300.0, 0.8, 0.1), VEH, duration_s=20, n=1, seed=0)
 
 
 # ------------------------------------------------------------------------------- generation
