@@ -116,3 +116,35 @@ class OrderFailedError(EquicycleError):
     """An order ran but its deliverables failed the validation checks (kept for inspection)."""
 
     exit_code = 3
+
+
+#: I/O errors that say the same thing on every try (a wrong path, a missing permission)
+_PERMANENT_OS_ERRORS = (FileNotFoundError, FileExistsError, PermissionError, IsADirectoryError, NotADirectoryError)
+
+
+def is_transient(exc: BaseException) -> bool:
+    """True for errors worth retrying (an allow-list): I/O and network failures that may pass on a
+    second try, a Delta commit conflict, and a rig link failure. Every other product error (bad
+    input, infeasible target, empty warehouse, failed generation) fails the same way every time."""
+    if isinstance(exc, RigError):
+        return True
+    if isinstance(exc, EquicycleError):
+        return False
+    if isinstance(exc, _PERMANENT_OS_ERRORS):
+        return False
+    if isinstance(exc, (TimeoutError, ConnectionError, OSError)):
+        return True
+    try:
+        from deltalake.exceptions import CommitFailedError
+    except ImportError:  # pragma: no cover - deltalake is a dependency
+        return False
+    return isinstance(exc, CommitFailedError)
+
+
+def retry_if_transient(task: Any, task_run: Any, state: Any) -> bool:
+    """Prefect ``retry_condition_fn``: retry a failed task run only when :func:`is_transient` says so."""
+    try:
+        state.result()
+    except BaseException as exc:  # noqa: BLE001 - classified, not handled
+        return is_transient(exc)
+    return False

@@ -25,13 +25,9 @@ import pyarrow.parquet as pq
 
 from equicycle.errors import CycleError, UnitError, UnknownCycleError
 from equicycle.paths import CYCLES_DIR
+from equicycle.units import SPEED_UNITS, TIME_UNITS
 from schemas.cycle import CYCLE_SCHEMA
 
-#: speed unit → factor to m/s
-SPEED_UNITS = {"mps": 1.0, "m/s": 1.0, "kmh": 1.0 / 3.6, "km/h": 1.0 / 3.6, "kph": 1.0 / 3.6,
-               "mph": 0.44704}
-#: time unit → factor to s
-TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9, "min": 60.0, "h": 3600.0}
 
 CATALOG_FILE = "catalog.json"
 

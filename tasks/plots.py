@@ -10,10 +10,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from equicycle.units import KMH_PER_MPS
 
 from tasks.vehicle import BRAKING, TRACTION, Vehicle, modes  # noqa: E402
 
-KMH = 3.6
 
 
 def check_image_path(out: str | Path) -> Path:
@@ -55,9 +55,9 @@ def plot_cycle(t_s: np.ndarray, speed_mps: np.ndarray, veh: Vehicle, out: str | 
     fig, ax = plt.subplots(figsize=(11, 3.6), dpi=110)
     _shade(ax, t_s, m == TRACTION, "tab:green", "traction")
     _shade(ax, t_s, m == BRAKING, "tab:red", "braking")
-    ax.plot(t_s, speed_mps * KMH, color="black", lw=1.0, label=title or "speed")
+    ax.plot(t_s, speed_mps * KMH_PER_MPS, color="black", lw=1.0, label=title or "speed")
     for label, t2, v2 in overlays:
-        ax.plot(t2, np.asarray(v2) * KMH, lw=1.0, label=label)
+        ax.plot(t2, np.asarray(v2) * KMH_PER_MPS, lw=1.0, label=label)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("speed [km/h]")
     ax.set_xlim(t_s[0], t_s[-1])

@@ -34,6 +34,7 @@ import numpy as np
 import numpy.typing as npt
 
 from equicycle.errors import VehicleError
+from equicycle.units import KMH  # noqa: F401 - 1 km/h in m/s, re-exported
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -51,7 +52,6 @@ IDLE_SPEED_MPS = 1e-2
 #: |v_k − v_coast(v_{k−1})| within this is coasting [m/s]; above is traction, below braking
 MODE_TOL_MPS = 1e-6
 
-KMH = 1.0 / 3.6  # 1 km/h in m/s
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ import pytest
 from rich.console import Console
 
 from equicycle.cli import main
-from equicycle.output import table
+from equicycle.cli.output import table
 
 ROOT = Path(__file__).resolve().parents[1]
 CAN = ROOT / "data" / "sample" / "can"

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import pyarrow as pa
 
@@ -29,18 +29,20 @@ def category_hashes(rules: Rules = None, vehicle: str | Vehicle = "paper-d") -> 
 
 
 def categorise(wh: Any, rules: Rules = None, version: int | None = None, vehicle: str | Vehicle = "paper-d",
-               categories: list[str] | None = None) -> dict[str, list[str]]:
+               categories: list[str] | None = None,
+               progress: Callable[[int, int], None] | None = None) -> dict[str, list[str]]:
     """category → sorted drive_ids of dataset ``version`` (default: current), built-ins first.
 
-    Drive statistics missing for that version are computed first (incrementally). ``categories``
-    restricts the evaluation to some names (raises :class:`InputError` for unknown ones).
+    Drive statistics missing for that version are computed first (incrementally; ``progress(done,
+    total)`` is called per drive). ``categories`` restricts the evaluation to some names (raises
+    :class:`InputError` for unknown ones).
     """
     defs = definitions(rules)
     if categories is not None:
         for c in categories:
             resolve(c, defs, where="categorise")
     dv = _dataset_version(wh, version)
-    stats = drive_stats_table(wh, dv, vehicle)
+    stats = drive_stats_table(wh, dv, vehicle, progress=progress)
     drives = wh.drives(dv)
     return memberships(category_frame(drives, stats), defs, categories)
 
@@ -67,10 +69,11 @@ def store_memberships(wh: Any, members: Mapping[str, list[str]], dataset_version
 
 
 def categorise_and_store(wh: Any, rules: Rules = None, version: int | None = None,
-                         vehicle: str | Vehicle = "paper-d") -> dict[str, Any]:
+                         vehicle: str | Vehicle = "paper-d",
+                         progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Categorise, record in ``categories`` and summarise: counts, hashes, versions (CLI payload)."""
     dv = _dataset_version(wh, version)
-    members = categorise(wh, rules, dv, vehicle)
+    members = categorise(wh, rules, dv, vehicle, progress=progress)
     hashes = category_hashes(rules, vehicle)
     tv = store_memberships(wh, members, dv, hashes)
     defs = definitions(rules)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from equicycle.units import KMH_PER_MPS
 
 from tasks.markov.tpm import TransitionMatrix
 
@@ -23,7 +24,7 @@ def plot_occupancy(tpm: TransitionMatrix, out: str | Path, title: str | None = N
     se, ae = grid_edges(tpm)
     occ[occ == 0] = np.nan
     fig, ax = plt.subplots(figsize=(9, 5), dpi=110)
-    mesh = ax.pcolormesh(se * 3.6, ae, occ.T, norm=LogNorm(vmin=1, vmax=max(np.nanmax(occ), 1.0)),
+    mesh = ax.pcolormesh(se * KMH_PER_MPS, ae, occ.T, norm=LogNorm(vmin=1, vmax=max(np.nanmax(occ), 1.0)),
                          cmap="viridis", shading="flat")
     fig.colorbar(mesh, ax=ax, label="samples per state")
     ax.set_xlabel("speed [km/h]")

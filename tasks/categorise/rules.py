@@ -55,6 +55,7 @@ import pyarrow as pa
 import yaml
 
 from equicycle.errors import InputError
+from equicycle.units import KMH
 from schemas import load_json_schema
 from schemas.stats import STAT_COLUMNS
 
@@ -74,7 +75,7 @@ BUILTIN: dict[str, dict[str, Any]] = {
 SCHEMES = {"speed": ("urban", "mixed", "highway"), "distance": ("short", "medium", "long")}
 
 #: unit aliases accepted at the edge: suffix → (SI suffix, factor to SI)
-ALIASES = {"_kmh": ("_mps", 1 / 3.6), "_km": ("_m", 1000.0), "_kw": ("_w", 1000.0), "_kj": ("_j", 1000.0),
+ALIASES = {"_kmh": ("_mps", KMH), "_km": ("_m", 1000.0), "_kw": ("_w", 1000.0), "_kj": ("_j", 1000.0),
            "_mj": ("_j", 1e6)}
 #: measure() names accepted for the renamed columns
 RENAMED = {k: col for k, (col, *_rest) in STAT_COLUMNS.items() if k != col}

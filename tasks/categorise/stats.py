@@ -18,7 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 from datetime import datetime, timezone
-from typing import Any, Iterable
+from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 import numpy.typing as npt
@@ -99,7 +99,7 @@ def _existing_keys(wh: Any, vh: str) -> set[tuple[str, str]]:
 
 
 def compute_drive_stats(wh: Any, vehicle: str | Vehicle = "paper-d", version: int | None = None,
-                        progress: bool = False) -> dict[str, Any]:
+                        progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Compute statistics of the drives of dataset ``version`` (default: current) that have none yet.
 
     Returns ``{"version": drive_stats table version, "n_new": drives computed now,
@@ -117,18 +117,24 @@ def compute_drive_stats(wh: Any, vehicle: str | Vehicle = "paper-d", version: in
     if not todo:
         return {"version": table_version(wh, TABLE), "n_new": 0, **out}
     speeds = wh.iter_drive_speeds(dv, drive_ids=sorted(todo))
-    if progress:
-        from equicycle.output import track
-
-        speeds = track(speeds, len(todo), "drive statistics")
+    if progress is not None:
+        speeds = _reporting(speeds, len(todo), progress)
     tab = stats_rows(veh, ((d, todo[d], v) for d, v in speeds), dv)
     ver = append_table(wh, TABLE, tab, DRIVE_STATS_SCHEMA,
                        meta={"equicycle.dataset_version": str(dv), "equicycle.vehicle_hash": vh})
     return {"version": ver, "n_new": tab.num_rows, **out}
 
 
+def _reporting(items: Iterable[Any], total: int, progress: Callable[[int, int], None]) -> Iterator[Any]:
+    """Yield ``items``, calling ``progress(done, total)`` before the first and after each."""
+    progress(0, total)
+    for i, x in enumerate(items, 1):
+        yield x
+        progress(i, total)
+
+
 def drive_stats_table(wh: Any, version: int | None = None, vehicle: str | Vehicle = "paper-d",
-                      compute_missing: bool = True) -> pa.Table:
+                      compute_missing: bool = True, progress: Callable[[int, int], None] | None = None) -> pa.Table:
     """drive_stats rows of exactly the drives of dataset ``version`` (matching drive_id and ingest_id).
 
     With ``compute_missing`` the missing rows are computed first (incrementally).
@@ -137,7 +143,7 @@ def drive_stats_table(wh: Any, version: int | None = None, vehicle: str | Vehicl
     vh = vehicle_hash(veh)
     dv = _dataset_version(wh, version)
     if compute_missing:
-        compute_drive_stats(wh, veh, dv)
+        compute_drive_stats(wh, veh, dv, progress=progress)
     drives = wh.drives(dv, columns=["drive_id", "ingest_id"])
     tab = read_table(wh, TABLE, DRIVE_STATS_SCHEMA)
     tab = tab.filter(pc.equal(tab["vehicle_hash"], vh))

@@ -29,6 +29,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from equicycle.errors import InputError, WarehouseError
+from equicycle.units import KMH_PER_MPS
 from schemas.stats import TPM_INDEX_SCHEMA
 from tasks.categorise.categories import Rules, categorise
 from tasks.categorise.rules import definition_hash, definitions, resolve
@@ -174,6 +175,6 @@ def summary(tpm: TransitionMatrix) -> dict[str, Any]:
     out = {k: m.get(k) for k in keys}
     out.update(n_speed=tpm.n_speed, n_accel=tpm.n_accel, n_states_grid=tpm.n_states,
                n_dead_ends=int(tpm.dead_ends().size), accel_min_mps2=tpm.accel_min_mps2,
-               max_speed_kmh=(tpm.n_speed - 1) * tpm.speed_bin_mps * 3.6)
+               max_speed_kmh=(tpm.n_speed - 1) * tpm.speed_bin_mps * KMH_PER_MPS)
     return out
 

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import fnmatch
 import hashlib
-import sys
 import uuid
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -158,7 +157,8 @@ def drive_id_of(sha256: str, index: int) -> str:
 
 
 def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfile,
-           warehouse: str | Path | Warehouse | None = None, progress: bool | None = None,
+           warehouse: str | Path | Warehouse | None = None,
+           progress: Callable[[int, int], None] | bool | None = None,
            on_file: Callable[[Path], None] | None = None) -> IngestResult:
     """Ingest files or folders into the warehouse as one atomic commit.
 
@@ -167,7 +167,8 @@ def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfi
     paths : files or folders (folders are searched, see :func:`expand_paths`).
     profile : a :class:`SourceProfile`, a profile file (YAML/JSON) or a dict.
     warehouse : a :class:`Warehouse` or its path/URI (default: ``$EQUICYCLE_WAREHOUSE``).
-    progress : show a rich progress bar on stderr (None: only when stderr is a terminal).
+    progress : called as ``progress(files_done, files_total)`` before the first file and after
+        each one (the CLI draws its progress bar from it); None or False: no calls.
     on_file : called with each file before it is read (for callers' own progress).
 
     Returns
@@ -190,11 +191,12 @@ def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfi
     q_rows: list[dict[str, Any]] = []
     f_rows: list[dict[str, Any]] = []
 
-    if progress is None:
-        progress = sys.stderr.isatty()
-    from equicycle.output import track
-
-    for p in track(files, total=len(files), description="ingest", enabled=progress):
+    report = progress if callable(progress) else None
+    if report is not None:
+        report(0, len(files))
+    for i_file, p in enumerate(files):
+        if report is not None and i_file:
+            report(i_file, len(files))
         if on_file is not None:
             on_file(p)
         sha: str | None = None
@@ -230,6 +232,8 @@ def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfi
         res.ingested.append({"file": str(p), "sha256": sha, "format": fmt, "drive_ids": ids, "samples": n_samp,
                              "notes": norm.notes})
 
+    if report is not None:
+        report(len(files), len(files))
     samples = _samples_table(sample_parts)
     drives = pa.Table.from_pylist(drive_rows, schema=DRIVES_SCHEMA)
     quarantine = pa.Table.from_pylist(q_rows, schema=QUARANTINE_SCHEMA)

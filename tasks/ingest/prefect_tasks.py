@@ -12,11 +12,13 @@ from pathlib import Path
 
 from prefect import task
 
+from equicycle.errors import retry_if_transient
 from tasks.ingest.ingest import ingest
 from tasks.ingest.warehouse import Warehouse
 
 
-@task(name="ingest-files", retries=2, retry_delay_seconds=[2, 10], task_run_name="ingest {profile}")
+@task(name="ingest-files", retries=2, retry_delay_seconds=[2, 10], task_run_name="ingest {profile}",
+      retry_condition_fn=retry_if_transient)
 def ingest_task(paths: list[str], profile: str, warehouse: str | None = None) -> dict:
     """Ingest files/folders with a profile; returns the IngestResult as a dict (ids, counts, version)."""
     res = ingest([Path(p) for p in paths], profile, warehouse, progress=False)

@@ -505,7 +505,7 @@ def utcnow() -> datetime:
 
 def json_str(obj: Any) -> str:
     """Compact, key-sorted JSON (for the profile/tags/quality columns)."""
-    from equicycle.output import jsonable
+    from equicycle.jsonable import jsonable
 
     return json.dumps(jsonable(obj), sort_keys=True, separators=(",", ":"))
 

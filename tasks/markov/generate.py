@@ -77,6 +77,7 @@ import numpy as np
 import numpy.typing as npt
 
 from equicycle.errors import GenerationError, InputError
+from equicycle.units import KMH_PER_MPS
 from tasks.cycles import Cycle, write_cycle
 from tasks.markov.select import (
     Criteria,
@@ -579,7 +580,7 @@ class Candidate:
         m = self.measures
         return {"k": self.k, "alpha": m["alpha"], "beta": m["beta"], "gamma": m["gamma"], "rel_dev": self.rel_dev,
                 "duration_s": m["duration_s"], "distance_m": m["distance_m"],
-                "mean_pos_speed_kmh": m["mean_pos_speed_mps"] * 3.6, "idle_share": m["idle_share"],
+                "mean_pos_speed_kmh": m["mean_pos_speed_mps"] * KMH_PER_MPS, "idle_share": m["idle_share"],
                 "sa_distance": self.sa_distance, "how": self.how}
 
 

@@ -13,7 +13,7 @@ from typing import Any, Sequence
 
 from prefect import task
 
-from equicycle.output import jsonable
+from equicycle.jsonable import jsonable
 
 
 def generate_and_write(tpm_path: str, targets: Any, vehicle: Any, psi: Sequence[float] | str, duration_s: float,

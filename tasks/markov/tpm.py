@@ -67,11 +67,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from equicycle.errors import CycleError, InputError
+from equicycle.units import KMH
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
-KMH = 1.0 / 3.6
 DEAD_END_POLICY = "reroute-same-speed"
 META_KEY = b"equicycle.tpm"
 FORMAT_VERSION = 1

@@ -28,7 +28,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from equicycle import __version__
-from equicycle.output import jsonable
+from equicycle.jsonable import jsonable
 from equicycle.paths import ROOT
 
 MANIFEST_NAME = "manifest.json"

@@ -28,8 +28,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from equicycle.errors import EquicycleError, OrderError
+from equicycle.units import KMH
 
-KMH = 1.0 / 3.6
 
 #: measures a reference cycle can lend to the targets
 MATCHABLE = ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j", "p_max_w")

@@ -1,7 +1,8 @@
 """Prefect task wrappers of the order and refresh steps (:mod:`tasks.order.steps`).
 
 Thin by design: each task calls one plain function and returns paths, versions and small
-dicts. Retries only where a failure can be transient (warehouse I/O); a bad order, an
+dicts. Retries only errors on the allow-list of :func:`equicycle.errors.is_transient` (I/O,
+commit conflicts, rig links); a bad order, an
 infeasible target or a decode error fails the same way every time and is not retried.
 """
 
@@ -11,20 +12,9 @@ from typing import Any, Sequence
 
 from prefect import task
 
-from equicycle.errors import InputError
+from equicycle.errors import retry_if_transient
 from tasks.order import steps
 from tasks.order.model import resolve_targets, validate_order
-
-
-def _transient(task_, task_run, state) -> bool:
-    """Retry condition: anything but a product input error (those fail the same way every time)."""
-    try:
-        state.result()
-    except InputError:
-        return False
-    except Exception:  # noqa: BLE001
-        return True
-    return False
 
 
 @task(name="validate-order", task_run_name="validate {order_id}")
@@ -35,12 +25,12 @@ def validate_order_task(order: Any, warehouse: str | None = None, order_id: str 
     return {"order": o.model_dump(mode="json"), "targets": resolve_targets(o)}
 
 
-@task(name="pin-dataset", retries=2, retry_delay_seconds=[2, 5], retry_condition_fn=_transient)
+@task(name="pin-dataset", retries=2, retry_delay_seconds=[2, 5], retry_condition_fn=retry_if_transient)
 def pin_dataset_task(warehouse: str | None, dataset_version: int | None) -> dict[str, Any]:
     return steps.pin_dataset(warehouse, dataset_version)
 
 
-@task(name="get-or-build-tpm", retries=2, retry_delay_seconds=[2, 5], retry_condition_fn=_transient)
+@task(name="get-or-build-tpm", retries=2, retry_delay_seconds=[2, 5], retry_condition_fn=retry_if_transient)
 def prepare_tpm_task(warehouse: str | None, category: str | None, filters: dict[str, Any] | None,
                      dataset_version: int, work_dir: str) -> dict[str, Any]:
     return steps.prepare_tpm(warehouse, category, filters, dataset_version, work_dir)
@@ -71,7 +61,7 @@ def transform_task(candidate: dict[str, Any], targets: dict[str, float], vehicle
 
 
 @task(name="rig-run", task_run_name="rig {out_json}", retries=1, retry_delay_seconds=5,
-      retry_condition_fn=_transient)
+      retry_condition_fn=retry_if_transient)
 def rig_task(equivalent: dict[str, Any], vehicle: Any, rig: str, rig_params: dict[str, Any] | None,
              out_json: str) -> dict[str, Any]:
     return steps.rig_one(equivalent, vehicle, rig, rig_params, out_json)
@@ -94,12 +84,12 @@ def scan_sources_task(warehouse: str | None, landing: str | None,
             "n_new": sum(len(g["paths"]) for g in fresh)}
 
 
-@task(name="update-categories", retries=1, retry_delay_seconds=5, retry_condition_fn=_transient)
+@task(name="update-categories", retries=1, retry_delay_seconds=5, retry_condition_fn=retry_if_transient)
 def update_categories_task(warehouse: str | None, vehicle: Any = "paper-d", rules: Any = None) -> dict[str, Any]:
     return steps.update_categories(warehouse, vehicle, rules)
 
 
-@task(name="rebuild-changed-tpms", retries=1, retry_delay_seconds=5, retry_condition_fn=_transient)
+@task(name="rebuild-changed-tpms", retries=1, retry_delay_seconds=5, retry_condition_fn=retry_if_transient)
 def rebuild_tpms_task(warehouse: str | None, rules: Any = None, vehicle: Any = "paper-d") -> list[dict[str, Any]]:
     return steps.rebuild_changed_tpms(warehouse, rules, vehicle)
 

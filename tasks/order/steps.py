@@ -32,7 +32,7 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from equicycle.errors import EquicycleError, InputError, WarehouseError
-from equicycle.output import jsonable
+from equicycle.jsonable import jsonable
 from tasks.cycles import Cycle, read_cycle, resolve_cycle, write_cycle
 from tasks.order.manifest import table_versions
 from tasks.vehicle import load_vehicle

@@ -20,16 +20,16 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from equicycle.units import KMH_PER_MPS
 from matplotlib.colors import LogNorm  # noqa: E402
 
 from tasks.vehicle import a_max_mps2  # noqa: E402
 
-KMH = 3.6
 #: bins of the speed–acceleration distributions: 2 km/h × 1 km/h/s. The acceleration bins are
 #: centred on multiples of 1 km/h/s (= 1/3.6 m/s²) so that Markov traces, whose speeds lie on the
 #: TPM's 1 km/h grid, do not alias into empty bins.
 SA_SPEED_EDGES_KMH = np.arange(0.0, 162.0, 2.0)
-SA_ACCEL_EDGES_MPS2 = (np.arange(-15, 16) - 0.5) / 3.6
+SA_ACCEL_EDGES_MPS2 = (np.arange(-15, 16) - 0.5) / KMH_PER_MPS
 
 COLORS = {"reference": "0.45", "candidate": "tab:blue", "equivalent": "tab:red"}
 
@@ -50,13 +50,13 @@ def fig_traces(rows: Sequence[dict], reference: tuple[str, np.ndarray, np.ndarra
     fig, axes = plt.subplots(n, 1, figsize=(11, 2.6 * n + 0.4), dpi=100, squeeze=False, sharex=True)
     for ax, row in zip(axes[:, 0], rows):
         if reference is not None:
-            ax.plot(reference[1], reference[2] * KMH, color=COLORS["reference"], lw=0.9, label=reference[0])
+            ax.plot(reference[1], reference[2] * KMH_PER_MPS, color=COLORS["reference"], lw=0.9, label=reference[0])
         if row.get("candidate") is not None:
             t, v = row["candidate"]
-            ax.plot(t, v * KMH, color=COLORS["candidate"], lw=0.9, label="candidate (CDC)")
+            ax.plot(t, v * KMH_PER_MPS, color=COLORS["candidate"], lw=0.9, label="candidate (CDC)")
         if row.get("equivalent") is not None:
             t, v = row["equivalent"]
-            ax.plot(t, v * KMH, color=COLORS["equivalent"], lw=0.9, ls="--", label="equivalent (EqDC)")
+            ax.plot(t, v * KMH_PER_MPS, color=COLORS["equivalent"], lw=0.9, ls="--", label="equivalent (EqDC)")
         ax.set_ylabel("speed [km/h]")
         ax.set_title(row["name"], fontsize=10, loc="left")
         ax.set_ylim(bottom=0)
@@ -81,12 +81,12 @@ def fig_speed_accel(cycles: Sequence[tuple[str, str, np.ndarray, float]]) -> byt
         vp, a = backward_accel(v, dt)
         moving = (vp > 0) | (a > 0)
         lab = {"candidate": "candidates (CDC)", "equivalent": "equivalents (EqDC)"}.get(kind, label)
-        ax.scatter(vp[moving] * KMH, a[moving], s=4 if kind != "reference" else 6, alpha=0.35,
+        ax.scatter(vp[moving] * KMH_PER_MPS, a[moving], s=4 if kind != "reference" else 6, alpha=0.35,
                    color=COLORS.get(kind, "k"), label=None if lab in seen else lab, lw=0)
         seen.add(lab)
-    vmax = max([float(np.max(c[2])) for c in cycles] + [60 / KMH]) * KMH
+    vmax = max([float(np.max(c[2])) for c in cycles] + [60 / KMH_PER_MPS]) * KMH_PER_MPS
     vv = np.linspace(0.0, max(vmax * 1.05, 70.0), 400)
-    ax.plot(vv, a_max_mps2(vv / KMH), color="k", lw=1.5, label="a_max(v)")
+    ax.plot(vv, a_max_mps2(vv / KMH_PER_MPS), color="k", lw=1.5, label="a_max(v)")
     ax.axhline(0, color="0.6", lw=0.6)
     ax.set_xlabel("speed v_{k−1} [km/h]")
     ax.set_ylabel("acceleration (v_k − v_{k−1})/Δt [m/s²]")
@@ -101,7 +101,7 @@ def fig_speed_accel(cycles: Sequence[tuple[str, str, np.ndarray, float]]) -> byt
 
 def sa_histogram(v_mps: np.ndarray, a_mps2: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
     """Normalised speed–acceleration frequency distribution on the report's fixed bins."""
-    h, _, _ = np.histogram2d(np.asarray(v_mps) * KMH, np.asarray(a_mps2),
+    h, _, _ = np.histogram2d(np.asarray(v_mps) * KMH_PER_MPS, np.asarray(a_mps2),
                              bins=[SA_SPEED_EDGES_KMH, SA_ACCEL_EDGES_MPS2], weights=weights)
     s = h.sum()
     return h / s if s > 0 else h

@@ -31,7 +31,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from equicycle.output import jsonable
+from equicycle.jsonable import jsonable
+from equicycle.units import KMH_PER_MPS
 from tasks.cycles import Cycle
 from tasks.measures import measure
 from tasks.report.figures import (
@@ -59,7 +60,7 @@ EQUALITY_KEYS = ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j")
 def table4_row(label: str, kind: str, c: Cycle, veh: Vehicle) -> dict[str, Any]:
     m = measure(veh, c.speed_mps, c.dt_s, where=label)
     return {"label": label, "kind": kind, "duration_s": m["duration_s"], "distance_km": m["distance_m"] / 1000.0,
-            "mean_pos_speed_kmh": m["mean_pos_speed_mps"] * 3.6, "idle_pct": 100.0 * m["idle_share"],
+            "mean_pos_speed_kmh": m["mean_pos_speed_mps"] * KMH_PER_MPS, "idle_pct": 100.0 * m["idle_share"],
             "alpha": m["alpha"], "beta": m["beta"], "gamma": m["gamma"], "mtf_air_n": m["mtf_air_n"],
             "mtf_roll_n": m["mtf_roll_n"], "mtf_m_n": m["mtf_m_n"], "mtf_total_n": m["mtf_total_n"],
             "p_avg_kw": m["p_avg_w"] / 1000.0, "e_recup_kj": m["e_recup_j"] / 1000.0,

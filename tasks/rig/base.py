@@ -30,6 +30,7 @@ import numpy.typing as npt
 import pyarrow as pa
 
 from equicycle.errors import CycleError, RigError
+from equicycle.units import KMH_PER_MPS
 from tasks.cycles import Cycle
 from tasks.rig.driver import PIDriver
 from tasks.rig.params import RigParams, load_rig_params
@@ -169,7 +170,7 @@ def drive(rig: Rig, cycle: Cycle, vehicle: Vehicle, params: "RigParams | dict | 
     n_steps = int(round(t_end * step_hz))
     ref = reference_at(cycle, np.arange(n_steps + 2) * h).tolist()
     driver = PIDriver(vehicle, params)
-    abort_err = params.driver.abort_error_kmh / 3.6
+    abort_err = params.driver.abort_error_kmh / KMH_PER_MPS
     abort_steps = int(round(params.driver.abort_after_s * step_hz))
 
     rows: list[tuple] = []
@@ -192,7 +193,7 @@ def drive(rig: Rig, cycle: Cycle, vehicle: Vehicle, params: "RigParams | dict | 
                 bad += 1
                 if bad >= abort_steps:
                     completed = False
-                    reason = (f"the vehicle cannot follow the reference: speed error {err * 3.6:+.1f} km/h for "
+                    reason = (f"the vehicle cannot follow the reference: speed error {err * KMH_PER_MPS:+.1f} km/h for "
                               f"{params.driver.abort_after_s:g} s at t={state[0]:.1f} s (engine or brake limit)")
                     break
             else:

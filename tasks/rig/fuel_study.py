@@ -31,6 +31,7 @@ import numpy.typing as npt
 
 from equicycle.errors import InputError
 from equicycle.paths import ROOT, SAMPLE_DIR
+from equicycle.units import MPH
 from tasks.cycles import Cycle, cycle_from_arrays
 from tasks.measures import mtf
 from tasks.rig.params import RigParams, load_rig_params
@@ -38,7 +39,6 @@ from tasks.rig.runner import rig_metrics, run_on_rig
 from tasks.vehicle import IDLE_SPEED_MPS, Vehicle, load_vehicle
 
 FloatArray = npt.NDArray[np.float64]
-MPH = 0.44704
 COMPONENTS = ("mtf_air_n", "mtf_roll_n", "mtf_m_n")
 
 

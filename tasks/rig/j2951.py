@@ -29,10 +29,10 @@ import numpy.typing as npt
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
 from equicycle.errors import InputError
+from equicycle.units import KMH_PER_MPS, MPH
 from tasks.vehicle import Vehicle, resistance_n
 
 FloatArray = npt.NDArray[np.float64]
-MPH = 0.44704
 J2951_DT_S = 0.1
 #: speeds at or below this are 0 in J2951 [m/s]
 J2951_ZERO_MPS = 0.03
@@ -95,7 +95,7 @@ def j2951(vehicle: Vehicle, t_s: npt.ArrayLike, target_mps: npt.ArrayLike, drive
     eer = (1.0 - (1.0 + dr / 100.0) / (1.0 + er / 100.0)) * 100.0
     return {"er": er, "dr": dr, "eer": eer, "ascr": rating(parts["asc_d_mps"], parts["asc_t_mps"]),
             "iwr": rating(parts["iw_d_j"], parts["iw_t_j"]),
-            "rmsse_kmh": float(np.sqrt(np.mean((v_d - v_t) ** 2)) * 3.6), **parts}
+            "rmsse_kmh": float(np.sqrt(np.mean((v_d - v_t) ** 2)) * KMH_PER_MPS), **parts}
 
 
 def tolerance_violations(t_s: npt.ArrayLike, target_mps: npt.ArrayLike, driven_mps: npt.ArrayLike,
@@ -125,6 +125,6 @@ def tolerance_violations(t_s: npt.ArrayLike, target_mps: npt.ArrayLike, driven_m
         edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
         for s, e in zip(edges[::2], edges[1::2]):
             out.append({"t_start_s": float(t[s]), "t_end_s": float(t[e - 1]), "side": side,
-                        "max_excess_kmh": float(exc[s:e].max() * 3.6)})
+                        "max_excess_kmh": float(exc[s:e].max() * KMH_PER_MPS)})
     out.sort(key=lambda d: d["t_start_s"])
     return out

@@ -34,11 +34,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from equicycle.units import KMH
 
 from tasks.rig.params import EngineParams, FuelParams, GearboxParams
 
 RPM_PER_RADPS = 30.0 / math.pi
-KMH = 1.0 / 3.6
 #: knot spacing of the precomputed full-load table (linear in between, so exact for knots on the grid) [rpm]
 _TABLE_RPM = 5.0
 

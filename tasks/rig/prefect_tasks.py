@@ -13,7 +13,7 @@ from typing import Any
 
 from prefect import task
 
-from equicycle.output import jsonable
+from equicycle.jsonable import jsonable
 
 
 def run_and_store(cycle: str, vehicle: Any = None, rig: str = "simulated", rig_params: Any = None,

@@ -11,7 +11,7 @@ from typing import Any, Mapping, Sequence
 
 from prefect import task
 
-from equicycle.output import jsonable
+from equicycle.jsonable import jsonable
 from tasks.cycles import resolve_cycle, write_cycle
 from tasks.transform.core import transform
 

@@ -39,6 +39,7 @@ import numpy as np
 import numpy.typing as npt
 
 from equicycle.errors import InputError
+from equicycle.units import KMH_PER_MPS
 from tasks.cycles import Cycle
 from tasks.vehicle import (
     BRAKING,
@@ -143,7 +144,7 @@ class TransformOptions:
     """
 
     margin_mps: float = 1e-4
-    v_max_mps: float = 180.0 / 3.6
+    v_max_mps: float = 180.0 / KMH_PER_MPS
     decel_max_mps2: float | None = None
     tol: float = 1e-6
     max_iter: int = 1000

@@ -53,6 +53,7 @@ from typing import TYPE_CHECKING
 import can
 import numpy as np
 import numpy.typing as npt
+from equicycle.units import CHANNEL_UNITS as _EXTRA_UNITS
 
 from tasks.ingest.dbc import MessageRef, find_signal, load_dbc, parse_message_ref, speed_unit_factor
 from tasks.ingest.readers.base import EXTRA_KEYS, RawTrace, ReaderError, interp_onto, median_rate_hz
@@ -77,14 +78,6 @@ CAN_FORMATS: tuple[str, ...] = (*CAN_READERS, "libpanda_csv")
 
 LIBPANDA_HEADER = ("Time", "Bus", "MessageID", "Message", "MessageLength")
 
-#: unit spellings of extra channels → factor to the channel's SI unit, per channel
-_EXTRA_UNITS: dict[str, dict[str, float]] = {
-    "elevation_m": {"m": 1.0, "km": 1000.0, "ft": 0.3048},
-    "grade": {"1": 1.0, "": 1.0, "%": 0.01},
-    "lat_deg": {"deg": 1.0, "°": 1.0, "degree": 1.0, "degrees": 1.0},
-    "lon_deg": {"deg": 1.0, "°": 1.0, "degree": 1.0, "degrees": 1.0},
-    "fuel_rate_gps": {"g/s": 1.0, "kg/h": 1.0 / 3.6, "g/h": 1.0 / 3600.0, "mg/s": 1e-3},
-}
 
 _EPOCH_MIN = 631152000.0  # 1990-01-01 UTC
 

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
+from equicycle.units import CHANNEL_UNITS
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pacsv
@@ -34,9 +35,6 @@ from tasks.ingest.readers.base import RawTrace, ReaderError, median_rate_hz
 if TYPE_CHECKING:
     from tasks.ingest.profile import SignalSpec, SourceProfile
 
-#: unit → factor for extra channels (to their SI column unit)
-EXTRA_UNITS = {"m": 1.0, "ft": 0.3048, "km": 1000.0, "deg": 1.0, "1": 1.0, "%": 0.01, "g/s": 1.0,
-               "kg/s": 1000.0, "g/h": 1.0 / 3600.0, "kg/h": 1.0 / 3.6}
 
 _DELIMS = (",", ";", "\t", "|")
 
@@ -360,11 +358,12 @@ def read(path: Path, profile: "SourceProfile") -> RawTrace:
         es = profile.extras[key]
         x = _numeric(tab[mapping[col]])
         if es.unit:
+            units = CHANNEL_UNITS.get(key, {})
             try:
-                x = x * EXTRA_UNITS[es.unit]
+                x = x * units[es.unit]
             except KeyError:
                 raise ReaderError(f"{path}: unknown unit {es.unit!r} for extra {key}; use one of "
-                                  f"{sorted(EXTRA_UNITS)}", file=str(path), unit=es.unit) from None
+                                  f"{sorted(units)}", file=str(path), unit=es.unit) from None
         if es.scale is not None:
             x = x * es.scale
         extras[key] = x

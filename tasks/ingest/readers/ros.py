@@ -49,6 +49,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
+from equicycle.units import CHANNEL_UNITS as EXTRA_UNITS, SPEED_UNITS
 
 from tasks.ingest.readers.base import RawTrace, ReaderError, interp_onto, median_rate_hz
 from tasks.ingest.readers.fields import (
@@ -65,17 +66,6 @@ if TYPE_CHECKING:
 
 #: epoch seconds of 2000-01-01; later stamps are taken as wall-clock time
 EPOCH_MIN_S = 946_684_800.0
-#: speed units a ROS field may be in → factor to m/s
-SPEED_UNITS: dict[str, float] = {"mps": 1.0, "m/s": 1.0, "kmh": 1.0 / 3.6, "km/h": 1.0 / 3.6,
-                                 "mph": 0.44704}
-#: extra channels and the units accepted for them → factor to the SI unit of the channel
-EXTRA_UNITS: dict[str, dict[str, float]] = {
-    "elevation_m": {"m": 1.0},
-    "grade": {"1": 1.0, "%": 0.01},
-    "lat_deg": {"deg": 1.0},
-    "lon_deg": {"deg": 1.0},
-    "fuel_rate_gps": {"g/s": 1.0, "gps": 1.0, "kg/s": 1000.0},
-}
 NAVSATFIX_FIELDS = ("latitude", "longitude", "altitude", "status.status")
 DEFAULT_ROS2_DISTRO = "humble"
 

@@ -9,7 +9,7 @@ from typing import List, Optional
 
 import typer
 
-from equicycle.output import console, emit_json, err_console, table
+from equicycle.cli.output import console, emit_json, err_console, progress_callback, table
 
 JSON = typer.Option(False, "--json", help="machine-readable output on stdout")
 WAREHOUSE = typer.Option(None, "--warehouse", "-w",
@@ -35,7 +35,8 @@ def ingest_cmd(paths: List[Path] = typer.Argument(..., help="log files or folder
     if missing:  # a mistyped path is the user's error, not a file to quarantine
         raise InputError(f"no such file or folder: {', '.join(missing)}; nothing was ingested", where="ingest",
                          paths=missing)
-    res = ingest(paths, profile, warehouse, progress=(not json_out) and sys.stderr.isatty())
+    with progress_callback("ingest", enabled=(not json_out) and sys.stderr.isatty()) as bar:
+        res = ingest(paths, profile, warehouse, progress=bar)
     out = res.to_dict()
     failed = bool(res.quarantined) and not res.ingested and not res.duplicates
     if json_out:

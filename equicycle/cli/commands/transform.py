@@ -8,7 +8,7 @@ from typing import List, Optional
 import typer
 
 from equicycle.errors import InputError
-from equicycle.output import console, emit_json, table
+from equicycle.cli.output import console, emit_json, table
 from tasks.cycles import read_cycle, resolve_cycle, write_cycle
 from tasks.transform import TransformOptions, targets_from_cycle, transform
 from tasks.transform.plots import plot_transform

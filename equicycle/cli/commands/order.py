@@ -15,7 +15,7 @@ from typing import Optional
 
 import typer
 
-from equicycle.output import console, emit_json, err_console, table
+from equicycle.cli.output import console, emit_json, err_console, table
 
 JSON = typer.Option(False, "--json", help="machine-readable output on stdout")
 WAREHOUSE = typer.Option(None, "--warehouse", help="warehouse folder or URI (default $EQUICYCLE_WAREHOUSE or data/warehouse)")

@@ -16,7 +16,7 @@ from typing import Optional
 
 import typer
 
-from equicycle.output import console, emit_json, err_console, table
+from equicycle.cli.output import console, emit_json, err_console, table
 from equicycle.paths import DATA_DIR, SAMPLE_DIR
 
 EXAMPLE_ORDER = DATA_DIR / "orders" / "example-urban-nedc.json"
@@ -59,7 +59,7 @@ def demo(out: Path = typer.Option(Path("out"), "--out", help="output root"),
     if library_only:
         _library_demo(out, vehicle, json_out)
         return
-    from equicycle.commands.order import prefect_session
+    from equicycle.cli.commands.order import prefect_session
     from tasks.order.model import validate_order
 
     o = validate_order(order)

@@ -1,6 +1,6 @@
 """The ``equicycle`` command line.
 
-Every command lives in a module of :mod:`equicycle.commands` that defines
+Every command lives in a module of :mod:`equicycle.cli.commands` that defines
 ``register(app: typer.Typer) -> None``; this file only discovers and registers them, so a
 stage adds its commands without touching the others'. Every command takes ``--json``.
 Errors of the product (:class:`~equicycle.errors.EquicycleError`) end the process with their
@@ -15,10 +15,10 @@ import sys
 
 import typer
 
-import equicycle.commands as _commands
+import equicycle.cli.commands as _commands
 from equicycle import __version__
 from equicycle.errors import EquicycleError
-from equicycle.output import emit_json, err_console
+from equicycle.cli.output import emit_json, err_console
 from rich.markup import escape
 
 try:  # typer ≥ 0.25 vendors click as typer._click; its usage errors are not click's classes

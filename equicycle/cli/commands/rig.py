@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 from rich.markup import escape
 
-from equicycle.output import console, emit_json, err_console, progress, table
+from equicycle.cli.output import console, emit_json, err_console, progress, table
 
 JSON = typer.Option(False, "--json", help="machine-readable output on stdout")
 VEHICLE = typer.Option("paper-d", "--vehicle", help="preset name (paper-d, passat-2009) or a YAML/JSON file")

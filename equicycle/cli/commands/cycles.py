@@ -7,7 +7,8 @@ from typing import Optional
 
 import typer
 
-from equicycle.output import console, emit_json, table
+from equicycle.cli.output import console, emit_json, table
+from equicycle.units import KMH_PER_MPS
 from tasks.cycles import catalog, library_cycle, resolve_cycle
 from tasks.measures import measure
 from tasks.plots import plot_cycle
@@ -26,7 +27,7 @@ def cycles_list(json_out: bool = JSON) -> None:
     for name, entry in catalog().items():
         c = library_cycle(name)
         rows.append({"name": name, "duration_s": c.duration_s, "samples": len(c), "distance_m": c.distance_m,
-                     "max_speed_kmh": float(c.speed_mps.max() * 3.6), "source": entry["source"],
+                     "max_speed_kmh": float(c.speed_mps.max() * KMH_PER_MPS), "source": entry["source"],
                      "licence": entry["licence"]})
     if json_out:
         emit_json(rows)

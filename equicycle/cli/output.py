@@ -1,40 +1,25 @@
-"""Output for the CLI: JSON for machines (``--json``), rich tables and progress bars for people."""
+"""Output for the CLI: JSON for machines (``--json``), rich tables and progress bars for people.
+
+The JSON normaliser itself is :func:`equicycle.jsonable.jsonable` (the core; re-exported here).
+"""
 
 from __future__ import annotations
 
 import json
-import math
 import sys
 from contextlib import contextmanager
-from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any, Callable, Iterator
 
-import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 from rich.text import Text
 
+from equicycle.jsonable import jsonable
+
 #: human output goes to stderr when --json is on, so stdout stays pure JSON
 console = Console(stderr=False)
 err_console = Console(stderr=True)
-
-
-def jsonable(obj: Any) -> Any:
-    """Numpy scalars/arrays, paths, NaN → plain JSON values (NaN/inf → null)."""
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return jsonable(obj.item())
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
 
 
 def emit_json(obj: Any) -> None:
@@ -74,9 +59,15 @@ def progress(enabled: bool = True) -> Iterator[Progress]:
         yield p
 
 
-def track(it: Iterable[Any], total: int | None, description: str, enabled: bool = True) -> Iterator[Any]:
+@contextmanager
+def progress_callback(description: str, enabled: bool = True) -> Iterator[Callable[[int, int], None]]:
+    """A ``callback(done, total)`` for the domain code's ``progress`` parameter, drawn as a rich bar on stderr."""
     with progress(enabled) as p:
-        task = p.add_task(description, total=total)
-        for x in it:
-            yield x
-            p.advance(task)
+        task: list[Any] = []          # added on the first call: no bar for work that never starts
+
+        def update(done: int, total: int) -> None:
+            if not task:
+                task.append(p.add_task(description, total=total))
+            p.update(task[0], completed=done, total=total)
+
+        yield update

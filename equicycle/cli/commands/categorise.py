@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from equicycle.output import console, emit_json, table
+from equicycle.cli.output import console, emit_json, progress_callback, table
 from equicycle.paths import default_warehouse
 
 JSON = typer.Option(False, "--json", help="machine-readable output on stdout")
@@ -32,7 +32,8 @@ def categorise_cmd(rules: Optional[Path] = RULES, dataset_version: Optional[int]
     from tasks.categorise.categories import categorise_and_store
 
     wh = _wh(warehouse)
-    res = categorise_and_store(wh, rules, dataset_version, vehicle)
+    with progress_callback("drive statistics", enabled=not json_out) as bar:
+        res = categorise_and_store(wh, rules, dataset_version, vehicle, progress=bar)
     if json_out:
         emit_json(res)
         return

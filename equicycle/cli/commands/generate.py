@@ -8,7 +8,8 @@ from typing import Optional
 import typer
 
 from equicycle.errors import GenerationError, InputError
-from equicycle.output import console, emit_json, progress, table
+from equicycle.cli.output import console, emit_json, progress, table
+from equicycle.units import KMH
 
 JSON = typer.Option(False, "--json", help="machine-readable output on stdout")
 
@@ -126,7 +127,7 @@ def generate_cmd(
     crit = Criteria(duration_s=_window(duration_window, "duration-window"),
                     idle_share=_window(idle_share, "idle-share"),
                     distance_m=_window(distance_km, "distance-km", 1000.0),
-                    mean_pos_speed_mps=_window(mean_pos_speed_kmh, "mean-pos-speed-kmh", 1.0 / 3.6),
+                    mean_pos_speed_mps=_window(mean_pos_speed_kmh, "mean-pos-speed-kmh", KMH),
                     sa_hist=sa_hist, sa_max_distance=sa_max_distance)
     if not crit.describe():
         crit = None  # type: ignore[assignment]
