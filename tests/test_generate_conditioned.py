@@ -18,7 +18,8 @@ from scipy.stats import ks_2samp
 
 from equicycle.errors import GenerationError
 from tasks.markov import conditioned as cond
-from tasks.markov.generate import _lengths, compile_chain, generate_candidates, write_candidates
+from tasks.markov.generate import compile_chain, generate_candidates, write_candidates
+from tasks.markov.stream import trace_lengths as _lengths
 from tasks.markov.select import Criteria, Targets, category_sa_histogram, sa_distance, targets_from
 from tasks.markov.tpm import build_tpm
 from tasks.measures import abg, measure

@@ -1,56 +1,12 @@
-"""Generate candidate driving cycles from a category's Markov chain (METHOD §5, paper C §5.2).
+"""Generate candidate driving cycles from a category's Markov chain and select them (METHOD §5–6, paper C §5.2–5.3).
 
-Chain compilation (:func:`compile_chain`, once per TPM × acceleration limit × Δt)
--------------------------------------------------------------------------------
-Starting from the TPM's counts (:class:`tasks.markov.tpm.TransitionMatrix`):
+The step of the stage: :func:`generate_candidates`. It compiles the TPM (:mod:`tasks.markov.chain`)
+and draws candidates by one of two methods that sample the same law — the compiled chain's
+stopped trace, kept when it lies in the selection window:
 
-1. **Dead ends** (states with no outgoing transitions) follow the TPM's policy
-   ``reroute-same-speed``: every transition *into* a dead end j is redirected to
-   ``tpm.reroute(j)`` (the live state of the same speed bin with the nearest acceleration),
-   so the chain continues from there. Because the speed bin is kept, the played-back trace is
-   the same as if the chain had stopped in j; in the rare case the speed bin has no live state
-   the trace takes the rerouted state's speed, and step 2 then checks that speed.
-2. **Acceleration limit** a_max(v): a transition i → j is masked when the speed step it plays
-   back exceeds the limit at the speed it starts from,
-   ``(v_j − v_i)/Δt > a_max(v_i)`` (the constraint form of METHOD §7,
-   v_{i+1} − v_i ≤ a_max(v_i) Δt), with v = ``tpm.speed_of``. The limit is
-   :func:`tasks.vehicle.a_max_mps2` by default, or the vehicle's own curve (a callable, a
-   constant, or a table of (speed [m/s], a_max [m/s²]) points interpolated linearly).
-3. **Return to standstill**: transitions into states that, after masking, have no way back to a
-   standstill state (speed bin 0), or no outgoing transition at all, are removed, repeatedly,
-   until every state the chain can reach has a path back to standstill.
-4. Rows are renormalised (probabilities ∝ the remaining counts).
-
-The result is a compact CSR (:class:`Chain`) with, per row, Walker/Vose **alias tables**
-(threshold q and alias next-state per entry): with one uniform u, x = u·m, i = ⌊x⌋, the next
-state is entry i if x − i < q_i, else its alias — O(1) per draw, so many chains advance together
-in a handful of numpy gathers per step. (The row-shifted cumulative array ``cum``, r + P_r(≤ j),
-is kept for reference and for baselines that use ``searchsorted``.)
-
-Playback (states → speed trace)
--------------------------------
-As in :meth:`TransitionMatrix.trace`: a state sequence s_0, s_1, … is the trace
-``v_n = speed_of(s_n)`` (speed bin centres, bin 0 = exactly 0 m/s), one sample per Δt. The
-acceleration component of a state is the chain's memory; by step 2 every played-back step obeys
-v_{n+1} − v_n ≤ a_max(v_n) Δt. The acceleration of the trace is measured with
-:func:`tasks.vehicle.acceleration`, as everywhere else.
-
-Stopping
---------
-Every chain starts in the idle state (0, 0) (``tpm.idle_state``; sample 0 of the trace is 0 m/s)
-and stops at the first sample n ≥ N − 1 (N = duration_s / Δt samples) whose speed bin is 0, so a
-trace has at least N samples and starts and ends at standstill. A chain that has not stopped
-after ``cap_factor · N`` samples is **discarded** (counted as ``capped``).
-
-Reproducibility
----------------
-Candidate k of seed s draws its uniforms from its own generator
-``np.random.Generator(np.random.PCG64(np.random.SeedSequence(s, spawn_key=(k,))))`` — the k-th
-child of ``SeedSequence(s).spawn(...)`` — in blocks of :data:`UNIFORM_BLOCK`, and uses its n-th
-uniform for its n-th step. Which chains share a vectorised step, how many there are (the
-stream ramps up from :data:`RAMP_FROM` chains to ``batch``), and which process runs them
-therefore do not change candidate k: the outcome of every k is a pure function of (TPM, limit,
-Δt, N, cap, s, k), and the selected set is the n smallest accepted k.
+* ``conditioned`` (default, :mod:`tasks.markov.conditioned`): the chain conditioned on the
+  window, sampled at the level of its excursions between standstills;
+* ``rejection``: step whole chains (:mod:`tasks.markov.stream`) and keep those inside.
 
 Judging
 -------
@@ -60,6 +16,10 @@ tables built once with :func:`tasks.vehicle.modes` (:class:`Screen`; equal to
 slack) are judged on their trace by :func:`tasks.markov.select.evaluate_batch`, which is the
 decision of record (ψ and every further criterion), and accepted candidates are re-measured with
 :func:`tasks.measures.measure`.
+
+Candidate k of seed s is a pure function of (TPM, limit, Δt, N, cap, s, k) (and, for the
+conditioned method, of the pool seed and size), and the selected set is the n smallest accepted
+k, so neither the batch size nor the number of workers changes the result.
 """
 
 from __future__ import annotations
@@ -67,7 +27,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -79,6 +39,7 @@ import numpy.typing as npt
 from equicycle.errors import GenerationError, InputError
 from equicycle.units import KMH_PER_MPS
 from tasks.cycles import Cycle, write_cycle
+from tasks.markov.chain import Chain, compile_chain, resolve_a_max
 from tasks.markov.select import (
     Criteria,
     Targets,
@@ -87,475 +48,30 @@ from tasks.markov.select import (
     pad_traces,
     targets_from,
 )
+from tasks.markov.stream import (
+    DEFAULT_BATCH,
+    DEFAULT_CAP_FACTOR,
+    ChainStream,
+    Screen,
+    _Timeout,
+    candidate_rng,
+    generate_states,
+    trace_lengths,
+)
 from tasks.markov.tpm import TransitionMatrix
 from tasks.measures import measure
-from tasks.vehicle import Vehicle, a_max_mps2, load_vehicle
+from tasks.vehicle import Vehicle, load_vehicle
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
-#: uniforms drawn per refill of one chain's stream (part of the reproducibility contract)
-UNIFORM_BLOCK = 1024
-#: default number of chains advanced together in one vectorised step
-DEFAULT_BATCH = 2048
-#: refills of the uniform blocks and the cap are checked every this many steps
-CHECK_EVERY = 16
-#: chains running at the start of a stream (doubling every N/2 steps up to the batch size)
-RAMP_FROM = 128
-#: a chain still moving after cap_factor · N samples is discarded
-DEFAULT_CAP_FACTOR = 3.0
 #: default bound on the number of candidates tried before giving up
 DEFAULT_MAX_TRIES = 200_000
 #: stop early when the first this many candidates all failed to return to standstill
 STALL_TRIES = 500
-#: tolerance of the a_max mask [m/s²] (the mask keeps (v_j − v_i)/Δt ≤ a_max(v_i) + this)
-A_MAX_TOL_MPS2 = 1e-9
 
 # outcome codes of one candidate
 REJECTED, ACCEPTED, CAPPED = 0, 1, 2
-
-# ---------------------------------------------------------------------------------------
-# acceleration limit
-# ---------------------------------------------------------------------------------------
-def resolve_a_max(a_max: Any = None, vehicle: Vehicle | None = None) -> tuple[Callable[[FloatArray], FloatArray], str]:
-    """The acceleration limit as a vectorised function of speed [m/s] → [m/s²], and a label.
-
-    ``a_max`` may be None (the vehicle's ``extra["a_max"]`` if it has one, else the fleet limit
-    :func:`tasks.vehicle.a_max_mps2`), ``"none"``/``inf`` (no limit), a positive number
-    (constant), a callable, or a table: ``(speeds_mps, limits_mps2)`` or a mapping with keys
-    ``v_mps`` and ``a_mps2`` (linear interpolation, constant beyond the ends).
-    """
-    if a_max is None and vehicle is not None and vehicle.extra.get("a_max") is not None:
-        a_max = vehicle.extra["a_max"]
-    if a_max is None or (isinstance(a_max, str) and a_max == "paper"):
-        return (lambda v: np.asarray(a_max_mps2(v), dtype=float)), "paper-c"
-    if isinstance(a_max, str) and a_max.lower() in ("none", "inf", "off"):
-        return (lambda v: np.full(np.shape(v), np.inf)), "none"
-    if callable(a_max):
-        return (lambda v: np.broadcast_to(np.asarray(a_max(np.asarray(v, dtype=float)), dtype=float),
-                                          np.shape(v))), getattr(a_max, "__name__", "callable")
-    if isinstance(a_max, (int, float)) and not isinstance(a_max, bool):
-        c = float(a_max)
-        if not (c > 0):
-            raise InputError(f"a_max={a_max!r} m/s² must be positive (or 'none' for no limit)", where="a_max")
-        return (lambda v: np.full(np.shape(v), c)), f"const {c:g}"
-    if isinstance(a_max, Mapping):
-        try:
-            a_max = (a_max["v_mps"], a_max["a_mps2"])
-        except KeyError:
-            raise InputError(f"a_max table needs keys 'v_mps' and 'a_mps2', got {sorted(a_max)}",
-                             where="a_max") from None
-    try:
-        vs = np.asarray(a_max[0], dtype=float)
-        as_ = np.asarray(a_max[1], dtype=float)
-    except (TypeError, IndexError, ValueError):
-        raise InputError(f"a_max {a_max!r}: expected None, a number, a callable or a (v_mps, a_mps2) table",
-                         where="a_max") from None
-    if vs.ndim != 1 or vs.shape != as_.shape or vs.size < 1 or np.any(np.diff(vs) <= 0) \
-            or not np.all(np.isfinite(as_)) or np.any(as_ <= 0):
-        raise InputError("a_max table: speeds must be strictly increasing and limits positive and finite, "
-                         "both 1-D of the same length", where="a_max")
-    return (lambda v: np.interp(np.asarray(v, dtype=float), vs, as_)), f"table({vs.size} points)"
-
-
-# ---------------------------------------------------------------------------------------
-# compiled chain
-# ---------------------------------------------------------------------------------------
-@dataclass(frozen=True, eq=False)
-class Chain:
-    """A TPM compiled for generation: masked, pruned, renormalised, with row-shifted cumulatives.
-
-    indptr, indices : CSR of the remaining transitions (rows = source states).
-    cum : row-shifted cumulative probabilities aligned with ``indices`` (module docstring).
-    speed_mps : played-back speed of every state. [m/s]
-    standstill : True for states of speed bin 0.
-    start : the idle state (0, 0).
-    info : counts of rerouted, masked and pruned transitions, the a_max label, Δt.
-    """
-
-    indptr: IntArray
-    indices: IntArray
-    cum: FloatArray
-    speed_mps: FloatArray
-    standstill: npt.NDArray[np.bool_]
-    start: int
-    dt_s: float
-    alias_q: FloatArray
-    alias_next: IntArray
-    speed_bin: IntArray
-    bin_speed_mps: FloatArray
-    info: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def n_states(self) -> int:
-        return int(self.speed_mps.size)
-
-    def probs(self) -> FloatArray:
-        """Renormalised probabilities aligned with ``indices``."""
-        rows = np.repeat(np.arange(self.n_states), np.diff(self.indptr))
-        c = self.cum - rows
-        prev = np.concatenate([[0.0], c[:-1]])
-        first = np.zeros(c.size, dtype=bool)
-        first[self.indptr[:-1][np.diff(self.indptr) > 0]] = True
-        prev[first] = 0.0
-        return c - prev
-
-
-def _csr(rows: IntArray, cols: IntArray, w: npt.NDArray, n: int) -> tuple[IntArray, IntArray, npt.NDArray]:
-    """Sorted CSR (duplicates summed) of the triplets (rows, cols, w)."""
-    key = rows.astype(np.int64) * n + cols.astype(np.int64)
-    uk, inv = np.unique(key, return_inverse=True)
-    ww = np.bincount(inv, weights=w, minlength=uk.size)
-    r = uk // n
-    indptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(np.bincount(r, minlength=n), out=indptr[1:])
-    return indptr, (uk % n).astype(np.int64), ww
-
-
-def _can_reach(targets: npt.NDArray[np.bool_], rows: IntArray, cols: IntArray, n: int) -> npt.NDArray[np.bool_]:
-    """States from which some ``targets`` state is reachable along (rows → cols) edges."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import breadth_first_order
-
-    # reversed graph plus a super source (node n) linked to every target
-    src = np.concatenate([cols, np.full(int(targets.sum()), n)])
-    dst = np.concatenate([rows, np.flatnonzero(targets)])
-    g = coo_matrix((np.ones(src.size), (src, dst)), shape=(n + 1, n + 1)).tocsr()
-    order = breadth_first_order(g, n, directed=True, return_predecessors=False)
-    out = np.zeros(n + 1, dtype=bool)
-    out[order] = True
-    return out[:n]
-
-
-_CHAIN_CACHE: dict[tuple, Chain] = {}
-
-
-def compile_chain(tpm: TransitionMatrix, a_max: Any = None, vehicle: Vehicle | None = None,
-                  dt_s: float | None = None) -> Chain:
-    """Compile ``tpm`` for generation under an acceleration limit (module docstring, steps 1–4).
-
-    Cached per (TPM contents, limit values at the TPM's speeds, Δt), so repeated calls are free.
-    Raises :class:`GenerationError` if the TPM has no transitions or the idle state cannot start
-    a chain that returns to standstill.
-    """
-    dt = float(dt_s if dt_s is not None else tpm.meta.get("dt_s", 1.0))
-    fn, label = resolve_a_max(a_max, vehicle)
-    n = tpm.n_states
-    speed = np.asarray(tpm.speed_of(np.arange(n)), dtype=float)
-    amax_state = np.asarray(fn(speed), dtype=float)
-    key = (hash(np.asarray(tpm.indptr).tobytes()), hash(np.asarray(tpm.indices).tobytes()),
-           hash(np.asarray(tpm.counts).tobytes()), tpm.speed_bin_mps, tpm.n_accel, dt, hash(amax_state.tobytes()))
-    hit = _CHAIN_CACHE.get(key)
-    if hit is not None:
-        return hit
-    where = f"TPM {tpm.meta.get('tpm_id', tpm.meta.get('category', '?'))}"
-    if tpm.counts.size == 0 or tpm.counts.sum() == 0:
-        raise GenerationError(f"{where} has no transitions (a category with no drives?); "
-                              "ingest drives for the category or choose another one", where=where)
-    rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(tpm.indptr))
-    cols = np.asarray(tpm.indices, dtype=np.int64)
-    w = np.asarray(tpm.counts, dtype=float)
-    # 1. dead ends → reroute
-    live = np.diff(tpm.indptr) > 0
-    dead_into = ~live[cols]
-    n_rerouted = int(dead_into.sum())
-    if n_rerouted:
-        uniq = np.unique(cols[dead_into])
-        lut = dict(zip(uniq.tolist(), np.atleast_1d(tpm.reroute(uniq)).tolist()))
-        cols = cols.copy()
-        cols[dead_into] = [lut[c] for c in cols[dead_into].tolist()]
-    # 2. a_max mask on the played-back step
-    ok = (speed[cols] - speed[rows]) / dt <= amax_state[rows] + A_MAX_TOL_MPS2
-    n_masked = int((~ok).sum())
-    rows, cols, w = rows[ok], cols[ok], w[ok]
-    # 3. prune until every remaining state continues and can return to standstill
-    standstill = np.asarray(tpm.speed_bin_of(np.arange(n)) == 0)
-    n_before = rows.size
-    while True:
-        has_out = np.bincount(rows, minlength=n) > 0
-        good = has_out & _can_reach(standstill & has_out, rows, cols, n)
-        keep = good[rows] & good[cols]
-        if keep.all():
-            break
-        rows, cols, w = rows[keep], cols[keep], w[keep]
-    n_pruned = n_before - rows.size
-    try:
-        start = int(tpm.idle_state)
-    except InputError:
-        raise GenerationError(f"{where}: the idle state (v, a) = (0, 0) is outside the TPM grid; "
-                              "the drives never stand still", where=where) from None
-    if rows.size == 0 or not np.any(rows == start):
-        raise GenerationError(
-            f"{where}: no chain can start from standstill (0, 0) and return to it under the acceleration "
-            f"limit {label} (all {n_masked} masked / {n_pruned} pruned transitions considered); "
-            "use drives that start and stop, or a weaker limit", where=where, a_max=label)
-    # 4. renormalise → row-shifted cumulative
-    indptr, indices, ww = _csr(rows, cols, w, n)
-    cs = np.cumsum(ww)
-    rowsum = np.add.reduceat(ww, indptr[:-1][np.diff(indptr) > 0]) if ww.size else ww
-    r_of = np.repeat(np.arange(n, dtype=np.int64), np.diff(indptr))
-    base = np.concatenate([[0.0], cs])[indptr[:-1]]
-    tot = np.zeros(n)
-    tot[np.diff(indptr) > 0] = rowsum
-    within = (cs - base[r_of]) / tot[r_of]
-    last = indptr[1:][np.diff(indptr) > 0] - 1
-    within[last] = 1.0
-    cum = r_of + within
-    p = within - np.concatenate([[0.0], within[:-1]])
-    first = indptr[:-1][np.diff(indptr) > 0]
-    p[first] = within[first]
-    q, alias_next = _alias_tables(indptr, indices, p)
-    chain = Chain(indptr=indptr, indices=indices, cum=cum, speed_mps=speed, standstill=standstill,
-                  start=start, dt_s=dt, alias_q=q, alias_next=alias_next,
-                  speed_bin=np.asarray(tpm.speed_bin_of(np.arange(n)), dtype=np.int64),
-                  bin_speed_mps=np.asarray(tpm.speed_of(np.arange(tpm.n_speed) * tpm.n_accel), dtype=float),
-                  info={"a_max": label, "dt_s": dt, "n_transitions_in": int(tpm.indices.size),
-                        "n_rerouted": n_rerouted, "n_masked": n_masked, "n_pruned": n_pruned,
-                        "n_transitions": int(indices.size),
-                        "n_states_live": int(np.count_nonzero(np.diff(indptr))),
-                        "dead_end_policy": tpm.meta.get("dead_end_policy", "reroute-same-speed")})
-    if len(_CHAIN_CACHE) > 16:
-        _CHAIN_CACHE.clear()
-    _CHAIN_CACHE[key] = chain
-    return chain
-
-
-# ---------------------------------------------------------------------------------------
-# vectorised generation
-# ---------------------------------------------------------------------------------------
-def candidate_rng(seed: int, k: int) -> np.random.Generator:
-    """The generator of candidate k of seed s (the k-th child of ``SeedSequence(s)``)."""
-    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(int(seed), spawn_key=(int(k),))))
-
-
-def _alias_tables(indptr: IntArray, indices: IntArray, probs: FloatArray) -> tuple[FloatArray, IntArray]:
-    """Walker/Vose alias tables per row: (threshold q, alias next-state) aligned with ``indices``.
-
-    Drawing from row r with m entries at offset o and one uniform u ∈ [0, 1): x = u m,
-    i = ⌊x⌋, next = indices[o+i] if x − i < q[o+i] else alias[o+i]. Exact for the row's
-    probabilities (up to rounding), O(1) per draw.
-    """
-    q = np.ones(indices.size)
-    alias = indices.copy()
-    deg = np.diff(indptr)
-    for r in np.flatnonzero(deg > 1).tolist():
-        lo, hi = int(indptr[r]), int(indptr[r + 1])
-        m = hi - lo
-        sc = (probs[lo:hi] * m).tolist()
-        small = [i for i in range(m) if sc[i] < 1.0]
-        large = [i for i in range(m) if sc[i] >= 1.0]
-        qq = [1.0] * m
-        al = list(range(m))
-        while small and large:
-            sm, lg = small.pop(), large[-1]
-            qq[sm] = sc[sm]
-            al[sm] = lg
-            sc[lg] -= 1.0 - sc[sm]
-            if sc[lg] < 1.0:
-                large.pop()
-                small.append(lg)
-        q[lo:hi] = qq
-        alias[lo:hi] = indices[lo:hi][al]
-    return q, alias
-
-
-class Screen:
-    """Running α, β, γ sums during generation, to judge most chains without their trace.
-
-    Every step n ≥ 1 of a finished chain's played-back trace contributes, for the speed-bin pair (v_{n−1}, v_n), the
-    row ``[T·v_n³, T·v_n, T·(v_n² − v_{n−1}²)/2, v_n]`` of a table built once per vehicle with
-    :func:`tasks.vehicle.modes` (T = 1 when that function calls sample n traction), so the sums
-    give α = Σ₀/Σ₃, β = Σ₁/Σ₃, γ = Σ₂/(Σ₃ Δt) exactly as :func:`tasks.measures.abg` (up to the
-    order of summation). The screen passes chains within ψ·(1 + 10⁻⁹) + 10⁻¹²; those are then
-    judged on their trace by :func:`tasks.markov.select.evaluate_batch` (the decision of record).
-    """
-
-    def __init__(self, chain: Chain, vehicle: Vehicle, targets: Targets, psi: tuple[float, float, float]) -> None:
-        from tasks.vehicle import TRACTION, modes
-
-        v = chain.bin_speed_mps
-        self.n_speed = int(v.size)
-        vi = np.repeat(v, v.size)
-        vj = np.tile(v, v.size)
-        trac = (modes(vehicle, np.stack([vi, vj], axis=1), chain.dt_s)[:, 1] == TRACTION).astype(float)
-        self.weights = np.stack([trac * vj**3, trac * vj, trac * 0.5 * (vj**2 - vi**2), vj], axis=1)
-        self.columns = [np.ascontiguousarray(c) for c in self.weights.T]
-        self.speed_bin = chain.speed_bin
-        self.dt = chain.dt_s
-        self.target = np.asarray(targets.as_tuple())
-        self.limit = np.asarray(psi) * (1 + 1e-9) + 1e-12
-
-    def __call__(self, acc: FloatArray) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
-        """(θ/θ′ − 1 as (m, 3), passes) from summed table rows (m, 4)."""
-        with np.errstate(invalid="ignore", divide="ignore"):
-            th = np.stack([acc[:, 0] / acc[:, 3], acc[:, 1] / acc[:, 3], acc[:, 2] / (acc[:, 3] * self.dt)], axis=1)
-            rel = th / self.target[None, :] - 1.0
-        ok = np.all(np.abs(rel) <= self.limit[None, :], axis=1) & (acc[:, 3] > 0)
-        return rel, ok
-
-    def judge_many(self, seqs: Sequence[npt.ArrayLike]) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
-        """(θ/θ′ − 1 as (m, 3), passes) of m state sequences, in one vectorised pass."""
-        lengths = np.array([len(q) - 1 for q in seqs], dtype=np.int64)
-        sbs = [self.speed_bin[q] for q in seqs]
-        idx = np.concatenate([b[:-1] * self.n_speed + b[1:] for b in sbs])
-        starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-        acc = np.stack([np.add.reduceat(c[idx], starts) for c in self.columns], axis=1)
-        acc[lengths == 0] = 0.0
-        return self(acc)
-
-
-class ChainStream:
-    """Advance many chains at once; candidates k_start… are loaded into free slots as others end.
-
-    Iterate to get ``(k, states)`` as chains end (``states`` is None for a capped chain), in
-    completion order. Lower :attr:`limit` to stop loading candidates ≥ limit (chains already
-    running with k ≥ limit are dropped). ``states`` are int32 state ids. Each step takes every active chain's next uniform from
-    its own stream (:func:`candidate_rng`, drawn in blocks of :data:`UNIFORM_BLOCK`) and its next
-    state from the alias tables.
-    """
-
-    def __init__(self, chain: Chain, seed: int, k_start: int, k_stop: int, n_min: int, cap: int,
-                 slots: int = DEFAULT_BATCH, deadline: float | None = None) -> None:
-        self.chain, self.seed, self.n_min, self.cap = chain, int(seed), int(n_min), int(cap)
-        self.next_k, self.limit = int(k_start), int(k_stop)
-        self.slots = max(1, min(int(slots), max(1, self.limit - self.next_k)))
-        self.deadline = deadline
-        self.states_generated = 0
-
-    def __iter__(self) -> Iterator[tuple[int, npt.NDArray[np.int32] | None]]:
-        ch, B, S, cap, E = self.chain, UNIFORM_BLOCK, self.slots, self.cap, CHECK_EVERY
-        off, deg, q = ch.indptr[:-1], np.diff(ch.indptr), ch.alias_q
-        degf = deg.astype(float)
-        # next state of alias entry e: pair[2e] if the draw is below q[e], else pair[2e + 1]
-        pair = np.stack([ch.indices, ch.alias_next], axis=1).reshape(-1)
-        standstill = ch.standstill
-        # Buffer row r holds a chain's trace ([r·C, (r+1)·C)) and the next BP values of its
-        # uniform stream ([r·BP, (r+1)·BP)). Refills and the cap are checked every E steps only,
-        # so rows have E spare entries; a refill moves the unused values to the front and appends
-        # fresh draws, keeping the stream order.
-        C, BP = cap + E, B + E
-        buf = np.empty(S * C, dtype=np.int32)
-        U = np.empty(S * BP)
-        bgs: list[Any] = [None] * S
-        cand_of_row = np.full(S, -1, dtype=np.int64)
-        free = list(range(S - 1, -1, -1))            # unused buffer rows
-        n_min = self.n_min
-
-        def start(r: int) -> bool:
-            """Load the next candidate into buffer row r (False when there is none)."""
-            if self.next_k >= self.limit:
-                return False
-            k = self.next_k
-            self.next_k += 1
-            cand_of_row[r] = k
-            bgs[r] = candidate_rng(self.seed, k)
-            bgs[r].random(out=U[r * BP:(r + 1) * BP])
-            buf[r * C] = ch.start
-            return True
-
-        def grow(count: int) -> IntArray:
-            new = []
-            while free and len(new) < count and start(free[-1]):
-                new.append(free.pop())
-            return np.asarray(new, dtype=np.int64)
-
-        # per active chain, compact arrays in the same order: buffer row, state, the flat index of
-        # the next trace sample (bp) and of the next uniform (up). The number of active chains
-        # ramps up from RAMP_FROM, doubling every n_min/2 steps, so a small request ends early.
-        row = grow(min(S, RAMP_FROM))
-        state = np.full(row.size, ch.start, dtype=np.int64)
-        bp = row * C + 1
-        up = row * BP
-        bmin = row * C + n_min
-        half = max(1, n_min // 2)
-        step = 0
-        while row.size:
-            x = U[up] * degf[state]
-            i = x.astype(np.int64)
-            e = off[state] + i
-            nxt = pair[2 * e + (x - i >= q[e])]
-            buf[bp] = nxt
-            bp += 1
-            up += 1
-            state = nxt
-            self.states_generated += row.size
-            step += 1
-            fin = standstill[nxt] & (bp >= bmin)
-            check = step % E == 0
-            if check:
-                fin |= bp - row * C >= cap
-                used = up - row * BP
-                for j in np.flatnonzero(used >= B).tolist():
-                    r, o = int(row[j]), int(used[j])
-                    seg = U[r * BP:(r + 1) * BP]
-                    seg[:BP - o] = seg[o:]
-                    bgs[r].random(out=seg[BP - o:])
-                    up[j] = r * BP
-            changed = False
-            if fin.any():
-                keep = np.ones(row.size, dtype=bool)
-                for j in np.flatnonzero(fin).tolist():
-                    r = int(row[j])
-                    k = int(cand_of_row[r])
-                    n = int(bp[j]) - r * C
-                    if k < self.limit:
-                        # stopped at its first standstill after N samples, unless that came after the cap
-                        yield k, (buf[r * C:r * C + n].copy() if n <= cap and standstill[state[j]] else None)
-                    if start(r):
-                        state[j], bp[j], up[j] = ch.start, r * C + 1, r * BP
-                    else:
-                        keep[j] = False
-                        free.append(r)
-                if self.limit < self.next_k:
-                    keep &= cand_of_row[row] < self.limit
-                if not keep.all():
-                    row, state, bp, up = row[keep], state[keep], bp[keep], up[keep]
-                    changed = True
-            if check and free and self.next_k < self.limit:
-                want = min(S, int(RAMP_FROM * 2.0 ** (step / half)))
-                if want > row.size:
-                    new = grow(want - row.size)
-                    if new.size:
-                        row = np.concatenate([row, new])
-                        state = np.concatenate([state, np.full(new.size, ch.start, dtype=np.int64)])
-                        bp = np.concatenate([bp, new * C + 1])
-                        up = np.concatenate([up, new * BP])
-                        changed = True
-            if changed:
-                bmin = row * C + n_min
-            if self.deadline is not None and step % 64 == 0 and time.monotonic() > self.deadline:
-                raise _Timeout()
-
-
-class _Timeout(Exception):
-    pass
-
-
-def generate_states(chain: Chain, seed: int, ks: Sequence[int] | range, duration_s: float,
-                    cap_factor: float = DEFAULT_CAP_FACTOR, batch: int = DEFAULT_BATCH) -> dict[int, IntArray | None]:
-    """State sequences of candidates ``ks`` (a contiguous range) → {k: states or None if capped}."""
-    ks = range(ks.start, ks.stop) if isinstance(ks, range) else ks
-    ks = list(ks)
-    if not ks:
-        return {}
-    n_min, cap = _lengths(duration_s, chain.dt_s, cap_factor)
-    out: dict[int, IntArray | None] = {}
-    lo, hi = min(ks), max(ks) + 1
-    want = set(ks)
-    for k, st in ChainStream(chain, seed, lo, hi, n_min, cap, batch):
-        if k in want:
-            out[k] = st
-    return out
-
-
-def _lengths(duration_s: float, dt: float, cap_factor: float) -> tuple[int, int]:
-    if not (math.isfinite(duration_s) and duration_s > 0):
-        raise InputError(f"duration_s={duration_s!r} s must be positive", where="generate")
-    if not (math.isfinite(cap_factor) and cap_factor >= 1.0):
-        raise InputError(f"cap_factor={cap_factor!r} must be ≥ 1", where="generate")
-    n = max(2, int(round(duration_s / dt)))
-    return n, max(n + 1, int(math.ceil(cap_factor * n)))
-
 
 # ---------------------------------------------------------------------------------------
 # generate + select
@@ -800,7 +316,7 @@ def generate_candidates(tpm: TransitionMatrix, targets: Any, vehicle: Any = None
     if not isinstance(workers, (int, np.integer)) or workers < 1:
         raise InputError(f"workers={workers!r} must be a positive integer", where="generate")
     chain = compile_chain(tpm, a_max=a_max, vehicle=veh)
-    n_min, cap = _lengths(duration_s, chain.dt_s, cap_factor)
+    n_min, cap = trace_lengths(duration_s, chain.dt_s, cap_factor)
     crit = criteria
     grid = None
     if crit is not None and crit.sa_hist is not None:
