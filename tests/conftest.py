@@ -57,3 +57,23 @@ def shared_data() -> Path:
     if not d.is_dir():
         pytest.skip(f"shared test data folder {d} is absent")
     return d
+
+
+@pytest.fixture(scope="session")
+def cmap_tpm(shared_data):
+    """A TPM of the first 24 CMAP day files in ``../shared`` (drives split at GPS gaps), for generation tests."""
+    import numpy as np
+    import pandas as pd
+
+    from equicycle.units import MPH
+    from tasks.markov.tpm import build_tpm
+
+    drives = []
+    for f in sorted((shared_data / "real_world" / "cmap_subset").glob("*/*-*-*.csv"))[:24]:
+        df = pd.read_csv(f)
+        v = np.clip(df["speed_mph"].to_numpy(float) * MPH, 0, None)
+        cut = np.flatnonzero(df["timestep"].to_numpy() > 1)
+        drives += [s for s in np.split(v, cut) if s.size >= 2]
+    if not drives:
+        pytest.skip("shared CMAP day files not available")
+    return build_tpm(drives, category="cmap-sample", tpm_id="cmap-sample")

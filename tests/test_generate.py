@@ -38,8 +38,6 @@ from tasks.measures import abg, measure
 from tasks.vehicle import KMH, PRESETS, a_max_mps2, acceleration
 
 VEH = PRESETS["paper-d"]
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-CMAP = SHARED / "data" / "real_world" / "cmap_subset"
 
 
 def _synthetic_drives(n: int = 40, seed: int = 1) -> list[np.ndarray]:
@@ -61,21 +59,6 @@ def _synthetic_drives(n: int = 40, seed: int = 1) -> list[np.ndarray]:
 @pytest.fixture(scope="module")
 def tpm():
     return build_tpm(_synthetic_drives(), category="synthetic", tpm_id="synthetic-test")
-
-
-@pytest.fixture(scope="module")
-def cmap_tpm():
-    if not CMAP.is_dir():
-        pytest.skip("shared CMAP data not available")
-    import pandas as pd
-
-    drives = []
-    for f in sorted(CMAP.glob("*/*-*-*.csv"))[:24]:
-        df = pd.read_csv(f)
-        v = np.clip(df["speed_mph"].to_numpy(float) * 0.44704, 0, None)
-        cut = np.flatnonzero(df["timestep"].to_numpy() > 1)
-        drives += [s for s in np.split(v, cut) if s.size >= 2]
-    return build_tpm(drives, category="cmap-sample", tpm_id="cmap-sample")
 
 
 # ------------------------------------------------------------------------------- compilation

@@ -8,7 +8,6 @@ excursion-level rejection) must reproduce what rejection of whole chains keeps.
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,22 +25,7 @@ from tasks.measures import abg, measure
 from tasks.vehicle import PRESETS, a_max_mps2, acceleration
 
 VEH = PRESETS["paper-d"]
-CMAP = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real_world" / "cmap_subset"
 LAW = ("alpha", "beta", "gamma", "duration_s", "distance_m", "stops")
-
-
-@pytest.fixture(scope="module")
-def cmap_tpm():
-    if not CMAP.is_dir():
-        pytest.skip("shared CMAP data not available")
-    import pandas as pd
-
-    drives = []
-    for f in sorted(CMAP.glob("*/*-*-*.csv"))[:24]:
-        df = pd.read_csv(f)
-        v = np.clip(df["speed_mph"].to_numpy(float) * 0.44704, 0, None)
-        drives += [s for s in np.split(v, np.flatnonzero(df["timestep"].to_numpy() > 1)) if s.size >= 2]
-    return build_tpm(drives, category="cmap-sample", tpm_id="cmap-sample")
 
 
 @pytest.fixture(scope="module")

@@ -99,6 +99,7 @@ import numpy.typing as npt
 
 from equicycle.errors import GenerationError
 from tasks.markov.select import Criteria, Targets, evaluate_batch
+from tasks.markov.stream import refill_uniforms
 from tasks.vehicle import TRACTION, Vehicle, modes
 
 FloatArray = npt.NDArray[np.float64]
@@ -244,13 +245,7 @@ def _walk_lanes(chain: Any, pool_seed: int, lanes: int, per_lane: int,
         step += 1
         fin = done >= per_lane
         if fin.any() or step % E == 0:
-            used = up - row * BP
-            for jj in np.flatnonzero(used >= B).tolist():
-                r, o = int(row[jj]), int(used[jj])
-                seg = U[r * BP:(r + 1) * BP]
-                seg[:BP - o] = seg[o:]
-                rngs[r].random(out=seg[BP - o:])
-                up[jj] = r * BP
+            refill_uniforms(U, rngs, row, up, B, BP)
             if fin.any():
                 written[row[fin]] = wp[fin]
                 keep = ~fin

@@ -10,12 +10,10 @@ stopped trace, kept when it lies in the selection window:
 
 Judging
 -------
-A finished chain is first *screened*: its α, β, γ are summed from per-(speed bin, speed bin)
-tables built once with :func:`tasks.vehicle.modes` (:class:`Screen`; equal to
-:func:`tasks.measures.abg` up to summation order); only chains within ψ (plus 10⁻⁹ relative
-slack) are judged on their trace by :func:`tasks.markov.select.evaluate_batch`, which is the
-decision of record (ψ and every further criterion), and accepted candidates are re-measured with
-:func:`tasks.measures.measure`.
+Both methods judge a trace first on additive sums (the rejection method's :class:`Screen`, the
+conditioned sampler's excursion sums) and then on the played-back trace with
+:func:`tasks.markov.select.evaluate_batch`, the decision of record (ψ and every further
+criterion); accepted candidates are re-measured with :func:`tasks.measures.measure`.
 
 Candidate k of seed s is a pure function of (TPM, limit, Δt, N, cap, s, k) (and, for the
 conditioned method, of the pool seed and size), and the selected set is the n smallest accepted

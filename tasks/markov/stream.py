@@ -70,6 +70,23 @@ def candidate_rng(seed: int, k: int) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence(int(seed), spawn_key=(int(k),))))
 
 
+def refill_uniforms(uniforms: FloatArray, gens: Sequence[np.random.Generator], row: IntArray, up: IntArray,
+                    block: int, u_len: int) -> None:
+    """Keep each row's uniform stream ahead of its pointer, in stream order.
+
+    Row r of ``uniforms`` holds the next ``u_len`` values of generator ``gens[r]`` and ``up`` the
+    flat index of each active row's next value. A row that has used ``block`` or more moves its
+    unused values to the front and appends fresh draws; ``up`` is reset to the row's start.
+    """
+    used = up - row * u_len
+    for j in np.flatnonzero(used >= block).tolist():
+        r, o = int(row[j]), int(used[j])
+        seg = uniforms[r * u_len:(r + 1) * u_len]
+        seg[:u_len - o] = seg[o:]
+        gens[r].random(out=seg[u_len - o:])
+        up[j] = r * u_len
+
+
 class Screen:
     """Running α, β, γ sums during generation, to judge most chains without their trace.
 
@@ -195,13 +212,7 @@ class ChainStream:
             check = step % every == 0
             if check:
                 fin |= bp - row * row_len >= cap
-                used = up - row * u_len
-                for j in np.flatnonzero(used >= block).tolist():
-                    r, o = int(row[j]), int(used[j])
-                    seg = uniforms[r * u_len:(r + 1) * u_len]
-                    seg[:u_len - o] = seg[o:]
-                    gens[r].random(out=seg[u_len - o:])
-                    up[j] = r * u_len
+                refill_uniforms(uniforms, gens, row, up, block, u_len)
             changed = False
             if fin.any():
                 keep = np.ones(row.size, dtype=bool)
@@ -270,4 +281,4 @@ def trace_lengths(duration_s: float, dt: float, cap_factor: float) -> tuple[int,
 
 
 __all__ = ["CHECK_EVERY", "ChainStream", "DEFAULT_BATCH", "DEFAULT_CAP_FACTOR", "RAMP_FROM", "Screen", "UNIFORM_BLOCK",
-           "candidate_rng", "generate_states", "trace_lengths"]
+           "candidate_rng", "generate_states", "refill_uniforms", "trace_lengths"]
