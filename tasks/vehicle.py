@@ -148,6 +148,8 @@ def vehicle_from_dict(d: dict[str, Any], name: str = "custom") -> Vehicle:
         raise VehicleError(f"vehicle {name!r}: expected a mapping of parameters, got {type(d).__name__}")
     d = dict(d)
     base = d.pop("base", None)
+    if isinstance(d.get("road_load_n"), list):      # JSON has no tuples
+        d["road_load_n"] = tuple(d["road_load_n"])
     unknown = sorted(set(d) - _FIELDS)
     if unknown:
         raise VehicleError(f"vehicle {name!r}: unknown parameter(s) {unknown}; known: {sorted(_FIELDS)}")

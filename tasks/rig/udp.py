@@ -37,7 +37,7 @@ import numpy as np
 from equicycle.errors import InputError, RigError
 from tasks.rig.params import RigParams, load_rig_params
 from tasks.rig.simulated import SimulatedRig
-from tasks.vehicle import Vehicle
+from tasks.vehicle import Vehicle, vehicle_from_dict
 
 MAGIC = b"EQRG"
 VERSION = 1
@@ -383,9 +383,7 @@ class RigServer:
                     cfg = json.loads(body.decode())
                     veh_d = dict(cfg["vehicle"])
                     veh_d.pop("extra", None)
-                    if veh_d.get("road_load_n") is not None:
-                        veh_d["road_load_n"] = tuple(veh_d["road_load_n"])
-                    vehicle = Vehicle(**veh_d)
+                    vehicle = vehicle_from_dict(veh_d, name=str(veh_d.get("name", "custom")))
                     rig = SimulatedRig()
                     state = rig.open(vehicle, load_rig_params(cfg["params"]))
                 except Exception as exc:  # noqa: BLE001 - any bad HELLO is refused with the reason
