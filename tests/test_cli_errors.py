@@ -134,3 +134,17 @@ def test_rig_without_server_is_incomplete_with_a_hint(tmp_path, capsys, json_out
         assert d["completed"] is False and "unreachable" in d["reason"]
     else:
         assert "INCOMPLETE" in cap.out and "rig serve" in cap.err
+
+
+def test_a_negative_dataset_version_is_an_input_error(capsys, tmp_path):
+    assert main(["drives", "list", "--version", "-1", "--json"]) == 2
+    d = _json(capsys)
+    assert d["error"] == "InputError" and "whole numbers ≥ 0" in d["message"]
+
+
+def test_an_order_file_that_is_not_utf8_is_an_order_error(capsys, tmp_path):
+    bad = tmp_path / "order.json"
+    bad.write_bytes(b"\xe9t\xe9")
+    assert main(["order", str(bad), "--out", str(tmp_path / "o"), "--json"]) == 2
+    d = _json(capsys)
+    assert d["error"] == "OrderError" and "not UTF-8" in d["message"]

@@ -67,7 +67,7 @@ import pyarrow.compute as pc
 from deltalake import CommitProperties, DeltaTable, write_deltalake
 from deltalake.exceptions import CommitFailedError, DeltaError, TableNotFoundError
 
-from equicycle.errors import WarehouseError
+from equicycle.errors import InputError, WarehouseError
 from equicycle.paths import default_warehouse
 from schemas.warehouse import DRIVES_SCHEMA, FILES_SCHEMA, QUARANTINE_SCHEMA, SAMPLES_SCHEMA
 
@@ -132,6 +132,9 @@ class Warehouse:
 
     def _table(self, name: str, version: int | None = None) -> DeltaTable | None:
         uri = self.table_path(name)
+        if version is not None and (isinstance(version, bool) or not isinstance(version, int) or version < 0):
+            raise InputError(f"dataset version {version!r}: versions are whole numbers ≥ 0 "
+                             "(`equicycle warehouse versions` lists them)", where="version", version=str(version))
         try:
             if not DeltaTable.is_deltatable(uri, storage_options=self.storage_options):
                 return None

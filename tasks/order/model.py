@@ -283,7 +283,11 @@ def load_order_data(order: "Order | dict[str, Any] | str | Path") -> dict[str, A
         p = Path(s)
         if not p.is_file():
             raise OrderError(f"order file {s} does not exist", problems=[f"order: file {s} does not exist"])
-        text, where = p.read_text(), str(p)
+        try:
+            text, where = p.read_text(encoding="utf-8"), str(p)
+        except UnicodeDecodeError as exc:
+            raise OrderError(f"order file {s} is not UTF-8 text ({exc.reason} at byte {exc.start}); save it as "
+                             "UTF-8 JSON", problems=[f"order: file {s} is not UTF-8 text"]) from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
