@@ -226,3 +226,23 @@ def test_an_idle_only_chain_is_a_clear_error():
     t = build_tpm([np.zeros(5)], category="idle-only")
     with pytest.raises(GenerationError, match="never leaves standstill"):
         generate_candidates(t, (300.0, 0.8, 0.1), VEH, duration_s=20, n=1, seed=0)
+
+
+def test_an_mcmc_candidate_does_not_depend_on_the_other_runs_of_its_wave(setup):
+    ch, n_min, cap, pool = setup
+    tg = targets_from("nedc-1220", VEH)
+    args = (ch, VEH, tg, (0.02, 0.02, 0.1), None, None, n_min, cap, 13)
+    one, *_ = cond.sample_candidates(*args, 1, 7, pool.info["per_lane"], max_share=1.0, rejection_trials=0)
+    many, st, *_ = cond.sample_candidates(*args, 9, 7, pool.info["per_lane"], max_share=1.0, rejection_trials=0)
+    assert st["runs"] > 4 and one[0].sample.how == "mcmc"
+    assert one[0].sample.k == many[0].sample.k == 0 and np.array_equal(one[0].states, many[0].states)
+    # the same chain run beside a start that forces much wider rows (and more growth)
+    smp = cond.ConditionedSampler(ch, pool, cond.Window(tg, (0.02, 0.02, 0.1), None, 1.0, cap, pool.scale), n_min, 13,
+                                  rejection_trials=0)
+    _, s0 = smp.reject(0)
+    _, s1 = smp.reject(1)
+    extra = np.random.default_rng(0).integers(0, pool.size, 120)       # 120 more columns: W > 120 for the wave
+    wide = cond.Sample(1, np.r_[s1.excursions, extra], s1.stop_pos, s1.length, s1.score, s1.rel, "closest")
+    alone = smp.mcmc([cond.Sample(**vars(s0))])
+    beside = smp.mcmc([cond.Sample(**vars(s0)), wide])
+    assert alone[0] is not None and np.array_equal(alone[0].excursions, beside[0].excursions)

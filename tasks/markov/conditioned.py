@@ -118,6 +118,8 @@ COND_KEY = 0x636F6E64
 TRIAL_BLOCK = 8192
 #: exact excursion-level rejection trials per candidate before it falls back to MCMC
 REJECTION_TRIALS = 8192
+#: tail excursions drawn per call for one MCMC chain (part of the reproducibility contract)
+TAIL_BLOCK = 64
 #: MCMC proposals evaluated per round against the current state
 PROPOSALS_PER_ROUND = 128
 #: MCMC proposals per candidate before it gives up
@@ -569,7 +571,12 @@ class ConditionedSampler:
     # -- MCMC -----------------------------------------------------------------------------
     def mcmc(self, starts: list[Sample], accept: Callable[[Sample], bool] | None = None,
              deadline: float | None = None) -> list[Sample]:
-        """Run one MH chain per start (vectorised across chains); a start's ``excursions`` is its whole row."""
+        """Run one MH chain per start (vectorised across chains) from the start's excursions E_1 … E_j.
+
+        Chain c's excursions beyond its start come from its tail stream in blocks of
+        :data:`TAIL_BLOCK` (one draw call each), so the value at every position is the same
+        whatever the other chains of the wave need: candidate k never depends on its neighbours.
+        """
         pool, win, n_min = self.pool, self.window, self.n_min
         C = len(starts)
         if C == 0:
@@ -577,12 +584,19 @@ class ConditionedSampler:
         P = PROPOSALS_PER_ROUND
         g_move = [self._rng(s.k, 1) for s in starts]
         g_tail = [self._rng(s.k, 2) for s in starts]
+        tails: list[IntArray] = [np.empty(0, dtype=np.int64) for _ in starts]
+
+        def tail(c: int, count: int) -> IntArray:
+            """The first ``count`` tail excursions of chain c."""
+            while tails[c].size < count:
+                tails[c] = np.concatenate([tails[c], g_tail[c].integers(0, pool.size, size=TAIL_BLOCK)])
+            return tails[c][:count]
+
         W = max(int(max(s.excursions.size for s in starts)), self.width)
         X = np.zeros((C, W), dtype=np.int64)
         for c, s in enumerate(starts):
             X[c, :s.excursions.size] = s.excursions
-            if s.excursions.size < W:
-                X[c, s.excursions.size:] = g_tail[c].integers(0, pool.size, size=W - s.excursions.size)
+            X[c, s.excursions.size:] = tail(c, W - s.excursions.size)
 
         def rebuild(rows: IntArray) -> None:
             CL[rows] = np.cumsum(pool.length[X[rows]], axis=1)
@@ -600,19 +614,22 @@ class ConditionedSampler:
             return j, p, n, before + part
 
         def ensure_tail() -> None:
+            """Keep at least N − 1 samples of excursions beyond every chain's stop (a move can then
+            never need a column that is not there); grows every row, each from its own tail."""
             nonlocal X, CL, CS, W
             all_rows = np.arange(C)
-            j = np.argmax(CL >= n_min - 1, axis=1)
-            if np.all(CL[all_rows, -1] - CL[all_rows, j] >= n_min - 1):
-                return
-            add = W
-            more = np.stack([g_tail[c].integers(0, pool.size, size=add) for c in range(C)])
-            X = np.concatenate([X, more], axis=1)
-            W += add
-            CL = np.zeros((C, W), dtype=np.int64)
-            CS = np.zeros((C, W, 5), dtype=np.int64)
-            rebuild(all_rows)
-            ensure_tail()
+            while True:
+                j = np.argmax(CL >= n_min - 1, axis=1)
+                if np.all(CL[all_rows, -1] - CL[all_rows, j] >= n_min - 1):
+                    return
+                W2 = 2 * W
+                more = np.stack([tail(c, W2 - starts[c].excursions.size)[W - starts[c].excursions.size:]
+                                 for c in range(C)])
+                X = np.concatenate([X, more], axis=1)
+                W = W2
+                CL = np.zeros((C, W), dtype=np.int64)
+                CS = np.zeros((C, W, 5), dtype=np.int64)
+                rebuild(all_rows)
 
         ensure_tail()
         rows_all = np.arange(C)
