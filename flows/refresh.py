@@ -16,8 +16,8 @@ from typing import Any
 from prefect import flow, get_run_logger
 
 from tasks.ingest.prefect_tasks import ingest_task
-from tasks.order import steps
-from tasks.order.prefect_tasks import (
+from tasks.refresh import steps
+from tasks.refresh.prefect_tasks import (
     rebuild_tpms_task,
     refresh_report_task,
     scan_sources_task,
@@ -29,7 +29,7 @@ from tasks.order.prefect_tasks import (
 def refresh_fleet_db(landing: str | None = None, sources: list[dict[str, Any]] | None = None,
                      warehouse: str | None = None, vehicle: str = "paper-d", rules: str | None = None,
                      report_dir: str = "out/refresh") -> dict[str, Any]:
-    """Refresh the fleet database from ``landing`` (see :func:`tasks.order.steps.discover_sources`)
+    """Refresh the fleet database from ``landing`` (see :func:`tasks.refresh.steps.discover_sources`)
     and/or ``sources`` (``[{"profile": PATH, "paths": [FILE, ...]}]``).
 
     Returns the refresh report (versions before/after, ingests, categories, TPMs, report paths).

@@ -513,4 +513,9 @@ def json_str(obj: Any) -> str:
     return json.dumps(jsonable(obj), sort_keys=True, separators=(",", ":"))
 
 
-__all__ = ["Warehouse", "CommitOutcome", "TABLES", "SAMPLES_VERSION_KEY", "LOCK_NAME", "utcnow", "json_str"]
+def open_warehouse(warehouse: "str | Warehouse | None") -> "Warehouse":
+    """The warehouse at ``warehouse`` (a folder or URI; default ``$EQUICYCLE_WAREHOUSE`` or data/warehouse)."""
+    return warehouse if isinstance(warehouse, Warehouse) else Warehouse(warehouse)
+
+
+__all__ = ["open_warehouse", "Warehouse", "CommitOutcome", "TABLES", "SAMPLES_VERSION_KEY", "LOCK_NAME", "utcnow", "json_str"]

@@ -1,4 +1,4 @@
-"""Prefect task wrappers of the order and refresh steps (:mod:`tasks.order.steps`).
+"""Prefect task wrappers of the order steps (:mod:`tasks.order.steps`; the refresh has :mod:`tasks.refresh.prefect_tasks`).
 
 Thin by design: each task calls one plain function and returns paths, versions and small
 dicts. Retries only errors on the allow-list of :func:`equicycle.errors.is_transient` (I/O,
@@ -72,33 +72,3 @@ def report_task(stage_dir: str, order: dict[str, Any], targets: dict[str, float]
                 candidates: list[dict[str, Any]], equivalents: list[dict[str, Any]],
                 rig_runs: list[dict[str, Any] | None], pinned: dict[str, Any]) -> dict[str, Any]:
     return steps.write_order_report(stage_dir, order, targets, tpm, candidates, equivalents, rig_runs, pinned)
-
-
-# -- refresh -------------------------------------------------------------------------------
-@task(name="scan-sources")
-def scan_sources_task(warehouse: str | None, landing: str | None,
-                      sources: list[dict[str, Any]] | None) -> dict[str, Any]:
-    groups = (steps.discover_sources(landing) if landing else []) + steps.expand_sources(sources or [])
-    fresh = steps.new_files(warehouse, groups)
-    return {"groups": groups, "fresh": fresh, "n_files": sum(len(g["paths"]) for g in groups),
-            "n_new": sum(len(g["paths"]) for g in fresh)}
-
-
-@task(name="update-categories", retries=1, retry_delay_seconds=5, retry_condition_fn=retry_if_transient)
-def update_categories_task(warehouse: str | None, vehicle: Any = "paper-d", rules: Any = None) -> dict[str, Any]:
-    return steps.update_categories(warehouse, vehicle, rules)
-
-
-@task(name="rebuild-changed-tpms", retries=1, retry_delay_seconds=5, retry_condition_fn=retry_if_transient)
-def rebuild_tpms_task(warehouse: str | None, rules: Any = None, vehicle: Any = "paper-d") -> list[dict[str, Any]]:
-    return steps.rebuild_changed_tpms(warehouse, rules, vehicle)
-
-
-@task(name="write-refresh-report")
-def refresh_report_task(report_dir: str, report: dict[str, Any]) -> dict[str, str]:
-    from prefect.artifacts import create_markdown_artifact
-
-    paths = steps.write_refresh_report(report_dir, report)
-    create_markdown_artifact(key="fleet-db-refresh", markdown=steps.refresh_markdown(report),
-                             description="latest fleet database refresh")
-    return paths

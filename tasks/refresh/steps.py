@@ -1,0 +1,204 @@
+"""The steps of a fleet-database refresh as plain functions (no Prefect here).
+
+A refresh scans a landing folder (:func:`discover_sources`) or explicit source groups
+(:func:`expand_sources`), keeps the files the warehouse does not hold yet (:func:`new_files`, by
+sha256), ingests them (the ingest stage), updates statistics and categories
+(:func:`update_categories`), rebuilds the TPMs whose drives changed (:func:`rebuild_changed_tpms`)
+and writes a report (:func:`write_refresh_report`). :mod:`tasks.refresh.prefect_tasks` wraps them
+as tasks and ``flows/refresh.py`` composes them.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+from equicycle.errors import InputError
+from equicycle.jsonable import jsonable
+from tasks.ingest.warehouse import open_warehouse
+
+PROFILE_NAMES = ("profile.yaml", "profile.yml", "profile.json")
+PROFILE_SUFFIXES = (".yaml", ".yml", ".json")
+SOURCES_FILE = "sources.yaml"
+
+
+def sha256_of(path: str | Path) -> str:
+    """The ingest stage's file identity (a ROS 2 bag folder hashes its contents)."""
+    from tasks.ingest.ingest import sha256_of as _sha
+
+    return _sha(path)
+
+
+def _expand(paths: Sequence[str | Path], profile: str | Path) -> list[str]:
+    from tasks.ingest.ingest import expand_paths
+    from tasks.ingest.profile import load_profile
+
+    prof_path = Path(profile).resolve()
+    files = expand_paths([Path(p) for p in paths], load_profile(prof_path))
+    return sorted({str(Path(f).resolve()) for f in files if Path(f).resolve() != prof_path
+                   and Path(f).name not in PROFILE_NAMES and Path(f).name != SOURCES_FILE})
+
+
+def discover_sources(landing: str | Path) -> list[dict[str, Any]]:
+    """Source groups of a landing folder: ``[{"profile": path, "paths": [files...]}]``.
+
+    Three layouts are recognised (any mix):
+
+    - ``<landing>/sources.yaml``: a list of ``{profile: PATH, paths: [GLOB or folder, ...]}``
+      (relative to the landing folder);
+    - ``<landing>/profiles/<name>.yaml`` (or .yml/.json) for the folder ``<landing>/<name>/``
+      (the layout of ``data/sample``);
+    - any folder holding a ``profile.yaml``/``profile.json``: the files below it.
+
+    Folders are expanded with the profile's include/exclude globs (the ingest stage's
+    :func:`~tasks.ingest.ingest.expand_paths`), so the list names exactly the files an ingest
+    would read.
+    """
+    import yaml
+
+    root = Path(landing)
+    if not root.is_dir():
+        raise InputError(f"landing folder {root} does not exist; create it or pass --landing DIR", where=str(root))
+    groups: list[dict[str, Any]] = []
+    sf = root / SOURCES_FILE
+    if sf.is_file():
+        spec = yaml.safe_load(sf.read_text()) or []
+        if isinstance(spec, dict):
+            spec = spec.get("sources", [])
+        for i, g in enumerate(spec):
+            if not isinstance(g, dict) or "profile" not in g or "paths" not in g:
+                raise InputError(f"{sf}: entry {i} needs 'profile' and 'paths' (a list of globs)", where=str(sf))
+            prof = (root / g["profile"]).resolve()
+            hits: list[Path] = []
+            for pat in g["paths"] if isinstance(g["paths"], list) else [g["paths"]]:
+                hits += sorted(root.glob(pat))
+            groups.append({"profile": str(prof), "paths": _expand(hits, prof)})
+    pdir = root / "profiles"
+    if pdir.is_dir():
+        for prof in sorted(p for p in pdir.iterdir() if p.suffix.lower() in PROFILE_SUFFIXES):
+            folder = root / prof.stem
+            if folder.is_dir():
+                groups.append({"profile": str(prof.resolve()), "paths": _expand([folder], prof)})
+    for prof in sorted(p for name in PROFILE_NAMES for p in root.rglob(name)):
+        groups.append({"profile": str(prof.resolve()), "paths": _expand([prof.parent], prof)})
+    return [g for g in groups if g["paths"]]
+
+
+def expand_sources(sources: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Explicit ``[{"profile": PATH, "paths": [file or folder, ...]}]`` → groups of files."""
+    out = []
+    for i, g in enumerate(sources):
+        if not isinstance(g, dict) or "profile" not in g or "paths" not in g:
+            raise InputError(f"sources[{i}]: needs 'profile' and 'paths' (files or folders)", where=f"sources[{i}]")
+        paths = g["paths"] if isinstance(g["paths"], list) else [g["paths"]]
+        out.append({"profile": str(Path(g["profile"]).resolve()), "paths": _expand(paths, g["profile"])})
+    return [g for g in out if g["paths"]]
+
+
+def new_files(warehouse: str | None, groups: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The groups restricted to files whose sha256 the warehouse has not seen."""
+    wh = open_warehouse(warehouse)
+    known = wh.known_sha256()
+    out = []
+    for g in groups:
+        fresh = [p for p in g["paths"] if sha256_of(p) not in known]
+        if fresh:
+            out.append({"profile": g["profile"], "paths": fresh})
+    return out
+
+
+def ingest_summary(result: dict[str, Any]) -> dict[str, Any]:
+    """Counts of an ingest result dict (the ingest stage's ``IngestResult.to_dict()``)."""
+    out = {k: result.get(k) for k in ("ingest_id", "table_version", "n_drives", "n_samples")}
+    for k in ("ingested", "duplicates", "quarantined"):
+        v = result.get(k)
+        out[k] = len(v) if isinstance(v, (list, tuple)) else v
+    out["quarantine_reasons"] = [{"file": q.get("file"), "reason": q.get("reason")}
+                                 for q in result.get("quarantined") or [] if isinstance(q, dict)]
+    return out
+
+
+def update_categories(warehouse: str | None, vehicle: Any = "paper-d", rules: Any = None) -> dict[str, Any]:
+    """Drive statistics (incremental) and category memberships of the current dataset version."""
+    from tasks.categorise import categorise_and_store, compute_drive_stats
+
+    wh = open_warehouse(warehouse)
+    if wh.version() is None:
+        return {"dataset_version": None, "categories": [], "drive_stats": None}
+    st = compute_drive_stats(wh, vehicle)
+    cat = categorise_and_store(wh, rules, None, vehicle)
+    return jsonable({"drive_stats": st, **cat})
+
+
+def rebuild_changed_tpms(warehouse: str | None, rules: Any = None, vehicle: Any = "paper-d",
+                         categories: Sequence[str] | None = None) -> list[dict[str, Any]]:
+    """Build the TPM of every category whose drives changed since its latest TPM.
+
+    A category is *unchanged* when its members at the current version equal its members at the
+    dataset version of its most recent TPM (so a refresh that brought nothing new for it, or a
+    re-run after a crash, builds nothing); categories without drives are skipped.
+    """
+    import pyarrow.compute as pc
+
+    from tasks.categorise import categorise, get_or_build_tpm, tpm_index
+
+    wh = open_warehouse(warehouse)
+    v = wh.version()
+    if v is None:
+        return []
+    now = categorise(wh, rules, v, vehicle, categories=list(categories) if categories else None)
+    index = tpm_index(wh)
+    out = []
+    for cat, members in now.items():
+        if not members:
+            out.append({"category": cat, "action": "skipped", "reason": "no drives"})
+            continue
+        rows = index.filter(pc.equal(index["category"], cat)).to_pylist() if index.num_rows else []
+        if rows:
+            last = rows[-1]
+            then = categorise(wh, rules, int(last["dataset_version"]), vehicle, categories=[cat])[cat]
+            if then == members:
+                out.append({"category": cat, "action": "unchanged", "tpm_id": last["tpm_id"],
+                            "tpm_dataset_version": int(last["dataset_version"]), "n_drives": len(members)})
+                continue
+        tpm = get_or_build_tpm(wh, cat, version=v, rules=rules, vehicle=vehicle)
+        out.append({"category": cat, "action": "reused" if tpm.meta.get("reused") else "built",
+                    "tpm_id": tpm.meta.get("tpm_id"), "tpm_dataset_version": v, "n_drives": len(members),
+                    "n_transitions": tpm.meta.get("n_transitions")})
+    return jsonable(out)
+
+
+def write_refresh_report(report_dir: str | Path, report: dict[str, Any]) -> dict[str, str]:
+    """``refresh-<UTC time>.json`` and ``.md`` in ``report_dir``; returns their paths."""
+    from datetime import datetime, timezone
+
+    d = Path(report_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
+    pj = d / f"refresh-{stamp}.json"
+    pj.write_text(json.dumps(jsonable(report), indent=2) + "\n")
+    pm = pj.with_suffix(".md")
+    pm.write_text(refresh_markdown(report))
+    return {"json": str(pj), "markdown": str(pm)}
+
+
+def refresh_markdown(r: dict[str, Any]) -> str:
+    lines = [f"# Fleet DB refresh — dataset version {r.get('version_before')} → {r.get('version_after')}", "",
+             f"Warehouse `{r.get('warehouse')}`; {r.get('n_files', 0)} source files seen, {r.get('n_new', 0)} new.", ""]
+    ing = r.get("ingests") or []
+    if ing:
+        lines += ["| profile | ingested | duplicates | quarantined | table version |", "|---|---|---|---|---|"]
+        lines += [f"| {Path(str(g.get('profile'))).name} | {g.get('ingested')} | {g.get('duplicates')} | "
+                  f"{g.get('quarantined')} | {g.get('table_version')} |" for g in ing]
+    else:
+        lines.append("Nothing new to ingest.")
+    cats = (r.get("categories") or {}).get("categories") or []
+    if cats:
+        lines += ["", "| category | drives |", "|---|---|"] + [f"| {c['category']} | {c['n_drives']} |" for c in cats]
+    tpms = r.get("tpms") or []
+    if tpms:
+        lines += ["", "| category | TPM | action |", "|---|---|---|"]
+        lines += [f"| {t['category']} | {t.get('tpm_id', '')} | {t['action']} |" for t in tpms]
+    return "\n".join(lines) + "\n"
