@@ -121,6 +121,7 @@ def main() -> None:
         print(f"\n1. time per accepted candidate (NEDC-1220, paper-d, 1220 s; rejection run ≤ {budget:g} s)")
         print(f"   {'request':<28} {'conditioned':>26} {'rejection':>34} {'ratio':>8}")
         results = {}
+        goals = {"urban, paper ψ": 5.0, "urban, ψ 0.01/0.01/0.05": 30.0, "mixed, paper ψ": 2.0}
         for label, cat, psi in (("urban, paper ψ", "urban", PAPER), ("urban, ψ 0.01/0.01/0.05", "urban", TIGHT),
                                 ("mixed, paper ψ", "mixed", PAPER)):
             r = per_candidate(tpms[cat], tg, veh, psi, args.n, 1, budget)
@@ -137,6 +138,9 @@ def main() -> None:
                 rtext = f"0 in {r['rej_s']:6.1f} s ({rej} chains)"
                 ratio = f"> {r['rej_s'] / c_per:5.0f}x"
             print(f"   {label:<28} {ctext:>26} {rtext:>34} {ratio:>8}")
+            if args.n == 10:
+                verdict = "met" if r["cond_s"] <= goals[label] else "MISSED"
+                print(f"      goal: 10 in ≤ {goals[label]:g} s wall (issue 11): {verdict}")
             print(f"      conditioned: {st['by_rejection']} by excursion rejection, {st['by_mcmc']} by MCMC, "
                   f"{st['runs']} runs, {st['trials']} trials, {st['proposals']} proposals, pool "
                   f"{st['pool']['excursions']} excursions in {st['pool_seconds']:.2f} s; largest share "

@@ -87,6 +87,7 @@ generator's survivors.
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 import time
@@ -308,6 +309,10 @@ def build_pool(chain: Any, vehicle: Vehicle, pool_seed: int, per_lane: int, cap:
                 _POOL_STATES.clear()
             hit = (chain, {"flat": flat, "ends": is_end, "walk_seconds": walk_s})
             _POOL_STATES[key] = hit
+    measured = hit[1].setdefault("measured", {})
+    vkey = (json.dumps(vehicle.to_dict(), sort_keys=True, default=str), float(chain.dt_s))
+    if vkey in measured:                                  # the same pool measured for the same vehicle
+        return measured[vkey]
     flat = hit[1]["flat"]
     t0 = time.perf_counter()
     idle = int(chain.start)
@@ -338,9 +343,14 @@ def build_pool(chain: Any, vehicle: Vehicle, pool_seed: int, per_lane: int, cap:
     info = {"excursions": int(m), "samples": int(flat.size), "lanes": int(lanes), "per_lane": int(per_lane),
             "pool_seed": int(pool_seed), "mean_length": float(length.mean()), "overlong": int(overlong.sum()),
             "walk_seconds": hit[1]["walk_seconds"], "sums_seconds": time.perf_counter() - t0}
-    return ExcursionPool(states=flat, offsets=offsets, length=length.astype(np.int64), sums=sums,
+    pool = ExcursionPool(states=flat, offsets=offsets, length=length.astype(np.int64), sums=sums,
                          ss_key=exc_of[ss] * stride + local[ss], ss_pos=local[ss], ss_prefix=prefix,
                          stride=stride, overlong=overlong, scale=scale, info=info)
+    with _POOL_LOCK:
+        if len(measured) > 4:
+            measured.clear()
+        measured[vkey] = pool
+    return pool
 
 
 # ---------------------------------------------------------------------------------------
