@@ -28,9 +28,8 @@ from tasks.order.manifest import (
     write_manifest,
 )
 from tasks.order.model import Order, load_order_data
+from tasks.markov.prefect_tasks import generate_candidates_task
 from tasks.order.prefect_tasks import (
-    generate_all_task,
-    generate_task,
     pin_dataset_task,
     prepare_tpm_task,
     report_task,
@@ -72,15 +71,16 @@ def order_fanout(order_id: str, order: dict[str, Any], targets: dict[str, float]
     names = [steps.cycle_name(order_id, i) for i in range(len(seeds))]
 
     method = o["generation_method"]
-    stems = [str(Path(stage_dir) / cand_dir / nm) for nm in names]
+    cand_out = str(Path(stage_dir) / cand_dir)
 
     def transform(i: int, c: Any):
         return transform_task.submit(c, targets, o["vehicle"], inserts, o["transform_method"],
                                      str(Path(stage_dir) / steps.CYCLES_DIR / names[i]), formats)
 
     # one request for all cycles (seed = the order's), so the sampler keeps them apart
-    first = generate_all_task(tpm_path, targets, o["vehicle"], psi, o["duration_s"], o["seed"], o["max_tries"],
-                              stems, formats, method, o["seed"], len(stems))
+    first = steps.order_candidates(generate_candidates_task(
+        tpm_path, targets, o["vehicle"], psi, o["duration_s"], len(names), o["seed"], cand_out, max_tries=o["max_tries"],
+        names=names, formats=formats, method=method, pool_seed=o["seed"]))
     pending = [(c, transform(i, c)) for i, c in enumerate(first)]
     cands: list[dict[str, Any]] = []
     eqs: list[dict[str, Any]] = []
@@ -90,9 +90,10 @@ def order_fanout(order_id: str, order: dict[str, Any], targets: dict[str, float]
                   "error": e_res.get("error")}]
         n = 1
         while not steps.transformed_ok(e_res) and n < steps.TRANSFORM_ATTEMPTS:
-            c2 = generate_task.submit(tpm_path, targets, o["vehicle"], psi, o["duration_s"], retry_seed(seeds[i], n),
-                                      o["max_tries"], stems[i], formats, method, o["seed"])
-            c_res = c2.result()
+            c2 = generate_candidates_task.submit(tpm_path, targets, o["vehicle"], psi, o["duration_s"], 1,
+                                                 retry_seed(seeds[i], n), cand_out, max_tries=o["max_tries"],
+                                                 names=[names[i]], formats=formats, method=method, pool_seed=o["seed"])
+            c_res = steps.order_candidates(c2.result())[0]
             e_res = transform(i, c_res).result()
             tries.append({"seed": c_res.get("seed"), "k": c_res.get("k"), "status": e_res.get("status"),
                           "error": e_res.get("error")})

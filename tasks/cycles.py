@@ -16,7 +16,7 @@ import json
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -234,3 +234,17 @@ def write_cycle(cycle: Cycle, path: str | Path, metadata: dict[str, str] | None 
     tab = pa.table({"t_s": cycle.t_s, "speed_mps": cycle.speed_mps}, schema=CYCLE_SCHEMA.with_metadata(md))
     pq.write_table(tab, p)
     return p
+
+
+def write_cycle_files(cycle: Cycle, stem: Path, formats: Sequence[str], metadata: dict[str, Any]) -> list[str]:
+    """Write ``stem.parquet`` and/or ``stem.csv`` (``t_s,speed_mps``, exact ``repr`` floats)."""
+    paths = []
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    if "parquet" in formats:
+        paths.append(str(write_cycle(cycle, stem.with_suffix(".parquet"), metadata={k: str(v) for k, v in metadata.items()})))
+    if "csv" in formats:
+        p = stem.with_suffix(".csv")
+        lines = ["t_s,speed_mps"] + [f"{t!r},{v!r}" for t, v in zip(cycle.t_s.tolist(), cycle.speed_mps.tolist())]
+        p.write_text("\n".join(lines) + "\n")
+        paths.append(str(p))
+    return paths

@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,8 +35,9 @@ import numpy as np
 import numpy.typing as npt
 
 from equicycle.errors import GenerationError, InputError
+from equicycle.jsonable import jsonable
 from equicycle.units import KMH_PER_MPS
-from tasks.cycles import Cycle, write_cycle
+from tasks.cycles import Cycle, write_cycle_files
 from tasks.markov.chain import Chain, compile_chain, resolve_a_max
 from tasks.markov.select import (
     Criteria,
@@ -520,23 +521,92 @@ def _merge(chunks: list[_ChunkResult], max_tries: int):
 # ---------------------------------------------------------------------------------------
 # output
 # ---------------------------------------------------------------------------------------
-def write_candidates(result: GenerationResult, out_dir: str | Path) -> list[Path]:
-    """Write every candidate as a Parquet cycle file ``cand_s{seed}_k{k:05d}.parquet``.
+def candidate_metadata(result: GenerationResult, c: Candidate) -> dict[str, Any]:
+    """Schema metadata of a candidate file: seed, k, TPM, method, α β γ, targets, ψ (nothing time-dependent)."""
+    md = {"equicycle.kind": "candidate", "equicycle.seed": c.seed, "equicycle.k": c.k,
+          "equicycle.tpm_id": result.meta.get("tpm_id") or "", "equicycle.category": result.meta.get("category") or "",
+          "equicycle.alpha": repr(float(c.measures["alpha"])), "equicycle.beta": repr(float(c.measures["beta"])),
+          "equicycle.gamma": repr(float(c.measures["gamma"])),
+          "equicycle.targets": repr(result.targets.as_dict()), "equicycle.psi": repr(list(result.psi)),
+          "equicycle.method": result.meta.get("method", "rejection")}
+    if result.meta.get("pool_seed") is not None:
+        md["equicycle.pool_seed"] = int(result.meta["pool_seed"])
+    return md
 
-    The files carry the seed, k, TPM id and α, β, γ in their schema metadata and nothing
-    time-dependent, so re-running with the same seed writes identical bytes.
+
+def write_candidates(result: GenerationResult, out_dir: str | Path, names: Sequence[str] | None = None) -> list[Path]:
+    """Write every candidate as a Parquet cycle file ``<out_dir>/<name>.parquet``; returns the paths."""
+    return [Path(ps[0]) for ps in write_candidate_files(result, out_dir, names, ("parquet",))]
+
+
+def write_candidate_files(result: GenerationResult, out_dir: str | Path, names: Sequence[str] | None = None,
+                          formats: Sequence[str] = ("parquet",)) -> list[list[str]]:
+    """Write every candidate as ``<out_dir>/<name>.parquet`` (and ``.csv`` when asked), one list of paths each.
+
+    ``names`` default to ``cand_s{seed}_k{k:05d}``. The files carry :func:`candidate_metadata`
+    and nothing time-dependent, so re-running with the same seed writes identical bytes.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    names = list(names) if names is not None else [Path(c.file_name).stem for c in result.candidates]
+    if len(names) < len(result.candidates):
+        raise InputError(f"{len(result.candidates)} candidates but only {len(names)} names", where="generate")
     paths = []
-    for c in result.candidates:
-        md = {"equicycle.kind": "candidate", "equicycle.seed": c.seed, "equicycle.k": c.k,
-              "equicycle.tpm_id": result.meta.get("tpm_id") or "", "equicycle.category": result.meta.get("category") or "",
-              "equicycle.alpha": repr(float(c.measures["alpha"])), "equicycle.beta": repr(float(c.measures["beta"])),
-              "equicycle.gamma": repr(float(c.measures["gamma"])),
-              "equicycle.targets": repr(result.targets.as_dict()), "equicycle.psi": repr(list(result.psi))}
-        paths.append(write_cycle(c.cycle, out / c.file_name, metadata=md))
+    for c, name in zip(result.candidates, names):
+        cyc = Cycle(name, c.cycle.speed_mps, c.cycle.dt_s, 0.0, source=c.cycle.source)
+        paths.append(write_cycle_files(cyc, out / name, formats, candidate_metadata(result, c)))
     return paths
+
+
+@dataclass
+class GeneratedCandidates:
+    """What :func:`generate_and_write` made: the generation result and every candidate's files."""
+
+    result: GenerationResult
+    names: list[str]
+    paths: list[list[str]]
+
+    def candidate_entries(self) -> list[dict[str, Any]]:
+        """One JSON-able entry per candidate: name, paths (``path`` = the first), seed, method and its summary."""
+        meta = self.result.meta
+        out = []
+        for c, name, paths in zip(self.result.candidates, self.names, self.paths):
+            e = {"name": name, "path": paths[0] if paths else None, "paths": paths, "seed": c.seed,
+                 "method": meta.get("method"), "samples": len(c.cycle), "rel_dev": c.rel_dev, **c.summary()}
+            if meta.get("pool_seed") is not None:
+                e["pool_seed"] = int(meta["pool_seed"])
+            out.append(e)
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        """The request's summary (tries, sampler statistics, seconds, targets, ψ) and its candidates, JSON-able."""
+        return jsonable({**self.result.summary(), "candidates": self.candidate_entries()})
+
+
+def generate_and_write(tpm: TransitionMatrix | str | Path, targets: Any, vehicle: Any, out_dir: str | Path,
+                       names: Sequence[str] | None = None, formats: Sequence[str] = ("parquet",),
+                       criteria: Criteria | Mapping[str, Any] | None = None, **options: Any) -> GeneratedCandidates:
+    """The step of the generation stage: :func:`generate_candidates`, then :func:`write_candidates`.
+
+    tpm : a :class:`TransitionMatrix` or the path of a saved one.
+    criteria : a :class:`Criteria`, or a JSON-able mapping of its windows (``duration_s``,
+        ``idle_share``, ``distance_m``, ``mean_pos_speed_mps``: [low, high]) plus optionally
+        ``sa_max_distance`` (the category distribution is then the TPM's own occupancy).
+    options : every other keyword of :func:`generate_candidates` (psi, duration_s, n, seed, method…).
+
+    Called by ``equicycle generate``, by the stage's Prefect task and, through it, by the order flow.
+    """
+    from tasks.markov.select import category_sa_histogram
+
+    t = tpm if isinstance(tpm, TransitionMatrix) else TransitionMatrix.load(tpm)
+    crit = criteria
+    if isinstance(criteria, Mapping):
+        c = dict(criteria)
+        sa = c.pop("sa_max_distance", None)
+        crit = Criteria(**c, sa_hist=category_sa_histogram(t) if sa is not None else None, sa_max_distance=sa)
+    res = generate_candidates(t, targets, vehicle, criteria=crit, **options)
+    names = list(names) if names is not None else [Path(c.file_name).stem for c in res.candidates]
+    return GeneratedCandidates(res, names[:len(res.candidates)], write_candidate_files(res, out_dir, names, formats))
 
 
 def default_workers() -> int:
@@ -547,6 +617,7 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-__all__ = ["Candidate", "Chain", "ChainStream", "GenerationResult", "candidate_rng", "compile_chain",
-           "default_workers", "generate_candidates", "generate_states", "resolve_a_max", "write_candidates",
+__all__ = ["Candidate", "Chain", "ChainStream", "GeneratedCandidates", "GenerationResult", "candidate_metadata",
+           "candidate_rng", "compile_chain", "default_workers", "generate_and_write", "generate_candidates",
+           "generate_states", "resolve_a_max", "write_candidate_files", "write_candidates",
            "Criteria", "Targets", "pad_traces"]

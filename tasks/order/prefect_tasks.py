@@ -36,23 +36,6 @@ def prepare_tpm_task(warehouse: str | None, category: str | None, filters: dict[
     return steps.prepare_tpm(warehouse, category, filters, dataset_version, work_dir)
 
 
-@task(name="generate-candidates", task_run_name="generate {n} candidates (seed {seed})")
-def generate_all_task(tpm_path: str, targets: dict[str, float], vehicle: Any, psi: Sequence[float], duration_s: float,
-                      seed: int, max_tries: int, out_stems: Sequence[str], formats: Sequence[str], method: str,
-                      pool_seed: int, n: int) -> list[dict[str, Any]]:
-    """All of an order's candidates in one request (so they are kept apart), one entry per stem."""
-    return steps.generate_candidates_for(tpm_path, targets, vehicle, psi, duration_s, seed, max_tries, out_stems,
-                                         formats, method, pool_seed)
-
-
-@task(name="generate-candidate", task_run_name="generate {out_stem}")
-def generate_task(tpm_path: str, targets: dict[str, float], vehicle: Any, psi: Sequence[float], duration_s: float,
-                  seed: int, max_tries: int, out_stem: str, formats: Sequence[str], method: str = "conditioned",
-                  pool_seed: int | None = None) -> dict[str, Any]:
-    return steps.generate_one(tpm_path, targets, vehicle, psi, duration_s, seed, max_tries, out_stem, formats,
-                              method, pool_seed)
-
-
 @task(name="transform-candidate", task_run_name="transform {out_stem}")
 def transform_task(candidate: dict[str, Any], targets: dict[str, float], vehicle: Any,
                    inserts: Sequence[tuple[Sequence[float], Sequence[float]]], method: str, out_stem: str,

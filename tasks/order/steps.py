@@ -33,7 +33,7 @@ import numpy as np
 
 from equicycle.errors import EquicycleError, InputError, WarehouseError
 from equicycle.jsonable import jsonable
-from tasks.cycles import Cycle, read_cycle, resolve_cycle, write_cycle
+from tasks.cycles import Cycle, read_cycle, resolve_cycle, write_cycle, write_cycle_files
 from tasks.order.manifest import table_versions
 from tasks.vehicle import load_vehicle
 
@@ -63,20 +63,6 @@ def transformed_ok(equivalent: dict[str, Any]) -> bool:
 
 def cycle_name(order_id: str, i: int) -> str:
     return f"{order_id}-{i + 1:02d}"
-
-
-def write_cycle_files(cycle: Cycle, stem: Path, formats: Sequence[str], metadata: dict[str, Any]) -> list[str]:
-    """Write ``stem.parquet`` and/or ``stem.csv`` (``t_s,speed_mps``, exact ``repr`` floats)."""
-    paths = []
-    stem.parent.mkdir(parents=True, exist_ok=True)
-    if "parquet" in formats:
-        paths.append(str(write_cycle(cycle, stem.with_suffix(".parquet"), metadata={k: str(v) for k, v in metadata.items()})))
-    if "csv" in formats:
-        p = stem.with_suffix(".csv")
-        lines = ["t_s,speed_mps"] + [f"{t!r},{v!r}" for t, v in zip(cycle.t_s.tolist(), cycle.speed_mps.tolist())]
-        p.write_text("\n".join(lines) + "\n")
-        paths.append(str(p))
-    return paths
 
 
 def read_delivered_cycle(paths: Sequence[str], name: str | None = None) -> Cycle:
@@ -132,55 +118,25 @@ def prepare_tpm(warehouse: str | None, category: str | None, filters: dict[str, 
                      "dead_end_policy": meta.get("dead_end_policy")})
 
 
-def generate_candidates_for(tpm_path: str, targets: dict[str, float], vehicle: Any, psi: Sequence[float],
-                           duration_s: float, seed: int, max_tries: int, out_stems: Sequence[str],
-                           formats: Sequence[str] = ("parquet",), method: str = "conditioned",
-                           pool_seed: int | None = None, workers: int = 1) -> list[dict[str, Any]]:
-    """Generate ``len(out_stems)`` Markov candidates in one request with ``seed`` and write them.
-
-    One request, so the conditioned sampler keeps the candidates apart (``max_share``). Candidate i
-    is the i-th lowest accepted k; the request's statistics (tries, sampler, seconds) are on the
-    first entry only, so sums over entries count the work once.
-    """
-    from tasks.markov.generate import generate_candidates
-    from tasks.markov.tpm import TransitionMatrix
-
-    tpm = TransitionMatrix.load(tpm_path)
-    veh = load_vehicle(vehicle)
-    abg = {k: float(targets[k]) for k in ("alpha", "beta", "gamma")}
-    res = generate_candidates(tpm, abg, veh, psi=tuple(psi), duration_s=float(duration_s), n=len(out_stems),
-                              seed=int(seed), max_tries=int(max_tries), workers=int(workers), method=method,
-                              pool_seed=pool_seed)
-    sampler = res.meta.get("sampler")
+def order_candidates(generated: dict[str, Any]) -> list[dict[str, Any]]:
+    """The generation step's result (:meth:`tasks.markov.generate.GeneratedCandidates.to_dict`) as one
+    entry per ordered cycle. The request's statistics (tries, sampler, seconds) are on the first
+    entry only, so sums over entries count the work once."""
     out = []
-    for i, (c, stem) in enumerate(zip(res.candidates, out_stems)):
-        name = Path(stem).name
-        cyc = Cycle(name, c.cycle.speed_mps, c.cycle.dt_s, 0.0, source=c.cycle.source)
-        md = {"equicycle.kind": "candidate", "equicycle.seed": int(seed), "equicycle.k": int(c.k),
-              "equicycle.tpm_id": tpm.meta.get("tpm_id") or "", "equicycle.method": method}
-        if method == "conditioned":
-            md["equicycle.pool_seed"] = int(res.meta["pool_seed"])
-        paths = write_cycle_files(cyc, Path(stem), formats, md)
-        entry = {"name": name, "paths": paths, "seed": int(seed), "k": int(c.k), "method": method, "how": c.how,
-                 "rel_dev": c.rel_dev, "samples": len(cyc),
-                 "tried": res.tried if i == 0 else 0, "accepted": res.accepted if i == 0 else 0,
-                 "capped": res.capped if i == 0 else 0, "seconds": res.seconds if i == 0 else 0.0}
-        if sampler is not None:
-            entry["pool_seed"] = int(res.meta["pool_seed"])
-            if i == 0:
-                entry["sampler"] = {k: sampler[k] for k in ("runs", "by_rejection", "by_mcmc", "trials", "proposals",
-                                                            "share_max", "share_mean", "max_share", "pool_seconds",
-                                                            "seconds")}
-        out.append(jsonable(entry))
+    for i, c in enumerate(generated.get("candidates") or []):
+        e = {k: c[k] for k in ("name", "paths", "seed", "k", "method", "how", "rel_dev", "samples", "pool_seed")
+             if k in c}
+        first = i == 0
+        e.update({"tried": generated.get("tried") if first else 0, "accepted": generated.get("accepted") if first else 0,
+                  "capped": generated.get("capped") if first else 0,
+                  "seconds": generated.get("seconds") if first else 0.0})
+        sampler = generated.get("sampler")
+        if first and sampler:
+            e["sampler"] = {k: sampler.get(k) for k in ("runs", "by_rejection", "by_mcmc", "trials", "proposals",
+                                                        "share_max", "share_mean", "max_share", "pool_seconds",
+                                                        "seconds")}
+        out.append(e)
     return out
-
-
-def generate_one(tpm_path: str, targets: dict[str, float], vehicle: Any, psi: Sequence[float], duration_s: float,
-                 seed: int, max_tries: int, out_stem: str, formats: Sequence[str] = ("parquet",),
-                 method: str = "conditioned", pool_seed: int | None = None, workers: int = 1) -> dict[str, Any]:
-    """Generate one Markov candidate with ``seed`` (the first accepted k) and write it."""
-    return generate_candidates_for(tpm_path, targets, vehicle, psi, duration_s, seed, max_tries, [out_stem], formats,
-                                   method, pool_seed, workers)[0]
 
 
 def transform_one(candidate: dict[str, Any], targets: dict[str, float], vehicle: Any,

@@ -88,7 +88,7 @@ def generate_cmd(
     json_out: bool = JSON,
 ) -> None:
     """Generate candidate cycles from a category's Markov chain and keep those meeting ψ."""
-    from tasks.markov.generate import generate_candidates, write_candidates
+    from tasks.markov.generate import generate_and_write
     from tasks.markov.select import Criteria, Targets, category_sa_histogram
     from tasks.vehicle import load_vehicle
 
@@ -138,13 +138,13 @@ def generate_cmd(
         def on_progress(tried: int, accepted: int) -> None:
             bar.update(task, completed=min(accepted, n), description=f"candidates (tried {tried})")
 
-        res = generate_candidates(tpm, targets, veh, psi=psi, duration_s=duration, n=n, seed=seed, criteria=crit,
-                                  workers=workers, batch=batch, max_tries=max_tries, a_max=_a_max(a_max), cap_factor=cap_factor,
-                                  time_budget_s=time_budget, partial_ok=partial, progress=on_progress,
-                                  method=method, pool_seed=pool_seed, max_share=max_share)
+        gen = generate_and_write(tpm, targets, veh, out, criteria=crit, psi=psi, duration_s=duration, n=n, seed=seed,
+                                 workers=workers, batch=batch, max_tries=max_tries, a_max=_a_max(a_max),
+                                 cap_factor=cap_factor, time_budget_s=time_budget, partial_ok=partial,
+                                 progress=on_progress, method=method, pool_seed=pool_seed, max_share=max_share)
+        res = gen.result
         bar.update(task, completed=res.accepted, description=f"candidates (tried {res.tried})")
-    paths = write_candidates(res, out)
-    cands = [{"path": str(p), **c.summary()} for p, c in zip(paths, res.candidates)]
+    cands = [{"path": ps[0], **c.summary()} for ps, c in zip(gen.paths, res.candidates)]
     doc = {"candidates": cands, "tried": res.tried, "accepted": res.accepted, "capped": res.capped,
            "acceptance_rate": res.acceptance_rate, "seconds": res.seconds, "seed": seed,
            "tpm_id": tpm.meta.get("tpm_id"), "category": tpm.meta.get("category"),
