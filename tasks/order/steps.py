@@ -27,13 +27,14 @@ import shutil
 import time
 import uuid
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
-from equicycle.errors import EquicycleError, InputError, WarehouseError
+from equicycle.errors import EquicycleError, WarehouseError
 from equicycle.jsonable import jsonable
-from tasks.cycles import Cycle, read_cycle, resolve_cycle, write_cycle, write_cycle_files
+from tasks.cycles import Cycle, read_cycle, resolve_cycle, write_cycle_files
+from tasks.ingest.warehouse import open_warehouse
 from tasks.order.manifest import table_versions
 from tasks.vehicle import load_vehicle
 
@@ -46,12 +47,6 @@ TPM_FILE = "tpm.parquet"
 # ---------------------------------------------------------------------------------------
 # small helpers
 # ---------------------------------------------------------------------------------------
-def open_warehouse(warehouse: str | None):
-    from tasks.ingest.warehouse import open_warehouse as _open
-
-    return _open(warehouse)
-
-
 #: candidates tried per ordered cycle before it is reported as failed
 TRANSFORM_ATTEMPTS = 3
 

@@ -11,7 +11,6 @@ as tasks and ``flows/refresh.py`` composes them.
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
