@@ -164,7 +164,7 @@ def test_an_order_whose_targets_no_candidate_can_meet_is_retried_then_fails_loud
     from equicycle.errors import OrderFailedError
     from flows.ci_sample import CI_ORDER
     from flows.order import cycle_order
-    from tasks.order.steps import TRANSFORM_ATTEMPTS
+    from tasks.order.plan import TRANSFORM_ATTEMPTS
 
     order = CI_ORDER | {"order_id": "no-way", "n_cycles": 1, "rig": {"target": "none"},
                         "targets": {"reference": "nedc-1220", "beta": 0.9995},

@@ -385,9 +385,10 @@ def test_prefect_task_function_writes_files_and_returns_a_small_summary(cmap_tpm
     from tasks.markov.prefect_tasks import generate_candidates_task
 
     path = cmap_tpm.save(tmp_path / "tpm.parquet")
-    out = generate_candidates_task.fn(str(path), "nedc-1220", "paper-d", "0.06,0.04,0.24", 600, 2, 3,
+    res = generate_candidates_task.fn(str(path), "nedc-1220", "paper-d", "0.06,0.04,0.24", 600, 2, 3,
                                       str(tmp_path / "out"), max_tries=20_000,
                                       criteria={"idle_share": [0.0, 0.5], "sa_max_distance": 1.0})
+    out = res.to_dict()
     assert out["accepted"] == 2 and len(out["candidates"]) == 2
     for c in out["candidates"]:
         assert Path(c["path"]).is_file() and c["idle_share"] <= 0.5 and 0 <= c["sa_distance"] <= 1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import socket
 import subprocess
 import sys
@@ -174,9 +175,13 @@ def test_server_stops_safely_when_the_client_goes_silent():
 def test_prefect_task_runs_and_stores(tmp_path):
     from tasks.rig.prefect_tasks import rig_run_task
 
-    out = rig_run_task.fn("nedc", "paper-d", warehouse=str(tmp_path / "wh"), trace_dir=str(tmp_path / "tr"))
-    assert out["completed"] and out["valid"] and out["stored"]["version"] == 0
+    res = rig_run_task.fn("nedc", "paper-d", warehouse=str(tmp_path / "wh"), trace=str(tmp_path / "tr" / "nedc.parquet"),
+                          metrics_json=str(tmp_path / "tr" / "nedc.json"), store=True)
+    out = res.to_dict()
+    assert res.completed and out["completed"] and out["valid"] and out["stored"]["version"] == 0
     assert Path(out["trace"]).is_file() and 6 < out["fuel_l_per_100km"] < 8
+    on_disk = json.loads(Path(out["path"]).read_text())
+    assert on_disk["fuel_g"] == out["fuel_g"] and on_disk["trace"] == out["trace"]
 
 
 def test_a_retransmitted_hello_gets_the_same_ready_and_no_new_session():

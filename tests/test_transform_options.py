@@ -1,5 +1,7 @@
 """Transformation options and corner cases: coasting samples, deceleration limit, the Prefect wrapper."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -63,8 +65,10 @@ def test_options_as_mapping_and_bad_option():
 def test_prefect_task_writes_the_cycle_and_returns_a_small_dict(tmp_path):
     out = tmp_path / "eq.parquet"
     t = targets_from_cycle(library_cycle("ftp75"), PAPER_D)
-    d = transform_cycle_task.fn("nedc-1220", t, str(out))
-    assert d["status"] == "solved" and d["out"] == str(out)
+    res = transform_cycle_task.fn("nedc-1220", t, str(out))
+    d = res.to_dict()
+    assert res.ok and d["status"] == "solved" and d["out"] == str(out) and d["paths"] == [str(out)]
     assert all(not isinstance(v, np.ndarray) for v in d.values())
+    json.dumps(d)
     m = measure(PAPER_D, read_cycle(out).speed_mps)
     assert m["alpha"] == pytest.approx(t["alpha"], rel=1e-6)

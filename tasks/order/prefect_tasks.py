@@ -1,8 +1,9 @@
 """Prefect task wrappers of the order steps (:mod:`tasks.order.steps`; the refresh has :mod:`tasks.refresh.prefect_tasks`).
 
-Thin by design: each task calls one plain function and returns paths, versions and small
-dicts. Retries only errors on the allow-list of :func:`equicycle.errors.is_transient` (I/O,
-commit conflicts, rig links); a bad order, an
+Thin by design: each task calls one plain function. Generating, transforming and driving the
+cycles are the stages' own tasks (:mod:`tasks.markov.prefect_tasks`, :mod:`tasks.transform.prefect_tasks`,
+:mod:`tasks.rig.prefect_tasks`). Retries only errors on the allow-list of
+:func:`equicycle.errors.is_transient` (I/O, commit conflicts, rig links); a bad order, an
 infeasible target or a decode error fails the same way every time and is not retried.
 """
 
@@ -11,47 +12,47 @@ from __future__ import annotations
 from typing import Any, Sequence
 
 from prefect import task
+from prefect.runtime import flow_run
 
 from equicycle.errors import retry_if_transient
 from tasks.order import steps
-from tasks.order.model import resolve_targets, validate_order
+from tasks.order.model import Order, load_order_data, validate_order
+from tasks.order.plan import CycleOutcome, OrderPlan, PinnedDataset
 
 
-@task(name="validate-order", task_run_name="validate {order_id}")
-def validate_order_task(order: Any, warehouse: str | None = None, order_id: str = "order") -> dict[str, Any]:
-    """Validate (every problem at once) and return the normalised order and its numeric targets."""
-    wh = steps.open_warehouse(warehouse)
-    o = validate_order(order, warehouse=wh)
-    return {"order": o.model_dump(mode="json"), "targets": resolve_targets(o)}
+def order_run_name() -> str:
+    """``order <order_id>``: the name of a cycle-order flow run (``order invalid`` for an unreadable order)."""
+    params = flow_run.parameters or {}
+    try:
+        oid = load_order_data(params.get("order")).get("order_id", "?")
+    except Exception:  # noqa: BLE001 - a bad order still gets a run (that fails in validation)
+        oid = "invalid"
+    return f"order {oid}"
+
+
+@task(name="validate-order")
+def validate_order_task(order: Any, warehouse: str | None = None) -> Order:
+    """Validate (every problem at once) into the typed order the other tasks are given."""
+    return validate_order(order, warehouse=steps.open_warehouse(warehouse))
 
 
 @task(name="pin-dataset", retries=2, retry_delay_seconds=[2, 5], retry_condition_fn=retry_if_transient)
-def pin_dataset_task(warehouse: str | None, dataset_version: int | None) -> dict[str, Any]:
+def pin_dataset_task(warehouse: str | None, dataset_version: int | None) -> PinnedDataset:
     return steps.pin_dataset(warehouse, dataset_version)
 
 
 @task(name="get-or-build-tpm", retries=2, retry_delay_seconds=[2, 5], retry_condition_fn=retry_if_transient)
-def prepare_tpm_task(warehouse: str | None, category: str | None, filters: dict[str, Any] | None,
-                     dataset_version: int, work_dir: str) -> dict[str, Any]:
-    return steps.prepare_tpm(warehouse, category, filters, dataset_version, work_dir)
-
-
-@task(name="transform-candidate", task_run_name="transform {out_stem}")
-def transform_task(candidate: dict[str, Any], targets: dict[str, float], vehicle: Any,
-                   inserts: Sequence[tuple[Sequence[float], Sequence[float]]], method: str, out_stem: str,
-                   formats: Sequence[str]) -> dict[str, Any]:
-    return steps.transform_one(candidate, targets, vehicle, inserts, method, out_stem, formats)
-
-
-@task(name="rig-run", task_run_name="rig {out_json}", retries=1, retry_delay_seconds=5,
-      retry_condition_fn=retry_if_transient)
-def rig_task(equivalent: dict[str, Any], vehicle: Any, rig: str, rig_params: dict[str, Any] | None,
-             out_json: str) -> dict[str, Any]:
-    return steps.rig_one(equivalent, vehicle, rig, rig_params, out_json)
+def prepare_tpm_task(pinned: PinnedDataset, category: str | None, filters: dict[str, Any] | None,
+                     work_dir: str) -> dict[str, Any]:
+    return steps.prepare_tpm(pinned, category, filters, work_dir)
 
 
 @task(name="write-report")
-def report_task(stage_dir: str, order: dict[str, Any], targets: dict[str, float], tpm: dict[str, Any],
-                candidates: list[dict[str, Any]], equivalents: list[dict[str, Any]],
-                rig_runs: list[dict[str, Any] | None], pinned: dict[str, Any]) -> dict[str, Any]:
-    return steps.write_order_report(stage_dir, order, targets, tpm, candidates, equivalents, rig_runs, pinned)
+def report_task(plan: OrderPlan, outcomes: Sequence[CycleOutcome]) -> steps.OrderReport:
+    return steps.write_order_report(plan, outcomes)
+
+
+@task(name="deliver-order")
+def deliver_task(plan: OrderPlan, outcomes: Sequence[CycleOutcome], report: steps.OrderReport,
+                 timings_s: dict[str, float], dask: str | None = None) -> steps.OrderDelivery:
+    return steps.deliver_order(plan, outcomes, report, timings_s, dask)

@@ -1,9 +1,10 @@
 """The steps of an order as plain functions on files (no Prefect here; the refresh's are in :mod:`tasks.refresh.steps`).
 
-Each step reads its inputs from paths, calls the stage that does the work, writes its output
-file and returns a small JSON-able dict (paths, versions, statistics) — exactly what a Prefect
-task should carry between processes. :mod:`tasks.order.prefect_tasks` wraps them as tasks and
-the flows in ``flows/`` only compose them.
+The order's own steps: pin the dataset, stage a folder, get the TPM, write the report, and
+assemble and move the delivery (:func:`deliver_order`). Generating, transforming and driving
+the cycles are the stages' own steps (:mod:`tasks.markov.generate`, :mod:`tasks.transform.step`,
+:mod:`tasks.rig.step`), asked by the :class:`~tasks.order.plan.OrderPlan`.
+:mod:`tasks.order.prefect_tasks` wraps these as tasks and ``flows/order.py`` only composes them.
 
 Delivery layout of an order (``<out>/<order_id>/``)::
 
@@ -21,43 +22,24 @@ delivery in ``<out>/<order_id>``.
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
-import time
 import uuid
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
-from equicycle.errors import EquicycleError, WarehouseError
+from dataclasses import dataclass
+
+from equicycle.errors import OrderFailedError, WarehouseError
 from equicycle.jsonable import jsonable
-from tasks.cycles import Cycle, read_cycle, resolve_cycle, write_cycle_files
+from tasks.cycles import Cycle, read_cycle, resolve_cycle
 from tasks.ingest.warehouse import open_warehouse
-from tasks.order.manifest import table_versions
-from tasks.vehicle import load_vehicle
+from tasks.order.manifest import MANIFEST_NAME, build_manifest, file_entries, table_versions, write_manifest
+from tasks.order.plan import Candidate, CycleOutcome, OrderPlan, PinnedDataset
 
-CYCLES_DIR = "cycles"
-CANDIDATES_DIR = "candidates"
-RIG_DIR = "rig"
 TPM_FILE = "tpm.parquet"
-
-
-# ---------------------------------------------------------------------------------------
-# small helpers
-# ---------------------------------------------------------------------------------------
-#: candidates tried per ordered cycle before it is reported as failed
-TRANSFORM_ATTEMPTS = 3
-
-
-def transformed_ok(equivalent: dict[str, Any]) -> bool:
-    """Whether a transformation step delivered an equivalent cycle."""
-    return equivalent.get("status") == "solved" and bool(equivalent.get("paths"))
-
-
-def cycle_name(order_id: str, i: int) -> str:
-    return f"{order_id}-{i + 1:02d}"
 
 
 def read_delivered_cycle(paths: Sequence[str], name: str | None = None) -> Cycle:
@@ -77,7 +59,7 @@ def new_staging_dir(out_root: str | Path, order_id: str) -> str:
     return str(d)
 
 
-def pin_dataset(warehouse: str | None, dataset_version: int | None = None) -> dict[str, Any]:
+def pin_dataset(warehouse: str | None, dataset_version: int | None = None) -> PinnedDataset:
     """Fix the dataset version the order reads (the order's, or the current one)."""
     wh = open_warehouse(warehouse)
     cur = wh.version()
@@ -88,96 +70,26 @@ def pin_dataset(warehouse: str | None, dataset_version: int | None = None) -> di
     if v > cur or v < 0:
         raise WarehouseError(f"dataset version {v} does not exist in {wh.root} (current version {cur})",
                              warehouse=wh.root, version=v)
-    samples_v = None
-    if hasattr(wh, "samples_version_of"):
-        samples_v = wh.samples_version_of(v)
+    samples_v = wh.samples_version_of(v) if hasattr(wh, "samples_version_of") else None
     n_drives = wh.drives(version=v, columns=["drive_id"]).num_rows
-    return {"warehouse": wh.root, "dataset_version": v, "current_version": cur, "samples_version": samples_v,
-            "n_drives": n_drives, "table_versions": table_versions(wh.root)}
+    return PinnedDataset(wh.root, v, cur, samples_v, n_drives, table_versions(wh.root))
 
 
-def prepare_tpm(warehouse: str | None, category: str | None, filters: dict[str, Any] | None,
-                dataset_version: int, work_dir: str | Path) -> dict[str, Any]:
+def prepare_tpm(pinned: PinnedDataset, category: str | None, filters: dict[str, Any] | None,
+                work_dir: str | Path) -> dict[str, Any]:
     """Get (or build) the category's TPM at the pinned version and save it as ``tpm.parquet``."""
     from tasks.categorise import get_or_build_tpm
 
-    wh = open_warehouse(warehouse)
-    tpm = get_or_build_tpm(wh, category or "custom", version=dataset_version, rules=filters)
+    wh = open_warehouse(pinned.warehouse)
+    tpm = get_or_build_tpm(wh, category or "custom", version=pinned.dataset_version, rules=filters)
     path = tpm.save(Path(work_dir) / TPM_FILE)
     meta = dict(tpm.meta)
     return jsonable({"path": str(path), "tpm_id": meta.get("tpm_id"), "category": meta.get("category", category),
-                     "dataset_version": meta.get("dataset_version", dataset_version),
+                     "dataset_version": meta.get("dataset_version", pinned.dataset_version),
                      "n_drives": meta.get("n_drives"), "n_transitions": meta.get("n_transitions"),
                      "n_states": int(tpm.n_states), "live_states": int(tpm.live_states().size),
                      "speed_bin_mps": tpm.speed_bin_mps, "accel_bin_mps2": tpm.accel_bin_mps2,
                      "dead_end_policy": meta.get("dead_end_policy")})
-
-
-def order_candidates(generated: dict[str, Any]) -> list[dict[str, Any]]:
-    """The generation step's result (:meth:`tasks.markov.generate.GeneratedCandidates.to_dict`) as one
-    entry per ordered cycle. The request's statistics (tries, sampler, seconds) are on the first
-    entry only, so sums over entries count the work once."""
-    out = []
-    for i, c in enumerate(generated.get("candidates") or []):
-        e = {k: c[k] for k in ("name", "paths", "seed", "k", "method", "how", "rel_dev", "samples", "pool_seed")
-             if k in c}
-        first = i == 0
-        e.update({"tried": generated.get("tried") if first else 0, "accepted": generated.get("accepted") if first else 0,
-                  "capped": generated.get("capped") if first else 0,
-                  "seconds": generated.get("seconds") if first else 0.0})
-        sampler = generated.get("sampler")
-        if first and sampler:
-            e["sampler"] = {k: sampler.get(k) for k in ("runs", "by_rejection", "by_mcmc", "trials", "proposals",
-                                                        "share_max", "share_mean", "max_share", "pool_seconds",
-                                                        "seconds")}
-        out.append(e)
-    return out
-
-
-def transform_one(candidate: dict[str, Any], targets: dict[str, float], vehicle: Any,
-                  inserts: Sequence[tuple[Sequence[float], float]], method: str, out_stem: str,
-                  formats: Sequence[str] = ("parquet",)) -> dict[str, Any]:
-    """Transform a candidate to the targets; an infeasible target is recorded, not raised."""
-    from tasks.transform import transform
-
-    name = Path(out_stem).name
-    cand = read_delivered_cycle(candidate["paths"], name=candidate["name"])
-    veh = load_vehicle(vehicle)
-    ins = [(np.asarray(v, float), float(t0)) for v, t0 in inserts]
-    t0 = time.perf_counter()
-    try:
-        res = transform(cand, dict(targets), veh, inserts=ins, method=method)
-    except EquicycleError as exc:  # infeasible target / solver failure: report it, keep the others
-        return {"name": name, "paths": [], "status": type(exc).__name__, "error": str(exc),
-                "solve_s": time.perf_counter() - t0, "candidate": candidate["name"]}
-    eq = Cycle(name, res.cycle.speed_mps, res.cycle.dt_s, 0.0, source=f"equivalent of {candidate['name']}")
-    md = {"equicycle.kind": "equivalent", "equicycle.candidate": candidate["name"],
-          "equicycle.targets": json.dumps(jsonable(targets), sort_keys=True), "equicycle.method": method}
-    paths = write_cycle_files(eq, Path(out_stem), formats, md)
-    summary = {k: getattr(res, k, None) for k in ("status", "target", "achieved", "rel_dev", "modes_kept",
-                                                   "a_max_ok", "solve_s", "iterations", "solver_status", "build_s",
-                                                   "n_free", "n_fixed")}
-    return jsonable({"name": name, "paths": paths, "candidate": candidate["name"], **summary, "method": method})
-
-
-def rig_one(equivalent: dict[str, Any], vehicle: Any, rig: str, rig_params: dict[str, Any] | None,
-            out_json: str) -> dict[str, Any]:
-    """Drive an equivalent cycle on the rig and write its metrics JSON."""
-    if not equivalent.get("paths"):
-        return {"name": equivalent["name"], "skipped": True, "reason": "no equivalent cycle"}
-    from tasks.rig import rig_metrics, run_on_rig
-
-    cyc = read_delivered_cycle(equivalent["paths"], name=equivalent["name"])
-    t0 = time.perf_counter()
-    run = run_on_rig(cyc, load_vehicle(vehicle), rig=rig, rig_params=rig_params or None)
-    metrics = jsonable(rig_metrics(run))
-    metrics["wall_s"] = time.perf_counter() - t0
-    p = Path(out_json)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    trace = run.write_trace(p.with_suffix(".parquet"))
-    metrics["trace"] = str(trace)
-    p.write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
-    return {"name": equivalent["name"], "path": str(p), **metrics}
 
 
 def category_sa_points(warehouse: str | None, category: str, filters: dict[str, Any] | None,
@@ -193,53 +105,140 @@ def category_sa_points(warehouse: str | None, category: str, filters: dict[str, 
     return v, a, np.ones_like(v)
 
 
-def _generation_summary(method: str, candidates: Sequence[dict[str, Any]]) -> dict[str, Any]:
+def _generation_summary(method: str, candidates: Sequence[Candidate]) -> dict[str, Any]:
     """How the candidates were drawn: method, per candidate how it was found, the sampler's overlap."""
-    out: dict[str, Any] = {"method": method, "found_by": [c.get("how") for c in candidates]}
-    sampler = next((c["sampler"] for c in candidates if c.get("sampler")), None)
+    out: dict[str, Any] = {"method": method, "found_by": [c.how for c in candidates]}
+    sampler = next((c.request["sampler"] for c in candidates if c.request.get("sampler")), None)
     if sampler:
-        out.update({"pool_seed": candidates[0].get("pool_seed"), "sampler_runs": sampler["runs"],
+        out.update({"pool_seed": candidates[0].pool_seed, "sampler_runs": sampler["runs"],
                     "largest_excursion_share": round(float(sampler["share_max"]), 4),
                     "max_share": sampler["max_share"], "seconds": round(float(sampler["seconds"]), 3)})
     return out
 
 
-def write_order_report(stage_dir: str, order: dict[str, Any], targets: dict[str, float], tpm: dict[str, Any],
-                       candidates: Sequence[dict[str, Any]], equivalents: Sequence[dict[str, Any]],
-                       rig_runs: Sequence[dict[str, Any] | None], pinned: dict[str, Any],
-                       warehouse: str | None = None) -> dict[str, Any]:
-    """Build the validation report from the delivered files; returns a short summary."""
-    from tasks.order.model import Order
+@dataclass
+class OrderReport:
+    """The written validation report: its files and verdict."""
+
+    report_html: str | None = None
+    report_json: str | None = None
+    passed: bool | None = None
+    n_cycles: int = 0
+    n_passed: int = 0
+
+
+def write_order_report(plan: OrderPlan, outcomes: Sequence[CycleOutcome]) -> OrderReport:
+    """Build the validation report from the staged files (nothing when the order asks for none)."""
     from tasks.report import build_report
 
-    o = Order.model_validate(order)
-    veh = o.vehicle_obj()
+    o = plan.order
+    if not o.outputs.report:
+        return OrderReport()
     ref = resolve_cycle(o.targets.reference) if o.targets.reference else None
     fixed = None
     items = []
-    for cand, eq, rig in zip(candidates, equivalents, rig_runs):
-        c = read_delivered_cycle(cand["paths"], name=cand["name"]) if cand.get("paths") else None
-        e = read_delivered_cycle(eq["paths"], name=eq["name"]) if eq.get("paths") else None
+    for oc in outcomes:
+        cand, eq = oc.candidate, oc.equivalent
+        c = read_delivered_cycle(cand.paths, name=cand.name) if cand.paths else None
+        e = read_delivered_cycle(eq.paths, name=eq.name) if eq.paths else None
         if c is not None and o.inserts:
             fixed = np.zeros(len(c), bool)
             for ins in o.inserts:
                 k0 = int(round(ins.t_start_s / c.dt_s))
                 fixed[k0:k0 + ins.speeds_mps().size] = True
-        items.append({"name": eq["name"], "candidate": c, "equivalent": e, "fixed_mask": fixed,
-                      "error": eq.get("error"),
-                      "transform": {k: eq.get(k) for k in ("status", "iterations", "solve_s", "rel_dev",
-                                                           "modes_kept", "a_max_ok", "method")},
-                      "rig": None if not rig or rig.get("skipped") else rig})
-    sa = category_sa_points(warehouse if warehouse is not None else pinned.get("warehouse"), o.category_name(),
-                            o.filters, int(pinned["dataset_version"]))
-    meta = {"dataset_version": pinned.get("dataset_version"), "tpm_id": tpm.get("tpm_id"),
+        solver = eq.to_dict()
+        items.append({"name": oc.name, "candidate": c, "equivalent": e, "fixed_mask": fixed, "error": eq.error,
+                      "transform": {k: solver.get(k) for k in ("status", "iterations", "solve_s", "rel_dev",
+                                                               "modes_kept", "a_max_ok", "method")},
+                      "rig": oc.rig.to_dict() if oc.rig is not None else None})
+    sa = category_sa_points(plan.pinned.warehouse, o.category_name(), o.filters, plan.pinned.dataset_version)
+    meta = {"dataset_version": plan.pinned.dataset_version, "tpm_id": plan.tpm.get("tpm_id"),
             "seed": o.seed, "psi": o.psi.model_dump(), "reference": o.targets.reference,
-            "generation": _generation_summary(o.generation_method, candidates)}
-    doc = build_report(stage_dir, order_id=o.order_id, vehicle=veh, targets=targets, items=items, reference=ref,
-                       category=o.category_label(), category_sa=sa, meta=meta)
-    return {"report_html": str(Path(stage_dir) / "report.html"), "report_json": str(Path(stage_dir) / "report.json"),
-            "passed": doc["passed"], "n_cycles": len(items),
-            "n_passed": sum(bool(c["checks"].get("passed")) for c in doc["cycles"])}
+            "generation": _generation_summary(o.generation_method, [oc.candidate for oc in outcomes])}
+    doc = build_report(plan.stage_dir, order_id=o.order_id, vehicle=plan.vehicle, targets=plan.targets, items=items,
+                       reference=ref, category=o.category_label(), category_sa=sa, meta=meta)
+    return OrderReport(str(Path(plan.stage_dir) / "report.html"), str(Path(plan.stage_dir) / "report.json"),
+                       doc["passed"], len(items), sum(bool(c["checks"].get("passed")) for c in doc["cycles"]))
+
+
+@dataclass
+class OrderDelivery:
+    """A delivered order: where everything is, and whether its checks passed."""
+
+    order_id: str
+    out_dir: str
+    manifest: str
+    report_html: str | None
+    report_json: str | None
+    passed: bool | None
+    dataset_version: int
+    tpm_id: str | None
+    cycles: list[dict[str, Any]]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON that ``equicycle order --json`` prints."""
+        return {"order_id": self.order_id, "out_dir": self.out_dir, "report_html": self.report_html,
+                "report_json": self.report_json, "manifest": self.manifest, "passed": self.passed,
+                "dataset_version": self.dataset_version, "tpm_id": self.tpm_id, "cycles": self.cycles}
+
+    def raise_if_failed(self) -> None:
+        """An order whose validation checks failed ends in :class:`OrderFailedError` (never a success)."""
+        if self.passed is not False:
+            return
+        failed = [c["name"] for c in self.cycles if c.get("status") != "solved"]
+        raise OrderFailedError(
+            f"order {self.order_id}: the validation checks failed ({len(failed)} of {len(self.cycles)} cycles not "
+            f"equivalent: {', '.join(failed) or 'see the report'}); the delivery is kept for inspection at "
+            f"{self.out_dir}, report {self.report_html}",
+            order_id=self.order_id, out_dir=self.out_dir, report_html=self.report_html, failed=failed)
+
+
+def _delivered_files(plan: OrderPlan, outcomes: Sequence[CycleOutcome], report: OrderReport) -> list[str]:
+    """Every staged file that is delivered (the work folder's are not)."""
+    files = [p for oc in outcomes for p in oc.equivalent.paths]
+    files += [p for oc in outcomes for p in oc.candidate.paths if "/.work/" not in p]
+    files += [p for oc in outcomes if oc.rig is not None for p in (oc.rig.metrics_path, oc.rig.trace) if p]
+    files.append(plan.tpm["path"])
+    if report.report_html:
+        files += [report.report_html, report.report_json]
+    return files
+
+
+def deliver_order(plan: OrderPlan, outcomes: Sequence[CycleOutcome], report: OrderReport,
+                  timings_s: dict[str, float], dask: str | None = None) -> OrderDelivery:
+    """Write the lineage manifest, move the staging folder to ``<out>/<order_id>`` and describe the delivery."""
+    o, stage = plan.order, plan.stage_dir
+    pinned = plan.pinned
+    per_cycle = [{"name": oc.name, "candidate": oc.candidate.record(),
+                  "solver": {k: v for k, v in oc.equivalent.to_dict().items()
+                             if k in ("status", "iterations", "solve_s", "rel_dev", "modes_kept", "a_max_ok",
+                                      "method", "error")},
+                  "attempts": oc.attempt_records(), "rig": oc.rig.to_dict() if oc.rig is not None else None}
+                 for oc in outcomes]
+    manifest = build_manifest(
+        order=o.model_dump(mode="json"), warehouse=pinned.warehouse, dataset_version=pinned.dataset_version,
+        tables={"at_pin": pinned.table_versions, "at_delivery": table_versions(pinned.warehouse),
+                "samples_version_of_dataset": pinned.samples_version},
+        tpm={k: v for k, v in plan.tpm.items() if k != "path"} | {"file": TPM_FILE},
+        seeds={"order_seed": o.seed, "cycle_seeds": plan.seeds, "derivation": "the candidates are the n lowest "
+               "accepted k of one request with the order seed (conditioned: pool seed = order seed); a replacement "
+               "candidate after a failed transformation uses SeedSequence([seed_i, attempt]) with seed_i from "
+               "numpy SeedSequence(order_seed).spawn(n)"},
+        generation={"tried": sum(c.request.get("tried") or 0 for oc in outcomes for c, _ in oc.attempts),
+                    "seconds": sum(c.request.get("seconds") or 0.0 for oc in outcomes for c, _ in oc.attempts)},
+        cycles=per_cycle, files=file_entries(stage, _delivered_files(plan, outcomes, report)), timings_s=timings_s,
+        extra={"targets": plan.targets, "report_passed": report.passed, "dask": dask})
+    write_manifest(stage, manifest)
+    final = deliver(stage, plan.out_root, o.order_id)
+    cycles = [{"name": oc.name, "path": oc.equivalent.paths[0] if oc.equivalent.paths else None,
+               "paths": list(oc.equivalent.paths), "status": oc.equivalent.status, "error": oc.equivalent.error,
+               "candidate_paths": [p for p in oc.candidate.paths if "/.work/" not in p],
+               "fuel_l_per_100km": oc.rig.metrics.get("fuel_l_per_100km") if oc.rig is not None else None}
+              for oc in outcomes]
+    return OrderDelivery(**rebase_paths({
+        "order_id": o.order_id, "out_dir": stage, "manifest": str(Path(stage) / MANIFEST_NAME),
+        "report_html": report.report_html, "report_json": report.report_json, "passed": report.passed,
+        "dataset_version": pinned.dataset_version, "tpm_id": plan.tpm.get("tpm_id"), "cycles": cycles}, stage, final))
 
 
 def discard_staging(stage_dir: str) -> None:

@@ -1,9 +1,8 @@
 """Prefect task wrappers of the rig stage (thin; plain functions in :mod:`tasks.rig`).
 
-Each task calls the plain function and returns small JSON-able dicts (metrics, paths,
-warehouse versions), never traces. A rig run is not retried: a link fault gives an incomplete
-run, which is stored as such and reported with its reason (``completed=False``) — rerunning is a
-decision for the flow, not a transparent retry.
+Each task calls the plain function. A link fault does not raise: it gives an incomplete run,
+stored as such and reported with its reason (``completed=False``); rerunning it is a decision for
+the flow. Only errors on the transient allow-list (:func:`equicycle.errors.is_transient`) are retried.
 """
 
 from __future__ import annotations
@@ -13,30 +12,20 @@ from typing import Any
 
 from prefect import task
 
+from equicycle.errors import retry_if_transient
 from equicycle.jsonable import jsonable
+from tasks.cycles import Cycle, resolve_cycle
+from tasks.rig.step import RigResult, drive_and_record
 
 
-def run_and_store(cycle: str, vehicle: Any = None, rig: str = "simulated", rig_params: Any = None,
-                  warehouse: str | None = None, trace_dir: str | None = None, store: bool = True) -> dict[str, Any]:
-    """Plain function behind :func:`rig_run_task`: run, write the trace, store, summarise."""
-    from tasks.rig.runner import rig_metrics, run_on_rig
-    from tasks.rig.store import store_run
-
-    run = run_on_rig(cycle, vehicle, rig, rig_params)
-    m = rig_metrics(run)
-    out: dict[str, Any] = {k: v for k, v in m.items() if k != "j2951_parts"}
-    if trace_dir is not None:
-        out["trace"] = str(run.write_trace(Path(trace_dir) / f"{run.cycle_name}_{run.run_id[:12]}.parquet"))
-    if store:
-        out["stored"] = store_run(run, warehouse, m)
-    return jsonable(out)
-
-
-@task(name="rig-run", task_run_name="rig run {cycle}")
-def rig_run_task(cycle: str, vehicle: Any = None, rig: str = "simulated", rig_params: Any = None,
-                 warehouse: str | None = None, trace_dir: str | None = None, store: bool = True) -> dict[str, Any]:
-    """Drive one cycle (library name or file path) on the rig; metrics, trace path, rig_runs version."""
-    return run_and_store(cycle, vehicle, rig, rig_params, warehouse, trace_dir, store)
+@task(name="rig-run", task_run_name="rig run {trace}", retries=1, retry_delay_seconds=5,
+      retry_condition_fn=retry_if_transient)
+def rig_run_task(cycle: "str | Path | Cycle", vehicle: Any = None, rig: str = "simulated", rig_params: Any = None,
+                 trace: str = "out/rig/trace.parquet", metrics_json: str | None = None, store: bool = False,
+                 warehouse: str | None = None) -> RigResult:
+    """Drive one cycle (library name, file or Cycle) on the rig: :func:`tasks.rig.step.drive_and_record`."""
+    return drive_and_record(resolve_cycle(cycle), vehicle, rig, rig_params, trace=trace, metrics_json=metrics_json,
+                            store=store, warehouse=warehouse)
 
 
 def fuel_study_from(cycles_dir: str | None = None, generate: int | None = None, seed: int = 0, vehicle: Any = None,

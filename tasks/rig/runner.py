@@ -10,7 +10,7 @@ from tasks.rig.base import Rig, RigRun, drive
 from tasks.rig.j2951 import j2951, tolerance_violations
 from tasks.rig.params import RigParams, load_rig_params
 from tasks.rig.simulated import SimulatedRig
-from tasks.vehicle import Vehicle, load_vehicle
+from tasks.vehicle import Vehicle, load_vehicle, vehicle_from_dict
 
 #: J2951 keys reported by :func:`rig_metrics`
 J2951_KEYS = ("er", "dr", "eer", "ascr", "iwr", "rmsse_kmh")
@@ -46,11 +46,7 @@ def run_on_rig(cycle: "Cycle | str", vehicle: "Vehicle | str | None" = None, rig
 
 def _vehicle_of(run: RigRun) -> Vehicle:
     d = {k: v for k, v in run.vehicle_params.items() if k != "extra"}
-    if not d:
-        return load_vehicle(run.vehicle)
-    if d.get("road_load_n") is not None:
-        d["road_load_n"] = tuple(d["road_load_n"])
-    return Vehicle(**d)
+    return vehicle_from_dict(d, name=run.vehicle) if d else load_vehicle(run.vehicle)
 
 
 def rig_metrics(run: RigRun, vehicle: Vehicle | None = None) -> dict[str, Any]:

@@ -1,7 +1,8 @@
-"""Prefect task wrapper of the transformation (thin: calls :func:`tasks.transform.transform`).
+"""The Prefect task of the transformation stage: a thin wrapper of :func:`tasks.transform.step.transform_and_write`.
 
-Returns the output path and a small JSON-ready summary, never frames. Not retried: an
-infeasible target or a solver failure fails the same way every time.
+Returns the :class:`~tasks.transform.step.TransformedCycle` (file paths and the solver's
+summary; its ``to_dict`` is the JSON form). Not retried: an infeasible target or a solver
+failure fails the same way every time.
 """
 
 from __future__ import annotations
@@ -11,18 +12,17 @@ from typing import Any, Mapping, Sequence
 
 from prefect import task
 
-from equicycle.jsonable import jsonable
-from tasks.cycles import resolve_cycle, write_cycle
-from tasks.transform.core import transform
+from tasks.cycles import Cycle, resolve_cycle
+from tasks.transform.step import TransformedCycle, transform_and_write
 
 
-@task(name="transform-cycle", task_run_name="transform {cycle} → {out}")
-def transform_cycle_task(cycle: str, targets: Mapping[str, float], out: str, vehicle: Any = "paper-d",
+@task(name="transform-cycle", task_run_name="transform {out}")
+def transform_cycle_task(cycle: "str | Path | Cycle", targets: Mapping[str, float], out: str, vehicle: Any = "paper-d",
                          inserts: Sequence[tuple[Sequence[float], float]] = (), method: str = "nlp",
-                         options: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """Transform the cycle (library name or file) to ``targets``; write Parquet to ``out``."""
-    c = resolve_cycle(cycle)
-    res = transform(c, dict(targets), vehicle, inserts=[(list(v), float(t)) for v, t in inserts], method=method,
-                    options=options)
-    p = write_cycle(res.cycle, Path(out), metadata={"equicycle.method": method})
-    return jsonable({**res.to_dict(), "out": str(p)})
+                         options: Mapping[str, Any] | None = None, formats: Sequence[str] | None = None,
+                         name: str | None = None, source: str | None = None, kind: str = "transformed",
+                         metadata: Mapping[str, Any] | None = None, keep_going: bool = False) -> TransformedCycle:
+    """Transform the cycle (library name, file or Cycle) to ``targets`` and write it to ``out``."""
+    return transform_and_write(resolve_cycle(cycle), targets, vehicle, out, formats=formats, name=name, source=source,
+                               kind=kind, metadata=metadata, inserts=inserts, method=method, options=options,
+                               keep_going=keep_going)

@@ -34,9 +34,11 @@ def rig_run(cycle: str = typer.Argument(..., help="library name or CSV/Parquet c
     Exit code 4 when the run did not complete (the JSON still carries ``reason``)."""
     from tasks.cycles import resolve_cycle
     from tasks.rig.params import load_rig_params
-    from tasks.rig.runner import rig_metrics, run_on_rig
+    from tasks.rig.step import drive_and_record
+    from tasks.vehicle import load_vehicle
 
     c = resolve_cycle(cycle)
+    veh = load_vehicle(vehicle)
     if rig != "simulated":  # a bad --rig is an input error before any progress bar or trace
         from tasks.rig.udp import parse_rig_url
 
@@ -46,18 +48,10 @@ def rig_run(cycle: str = typer.Argument(..., help="library name or CSV/Parquet c
         params = params.with_(link={"realtime": True})
     with progress(enabled=not json_out) as p:
         task = p.add_task(f"{c.name} on {rig}", total=1.0)
-        run = run_on_rig(c, vehicle, rig, params, on_progress=lambda f: p.update(task, completed=f))
-    m = rig_metrics(run)
-    trace = run.write_trace(Path(out) / f"{c.name}_{run.run_id[:12]}.parquet")
-    res = {k: m[k] for k in ("completed", "reason", "valid", "fuel_l_per_100km", "fuel_g", "distance_m", "j2951",
-                             "tolerance_violations", "violations")}
-    res.update({"run_id": run.run_id, "cycle": c.name, "cycle_sha256": run.cycle_sha256, "vehicle": run.vehicle,
-                "rig": run.rig, "trace": str(trace), "wall_time_s": run.wall_time_s, "link": run.link,
-                "stored": None})
-    if store:
-        from tasks.rig.store import store_run
-
-        res["stored"] = store_run(run, warehouse, m)
+        done = drive_and_record(c, veh, rig, params, trace=Path(out) / f"{c.name}_{{run_id}}.parquet", store=store,
+                                warehouse=warehouse, on_progress=lambda f: p.update(task, completed=f))
+    run, m, trace = done.run, done.metrics, done.trace
+    res = done.to_dict()
     if json_out:
         emit_json(res)
     else:

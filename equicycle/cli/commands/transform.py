@@ -9,8 +9,9 @@ import typer
 
 from equicycle.errors import InputError
 from equicycle.cli.output import console, emit_json, table
-from tasks.cycles import read_cycle, resolve_cycle, write_cycle
-from tasks.transform import TransformOptions, targets_from_cycle, transform
+from tasks.cycles import read_cycle, resolve_cycle
+from tasks.transform import TransformOptions, targets_from_cycle
+from tasks.transform.step import transform_and_write
 from tasks.transform.plots import plot_transform
 from tasks.vehicle import KMH, load_vehicle
 
@@ -60,9 +61,9 @@ def transform_cmd(
     inserts = [(read_cycle(f).speed_mps, float(t)) for f, t in zip(insert, at)]
     opts = TransformOptions(v_max_mps=v_max_kmh * KMH, decel_max_mps2=decel_max, cost=cost,
                             deviation_weight=deviation_weight)
-    res = transform(c, targets, veh, inserts=inserts, method=method, options=opts)
-    p = write_cycle(res.cycle, out, metadata={"equicycle.method": method, "equicycle.kind": "transformed"})
-    doc = {**res.to_dict(), "cycle": c.name, "vehicle": veh.name, "out": str(p)}
+    done = transform_and_write(c, targets, veh, out, inserts=inserts, method=method, options=opts)
+    res, p = done.result, done.paths[0]
+    doc = done.to_dict()
     if plot is not None:
         doc["plot"] = str(plot_transform(c, res.cycle, veh, plot, segments=res.extra.get("segments")))
     if json_out:

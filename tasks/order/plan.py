@@ -1,0 +1,211 @@
+"""An order resolved for running: :class:`OrderPlan`, and what each ordered cycle became: :class:`CycleOutcome`.
+
+The order flow validates the order once (:func:`tasks.order.model.validate_order`), pins the
+dataset, gets the TPM and stages a folder; :func:`plan_order` puts all of that, with the
+resolved vehicle, the numeric targets, the cycle names and the seeds, into one typed plan. The
+plan then says what each stage's task is asked (:meth:`OrderPlan.generation`,
+:meth:`OrderPlan.transformation`, :meth:`OrderPlan.rig_run`), so the flow only passes objects
+from task to task.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from tasks.markov.generate import DEFAULT_MAX_TRIES
+from tasks.order.manifest import derive_seeds, retry_seed
+from tasks.order.model import Order, resolve_targets
+from tasks.rig.step import RigResult
+from tasks.transform.step import TransformedCycle, targets_metadata
+from tasks.vehicle import Vehicle
+
+CYCLES_DIR = "cycles"
+CANDIDATES_DIR = "candidates"
+RIG_DIR = "rig"
+#: where candidates go when the order does not deliver them (removed at delivery)
+WORK_CANDIDATES_DIR = ".work/candidates"
+#: candidates tried per ordered cycle before it is reported as failed
+TRANSFORM_ATTEMPTS = 3
+
+
+def cycle_name(order_id: str, i: int) -> str:
+    return f"{order_id}-{i + 1:02d}"
+
+
+@dataclass
+class Candidate:
+    """One candidate of a generation request: its files and how it was found.
+
+    ``request`` holds the request's statistics (tries, sampler, seconds) on the first candidate
+    of each request only, so that sums over candidates count the work once.
+    """
+
+    name: str
+    paths: list[str]
+    seed: int | None
+    k: int | None
+    method: str | None
+    how: str | None
+    rel_dev: dict[str, float] | None
+    pool_seed: int | None = None
+    request: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def file(self) -> str:
+        """The file to read it from (Parquet preferred)."""
+        return next((p for p in self.paths if p.endswith(".parquet")), self.paths[0])
+
+    @classmethod
+    def from_generated(cls, generated: Any) -> list["Candidate"]:
+        """The candidates of a :class:`~tasks.markov.generate.GeneratedCandidates`, in order."""
+        doc = generated.to_dict()
+        out = []
+        for i, c in enumerate(doc.get("candidates") or []):
+            request: dict[str, Any] = {"tried": 0, "accepted": 0, "capped": 0, "seconds": 0.0}
+            if i == 0:
+                request = {k: doc.get(k) for k in ("tried", "accepted", "capped", "seconds")}
+                sampler = doc.get("sampler")
+                if sampler:
+                    request["sampler"] = {k: sampler.get(k) for k in (
+                        "runs", "by_rejection", "by_mcmc", "trials", "proposals", "share_max", "share_mean",
+                        "max_share", "pool_seconds", "seconds")}
+            out.append(cls(c["name"], list(c["paths"]), c.get("seed"), c.get("k"), c.get("method"), c.get("how"),
+                           c.get("rel_dev"), c.get("pool_seed"), request))
+        return out
+
+    def record(self) -> dict[str, Any]:
+        """The manifest's record of the candidate."""
+        return {"seed": self.seed, "k": self.k, "tried": self.request.get("tried"),
+                "accepted": self.request.get("accepted"), "capped": self.request.get("capped"),
+                "seconds": self.request.get("seconds"), "rel_dev": self.rel_dev, "method": self.method,
+                "how": self.how, "pool_seed": self.pool_seed, "sampler": self.request.get("sampler")}
+
+
+@dataclass
+class CycleOutcome:
+    """An ordered cycle: every (candidate, transformation) attempt, and the rig run of the result."""
+
+    name: str
+    attempts: list[tuple[Candidate, TransformedCycle]] = field(default_factory=list)
+    rig: RigResult | None = None
+
+    @property
+    def candidate(self) -> Candidate:
+        return self.attempts[-1][0]
+
+    @property
+    def equivalent(self) -> TransformedCycle:
+        return self.attempts[-1][1]
+
+    @property
+    def ok(self) -> bool:
+        return self.equivalent.ok
+
+    @property
+    def delivered(self) -> bool:
+        """An equivalent cycle was written (to drive on the rig and report)."""
+        return bool(self.equivalent.paths)
+
+    def needs_replacement(self) -> bool:
+        """The last candidate's transformation failed and another attempt is allowed."""
+        return not self.ok and len(self.attempts) < TRANSFORM_ATTEMPTS
+
+    def attempt_records(self) -> list[dict[str, Any]]:
+        return [{"seed": c.seed, "k": c.k, "status": e.status, "error": e.error} for c, e in self.attempts]
+
+
+@dataclass
+class PinnedDataset:
+    """The dataset version an order reads, fixed when it starts.
+
+    warehouse : the warehouse root. dataset_version : the pinned version of ``drives``.
+    current_version : the newest version then. samples_version : the ``samples`` version
+    that belongs to it. n_drives : drives at that version. table_versions : every table's version.
+    """
+
+    warehouse: str
+    dataset_version: int
+    current_version: int
+    samples_version: int | None
+    n_drives: int
+    table_versions: dict[str, int]
+
+
+@dataclass
+class OrderPlan:
+    """A validated order with everything resolved that its tasks need.
+
+    order : the validated :class:`~tasks.order.model.Order`.
+    targets : its numeric targets (SI).
+    vehicle : the resolved vehicle.
+    pinned : the pinned dataset (:func:`tasks.order.steps.pin_dataset`).
+    tpm : the TPM used (:func:`tasks.order.steps.prepare_tpm`; ``path`` is the staged file).
+    out_root : the output root; the delivery is ``<out_root>/<order_id>``.
+    stage_dir : the staging folder everything is written to before delivery.
+    seeds : one seed per cycle (the replacement candidates' seeds derive from them).
+    """
+
+    order: Order
+    targets: dict[str, float]
+    vehicle: Vehicle
+    pinned: PinnedDataset
+    tpm: dict[str, Any]
+    out_root: str
+    stage_dir: str
+    seeds: list[int]
+
+    @property
+    def order_id(self) -> str:
+        return self.order.order_id
+
+    @property
+    def names(self) -> list[str]:
+        return [cycle_name(self.order_id, i) for i in range(self.order.n_cycles)]
+
+    @property
+    def rig_target(self) -> str | None:
+        return None if self.order.rig.target == "none" else self.order.rig.target
+
+    def generation(self, replacing: int | None = None, attempt: int = 0) -> dict[str, Any]:
+        """Arguments of the generation task: every cycle's candidate in one request with the order's
+        seed, or (``replacing`` cycle i) one replacement with seed ``retry_seed(seed_i, attempt)``."""
+        o = self.order
+        cand_dir = CANDIDATES_DIR if o.outputs.candidates else WORK_CANDIDATES_DIR
+        if replacing is None:
+            names, n, seed = self.names, o.n_cycles, o.seed
+        else:
+            names, n, seed = [self.names[replacing]], 1, retry_seed(self.seeds[replacing], attempt)
+        return {"tpm_path": self.tpm["path"], "targets": self.targets, "vehicle": self.vehicle,
+                "psi": (o.psi.alpha, o.psi.beta, o.psi.gamma), "duration_s": o.duration_s, "n": n, "seed": seed,
+                "out_dir": str(Path(self.stage_dir) / cand_dir), "max_tries": o.max_tries or DEFAULT_MAX_TRIES,
+                "names": names, "formats": list(o.outputs.formats), "method": o.generation_method,
+                "pool_seed": o.seed}
+
+    def transformation(self, i: int, candidate: Candidate) -> dict[str, Any]:
+        """Arguments of the transformation task for cycle i's candidate (failures are recorded)."""
+        o = self.order
+        name = self.names[i]
+        return {"cycle": candidate.file, "targets": self.targets, "vehicle": self.vehicle,
+                "out": str(Path(self.stage_dir) / CYCLES_DIR / name), "formats": list(o.outputs.formats),
+                "name": name, "source": f"equivalent of {candidate.name}", "kind": "equivalent",
+                "metadata": {"equicycle.candidate": candidate.name, "equicycle.targets": targets_metadata(self.targets)},
+                "inserts": o.inserts_arrays(), "method": o.transform_method, "keep_going": True}
+
+    def rig_run(self, outcome: CycleOutcome) -> dict[str, Any]:
+        """Arguments of the rig task for a cycle's equivalent."""
+        stem = Path(self.stage_dir) / RIG_DIR / outcome.name
+        return {"cycle": outcome.equivalent.paths[0], "vehicle": self.vehicle, "rig": self.rig_target,
+                "rig_params": self.order.rig.params or None, "trace": str(stem.with_suffix(".parquet")),
+                "metrics_json": str(stem.with_suffix(".json"))}
+
+
+def plan_order(order: Order, pinned: PinnedDataset, tpm: dict[str, Any], out_root: str, stage_dir: str) -> OrderPlan:
+    """The plan of a validated order on its pinned dataset and TPM."""
+    return OrderPlan(order, resolve_targets(order), order.vehicle_obj(), pinned, tpm, str(out_root), stage_dir,
+                     derive_seeds(order.seed, order.n_cycles))
+
+
+__all__ = ["CANDIDATES_DIR", "CYCLES_DIR", "Candidate", "CycleOutcome", "OrderPlan", "PinnedDataset", "RIG_DIR", "TRANSFORM_ATTEMPTS",
+           "cycle_name", "plan_order"]

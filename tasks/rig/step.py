@@ -1,0 +1,83 @@
+"""The step of the rig stage: drive one cycle on a rig and record the run.
+
+:func:`drive_and_record` is the one implementation behind ``equicycle rig run``, the stage's
+Prefect task (:func:`tasks.rig.prefect_tasks.rig_run_task`) and the order flow. It returns a
+:class:`RigResult` whose :meth:`~RigResult.to_dict` is the JSON the CLI prints and the order records.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from equicycle.jsonable import jsonable
+from tasks.cycles import Cycle
+from tasks.rig.base import Rig, RigRun
+from tasks.rig.params import RigParams
+from tasks.rig.runner import rig_metrics, run_on_rig
+from tasks.vehicle import Vehicle, load_vehicle
+
+
+@dataclass
+class RigResult:
+    """What :func:`drive_and_record` made.
+
+    run : the :class:`~tasks.rig.base.RigRun` (complete or not; never serialised).
+    metrics : :func:`~tasks.rig.runner.rig_metrics` of the run (fuel, J2951, violations).
+    trace : the Parquet trace written.
+    metrics_path : the metrics JSON written (when asked for).
+    stored : the ``rig_runs`` version the run was stored as (when stored).
+    wall_s : wall time of the run and its metrics. [s]
+    """
+
+    run: RigRun
+    metrics: dict[str, Any]
+    trace: str
+    metrics_path: str | None = None
+    stored: dict[str, Any] | None = None
+    wall_s: float = 0.0
+
+    @property
+    def completed(self) -> bool:
+        return bool(self.run.completed)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready: completion and its reason, fuel, J2951, violations, link statistics, files."""
+        return jsonable({"name": self.run.cycle_name, "path": self.metrics_path, **self.metrics,
+                         "wall_s": self.wall_s, "trace": self.trace, "stored": self.stored})
+
+
+def drive_and_record(cycle: Cycle, vehicle: Vehicle | str | None, rig: "str | Rig" = "simulated",
+                     rig_params: "RigParams | dict | str | None" = None, *, trace: str | Path,
+                     metrics_json: str | Path | None = None, store: bool = False, warehouse: str | None = None,
+                     on_progress: Callable[[float], Any] | None = None) -> RigResult:
+    """Drive ``cycle`` on ``rig`` (:func:`~tasks.rig.runner.run_on_rig`) and record the run.
+
+    trace : the Parquet file of the run's trace; ``{run_id}`` in it becomes the run id's first 12 characters.
+    metrics_json : also write the metrics (with ``wall_s`` and ``trace``) to this JSON file.
+    store : store the run in the warehouse's ``rig_runs`` / ``rig_traces`` tables.
+    A link fault does not raise: the result has ``completed`` False and the metrics carry ``reason``.
+    """
+    veh = load_vehicle(vehicle)
+    t0 = time.perf_counter()
+    run = run_on_rig(cycle, veh, rig=rig, rig_params=rig_params or None, on_progress=on_progress)
+    metrics = jsonable(rig_metrics(run, veh))
+    wall_s = time.perf_counter() - t0
+    trace_path = str(run.write_trace(Path(str(trace).replace("{run_id}", run.run_id[:12]))))
+    out = RigResult(run, metrics, trace_path, wall_s=wall_s)
+    if metrics_json is not None:
+        p = Path(metrics_json)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(json.dumps({**metrics, "wall_s": wall_s, "trace": trace_path}, indent=2, sort_keys=True) + "\n")
+        out.metrics_path = str(p)
+    if store:
+        from tasks.rig.store import store_run
+
+        out.stored = store_run(run, warehouse, metrics)
+    return out
+
+
+__all__ = ["RigResult", "drive_and_record"]
