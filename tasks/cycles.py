@@ -5,9 +5,12 @@ Files: CSV or Parquet with columns ``t_s`` and ``speed_mps``; a speed column nam
 ``speed_kmh`` or ``speed_mph`` is converted, or the unit is given explicitly with
 ``speed_unit``. Written files are Parquet with :data:`schemas.cycle.CYCLE_SCHEMA`.
 
-A file whose time stamps are strictly increasing but not uniform is resampled by linear
-interpolation onto the median step (the result records ``resampled=True``); time that does
-not increase is an error.
+Checked on reading, each problem a :class:`~equicycle.errors.CycleError` that names it: at least
+2 samples; a time column (or an explicit ``dt_s``); uniform steps (or an explicit ``resample``,
+which interpolates onto the median step and records ``resampled=True``); time that increases;
+one speed column (several that disagree are an error naming them); no negative or non-finite
+speed. Speeds above :data:`PLAUSIBLE_MAX_SPEED_MPS` are a warning in ``meta["warnings"]`` (the
+CLI prints it; ``--strict`` makes it an error).
 """
 
 from __future__ import annotations
@@ -30,6 +33,10 @@ from schemas.cycle import CYCLE_SCHEMA
 
 
 CATALOG_FILE = "catalog.json"
+#: speeds above this in a cycle are implausible for a road vehicle (a warning, an error under --strict) [m/s]
+PLAUSIBLE_MAX_SPEED_MPS = 70.0
+#: speed columns of the same trace in two units may differ by this much (rounding in the files) [m/s]
+SPEED_COLUMNS_TOL_MPS = 0.05
 
 
 def speed_factor(unit: str) -> float:
@@ -116,8 +123,9 @@ def library_cycle(name: str) -> Cycle:
     return c
 
 
-def resolve_cycle(spec: "str | Path | Cycle", speed_unit: str | None = None) -> Cycle:
-    """A library name or a CSV/Parquet file path → Cycle."""
+def resolve_cycle(spec: "str | Path | Cycle", speed_unit: str | None = None, dt_s: float | None = None,
+                  resample: bool = False) -> Cycle:
+    """A library name or a CSV/Parquet file path → Cycle (``dt_s``, ``resample``: see :func:`read_cycle`)."""
     if isinstance(spec, Cycle):
         return spec
     s = str(spec)
@@ -125,7 +133,7 @@ def resolve_cycle(spec: "str | Path | Cycle", speed_unit: str | None = None) -> 
         return library_cycle(s)
     p = Path(s)
     if p.is_file():
-        return read_cycle(p, speed_unit=speed_unit)
+        return read_cycle(p, speed_unit=speed_unit, dt_s=dt_s, resample=resample)
     raise UnknownCycleError(f"cycle {s!r} is neither a library cycle ({', '.join(catalog())}) nor an existing file",
                             cycle=s)
 
@@ -133,18 +141,35 @@ def resolve_cycle(spec: "str | Path | Cycle", speed_unit: str | None = None) -> 
 # ---------------------------------------------------------------------------------------
 # file I/O
 # ---------------------------------------------------------------------------------------
+_UNIT_COLUMNS = (("speed_mps", "mps"), ("speed_kmh", "kmh"), ("speed_mph", "mph"))
+
+
 def _speed_column(columns: list[str], speed_column: str | None, speed_unit: str | None) -> tuple[str, float]:
     if speed_column is not None:
         if speed_column not in columns:
             raise CycleError(f"speed column {speed_column!r} not found; columns: {columns}")
         return speed_column, speed_factor(speed_unit or "mps")
-    for col, unit in (("speed_mps", "mps"), ("speed_kmh", "kmh"), ("speed_mph", "mph")):
+    for col, unit in _UNIT_COLUMNS:
         if col in columns:
             return col, speed_factor(speed_unit or unit)
     if "speed" in columns and speed_unit:
         return "speed", speed_factor(speed_unit)
     raise CycleError(f"no speed column: expected 'speed_mps', 'speed_kmh' or 'speed_mph' "
                      f"(or a column 'speed' and its unit, e.g. --speed-unit kmh); columns: {columns}")
+
+
+def _check_speed_columns(tab: Any, chosen: str, v_mps: np.ndarray, p: Path) -> None:
+    """Other unit columns of the same speed must agree with the chosen one (else which one is right?)."""
+    for col, unit in _UNIT_COLUMNS:
+        if col == chosen or col not in tab.column_names:
+            continue
+        other = _float_column(tab, col, p) * speed_factor(unit)
+        diff = np.abs(other - v_mps)
+        if np.nanmax(diff, initial=0.0) > SPEED_COLUMNS_TOL_MPS:
+            k = int(np.nanargmax(diff))
+            raise CycleError(f"{p}: the speed columns {chosen!r} and {col!r} disagree (by {diff[k]:.3g} m/s at data "
+                             f"row {k + 1}); keep one of them, or name it with --speed-column", where=str(p),
+                             columns=[chosen, col], sample=k)
 
 
 def _float_column(tab: Any, col: str, p: Path) -> np.ndarray:
@@ -162,18 +187,26 @@ def _float_column(tab: Any, col: str, p: Path) -> np.ndarray:
         raise
 
 
-def cycle_from_arrays(name: str, t_s: npt.ArrayLike, speed_mps: npt.ArrayLike, source: str = "") -> Cycle:
-    """Build a Cycle from time [s] and speed [m/s] arrays, checking and resampling time."""
+def cycle_from_arrays(name: str, t_s: npt.ArrayLike, speed_mps: npt.ArrayLike, source: str = "",
+                      resample: bool = False) -> Cycle:
+    """Build a Cycle from time [s] and speed [m/s] arrays, checking time and speed (see the module
+    docstring); non-uniform steps are an error unless ``resample`` (then interpolated onto the median step)."""
     t = np.asarray(t_s, dtype=float)
     v = np.asarray(speed_mps, dtype=float)
     if v.size == 0:
         raise CycleError(f"{name}: the speed trace is empty")
     if t.shape != v.shape:
         raise CycleError(f"{name}: {t.size} time stamps but {v.size} speeds")
+    if v.size < 2:
+        raise CycleError(f"{name}: a cycle needs at least 2 samples, this one has {v.size}", samples=int(v.size))
     if not np.all(np.isfinite(t)):
         raise CycleError(f"{name}: time is NaN or infinite at sample {int(np.flatnonzero(~np.isfinite(t))[0])}")
-    if v.size == 1:
-        return Cycle(name, v, 1.0, float(t[0]), source)
+    if not np.all(np.isfinite(v)):
+        k = int(np.flatnonzero(~np.isfinite(v))[0])
+        raise CycleError(f"{name}: speed is NaN or infinite at sample {k}", sample=k)
+    if v.min() < 0:
+        k = int(np.argmin(v))
+        raise CycleError(f"{name}: negative speed {v[k]:.6g} m/s at sample {k}: a cycle's speed is ≥ 0", sample=k)
     dts = np.diff(t)
     if np.any(dts <= 0):
         k = int(np.flatnonzero(dts <= 0)[0])
@@ -182,16 +215,28 @@ def cycle_from_arrays(name: str, t_s: npt.ArrayLike, speed_mps: npt.ArrayLike, s
     dt = float(np.median(dts))
     meta: dict[str, Any] = {}
     if np.max(np.abs(dts - dt)) > 1e-6 * max(dt, 1.0):
+        if not resample:
+            k = int(np.argmax(np.abs(dts - dt)))
+            raise CycleError(f"{name}: the time steps are not uniform (Δt = {dts[k]:.6g} s at sample {k + 1}, the "
+                             f"median is {dt:.6g} s); resample it explicitly (--resample interpolates onto the "
+                             f"median step)", sample=k + 1, dt_s=dt)
         tn = t[0] + dt * np.arange(int(np.floor((t[-1] - t[0]) / dt + 1e-9)) + 1)
         v = np.interp(tn, t, v)
         meta["resampled"] = True
-    c = Cycle(name, v, round(dt, 9), float(t[0]), source, meta)
-    return c
+    if v.max() > PLAUSIBLE_MAX_SPEED_MPS:
+        meta["warnings"] = [f"{name}: speeds up to {v.max() * 3.6:.1f} km/h, above the plausible "
+                            f"{PLAUSIBLE_MAX_SPEED_MPS * 3.6:.0f} km/h for a road vehicle (a wrong unit?)"]
+    return Cycle(name, v, round(dt, 9), float(t[0]), source, meta)
 
 
 def read_cycle(path: str | Path, name: str | None = None, speed_unit: str | None = None,
-               speed_column: str | None = None, time_column: str = "t_s", time_unit: str = "s") -> Cycle:
-    """Read a cycle from CSV or Parquet (see the module docstring for the columns)."""
+               speed_column: str | None = None, time_column: str = "t_s", time_unit: str = "s",
+               dt_s: float | None = None, resample: bool = False) -> Cycle:
+    """Read a cycle from CSV or Parquet (see the module docstring for the columns and the checks).
+
+    dt_s : the sample step of a file without a time column (without it, such a file is an error).
+    resample : interpolate non-uniform time steps onto the median step (without it, an error).
+    """
     p = Path(path)
     name = name or p.stem
     if not p.is_file():
@@ -215,11 +260,22 @@ def read_cycle(path: str | Path, name: str | None = None, speed_unit: str | None
     except CycleError as exc:
         raise CycleError(f"{p}: {exc.message}", **exc.context) from None
     v = _float_column(tab, scol, p) * sfac
+    if speed_column is None:
+        _check_speed_columns(tab, scol, v, p)
     if time_column in cols:
         t = _float_column(tab, time_column, p) * time_factor(time_unit)
+    elif dt_s is not None:
+        if not (np.isfinite(dt_s) and dt_s > 0):
+            raise CycleError(f"--dt {dt_s!r}: the sample step must be a positive number of seconds", dt_s=dt_s)
+        t = float(dt_s) * np.arange(v.size, dtype=float)
     else:
-        t = np.arange(v.size, dtype=float)
-    return cycle_from_arrays(name, t, v, source=str(p))
+        raise CycleError(f"{p}: no time column {time_column!r} (columns: {cols}); add one, or give the sample step "
+                         f"explicitly (--dt SECONDS)", where=str(p), columns=cols)
+    try:
+        return cycle_from_arrays(name, t, v, source=str(p), resample=resample)
+    except CycleError as exc:
+        raise CycleError(exc.message if exc.message.startswith(str(p)) else f"{p}: {exc.message}",
+                         **exc.context) from None
 
 
 def write_cycle(cycle: Cycle, path: str | Path, metadata: dict[str, str] | None = None) -> Path:

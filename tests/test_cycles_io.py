@@ -60,7 +60,9 @@ def test_csv_with_kmh_column_and_explicit_units(tmp_path):
 def test_non_uniform_time_is_resampled_to_the_median_step(tmp_path):
     f = tmp_path / "c.csv"
     f.write_text("t_s,speed_mps\n0,0\n1,1\n2,2\n4,4\n5,5\n")
-    c = read_cycle(f)
+    with pytest.raises(CycleError, match=r"not uniform \(Δt = 2 s at sample 3.*--resample"):
+        read_cycle(f)  # never silently: the user asks for the resampling
+    c = read_cycle(f, resample=True)
     assert c.dt_s == 1.0 and c.meta.get("resampled")
     assert_allclose(c.speed_mps, [0, 1, 2, 3, 4, 5])
 

@@ -250,9 +250,11 @@ def test_targets_from_library_cycle_and_explicit_values():
     t = targets_from("nedc-1220", VEH)
     assert t.alpha == pytest.approx(317.1, rel=2e-3) and t.beta == pytest.approx(0.861, rel=2e-3)
     assert t.gamma == pytest.approx(0.111, rel=5e-3)
-    assert targets_from({"alpha": 1, "beta": 2, "gamma": 3}).as_tuple() == (1.0, 2.0, 3.0)
+    assert targets_from({"alpha": 1, "beta": 0.5, "gamma": 3}).as_tuple() == (1.0, 0.5, 3.0)
     with pytest.raises(InputError, match="positive"):
         Targets(-1.0, 0.8, 0.1)
+    with pytest.raises(InputError, match=r"beta=1.5 must lie in \(0, 1\]"):  # up front, not after a search
+        Targets(300.0, 1.5, 0.1)
 
 
 def test_evaluate_batch_matches_the_criterion_on_each_cycle_and_padding_is_neutral():

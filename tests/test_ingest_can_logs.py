@@ -141,6 +141,13 @@ def test_profile_relative_dbc_and_unit_override(tmp_path):
 def test_format_fixtures_are_read_by_the_right_python_can_reader(name, fmt, n_data):
     path = FIX / name
     assert can_format_of(path) == fmt
+    if name == "python-can_issue_1256.asc":  # an excerpt without its closing "End TriggerBlock": truncated
+        with pytest.raises(ReaderError, match="no closing 'End TriggerBlock'.*allow_truncated"):
+            list(iter_frames(path))
+        ids = set(range(0x800))
+        scan = scan_frames(path, ids, allow_truncated=True)
+        assert scan.n_frames == n_data - 1 and any("dropped the last record" in n for n in scan.notes)
+        return
     msgs = list(iter_frames(path))
     assert sum(not (m.is_error_frame or m.is_remote_frame) for m in msgs) == n_data
     ids = {m.arbitration_id for m in msgs if not m.is_error_frame}

@@ -79,11 +79,20 @@ def test_unparsable_rows_are_dropped_and_counted(tmp_path):
     assert tr.notes == ["dropped 2 of 5 rows with unparsable time or speed"]
 
 
-def test_cut_last_line_is_reported(tmp_path):
+def test_a_file_cut_inside_its_last_row_is_refused_or_dropped_with_a_note(tmp_path):
     f = tmp_path / "cut.csv"
     f.write_text("t,v,x\n0,1,2\n1,2,3\n2,3")
-    tr = _read(f, time_column="t", time_unit="s", speed_column="v", speed_unit="mps")
+    with pytest.raises(ReaderError, match=r"ends inside a row \('2,3' has 2 of 3 fields.*allow_truncated"):
+        _read(f, time_column="t", time_unit="s", speed_column="v", speed_unit="mps")
+    tr = _read(f, time_column="t", time_unit="s", speed_column="v", speed_unit="mps", allow_truncated=True)
     assert len(tr) == 2 and "truncated" in tr.notes[0]
+
+
+def test_a_last_row_without_a_newline_but_with_every_field_is_kept_with_a_note(tmp_path):
+    f = tmp_path / "no_newline.csv"
+    f.write_text("t,v\n0,1\n1,2\n2,3")
+    tr = _read(f, time_column="t", time_unit="s", speed_column="v", speed_unit="mps")
+    assert len(tr) == 3 and "does not end with a newline" in tr.notes[0]
 
 
 @pytest.mark.parametrize("content, match", [

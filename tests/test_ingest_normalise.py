@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
 from tasks.ingest.normalise import monotonic, normalise, resample_1hz, split_at_gaps, split_standstills
-from tasks.ingest.profile import Segmentation
+from tasks.ingest.profile import Limits, Segmentation
 from tasks.ingest.readers.base import RawTrace, ReaderError
 
 
@@ -72,9 +72,11 @@ def test_long_standstill_is_cut_out_keeping_one_zero_each_side():
 def test_snap_negative_and_implausible_acceleration_flags():
     v = np.r_[0.0, 0.005, -2.0, 10.0, 10.0, 0.0]
     tr = RawTrace(t_s=np.arange(6.0), speed_mps=v, raw_rate_hz=1.0)
-    (d,) = normalise(tr, Segmentation(standstill_split_s=None)).drives
+    (d,) = normalise(tr, Segmentation(standstill_split_s=None), Limits(signed_speed=True)).drives
     assert_allclose(d.speed_mps, [0.0, 0.0, 2.0, 10.0, 10.0, 0.0])
-    assert d.quality["negative_speed"] == 1
+    assert d.quality["negative_speed"] == 1 and d.quality["negative_samples"] == 1 and "violations" not in d.quality
+    res = normalise(tr, Segmentation(standstill_split_s=None))  # unsigned by default: a violation, left out
+    assert res.drives == [] and "negative speed" in res.rejected[0]["reason"]
     assert d.quality["implausible_accel"] == 2          # +8 m/s² and −10 m/s²
     assert d.quality["max_abs_accel_mps2"] == pytest.approx(10.0)
 
@@ -127,7 +129,7 @@ def _reference_drives(tr: RawTrace, seg: Segmentation) -> list[np.ndarray]:
         vv = np.abs(vv)
         vv[vv < seg.standstill_mps] = 0.0
         out += [vv[s] for s in split_standstills(vv, seg.standstill_split_s)]
-    return out
+    return [d for d in out if d.size >= seg.min_drive_s and d.sum() >= seg.min_distance_m]
 
 
 @settings(max_examples=60, deadline=None)

@@ -54,6 +54,9 @@ _register_all()
 
 
 def main(argv: list[str] | None = None) -> int:
+    from equicycle import logs
+
+    logs.install()  # expected errors log one line (EQUICYCLE_DEBUG=1 keeps the tracebacks)
     json_mode = "--json" in (argv if argv is not None else sys.argv[1:])
     try:
         app(args=argv, standalone_mode=False)
@@ -61,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
         if json_mode:
             emit_json({"ok": False, **exc.to_dict()})
         else:
-            err_console.print(f"[bold red]error[/]: {escape(str(exc))}")
+            err_console.print(f"[bold red]error[/]: {escape(str(exc))}", soft_wrap=True)  # never wrapped
         return exc.exit_code
     except (typer.Exit, SystemExit) as exc:  # typer.Exit carries exit_code
         return int(getattr(exc, "exit_code", getattr(exc, "code", 0)) or 0)
@@ -80,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         if json_mode:
             emit_json({"ok": False, "error": type(exc).__name__, "message": msg, "file": exc.filename})
         else:
-            err_console.print(f"[bold red]error[/]: {escape(msg)}")
+            err_console.print(f"[bold red]error[/]: {escape(msg)}", soft_wrap=True)
         return 2
     return 0
 

@@ -209,7 +209,7 @@ def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfi
                 continue
             fmt = prof.format if prof.format != "auto" else detect_format(p)
             fmt, trace = read_source(p, prof.model_copy(update={"format": fmt}))
-            norm = normalise(trace, prof.segmentation)
+            norm = normalise(trace, prof.segmentation, prof.limits)
         except (KeyboardInterrupt, SystemExit):
             raise
         except BaseException as e:  # noqa: BLE001 - any reader failure quarantines the file
@@ -227,6 +227,13 @@ def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfi
             n_samp += d.n_samples
             sample_parts.append(_sample_columns(did, ingest_id, d))
             drive_rows.append(_drive_row(did, vid, p, sha, fmt, profile_json, tags_json, d, ingest_id, now))
+        for r in norm.rejected:  # implausible drives left out: quarantined with the reason, the rest goes on
+            reason = (f"drive {drive_id_of(sha, r['index'])} (from t = {r['t0_s']:.6g} s, {r['n_samples']} s): "
+                      f"{r['reason']}")
+            q_rows.append({"file": str(p), "sha256": sha, "format": fmt, "error": "ImplausibleDrive",
+                           "reason": reason, "ingest_id": ingest_id, "time": now})
+            res.quarantined.append({"file": str(p), "sha256": sha, "error": "ImplausibleDrive", "reason": reason,
+                                    "drive_id": drive_id_of(sha, r["index"])})
         f_rows.append({"sha256": sha, "file": str(p), "format": fmt, "n_drives": len(ids), "n_samples": n_samp,
                        "notes": json_str(norm.notes), "ingest_id": ingest_id, "time": now})
         res.ingested.append({"file": str(p), "sha256": sha, "format": fmt, "drive_ids": ids, "samples": n_samp,

@@ -19,7 +19,8 @@ Steps (all in SI units), applied to a :class:`~tasks.ingest.readers.base.RawTrac
    Grid points with no raw sample within 0.5 s are *filled* (``filled_samples``; ``gaps_filled``
    counts the runs). Extras are resampled the same way, ignoring their NaNs.
 5. **Standstill.** ``|v| < standstill_mps`` (default 0.01 m/s) is snapped to 0; negative speeds
-   (reversing) are taken as their magnitude (``negative_speed``).
+   are taken as their magnitude and counted per drive (``negative_samples``): a violation unless
+   the profile says the signal is a signed reversing speed (``limits.signed_speed``).
 6. **Drives.** A piece is split where the vehicle stands still for longer than
    ``standstill_split_s`` (default 300 s): the standstill is cut out, and each side keeps one
    zero sample at the cut. Pieces that never move are dropped, and so are drives shorter than
@@ -28,20 +29,29 @@ Steps (all in SI units), applied to a :class:`~tasks.ingest.readers.base.RawTrac
    ``|Δv/Δt| > implausible_accel_mps2``, default 6 m/s²; flagged, not altered),
    ``max_abs_accel_mps2``, and the counts above.
 
+Before all this, the profile's plausibility limits (:class:`~tasks.ingest.profile.Limits`): time
+stamps beyond ``max_abs_time_s`` are dropped, a median sample period outside ``sample_period_s``
+(a wrong time unit) raises :class:`~equicycle.errors.IngestError`, and time going back by more than
+``max_time_back_s`` is a clock reset that cuts the trace (instead of sorting two runs into one).
+After it, drives faster than ``max_speed_mps`` or with unexplained negative speeds are left out
+(``rejected``) or flagged (``violations``), as ``on_violation`` says.
+
 Duration is n · 1 s and distance Σ v · 1 s over the n samples (the convention of
 :mod:`tasks.measures`: every sample stands for one interval).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timedelta, timezone
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from tasks.ingest.profile import Segmentation
+from equicycle.errors import IngestError
+from equicycle.units import KMH_PER_MPS
+from tasks.ingest.profile import Limits, Segmentation
 from tasks.ingest.readers.base import RawTrace, median_rate_hz
 
 FloatArray = npt.NDArray[np.float64]
@@ -96,11 +106,13 @@ class Drive:
 
 @dataclass
 class Normalised:
-    """The drives of one trace and the file-level counts."""
+    """The drives of one trace, the file-level counts, and the drives left out as implausible
+    (``index``, ``t0_s``, ``n_samples``, ``reason``)."""
 
     drives: list[Drive]
     stats: dict[str, Any]
     notes: list[str]
+    rejected: list[dict[str, Any]] = field(default_factory=list)
 
 
 def monotonic(t: FloatArray, v: FloatArray, extras: dict[str, FloatArray]
@@ -355,13 +367,12 @@ def _count_in(idx: npt.NDArray[np.int64], S: npt.NDArray[np.int64], E: npt.NDArr
     return idx.searchsorted(E) - idx.searchsorted(S)
 
 
-def normalise(trace: RawTrace, seg: Segmentation | None = None) -> Normalised:
-    """Cut a raw trace into clean 1 Hz drives with quality flags (see the module docstring).
+def _normalise_one(trace: RawTrace, seg: Segmentation, lim: Limits) -> Normalised:
+    """:func:`normalise` of a trace without clock resets.
 
     Vectorised over the pieces of the trace (a day of GPS data has dozens); the per-drive work
     is only building the :class:`Drive` objects.
     """
-    seg = seg or Segmentation()
     n_raw = len(trace)
     t, v, extras, counts, d = _monotonic(trace.t_s, trace.speed_mps, trace.extras)
     rate = trace.raw_rate_hz or median_rate_hz(t)
@@ -371,14 +382,15 @@ def normalise(trace: RawTrace, seg: Segmentation | None = None) -> Normalised:
         notes.append(f"merged {counts['duplicate_stamps']} samples with repeated time stamps (mean)")
     if counts["out_of_order"]:
         notes.append(f"sorted {counts['out_of_order']} out-of-order time stamps")
-    if neg:
-        notes.append(f"took |v| of {neg} negative speed samples (reversing)")
+    if neg and lim.signed_speed:
+        notes.append(f"took |v| of {neg} negative speed samples (reversing; limits.signed_speed)")
     drive_notes = list(notes)
     pieces = split_at_gaps(t, seg.gap_s, d)
     drives: list[Drive] = []
     dropped_short = dropped_still = 0
     if pieces:
         method, grid, vv, ex, off, lengths = _resample_pieces(t, v, extras, pieces, rate)
+        neg_idx = _nz(vv < -seg.standstill_mps) if neg else np.zeros(0, np.int64)
         np.abs(vv, out=vv)  # vv is a fresh array
         vv[vv < seg.standstill_mps] = 0.0
         # grid points with no raw sample within 0.5 s were filled
@@ -413,6 +425,7 @@ def normalise(trace: RawTrace, seg: Segmentation | None = None) -> Normalised:
             np.subtract(vv[1:], vv[:-1], out=a_abs)
             np.abs(a_abs, out=a_abs)
             n_bad = _count_in(_nz(a_abs > seg.implausible_accel_mps2), S, np.maximum(E - 1, S))
+            n_neg_l = _count_in(neg_idx, S, E).tolist()
             inter_a = np.empty(2 * S.size, dtype=np.int64)
             inter_a[0::2], inter_a[1::2] = S, np.maximum(E - 1, S + 1)
             amax = np.where(E - S >= 2, np.maximum.reduceat(a_pad, inter_a)[0::2], 0.0)
@@ -441,6 +454,7 @@ def normalise(trace: RawTrace, seg: Segmentation | None = None) -> Normalised:
                     "implausible_accel": n_bad_l[i], "max_abs_accel_mps2": amax_l[i],
                     "dropped_samples": counts["dropped_samples"], "duplicate_stamps": counts["duplicate_stamps"],
                     "out_of_order": counts["out_of_order"], "negative_speed": neg,
+                    "negative_samples": n_neg_l[i],
                 }
                 if drive_notes:
                     q["notes"] = drive_notes
@@ -454,4 +468,122 @@ def normalise(trace: RawTrace, seg: Segmentation | None = None) -> Normalised:
         notes.append(f"dropped {dropped_short} drives shorter than min_drive_s/min_distance_m")
     stats = {"raw_samples": n_raw, "raw_rate_hz": rate, **counts, "negative_speed": neg,
              "pieces_without_motion": dropped_still, "drives_too_short": dropped_short}
+    return Normalised(drives=drives, stats=stats, notes=notes)
+
+
+def _fmt_s(x: float) -> str:
+    return f"{x:.6g}"
+
+
+def _check_times(trace: RawTrace, lim: Limits) -> tuple[RawTrace, list[str]]:
+    """Drop time stamps beyond ``max_abs_time_s``; refuse a median sample period outside
+    ``sample_period_s`` (a wrong time unit) with an :class:`IngestError` naming the likely unit."""
+    t = trace.t_s
+    notes: list[str] = []
+    far = np.isfinite(t) & (np.abs(t) > lim.max_abs_time_s)
+    if far.any():
+        n = int(far.sum())
+        notes.append(f"dropped {n} samples with implausible time stamps (|t| > {lim.max_abs_time_s:g} s, first "
+                     f"{_fmt_s(float(t[far][0]))} s; limits.max_abs_time_s)")
+        keep = ~far
+        trace = replace(trace, t_s=t[keep], speed_mps=trace.speed_mps[keep],
+                        extras={k: x[keep] for k, x in trace.extras.items()},
+                        raw_rate_hz=None if trace.raw_rate_hz is None else median_rate_hz(t[keep]))
+    rate = trace.raw_rate_hz or median_rate_hz(trace.t_s[np.isfinite(trace.t_s)])
+    if rate:
+        period = 1.0 / rate
+        lo, hi = lim.sample_period_s
+        if not lo <= period <= hi:
+            hint = ""
+            cands = (("ms", 1e-3), ("us", 1e-6), ("ns", 1e-9)) if period > hi else (("min", 60.0), ("h", 3600.0))
+            for unit, f in cands:
+                if lo <= period * f <= hi:
+                    hint = f"; is the time in {unit}? (CSV: speed.time_unit: {unit})"
+                    break
+            raise IngestError(f"median sample period {_fmt_s(period)} s is outside the plausible "
+                              f"[{lo:g}, {hi:g}] s (limits.sample_period_s){hint}", period_s=period)
+    return trace, notes
+
+
+def _clock_resets(t: FloatArray, lim: Limits) -> npt.NDArray[np.int64]:
+    """Indices i where time goes back by more than ``max_time_back_s`` from sample i-1 to i
+    (NaN stamps are skipped: the step is taken between the finite ones around them)."""
+    fin = _nz(np.isfinite(t))
+    if fin.size < 2:
+        return np.zeros(0, np.int64)
+    tf = t[fin]
+    back = _nz((tf[1:] - tf[:-1]) < -lim.max_time_back_s) + 1
+    return fin[back]
+
+
+def _violations(d: Drive, lim: Limits) -> list[str]:
+    """Why a drive breaks the profile's drive-level limits (empty: it does not)."""
+    out = []
+    if d.max_speed_mps > lim.max_speed_mps:
+        n = int(np.count_nonzero(d.speed_mps > lim.max_speed_mps))
+        out.append(f"speed up to {d.max_speed_mps * KMH_PER_MPS:.1f} km/h in {n} samples, above the limit "
+                   f"{lim.max_speed_mps * KMH_PER_MPS:.1f} km/h (limits.max_speed_mps {lim.max_speed_mps:g} m/s)")
+    neg = int(d.quality.get("negative_samples") or 0)
+    if neg and not lim.signed_speed:
+        out.append(f"{neg} samples of negative speed (a wrong sign or offset?); set limits.signed_speed: true if "
+                   "the signal is a signed reversing speed")
+    return out
+
+
+def normalise(trace: RawTrace, seg: Segmentation | None = None, limits: Limits | None = None) -> Normalised:
+    """Cut a raw trace into clean 1 Hz drives with quality flags (see the module docstring).
+
+    First the profile's :class:`~tasks.ingest.profile.Limits`: implausible time stamps are dropped,
+    an implausible sample period raises :class:`IngestError` (the file is quarantined), and the
+    trace is split at clock resets (each part becomes its own drives). Drives that break a
+    drive-level limit are returned in ``rejected`` (``on_violation: quarantine``) or kept with
+    ``violations`` in their quality record (``flag``).
+    """
+    seg = seg or Segmentation()
+    lim = limits or Limits()
+    trace, notes = _check_times(trace, lim)
+    resets = _clock_resets(trace.t_s, lim)
+    if not resets.size:
+        parts = [replace(trace, notes=list(trace.notes) + notes)]
+    else:
+        t = trace.t_s
+        shown = ", ".join(f"{_fmt_s(float(t[i - 1]))} → {_fmt_s(float(t[i]))} s" for i in resets[:3].tolist())
+        notes = notes + [f"time went back {resets.size} times (clock reset: {shown}"
+                         f"{', …' if resets.size > 3 else ''}); split the trace there (limits.max_time_back_s)"]
+        bounds = [0, *resets.tolist(), t.size]
+        parts = [replace(trace, t_s=t[a:b], speed_mps=trace.speed_mps[a:b],
+                         extras={k: x[a:b] for k, x in trace.extras.items()}, notes=list(trace.notes) + notes)
+                 for a, b in zip(bounds[:-1], bounds[1:])]
+    results = [_normalise_one(p, seg, lim) for p in parts]
+    res = results[0] if len(results) == 1 else _merge(results)
+    kept: list[Drive] = []
+    for d in res.drives:
+        why = _violations(d, lim)
+        if not why:
+            kept.append(d)
+        elif lim.on_violation == "flag":
+            d.quality["violations"] = why
+            kept.append(d)
+        else:
+            res.rejected.append({"index": d.index, "t0_s": d.t0_s, "n_samples": d.n_samples,
+                                 "reason": "; ".join(why)})
+    if res.rejected:
+        res.notes.append(f"left out {len(res.rejected)} implausible drives (quarantined; first: "
+                         f"{res.rejected[0]['reason']})")
+    flagged = sum(1 for d in kept if d.quality.get("violations"))
+    if flagged:
+        res.notes.append(f"kept {flagged} implausible drives with quality flags (limits.on_violation: flag)")
+    res.drives = kept
+    return res
+
+
+def _merge(results: list[Normalised]) -> Normalised:
+    """The parts of a trace cut at clock resets as one result: drives renumbered, counts summed."""
+    drives = [replace(d, index=i) for i, d in enumerate(d for r in results for d in r.drives)]
+    stats: dict[str, Any] = dict(results[0].stats)
+    for r in results[1:]:
+        for k, x in r.stats.items():
+            if isinstance(x, (int, np.integer)) and not isinstance(x, bool) and k != "raw_rate_hz":
+                stats[k] = stats.get(k, 0) + x
+    notes = list(dict.fromkeys(n for r in results for n in r.notes))
     return Normalised(drives=drives, stats=stats, notes=notes)

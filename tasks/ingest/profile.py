@@ -38,7 +38,7 @@ class SignalSpec(BaseModel):
     message: str | int | None = None
     signal: str | None = None
     frame_id: int | None = None
-    allow_truncated: bool = False  # keep frames before a truncated/damaged record
+    allow_truncated: bool = False  # CAN/CSV: keep what comes before a truncated/damaged last record
     # ROS / MCAP
     topic: str | None = None
     field: str | None = None
@@ -70,10 +70,35 @@ class Segmentation(BaseModel):
 
     gap_s: float = 30.0                       # [s] a gap longer than this ends a drive
     standstill_split_s: float | None = 300.0  # [s] a standstill longer than this ends a drive
-    min_drive_s: float = 0.0                  # [s] shorter drives are dropped
+    min_drive_s: float = 3.0                  # [s] shorter drives are dropped
     min_distance_m: float = 0.0               # [m] drives with less distance are dropped
     implausible_accel_mps2: float = 6.0       # [m/s²] |a| above this is flagged
     standstill_mps: float = 0.01              # [m/s] |v| below this is snapped to 0
+
+
+class Limits(BaseModel):
+    """What a decoded trace must respect to be stored as is (all SI; ``limits`` in the profile).
+
+    File-level: a median sample period outside ``sample_period_s`` (a time column in ms read as
+    s shows as a 1000-s period) quarantines the file with a hint at the unit; time stamps beyond
+    ``max_abs_time_s`` (e.g. ``1e300``) are dropped with a note; time going back by more than
+    ``max_time_back_s`` is a clock reset and ends the drive there (smaller steps back are sorted).
+
+    Drive-level: speeds above ``max_speed_mps``, and negative speeds unless ``signed_speed`` says
+    the signal is a signed reversing speed (then |v| is taken), are violations. ``on_violation``
+    chooses what happens to a violating drive: ``quarantine`` (default; the drive is left out
+    and a quarantine row gives the file, the drive and the reason) or ``flag`` (the drive is kept
+    and its quality record names the violations, ``violations`` plus the counts).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    max_speed_mps: float = 70.0                         # [m/s] 252 km/h
+    sample_period_s: list[float] = Field(default_factory=lambda: [1e-4, 10.0], min_length=2, max_length=2)  # [s]
+    max_abs_time_s: float = 1e10                        # [s] |t| beyond this is not a time stamp
+    max_time_back_s: float = 1.0                        # [s] a larger step back is a clock reset
+    signed_speed: bool = False                          # negative speed = reversing: take |v|
+    on_violation: Literal["quarantine", "flag"] = "quarantine"
 
 
 class SourceProfile(BaseModel):
@@ -90,6 +115,7 @@ class SourceProfile(BaseModel):
     exclude: list[str] = Field(default_factory=list)
     extras: dict[str, SignalSpec] = Field(default_factory=dict)
     segmentation: Segmentation = Field(default_factory=Segmentation)
+    limits: Limits = Field(default_factory=Limits)
     #: folder of the profile file; relative paths resolve against it (None: the working directory)
     base_dir: str | None = None
     #: where the profile came from (file path or "<dict>")

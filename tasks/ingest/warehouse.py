@@ -120,6 +120,32 @@ class Warehouse:
     def __repr__(self) -> str:
         return f"Warehouse({self.root!r})"
 
+    def require_existing(self) -> "Warehouse":
+        """This warehouse, after checking that it is one: a read command on a mistyped path, a
+        regular file or a folder without the drives table says which of the three it is."""
+        if not _is_uri(self.root):
+            p = Path(self.root)
+            if not p.exists():
+                raise WarehouseError(f"no warehouse at {self.root}: no such folder (check --warehouse or "
+                                     f"$EQUICYCLE_WAREHOUSE; `equicycle ingest` creates one)", warehouse=self.root)
+            if not p.is_dir():
+                raise WarehouseError(f"{self.root} is a regular file, not a warehouse folder (check --warehouse)",
+                                     warehouse=self.root)
+        if self._table("drives") is None:
+            raise WarehouseError(f"{self.root} is not an equicycle warehouse: it has no drives table (check "
+                                 f"--warehouse, or ingest into it first)", warehouse=self.root)
+        return self
+
+    def check_writable(self) -> "Warehouse":
+        """This warehouse, after checking that a local root is a folder (or can become one)."""
+        if not _is_uri(self.root):
+            p = Path(self.root)
+            bad = next((q for q in (p, *p.parents) if q.exists() and not q.is_dir()), None)
+            if bad is not None:
+                raise WarehouseError(f"cannot use {self.root} as a warehouse: {bad} is a regular file, not a folder "
+                                     f"(check --warehouse)", warehouse=self.root)
+        return self
+
     def __reduce__(self):  # picklable for Prefect / Dask
         return (Warehouse, (self.root, self.storage_options))
 

@@ -62,6 +62,9 @@ class Targets:
             if not isinstance(val, (int, float, np.floating)) or not math.isfinite(val) or val <= 0:
                 raise InputError(f"target {name}={val!r} must be a positive finite number "
                                  f"(targets from {self.source})", where="targets", target=name)
+            if name == "beta" and val > 1:
+                raise InputError(f"target beta={val!r} must lie in (0, 1]: β is the share of the distance driven "
+                                 f"in traction (targets from {self.source})", where="targets", target=name)
             object.__setattr__(self, name, float(val))
 
     def as_tuple(self) -> tuple[float, float, float]:

@@ -198,7 +198,7 @@ class OrderPlan:
         stem = Path(self.stage_dir) / RIG_DIR / outcome.name
         return {"cycle": outcome.equivalent.paths[0], "vehicle": self.vehicle, "rig": self.rig_target,
                 "rig_params": self.order.rig.params or None, "trace": str(stem.with_suffix(".parquet")),
-                "metrics_json": str(stem.with_suffix(".json"))}
+                "metrics_json": str(stem.with_suffix(".json")), "relative_to": self.stage_dir}
 
 
 def plan_order(order: Order, pinned: PinnedDataset, tpm: dict[str, Any], out_root: str, stage_dir: str) -> OrderPlan:

@@ -30,7 +30,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from equicycle.errors import OrderFailedError, WarehouseError
 from equicycle.jsonable import jsonable
@@ -125,6 +125,8 @@ class OrderReport:
     passed: bool | None = None
     n_cycles: int = 0
     n_passed: int = 0
+    #: cycle name → why it failed its checks (not equivalent, or its rig run did not complete)
+    failures: dict[str, str] = field(default_factory=dict)
 
 
 def write_order_report(plan: OrderPlan, outcomes: Sequence[CycleOutcome]) -> OrderReport:
@@ -132,8 +134,15 @@ def write_order_report(plan: OrderPlan, outcomes: Sequence[CycleOutcome]) -> Ord
     from tasks.report import build_report
 
     o = plan.order
-    if not o.outputs.report:
-        return OrderReport()
+    if not o.outputs.report:  # no report, but the same verdict: solved and (if driven) completed on the rig
+        failures = {}
+        for oc in outcomes:
+            if not oc.ok:
+                failures[oc.name] = oc.equivalent.error or f"transformation {oc.equivalent.status}"
+            elif oc.rig is not None and not oc.rig.completed:
+                failures[oc.name] = f"the rig run did not complete: {oc.rig.metrics.get('reason') or 'no reason given'}"
+        return OrderReport(passed=not failures, n_cycles=len(outcomes), n_passed=len(outcomes) - len(failures),
+                           failures=failures)
     ref = resolve_cycle(o.targets.reference) if o.targets.reference else None
     fixed = None
     items = []
@@ -150,15 +159,18 @@ def write_order_report(plan: OrderPlan, outcomes: Sequence[CycleOutcome]) -> Ord
         items.append({"name": oc.name, "candidate": c, "equivalent": e, "fixed_mask": fixed, "error": eq.error,
                       "transform": {k: solver.get(k) for k in ("status", "iterations", "solve_s", "rel_dev",
                                                                "modes_kept", "a_max_ok", "method")},
-                      "rig": oc.rig.to_dict() if oc.rig is not None else None})
+                      "rig": relative_paths(oc.rig.to_dict(), plan.stage_dir) if oc.rig is not None else None})
     sa = category_sa_points(plan.pinned.warehouse, o.category_name(), o.filters, plan.pinned.dataset_version)
     meta = {"dataset_version": plan.pinned.dataset_version, "tpm_id": plan.tpm.get("tpm_id"),
             "seed": o.seed, "psi": o.psi.model_dump(), "reference": o.targets.reference,
             "generation": _generation_summary(o.generation_method, [oc.candidate for oc in outcomes])}
     doc = build_report(plan.stage_dir, order_id=o.order_id, vehicle=plan.vehicle, targets=plan.targets, items=items,
                        reference=ref, category=o.category_label(), category_sa=sa, meta=meta)
+    failures = {c["name"]: str(c["checks"].get("reason") or "not equivalent within the tolerance")
+                for c in doc["cycles"] if not c["checks"].get("passed")}
     return OrderReport(str(Path(plan.stage_dir) / "report.html"), str(Path(plan.stage_dir) / "report.json"),
-                       doc["passed"], len(items), sum(bool(c["checks"].get("passed")) for c in doc["cycles"]))
+                       doc["passed"], len(items), sum(bool(c["checks"].get("passed")) for c in doc["cycles"]),
+                       failures)
 
 
 @dataclass
@@ -174,6 +186,7 @@ class OrderDelivery:
     dataset_version: int
     tpm_id: str | None
     cycles: list[dict[str, Any]]
+    failures: dict[str, str] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON that ``equicycle order --json`` prints."""
@@ -185,12 +198,14 @@ class OrderDelivery:
         """An order whose validation checks failed ends in :class:`OrderFailedError` (never a success)."""
         if self.passed is not False:
             return
-        failed = [c["name"] for c in self.cycles if c.get("status") != "solved"]
+        failed = list(self.failures) or [c["name"] for c in self.cycles if c.get("status") != "solved"]
+        why = "; ".join(f"{name}: {self.failures[name]}" for name in failed if name in self.failures)
         raise OrderFailedError(
-            f"order {self.order_id}: the validation checks failed ({len(failed)} of {len(self.cycles)} cycles not "
-            f"equivalent: {', '.join(failed) or 'see the report'}); the delivery is kept for inspection at "
+            f"order {self.order_id}: the validation checks failed for {len(failed)} of {len(self.cycles)} cycles "
+            f"({why or ', '.join(failed) or 'see the report'}); the delivery is kept for inspection at "
             f"{self.out_dir}, report {self.report_html}",
-            order_id=self.order_id, out_dir=self.out_dir, report_html=self.report_html, failed=failed)
+            order_id=self.order_id, out_dir=self.out_dir, report_html=self.report_html, failed=failed,
+            reasons=self.failures)
 
 
 def _delivered_files(plan: OrderPlan, outcomes: Sequence[CycleOutcome], report: OrderReport) -> list[str]:
@@ -213,7 +228,8 @@ def deliver_order(plan: OrderPlan, outcomes: Sequence[CycleOutcome], report: Ord
                   "solver": {k: v for k, v in oc.equivalent.to_dict().items()
                              if k in ("status", "iterations", "solve_s", "rel_dev", "modes_kept", "a_max_ok",
                                       "method", "error")},
-                  "attempts": oc.attempt_records(), "rig": oc.rig.to_dict() if oc.rig is not None else None}
+                  "attempts": oc.attempt_records(),
+                  "rig": relative_paths(oc.rig.to_dict(), stage) if oc.rig is not None else None}
                  for oc in outcomes]
     manifest = build_manifest(
         order=o.model_dump(mode="json"), warehouse=pinned.warehouse, dataset_version=pinned.dataset_version,
@@ -238,7 +254,8 @@ def deliver_order(plan: OrderPlan, outcomes: Sequence[CycleOutcome], report: Ord
     return OrderDelivery(**rebase_paths({
         "order_id": o.order_id, "out_dir": stage, "manifest": str(Path(stage) / MANIFEST_NAME),
         "report_html": report.report_html, "report_json": report.report_json, "passed": report.passed,
-        "dataset_version": pinned.dataset_version, "tpm_id": plan.tpm.get("tpm_id"), "cycles": cycles}, stage, final))
+        "dataset_version": pinned.dataset_version, "tpm_id": plan.tpm.get("tpm_id"), "cycles": cycles,
+        "failures": report.failures}, stage, final))
 
 
 def discard_staging(stage_dir: str) -> None:
@@ -258,6 +275,19 @@ def deliver(stage_dir: str, out_root: str | Path, order_id: str) -> str:
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
     return str(final)
+
+
+def relative_paths(obj: Any, root: str) -> Any:
+    """Every path string under ``root`` in a nested record made relative to ``root`` (what a delivery's
+    own files say, so they stay valid wherever the delivery folder is moved)."""
+    prefix = str(root).rstrip("/") + "/"
+    if isinstance(obj, str):
+        return obj[len(prefix):] if obj.startswith(prefix) else obj
+    if isinstance(obj, list):
+        return [relative_paths(x, root) for x in obj]
+    if isinstance(obj, dict):
+        return {k: relative_paths(v, root) for k, v in obj.items()}
+    return obj
 
 
 def rebase_paths(obj: Any, old: str, new: str) -> Any:

@@ -63,16 +63,34 @@ def discover_sources(landing: str | Path) -> list[dict[str, Any]]:
     groups: list[dict[str, Any]] = []
     sf = root / SOURCES_FILE
     if sf.is_file():
-        spec = yaml.safe_load(sf.read_text()) or []
+        try:
+            spec = yaml.safe_load(sf.read_text(encoding="utf-8")) or []
+        except (yaml.YAMLError, UnicodeDecodeError) as exc:
+            where = getattr(exc, "problem_mark", None)
+            at = f" (line {where.line + 1}, column {where.column + 1})" if where is not None else ""
+            raise InputError(f"{sf}: not valid YAML{at}: {getattr(exc, 'problem', None) or exc}; it should be a list "
+                             "of {profile: PATH, paths: [GLOB, ...]}", where=str(sf)) from None
         if isinstance(spec, dict):
             spec = spec.get("sources", [])
+        if not isinstance(spec, list):
+            raise InputError(f"{sf}: expected a list of {{profile: PATH, paths: [GLOB, ...]}}, got "
+                             f"{type(spec).__name__}", where=str(sf))
         for i, g in enumerate(spec):
             if not isinstance(g, dict) or "profile" not in g or "paths" not in g:
                 raise InputError(f"{sf}: entry {i} needs 'profile' and 'paths' (a list of globs)", where=str(sf))
-            prof = (root / g["profile"]).resolve()
+            prof = (root / str(g["profile"])).resolve()
+            if not prof.is_file():
+                raise InputError(f"{sf}: entry {i}: profile {g['profile']} does not exist (looked for {prof})",
+                                 where=str(sf))
             hits: list[Path] = []
             for pat in g["paths"] if isinstance(g["paths"], list) else [g["paths"]]:
-                hits += sorted(root.glob(pat))
+                if not isinstance(pat, str) or not pat:
+                    raise InputError(f"{sf}: entry {i}: paths holds {pat!r}; use glob strings such as 'cmap/**/*.csv'",
+                                     where=str(sf))
+                try:
+                    hits += sorted(root.glob(pat))
+                except (ValueError, NotImplementedError) as exc:
+                    raise InputError(f"{sf}: entry {i}: bad glob {pat!r}: {exc}", where=str(sf)) from None
             groups.append({"profile": str(prof), "paths": _expand(hits, prof)})
     pdir = root / "profiles"
     if pdir.is_dir():
@@ -114,8 +132,10 @@ def ingest_summary(result: dict[str, Any]) -> dict[str, Any]:
     for k in ("ingested", "duplicates", "quarantined"):
         v = result.get(k)
         out[k] = len(v) if isinstance(v, (list, tuple)) else v
-    out["quarantine_reasons"] = [{"file": q.get("file"), "reason": q.get("reason")}
+    out["quarantine_reasons"] = [{"file": q.get("file"), "drive_id": q.get("drive_id"), "reason": q.get("reason")}
                                  for q in result.get("quarantined") or [] if isinstance(q, dict)]
+    out["notes"] = [{"file": r.get("file"), "note": n} for r in result.get("ingested") or [] if isinstance(r, dict)
+                    for n in r.get("notes") or []]
     return out
 
 
@@ -183,6 +203,11 @@ def write_refresh_report(report_dir: str | Path, report: dict[str, Any]) -> dict
     return {"json": str(pj), "markdown": str(pm)}
 
 
+def _cell(text: Any) -> str:
+    """A Markdown table cell: one line, pipes escaped."""
+    return " ".join(str(text or "").split()).replace("|", "\\|")
+
+
 def refresh_markdown(r: dict[str, Any]) -> str:
     lines = [f"# Fleet DB refresh — dataset version {r.get('version_before')} → {r.get('version_after')}", "",
              f"Warehouse `{r.get('warehouse')}`; {r.get('n_files', 0)} source files seen, {r.get('n_new', 0)} new.", ""]
@@ -193,6 +218,16 @@ def refresh_markdown(r: dict[str, Any]) -> str:
                   f"{g.get('quarantined')} | {g.get('table_version')} |" for g in ing]
     else:
         lines.append("Nothing new to ingest.")
+    quarantined = [q for g in ing for q in g.get("quarantine_reasons") or []]
+    if quarantined:
+        lines += ["", f"## Quarantined ({len(quarantined)})", "", "| file | drive | reason |", "|---|---|---|"]
+        lines += [f"| `{q.get('file')}` | {q.get('drive_id') or ''} | {_cell(q.get('reason'))} |" for q in quarantined]
+    notes = [n for g in ing for n in g.get("notes") or []]
+    if notes:
+        lines += ["", f"## Warnings ({len(notes)} notes)", "", "| file | note |", "|---|---|"]
+        lines += [f"| `{Path(str(n.get('file'))).name}` | {_cell(n.get('note'))} |" for n in notes[:200]]
+        if len(notes) > 200:
+            lines.append(f"\n… {len(notes) - 200} more in the refresh JSON.")
     cats = (r.get("categories") or {}).get("categories") or []
     if cats:
         lines += ["", "| category | drives |", "|---|---|"] + [f"| {c['category']} | {c['n_drives']} |" for c in cats]

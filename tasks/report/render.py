@@ -182,7 +182,13 @@ def build_report(out_dir: str | Path, *, order_id: str, vehicle: Vehicle, target
         else:
             entry["checks"] = {"passed": False, "reason": it.get("error") or "no equivalent cycle"}
         entry["transform"] = it.get("transform")
-        entry["rig"] = it.get("rig")
+        entry["rig"] = rig = it.get("rig")
+        if rig is not None:  # a cycle that was to be driven passes only if its rig run completed
+            completed = bool(rig.get("completed")) and bool(rig.get("valid", True))
+            entry["checks"]["rig_completed"] = completed
+            if not completed:
+                entry["checks"]["passed"] = False
+                entry["checks"]["reason"] = f"the rig run did not complete: {rig.get('reason') or 'no reason given'}"
         cycles_out.append(entry)
     for r in rows:
         r.pop("_m", None)
@@ -278,7 +284,8 @@ def _render_html(doc: dict[str, Any], figs: dict[str, bytes | None]) -> str:
         chk_rows.append({"cycle": c["name"], "passed": ch.get("passed"), "targets_ok": ch.get("targets_ok"),
                          "max_abs_rel_dev": ch.get("max_abs_rel_dev"), "modes_kept": ch.get("modes_kept"),
                          "mode_mismatches": ch.get("mode_mismatches"), "a_max_ok": ch.get("a_max_ok"),
-                         "p_max_ok": ch.get("p_max_ok"), "solver_status": tr.get("status"),
+                         "p_max_ok": ch.get("p_max_ok"), "rig_completed": ch.get("rig_completed"),
+                         "solver_status": tr.get("status"),
                          "iterations": tr.get("iterations"), "solve_s": tr.get("solve_s"),
                          "error": c.get("error") or ch.get("reason")})
     parts.append("<h2>6. Constraint checks (re-measured)</h2>")

@@ -22,10 +22,10 @@ from tasks.rig.step import RigResult, drive_and_record
       retry_condition_fn=retry_if_transient)
 def rig_run_task(cycle: "str | Path | Cycle", vehicle: Any = None, rig: str = "simulated", rig_params: Any = None,
                  trace: str = "out/rig/trace.parquet", metrics_json: str | None = None, store: bool = False,
-                 warehouse: str | None = None) -> RigResult:
+                 warehouse: str | None = None, relative_to: str | None = None) -> RigResult:
     """Drive one cycle (library name, file or Cycle) on the rig: :func:`tasks.rig.step.drive_and_record`."""
     return drive_and_record(resolve_cycle(cycle), vehicle, rig, rig_params, trace=trace, metrics_json=metrics_json,
-                            store=store, warehouse=warehouse)
+                            store=store, warehouse=warehouse, relative_to=relative_to)
 
 
 def fuel_study_from(cycles_dir: str | None = None, generate: int | None = None, seed: int = 0, vehicle: Any = None,

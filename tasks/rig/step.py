@@ -53,11 +53,14 @@ class RigResult:
 def drive_and_record(cycle: Cycle, vehicle: Vehicle | str | None, rig: "str | Rig" = "simulated",
                      rig_params: "RigParams | dict | str | None" = None, *, trace: str | Path,
                      metrics_json: str | Path | None = None, store: bool = False, warehouse: str | None = None,
-                     on_progress: Callable[[float], Any] | None = None) -> RigResult:
+                     on_progress: Callable[[float], Any] | None = None,
+                     relative_to: str | Path | None = None) -> RigResult:
     """Drive ``cycle`` on ``rig`` (:func:`~tasks.rig.runner.run_on_rig`) and record the run.
 
     trace : the Parquet file of the run's trace; ``{run_id}`` in it becomes the run id's first 12 characters.
     metrics_json : also write the metrics (with ``wall_s`` and ``trace``) to this JSON file.
+    relative_to : the JSON file names the trace relative to this folder (a delivery that is moved
+        as a whole keeps valid references).
     store : store the run in the warehouse's ``rig_runs`` / ``rig_traces`` tables.
     A link fault does not raise: the result has ``completed`` False and the metrics carry ``reason``.
     """
@@ -71,7 +74,8 @@ def drive_and_record(cycle: Cycle, vehicle: Vehicle | str | None, rig: "str | Ri
     if metrics_json is not None:
         p = Path(metrics_json)
         p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(json.dumps({**metrics, "wall_s": wall_s, "trace": trace_path}, indent=2, sort_keys=True) + "\n")
+        shown = Path(trace_path).relative_to(relative_to).as_posix() if relative_to is not None else trace_path
+        p.write_text(json.dumps({**metrics, "wall_s": wall_s, "trace": shown}, indent=2, sort_keys=True) + "\n")
         out.metrics_path = str(p)
     if store:
         from tasks.rig.store import store_run

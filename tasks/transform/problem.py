@@ -154,6 +154,24 @@ class TransformOptions:
     cost: str = "jerk-change"
     deviation_weight: float = 1e-3
 
+    def __post_init__(self) -> None:
+        """Every number finite and in range, named in the message (a NaN must not reach IPOPT)."""
+        checks = (("margin_mps", self.margin_mps, 0.0, False), ("v_max_mps", self.v_max_mps, 0.0, True),
+                  ("decel_max_mps2", self.decel_max_mps2, 0.0, True), ("tol", self.tol, 0.0, True),
+                  ("max_iter", self.max_iter, 1.0, False), ("max_cpu_s", self.max_cpu_s, 0.0, True),
+                  ("three_step_iter", self.three_step_iter, 1.0, False),
+                  ("deviation_weight", self.deviation_weight, 0.0, False))
+        for name, val, lo, strict in checks:
+            if val is None and name == "decel_max_mps2":
+                continue
+            try:
+                f = float(val)
+            except (TypeError, ValueError):
+                raise InputError(f"transformation option {name}={val!r} is not a number", option=name) from None
+            if not np.isfinite(f) or f < lo or (strict and f == lo):
+                raise InputError(f"transformation option {name}={val!r} must be a finite number "
+                                 f"{'>' if strict else '≥'} {lo:g}", option=name)
+
 
 def resistance_sym(veh: Vehicle, v: Any, ops: Any) -> Any:
     """F_air + F_roll [N] of a *moving* sample (v > IDLE_SPEED_MPS), for numpy or CasADi.
@@ -383,6 +401,11 @@ def build_problem(cycle: Cycle, targets: dict[str, float], veh: Vehicle,
         if not np.isfinite(f):
             raise InputError(f"target {k}={val!r} must be finite", target=k)
         clean[k] = f
+    if len(cycle) < 3:
+        raise InputError(f"cycle {cycle.name} has {len(cycle)} samples: too short to transform (it needs "
+                         "traction samples between standstills)", cycle=cycle.name, samples=len(cycle))
+    if not np.any(cycle.speed_mps > IDLE_SPEED_MPS):
+        raise InputError(f"cycle {cycle.name} never moves: nothing to transform", cycle=cycle.name)
     orig_modes = modes(veh, cycle.speed_mps, cycle.dt_s)
     v, in_seg, spans = paste_inserts(cycle, inserts)
     want = orig_modes.copy()

@@ -7,9 +7,10 @@ from typing import Optional
 
 import typer
 
+from equicycle.cli.options import DT, RESAMPLE, STRICT, read_cycle_arg
 from equicycle.cli.output import console, emit_json, table
 from equicycle.units import KMH_PER_MPS
-from tasks.cycles import catalog, library_cycle, resolve_cycle
+from tasks.cycles import catalog, library_cycle
 from tasks.measures import measure
 from tasks.plots import plot_cycle
 from tasks.vehicle import load_vehicle
@@ -39,9 +40,10 @@ def cycles_list(json_out: bool = JSON) -> None:
 @cycles_app.command("plot")
 def cycles_plot(cycle: str = typer.Argument(..., help="library name or CSV/Parquet file"),
                 out: Path = typer.Option(..., "--out", help="output image (.png or .svg)"),
-                vehicle: str = VEHICLE, json_out: bool = JSON) -> None:
+                vehicle: str = VEHICLE, dt: Optional[float] = DT, resample: bool = RESAMPLE, strict: bool = STRICT,
+                json_out: bool = JSON) -> None:
     """Plot speed over time with the traction regions marked."""
-    c = resolve_cycle(cycle)
+    c = read_cycle_arg(cycle, dt, resample, strict)
     veh = load_vehicle(vehicle)
     p = plot_cycle(c.t_s, c.speed_mps, veh, out, title=c.name, dt_s=c.dt_s)
     if json_out:
@@ -54,9 +56,10 @@ def measures_cmd(cycle: str = typer.Argument(..., help="library name or CSV/Parq
                  vehicle: str = VEHICLE,
                  speed_unit: Optional[str] = typer.Option(None, "--speed-unit",
                                                           help="unit of a file's speed column (mps, kmh, mph)"),
+                 dt: Optional[float] = DT, resample: bool = RESAMPLE, strict: bool = STRICT,
                  json_out: bool = JSON) -> None:
-    """Measures of a cycle: α, β, γ, MTF components, power, E_recup and statistics."""
-    c = resolve_cycle(cycle, speed_unit=speed_unit)
+    """Measures of a cycle: α [m²/s²], β [-], γ [m/s²], MTF components [N], power [W], E_recup [J], statistics."""
+    c = read_cycle_arg(cycle, dt, resample, strict, speed_unit=speed_unit)
     veh = load_vehicle(vehicle)
     m = {"cycle": c.name, "vehicle": veh.name, **measure(veh, c.speed_mps, c.dt_s, where=c.name)}
     if json_out:

@@ -133,7 +133,7 @@ def generate_cmd(
         crit = None  # type: ignore[assignment]
 
     with progress(enabled=not json_out) as bar:
-        task = bar.add_task(f"candidates (tried 0)", total=n)
+        task = bar.add_task("candidates (tried 0)", total=n)
 
         def on_progress(tried: int, accepted: int) -> None:
             bar.update(task, completed=min(accepted, n), description=f"candidates (tried {tried})")

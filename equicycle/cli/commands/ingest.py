@@ -29,31 +29,55 @@ def ingest_cmd(paths: List[Path] = typer.Argument(..., help="log files or folder
                warehouse: Optional[str] = WAREHOUSE, json_out: bool = JSON) -> None:
     """Ingest logs (CAN, MCAP, ROS1/ROS2 bags, CSV) into the warehouse as one atomic commit."""
     from equicycle.errors import InputError
-    from tasks.ingest.ingest import ingest
+    from tasks.ingest.ingest import expand_paths, ingest
 
     missing = [str(p) for p in paths if not p.exists()]
     if missing:  # a mistyped path is the user's error, not a file to quarantine
         raise InputError(f"no such file or folder: {', '.join(missing)}; nothing was ingested", where="ingest",
                          paths=missing)
+    from tasks.ingest.profile import load_profile
+    from tasks.ingest.warehouse import Warehouse
+
+    prof = load_profile(profile)
+    wh = Warehouse(warehouse).check_writable()
+    if not expand_paths(paths, prof):
+        raise InputError(f"no log files found in {', '.join(map(str, paths))} for this profile (format "
+                         f"{prof.format}; check its format / include / exclude); nothing was ingested",
+                         where="ingest", paths=[str(p) for p in paths])
     with progress_callback("ingest", enabled=(not json_out) and sys.stderr.isatty()) as bar:
-        res = ingest(paths, profile, warehouse, progress=bar)
+        res = ingest(paths, prof, wh, progress=bar)
     out = res.to_dict()
-    failed = bool(res.quarantined) and not res.ingested and not res.duplicates
+    failed = not res.drive_ids and not res.duplicates
     if json_out:
         emit_json(out)
     else:
         console.print(f"ingested {len(res.ingested)} files → {len(res.drive_ids)} drives, {res.n_samples} samples; "
                       f"{len(res.duplicates)} duplicates, {len(res.quarantined)} quarantined; "
                       f"dataset version {res.table_version}")
-        if res.quarantined:
-            console.print(table(res.quarantined, ["file", "error", "reason"], title="quarantined"))
-        if not (res.ingested or res.duplicates or res.quarantined):
-            err_console.print(f"no log files found in {', '.join(map(str, paths))} for this profile "
-                              f"(check its format / include / exclude)")
+        print_ingest_warnings(res.ingested, res.quarantined)
         if failed:
-            err_console.print("every file was quarantined: fix the profile or the files above and ingest again")
+            err_console.print("nothing was stored: every file or drive was quarantined or dropped; fix the profile "
+                              "or the files above and ingest again")
     if failed:
         raise SystemExit(2)  # nothing went in: a script must not take this for a success
+
+
+def print_ingest_warnings(ingested: list[dict], quarantined: list[dict], first: int = 5) -> None:
+    """The quarantines (file, reason) and the notes of the files that went in, with counts: always
+    shown on the console, not only under --json."""
+    if quarantined:
+        rows = [{"file": q["file"], "drive": q.get("drive_id") or "", "reason": q["reason"]} for q in quarantined]
+        console.print(table(rows[:first], ["file", "drive", "reason"],
+                            title=f"quarantined: {len(rows)}" + (f" (first {first})" if len(rows) > first else "")))
+    noted = [(r["file"], n) for r in ingested for n in (r.get("notes") or [])]
+    if noted:
+        files = len({f for f, _ in noted})
+        err_console.print(f"[yellow]notes[/]: {len(noted)} on {files} files", highlight=False)
+        for f, n in noted[:first]:
+            err_console.print(f"  {Path(f).name}: {n}", markup=False, highlight=False)
+        if len(noted) > first:
+            err_console.print(f"  … {len(noted) - first} more (equicycle ingest --json lists them all)",
+                              highlight=False)
 
 
 @drives_app.command("list")
@@ -63,7 +87,7 @@ def drives_list(warehouse: Optional[str] = WAREHOUSE, version: Optional[int] = V
     """One row per drive: id, vehicle, source file and sha256, format, duration, distance, speeds, tags."""
     from tasks.ingest.warehouse import Warehouse
 
-    wh = Warehouse(warehouse)
+    wh = Warehouse(warehouse).require_existing()
     rows = []
     for r in wh.drives(version).to_pylist():
         if vehicle is not None and r["vehicle_id"] != vehicle:
@@ -103,7 +127,7 @@ def warehouse_versions(warehouse: Optional[str] = WAREHOUSE, json_out: bool = JS
     """Dataset versions (Delta history of the drives table), newest first."""
     from tasks.ingest.warehouse import Warehouse
 
-    wh = Warehouse(warehouse)
+    wh = Warehouse(warehouse).require_existing()
     hist = wh.history()
     if json_out:
         emit_json(hist)
@@ -121,7 +145,7 @@ def warehouse_cleanup(warehouse: Optional[str] = WAREHOUSE, json_out: bool = JSO
     dataset version stays readable and unchanged; adds a samples-table version, not a dataset version."""
     from tasks.ingest.warehouse import Warehouse
 
-    res = Warehouse(warehouse).cleanup_orphans()
+    res = Warehouse(warehouse).require_existing().cleanup_orphans()
     if json_out:
         emit_json(res)
         return

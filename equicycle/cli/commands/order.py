@@ -23,8 +23,9 @@ WAREHOUSE = typer.Option(None, "--warehouse", help="warehouse folder or URI (def
 
 @contextmanager
 def prefect_session(json_out: bool = False):
-    """Settings for flows run from the CLI: a patient start of Prefect's temporary server (the
-    machine may be busy) unless a server is configured; under --json only warnings are logged."""
+    """Settings for flows run from the CLI: a patient start of a temporary Prefect server (the
+    machine may be busy) that dies with the CLI (:mod:`equicycle.cli.server`), unless a server is
+    configured; under --json only warnings are logged."""
     import logging
     import os
 
@@ -34,12 +35,14 @@ def prefect_session(json_out: bool = False):
         temporary_settings,
     )
 
+    from equicycle.cli.server import prefect_server
+
     updates = {PREFECT_SERVER_ANALYTICS_ENABLED: False}
     if "PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS" not in os.environ:
         updates[PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS] = 180
     if json_out:
         logging.getLogger("prefect").setLevel(logging.WARNING)
-    with temporary_settings(updates=updates):
+    with temporary_settings(updates=updates), prefect_server():
         yield
 
 
@@ -78,10 +81,14 @@ def refresh_cmd(landing: Optional[Path] = typer.Option(None, "--landing",
                 json_out: bool = JSON) -> None:
     """Ingest what is new in the landing folder, update statistics, categories and TPMs."""
     from equicycle.paths import DATA_DIR
-
-    from flows.refresh import refresh_fleet_db
+    from tasks.ingest.warehouse import Warehouse
+    from tasks.refresh.steps import discover_sources
 
     land = landing if landing is not None else DATA_DIR / "landing"
+    discover_sources(land)  # a missing landing folder or a bad sources.yaml fails here, before Prefect starts
+    Warehouse(warehouse).check_writable()
+    from flows.refresh import refresh_fleet_db
+
     with prefect_session(json_out):
         res = refresh_fleet_db(landing=str(land), warehouse=warehouse, vehicle=vehicle, rules=rules,
                                report_dir=str(report_dir))
@@ -92,6 +99,11 @@ def refresh_cmd(landing: Optional[Path] = typer.Option(None, "--landing",
                   f"{res['n_new']} new of {res['n_files']} source files")
     for t in res.get("tpms") or []:
         console.print(f"  TPM {t['category']}: {t['action']} {t.get('tpm_id', '')}")
+    from equicycle.cli.commands.ingest import print_ingest_warnings
+
+    print_ingest_warnings([{"file": n["file"], "notes": [n["note"]]} for g in res.get("ingests") or []
+                           for n in g.get("notes") or []],
+                          [q for g in res.get("ingests") or [] for q in g.get("quarantine_reasons") or []])
     console.print(f"report: {res['report']['markdown']}")
 
 

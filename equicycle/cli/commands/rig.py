@@ -8,6 +8,7 @@ from typing import Optional
 import typer
 from rich.markup import escape
 
+from equicycle.cli.options import DT, RESAMPLE, STRICT, read_cycle_arg
 from equicycle.cli.output import console, emit_json, err_console, progress, table
 
 JSON = typer.Option(False, "--json", help="machine-readable output on stdout")
@@ -28,16 +29,16 @@ def rig_run(cycle: str = typer.Argument(..., help="library name or CSV/Parquet c
             out: Path = typer.Option(Path("out/rig"), "--out", help="folder of the Parquet trace"),
             realtime: bool = typer.Option(False, "--realtime", help="UDP: pace the lock-step loop to wall-clock "
                                           "time (default: as fast as the link allows)"),
+            dt: Optional[float] = DT, resample: bool = RESAMPLE, strict: bool = STRICT,
             json_out: bool = JSON) -> None:
     """Drive CYCLE on the rig: completion, fuel, SAE J2951 metrics and tolerance-band violations.
 
     Exit code 4 when the run did not complete (the JSON still carries ``reason``)."""
-    from tasks.cycles import resolve_cycle
     from tasks.rig.params import load_rig_params
     from tasks.rig.step import drive_and_record
     from tasks.vehicle import load_vehicle
 
-    c = resolve_cycle(cycle)
+    c = read_cycle_arg(cycle, dt, resample, strict)
     veh = load_vehicle(vehicle)
     if rig != "simulated":  # a bad --rig is an input error before any progress bar or trace
         from tasks.rig.udp import parse_rig_url

@@ -9,7 +9,8 @@ import typer
 
 from equicycle.errors import InputError
 from equicycle.cli.output import console, emit_json, table
-from tasks.cycles import read_cycle, resolve_cycle
+from equicycle.cli.options import DT, RESAMPLE, STRICT, read_cycle_arg
+from tasks.cycles import read_cycle
 from tasks.transform import TransformOptions, targets_from_cycle
 from tasks.transform.step import transform_and_write
 from tasks.transform.plots import plot_transform
@@ -37,6 +38,7 @@ def transform_cmd(
     deviation_weight: float = typer.Option(1e-3, "--deviation-weight",
                                            help="weight of Σ(v − v_start)² added to the cost [1/s⁴]"),
     plot: Optional[Path] = typer.Option(None, "--plot", help="write original vs transformed as PNG/SVG"),
+    dt: Optional[float] = DT, resample: bool = RESAMPLE, strict: bool = STRICT,
     json_out: bool = typer.Option(False, "--json", help="machine-readable output on stdout"),
 ) -> None:
     """Transform CYCLE so that α, β, γ (and optionally P_avg, E_recup, P_max) equal the targets.
@@ -46,14 +48,14 @@ def transform_cmd(
     exits non-zero without writing the output file.
     """
     veh = load_vehicle(vehicle)
-    c = resolve_cycle(cycle)
+    c = read_cycle_arg(cycle, dt, resample, strict)
     if plot is not None:  # a bad plot name fails now, not after the solve and the output file
         from tasks.plots import check_image_path
 
         check_image_path(plot)
     if len(insert) != len(at):
         raise InputError(f"{len(insert)} --insert file(s) but {len(at)} --at time(s); give one --at per --insert")
-    targets = targets_from_cycle(resolve_cycle(target) if target else c, veh)
+    targets = targets_from_cycle(read_cycle_arg(target, dt, resample, strict) if target else c, veh)
     for k, val in (("alpha", alpha), ("beta", beta), ("gamma", gamma), ("p_avg_w", p_avg),
                    ("e_recup_j", e_recup), ("p_max_w", p_max)):
         if val is not None:

@@ -379,30 +379,45 @@ def _guarded(p: Path, fmt: str, reader, allow_truncated: bool, notes: list[str])
                                   f"file is truncated ({n} records readable) — re-export it, or allow truncated "
                                   f"files in the profile", file=str(p), format=fmt, records_read=n)
             notes.append(f"BLF truncated: {actual} of the {declared} bytes its header declares; kept {n} records")
+    bad = [r for r in cap.records if "Failed to parse" in r]
+    tail_cut = fmt != "blf" and _tail_incomplete(p)
+    last_line = _last_line(p) if tail_cut else ""
+    last_failed = bool(bad and last_line and last_line.strip() in bad[-1])
+    short = (prev is not None and not prev.is_error_frame and not prev.is_remote_frame
+             and len(prev.data) < prev.dlc)
+    # How each text format shows a cut: candump writes a newline after every frame, so a missing
+    # final newline is a cut; TRC/ASC/libpanda records carry their length, so an unterminated last
+    # record is cut when it has fewer data bytes than its DLC (or does not parse); an ASC log also
+    # ends with "End TriggerBlock" when the logger closed it.
+    why = None
+    if tail_cut and (fmt == "candump" or short or last_failed):
+        why = f"the file ends inside its last record ({last_line.strip()[:60]!r}, no final newline)"
+    elif fmt == "asc" and n > 0 and not _has_asc_end(p):
+        why = "the ASC log has no closing 'End TriggerBlock'"
+    last_failed = last_failed and why is not None
+    if why is not None and not allow_truncated:
+        raise ReaderError(f"{p}: {why}: the file looks truncated ({n} records read) — re-export it, or allow "
+                          f"truncated files in the profile (speed.allow_truncated: true drops the partial last "
+                          f"record)", file=str(p), format=fmt, records_read=n)
     if prev is not None:
-        cut = (fmt != "blf" and not prev.is_error_frame and not prev.is_remote_frame
-               and len(prev.data) < prev.dlc and _tail_incomplete(p))
-        if cut and not allow_truncated:
-            raise ReaderError(f"{p}: the last record of this {fmt} file is cut off (it has {len(prev.data)} of "
-                              f"its {prev.dlc} data bytes): the file looks truncated — re-export it, or allow "
-                              f"truncated files in the profile", file=str(p), format=fmt, records_read=n)
-        if cut:
-            notes.append("the last record is cut off (truncated file); dropped it")
+        if why is not None and not last_failed and (fmt == "candump" or short or tail_cut or fmt == "asc"):
+            notes.append(f"truncated file: {why}; dropped the last record, kept {n - 1}")
         else:
             yield prev
-    bad = [r for r in cap.records if "Failed to parse" in r]
+    if last_failed:
+        notes.append(f"truncated file: {why}; dropped the unparseable last record")
+        bad = bad[:-1]
     if bad:
-        last_line = _last_line(p)
-        if last_line and _tail_incomplete(p) and last_line.strip() in bad[-1]:
-            if not allow_truncated:
-                raise ReaderError(f"{p}: the last record of this {fmt} file is cut off ({last_line.strip()[:60]!r}): "
-                                  f"the file looks truncated — re-export it, or allow truncated files in the profile",
-                                  file=str(p), format=fmt, records_read=n)
-            notes.append("the last record is cut off (truncated file); dropped it")
-            bad = bad[:-1]
-        if bad:
-            notes.append(f"python-can skipped {len(bad)} unparseable {fmt} records "
-                         f"(first: {bad[0].split(chr(39))[1][:60] if chr(39) in bad[0] else bad[0][:60]!r})")
+        notes.append(f"python-can skipped {len(bad)} unparseable {fmt} records "
+                     f"(first: {bad[0].split(chr(39))[1][:60] if chr(39) in bad[0] else bad[0][:60]!r})")
+
+
+def _has_asc_end(p: Path) -> bool:
+    """Whether an ASC log closes with ``End TriggerBlock`` (in its last 4 kB)."""
+    with p.open("rb") as fh:
+        fh.seek(0, io.SEEK_END)
+        fh.seek(max(0, fh.tell() - 4096))
+        return b"End TriggerBlock" in fh.read()
 
 
 def _tail_incomplete(p: Path) -> bool:

@@ -11,7 +11,11 @@ stamps (Techstream). Compressed files (``.csv.gz``, ``.csv.bz2``, ``.csv.zst``) 
 surrounding blanks) or 0-based indices. Extras name a ``column`` and optional ``unit``/``scale``.
 
 Rows whose time or speed does not parse are dropped and counted in the notes; a file with no
-usable row, or without the named columns, raises :class:`ReaderError`.
+usable row, or without the named columns, raises :class:`ReaderError`. Truncation: a file that
+ends inside a row (no final newline, fewer fields than the header) raises :class:`ReaderError`
+unless ``speed.allow_truncated`` (then the partial row is dropped with a note); a file without a
+final newline whose last row has every field keeps it, with a note (its last field could be cut
+short, which cannot be told from a complete value; many tools write no final newline).
 """
 
 from __future__ import annotations
@@ -271,11 +275,43 @@ def read_table(path: Path, spec: "SignalSpec", columns: list[str | int], notes: 
         raise ReaderError(f"{path}: cannot read ({_short(e)}); the file may be truncated", file=str(path)) from None
     except UnicodeDecodeError as e:
         raise ReaderError(f"{path}: CSV is not UTF-8 text ({_short(e)})", file=str(path)) from None
+    last = _last_line(data if whole else None)
+    cut_row = last is not None and last.strip() and _fields(last, delim) < len(header_names)
+    if cut_row:  # the file ends inside a row: truncated
+        if not spec.allow_truncated:
+            raise ReaderError(f"{path}: the file ends inside a row ({last.strip()[:60]!r} has {_fields(last, delim)} "
+                              f"of {len(header_names)} fields, no final newline): it looks truncated — re-export "
+                              f"it, or allow truncated files in the profile (speed.allow_truncated: true drops the "
+                              f"partial row)", file=str(path))
+        bad_rows = bad_rows[:-1]
+        if notes is not None:
+            notes.append("truncated file: it ends inside a row; dropped the partial last row")
+    elif last is not None and last.strip() and notes is not None:  # every field: complete, or cut in its last
+        notes.append("the file does not end with a newline: its last row has every field and is kept, but its "
+                     "last field could be cut short")
     if notes is not None and bad_rows:
         n = len(bad_rows)
-        notes.append(f"skipped {n} malformed rows (wrong number of fields; a cut last line means the file is "
-                     f"truncated)")
+        notes.append(f"skipped {n} malformed rows (wrong number of fields)")
     return tab, mapping
+
+
+def _last_line(data: "pa.Buffer | None") -> str | None:
+    """The text after the last newline of the (decompressed) file: None when it ends with a newline
+    (or is not in memory), else the unterminated last line."""
+    if data is None or data.size == 0:
+        return None
+    tail = data[max(0, data.size - 65536):].to_pybytes()
+    if tail.endswith((b"\n", b"\r")):
+        return None
+    return tail.rsplit(b"\n", 1)[-1].decode("utf-8", "replace")
+
+
+def _fields(line: str, delim: str) -> int:
+    """Fields of one CSV line (quotes respected)."""
+    try:
+        return len(next(_csv.reader([line.rstrip("\r")], delimiter=delim)))
+    except (_csv.Error, StopIteration):
+        return 0
 
 
 #: pyarrow.csv parses blocks in parallel: a few blocks per file keep both cores busy on a day file
