@@ -33,6 +33,8 @@ from schemas.cycle import CYCLE_SCHEMA
 
 
 CATALOG_FILE = "catalog.json"
+#: compressed CSV cycle files read as they are
+COMPRESSED_CSV = (".csv.gz", ".csv.bz2", ".csv.zst")
 #: speeds above this in a cycle are implausible for a road vehicle (a warning, an error under --strict) [m/s]
 PLAUSIBLE_MAX_SPEED_MPS = 70.0
 #: speed columns of the same trace in two units may differ by this much (rounding in the files) [m/s]
@@ -244,12 +246,12 @@ def read_cycle(path: str | Path, name: str | None = None, speed_unit: str | None
     try:
         if p.suffix.lower() == ".parquet":
             tab = pq.read_table(p)
-        elif p.suffix.lower() in (".csv", ".txt"):
+        elif p.suffix.lower() in (".csv", ".txt") or "".join(p.suffixes[-2:]).lower() in COMPRESSED_CSV:
             import pyarrow.csv as pacsv
 
-            tab = pacsv.read_csv(p)
+            tab = pacsv.read_csv(p)  # .csv.gz/.bz2/.zst are decompressed by pyarrow
         else:
-            raise CycleError(f"{p}: unknown cycle file type {p.suffix!r}; use .csv or .parquet")
+            raise CycleError(f"{p}: unknown cycle file type {p.suffix!r}; use .csv (or .csv.gz/.bz2/.zst) or .parquet")
     except CycleError:
         raise
     except Exception as exc:  # noqa: BLE001 - any reader error becomes one clear message

@@ -89,13 +89,16 @@ class Vehicle:
         problems = []
         for f in ("mass_kg", "cd", "frontal_area_m2", "cr", "rho_air_kgpm3", "g_mps2", "wheel_radius_m"):
             val = getattr(self, f)
-            if not isinstance(val, (int, float)) or not math.isfinite(val) or val <= 0:
+            if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val) or val <= 0:
                 problems.append(f"{f}={val!r} must be a positive finite number")
         if self.road_load_n is not None:
-            rl = tuple(float(x) for x in self.road_load_n)
-            if not 1 <= len(rl) <= 5 or not all(math.isfinite(x) for x in rl):
-                problems.append(f"road_load_n={self.road_load_n!r} must be 1 to 5 finite numbers F0..F4")
-            object.__setattr__(self, "road_load_n", rl)
+            rl_ok = isinstance(self.road_load_n, (list, tuple)) and all(
+                not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x) for x in self.road_load_n)
+            if not rl_ok or not 1 <= len(self.road_load_n) <= 5:
+                problems.append(f"road_load_n={self.road_load_n!r} must be a list of 1 to 5 finite numbers F0..F4 "
+                                "[N, N/(m/s), N/(m/s)², ...]")
+            else:
+                object.__setattr__(self, "road_load_n", tuple(float(x) for x in self.road_load_n))
         if problems:
             raise VehicleError(f"vehicle {self.name!r}: " + "; ".join(problems), vehicle=self.name)
 

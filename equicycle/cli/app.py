@@ -30,7 +30,8 @@ import click as _click
 _CLICK_ERRORS = tuple(c for c in (_TyperClickException, _click.exceptions.ClickException) if c is not None)
 
 app = typer.Typer(name="equicycle", help="Design equivalent driving cycles from real fleet data.",
-                  no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
+                  no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
+                  rich_markup_mode=None)  # help texts are plain: units such as [m²/s²] stay visible
 
 
 def _register_all() -> None:

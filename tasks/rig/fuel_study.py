@@ -160,15 +160,20 @@ def generate_study_cycles(n: int, seed: int = 0, vehicle: Any = None, duration_s
 
 
 def read_cycles_dir(folder: str | Path) -> list[Cycle]:
-    """Every cycle file (``*.csv``, ``*.parquet``) in a folder, sorted by name."""
-    from tasks.cycles import read_cycle
+    """Every cycle file (``*.parquet``, ``*.csv`` and compressed ``*.csv.gz|bz2|zst``) in a folder, sorted by name."""
+    from tasks.cycles import COMPRESSED_CSV, read_cycle
 
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(f"--cycles {folder}: not a folder of cycle files", where=str(folder))
-    files = sorted([*folder.glob("*.parquet"), *folder.glob("*.csv")])
+    files = sorted([*folder.glob("*.parquet"), *folder.glob("*.csv"), *(f for c in COMPRESSED_CSV
+                                                                         for f in folder.glob(f"*{c}"))])
     if not files:
-        raise InputError(f"--cycles {folder}: no .csv or .parquet cycle files", where=str(folder))
+        raise InputError(f"--cycles {folder}: no .parquet, .csv or .csv.gz/.bz2/.zst cycle files", where=str(folder))
+    by_stem: dict[str, Path] = {}
+    for f in files:  # a cycle delivered as both .parquet and .csv counts once (Parquet first)
+        by_stem.setdefault(f.name.split(".")[0], f)
+    files = sorted(by_stem.values())
     return [read_cycle(p) for p in files]
 
 

@@ -301,10 +301,14 @@ class RigServer:
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0, faults: Faults | None = None,
                  client_timeout_s: float = 2.0, log: Any = None) -> None:
+        if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
+            raise InputError(f"rig server: port {port!r} is not a UDP port (0 to 65535; 0 picks a free one)",
+                             port=str(port))
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.bind((host, port))
-        except OSError as exc:
+        except (OSError, OverflowError) as exc:
+            self.sock.close()
             raise RigError(f"rig server: cannot listen on udp://{host}:{port}: {exc}") from None
         self.host, self.port = self.sock.getsockname()[:2]
         self.faults = faults or Faults()

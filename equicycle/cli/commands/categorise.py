@@ -16,13 +16,13 @@ WAREHOUSE = typer.Option(None, "--warehouse", help="warehouse folder or URI (def
 RULES = typer.Option(None, "--rules", help="YAML file of user categories (schemas/category_rules.json)")
 VEHICLE = typer.Option("paper-d", "--vehicle", help="reference vehicle of the drive statistics (preset or file)")
 
-tpm_app = typer.Typer(help="Transition probability matrices per category.", no_args_is_help=True)
+tpm_app = typer.Typer(help="Transition probability matrices per category.", no_args_is_help=True, rich_markup_mode=None)
 
 
 def _wh(path: Optional[str]):
     from tasks.ingest.warehouse import Warehouse
 
-    return Warehouse(path or default_warehouse())
+    return Warehouse(path or default_warehouse()).require_existing()  # a mistyped path is said, not read as empty
 
 
 def categorise_cmd(rules: Optional[Path] = RULES, dataset_version: Optional[int] = typer.Option(

@@ -18,7 +18,7 @@ from tasks.vehicle import load_vehicle
 JSON = typer.Option(False, "--json", help="machine-readable output on stdout")
 VEHICLE = typer.Option("paper-d", "--vehicle", help="preset name (paper-d, passat-2009) or a YAML/JSON file")
 
-cycles_app = typer.Typer(help="The standard cycle library.", no_args_is_help=True)
+cycles_app = typer.Typer(help="The standard cycle library.", no_args_is_help=True, rich_markup_mode=None)
 
 
 @cycles_app.command("list")

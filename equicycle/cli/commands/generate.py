@@ -107,7 +107,7 @@ def generate_cmd(
     from equicycle.paths import default_warehouse
     from tasks.ingest.warehouse import Warehouse
 
-    wh = Warehouse(warehouse or default_warehouse())
+    wh = Warehouse(warehouse or default_warehouse()).require_existing()
     if category is not None:
         from tasks.categorise.tpm_store import get_or_build_tpm
 

@@ -16,8 +16,8 @@ WAREHOUSE = typer.Option(None, "--warehouse", "-w",
                          help="warehouse folder or URI (default: $EQUICYCLE_WAREHOUSE or data/warehouse)")
 VERSION = typer.Option(None, "--version", help="dataset version to read (default: the current one)")
 
-drives_app = typer.Typer(help="Drives in the warehouse.", no_args_is_help=True)
-warehouse_app = typer.Typer(help="The versioned drive warehouse.", no_args_is_help=True)
+drives_app = typer.Typer(help="Drives in the warehouse.", no_args_is_help=True, rich_markup_mode=None)
+warehouse_app = typer.Typer(help="The versioned drive warehouse.", no_args_is_help=True, rich_markup_mode=None)
 
 #: columns of `drives list`, in order
 DRIVE_FIELDS = ["drive_id", "vehicle_id", "source_file", "source_sha256", "source_format", "start_time",
@@ -114,8 +114,9 @@ def drives_export(drive_id: str = typer.Argument(..., help="drive id (see `equic
                   json_out: bool = JSON) -> None:
     """Export one drive as a cycle file with columns t_s [s] and speed_mps [m/s]."""
     from tasks.ingest.export import export_drive
+    from tasks.ingest.warehouse import Warehouse
 
-    p, n = export_drive(drive_id, out, warehouse, version)
+    p, n = export_drive(drive_id, out, Warehouse(warehouse).require_existing(), version)
     if json_out:
         emit_json({"drive_id": drive_id, "out": str(p), "samples": n})
     else:

@@ -1,0 +1,456 @@
+"""The bad-input corpus: files and command lines a new user (or a broken logger) produces, each
+with the outcome it must get.
+
+``python tests/bad_inputs.py OUT_DIR`` writes every case's files under ``OUT_DIR/<case id>/`` and
+prints the command lines; ``tests/test_bad_inputs.py`` runs each case through the CLI and checks
+its exit code, the message that names the problem, what was quarantined or flagged, and that the
+warehouse's earlier version is untouched.
+
+Classes (``Case.cls``): ``implausible`` (wrong time unit, impossible speed, clock reset, negative
+speed, tiny drives, absurd time stamps), ``truncated`` (CSV, candump, ASC, TRC cut off),
+``garbage`` (empty, binary, header only), ``paths`` (not a warehouse, nothing to ingest),
+``cycle`` (cycle files the measures/transform/rig/plot commands refuse), ``target`` (targets and
+numeric options out of range), ``vehicle`` (vehicle files with wrong values), ``order`` (orders
+refused before any work).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+CAN_SAMPLE = ROOT / "data" / "sample" / "can"
+CAN_LOG = CAN_SAMPLE / "cmap_4033363_3_2007-08-22_prius"
+
+#: a warehouse marker in argv, replaced by the case's (copied) warehouse
+WH = "{warehouse}"
+
+
+@dataclass
+class Case:
+    """One bad input.
+
+    argv : the CLI arguments (``WH`` stands for the warehouse); built by ``make(folder)``, which
+        writes the case's files into ``folder``.
+    exit : the exit code it must get. match : a regex the output (stdout + stderr) must contain.
+    quarantined : regex one quarantine reason of this run must match (None: no quarantine expected).
+    drives : how many drives this run must store (None: not checked).
+    check : a further check of the stored drives' quality records (list of dicts), or None.
+    ingest : the case writes to the warehouse (so it runs on a copy and the copy's version 0 is compared).
+    """
+
+    id: str
+    cls: str
+    make: Callable[[Path], list[str]]
+    exit: int
+    match: str
+    quarantined: str | None = None
+    drives: int | None = None
+    check: Callable[[list[dict[str, Any]]], bool] | None = None
+    ingest: bool = False
+    tags: dict[str, Any] = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------- file makers
+def trip_kmh(n: int = 300, peak: float = 45.0, period: int = 100) -> np.ndarray:
+    """A plausible urban speed trace [km/h]: smooth stop-and-go waves from and to standstill."""
+    k = np.arange(n)
+    return peak * (1 - np.cos(2 * np.pi * k / period)) / 2
+
+
+def write_csv(path: Path, t: np.ndarray, v: np.ndarray, header: str = "t,v", newline: bool = True) -> Path:
+    rows = [header] + [f"{a!r},{b!r}" for a, b in zip(np.asarray(t, float).tolist(), np.asarray(v, float).tolist())]
+    path.write_text("\n".join(rows) + ("\n" if newline else ""))
+    return path
+
+
+def write_profile(folder: Path, limits: dict | None = None, speed: dict | None = None,
+                  segmentation: dict | None = None) -> Path:
+    prof: dict[str, Any] = {"format": "csv", "speed": {"time_column": "t", "time_unit": "s", "speed_column": "v",
+                                                       "speed_unit": "kmh", **(speed or {})}}
+    if limits:
+        prof["limits"] = limits
+    if segmentation:
+        prof["segmentation"] = segmentation
+    p = folder / "profile.json"
+    p.write_text(json.dumps(prof))
+    return p
+
+
+def csv_ingest(t: np.ndarray, v: np.ndarray, limits: dict | None = None, speed: dict | None = None,
+               newline: bool = True, keep_last: int | None = None) -> Callable[[Path], list[str]]:
+    """An ingest of a CSV of (t, v); ``keep_last``: cut the file after that many characters of its last row."""
+    def make(folder: Path) -> list[str]:
+        f = write_csv(folder / "trace.csv", t, v, newline=newline)
+        if keep_last is not None:
+            body = f.read_bytes()
+            start = body.rstrip(b"\n").rfind(b"\n") + 1
+            f.write_bytes(body[:start + keep_last])
+        return ["ingest", str(f), "--profile", str(write_profile(folder, limits, speed)), "--warehouse", WH]
+    return make
+
+
+def can_ingest(suffix: str, edit: Callable[[bytes], bytes], allow_truncated: bool = False) -> Callable[[Path], list[str]]:
+    def make(folder: Path) -> list[str]:
+        f = folder / f"log{suffix}"
+        f.write_bytes(edit(CAN_LOG.with_suffix(suffix).read_bytes()))
+        prof = {"format": "can", "speed": {"dbc": str(CAN_SAMPLE / "opendbc_toyota_prius_2010_pt.dbc"),
+                                           "message": "SPEED", "signal": "SPEED",
+                                           "allow_truncated": allow_truncated}}
+        p = folder / "profile.json"
+        p.write_text(json.dumps(prof))
+        return ["ingest", str(f), "--profile", str(p), "--warehouse", WH]
+    return make
+
+
+def raw_file(name: str, content: bytes, profile: dict | None = None) -> Callable[[Path], list[str]]:
+    def make(folder: Path) -> list[str]:
+        f = folder / name
+        f.write_bytes(content)
+        p = folder / "profile.json"
+        p.write_text(json.dumps(profile or {"format": "csv", "speed": {"time_column": "t", "time_unit": "s",
+                                                                       "speed_column": "v", "speed_unit": "kmh"}}))
+        return ["ingest", str(f), "--profile", str(p), "--warehouse", WH]
+    return make
+
+
+def cycle_file(name: str, text: str) -> Callable[[Path], Path]:
+    def make(folder: Path) -> Path:
+        f = folder / name
+        f.write_text(text)
+        return f
+    return make
+
+
+def _quality(pred: Callable[[dict], bool]) -> Callable[[list[dict]], bool]:
+    return lambda drives: bool(drives) and all(pred(d) for d in drives)
+
+
+# --------------------------------------------------------------------------- the cases
+def _implausible() -> list[Case]:
+    v = trip_kmh()
+    t = np.arange(v.size, dtype=float)
+    out: list[Case] = []
+    for rate in (1, 2, 5, 10):  # time in ms read as s: every step is 1000/rate "s"
+        tt = np.arange(v.size) * 1000.0 / rate
+        out.append(Case(f"time-in-ms-at-{rate}hz", "implausible", csv_ingest(tt, v), 2, r"nothing was stored",
+                        quarantined=r"median sample period .* outside .*is the time in ms", drives=0, ingest=True))
+    for rate in (1, 10):
+        tt = np.arange(v.size) * 1e6 / rate
+        out.append(Case(f"time-in-us-at-{rate}hz", "implausible", csv_ingest(tt, v), 2, r"nothing was stored",
+                        quarantined=r"outside .*is the time in us", drives=0, ingest=True))
+    for top in (260, 300, 500, 900, 2000):
+        vv = v.copy()
+        vv[140:160] = top
+        out.append(Case(f"speed-{top}-kmh", "implausible", csv_ingest(t, vv), 2, r"nothing was stored",
+                        quarantined=rf"speed up to {top:.1f} km/h .*above the limit 252\.0 km/h", drives=0,
+                        ingest=True))
+    for top in (300, 900, 5000):  # a good drive, then (after a gap) an impossible one: the good one goes in
+        tt = np.r_[t, t + 400.0]
+        vv = np.r_[v, np.where(trip_kmh() > 40, top, trip_kmh())]
+        out.append(Case(f"good-then-{top}-kmh", "implausible", csv_ingest(tt, vv), 0, r"quarantined: 1",
+                        quarantined=r"ImplausibleDrive|above the limit", drives=1, ingest=True))
+    for top in (300, 900, 2000):  # the profile keeps implausible drives with flags
+        vv = v.copy()
+        vv[140:160] = top
+        out.append(Case(f"speed-{top}-kmh-flagged", "implausible", csv_ingest(t, vv, limits={"on_violation": "flag"}),
+                        0, r"kept 1 implausible drives with quality flags", quarantined=None, drives=1,
+                        check=_quality(lambda q: any("above the limit" in x for x in q.get("violations", []))),
+                        ingest=True))
+    for back in (60, 100, 30, 119):  # clock reset: 0…119 s, then from 120 − back on
+        tt = np.r_[np.arange(120.0), np.arange(120.0) + 120 - back]
+        vv = np.r_[trip_kmh(120, period=120), trip_kmh(120, period=120)]
+        out.append(Case(f"clock-reset-back-{back}s", "implausible", csv_ingest(tt, vv), 0, r"clock reset",
+                        drives=2, check=_quality(lambda q: q["implausible_accel"] == 0), ingest=True))
+    for neg in (-40, -10, -100):
+        vv = v.copy()
+        vv[150:170] = neg
+        out.append(Case(f"negative-speed-{-neg}-kmh", "implausible", csv_ingest(t, vv), 2, r"nothing was stored",
+                        quarantined=r"samples of negative speed .*signed_speed", drives=0, ingest=True))
+        out.append(Case(f"negative-speed-{-neg}-kmh-signed", "implausible",
+                        csv_ingest(t, vv, limits={"signed_speed": True}), 0, r"took \|v\| of 20 negative",
+                        drives=1, check=_quality(lambda q: q["negative_samples"] == 20), ingest=True))
+    for n in (1, 2):
+        out.append(Case(f"only-{n}-sample-drive", "implausible", csv_ingest(np.arange(float(n)), np.full(n, 30.0)), 2,
+                        r"nothing was stored", drives=0, ingest=True))
+    tt = np.r_[t, 1000.0]
+    out.append(Case("good-drive-and-a-1-sample-blip", "implausible", csv_ingest(tt, np.r_[v, 30.0]), 0,
+                    r"dropped 1 drives shorter than min_drive_s", drives=1, ingest=True))
+    for far in (1e300, 1e15, -1e20):
+        tt = np.r_[t, far]
+        out.append(Case(f"time-stamp-{far:g}", "implausible", csv_ingest(tt, np.r_[v, 20.0]), 0,
+                        r"implausible time stamps", drives=1, ingest=True))
+    return out
+
+
+def _truncated() -> list[Case]:
+    v = trip_kmh()
+    t = np.arange(v.size, dtype=float)
+    out: list[Case] = []
+    for keep in (1, 3, 5):  # cut inside the last row's first field: fewer fields than the header
+        out.append(Case(f"csv-cut-after-{keep}-chars-of-the-last-row", "truncated",
+                        csv_ingest(t, v, newline=False, keep_last=keep), 2, r"nothing was stored",
+                        quarantined=r"ends inside a row .*allow_truncated", drives=0, ingest=True))
+    for keep in (2, 4):
+        out.append(Case(f"csv-cut-after-{keep}-chars-allowed", "truncated",
+                        csv_ingest(t, v, speed={"allow_truncated": True}, newline=False, keep_last=keep), 0,
+                        r"dropped the partial last row", drives=1, ingest=True))
+    for cut in (3, 6, 12, 20, 40):
+        out.append(Case(f"candump-cut-{cut}-bytes", "truncated", can_ingest(".log", lambda b, c=cut: b[:-c]), 2,
+                        r"nothing was stored", quarantined=r"ends inside its last record|could not read record",
+                        drives=0, ingest=True))
+    out.append(Case("candump-cut-allowed", "truncated", can_ingest(".log", lambda b: b[:-6], True), 0,
+                    r"truncated file", drives=None, ingest=True))
+    out.append(Case("asc-without-end-triggerblock", "truncated",
+                    can_ingest(".asc", lambda b: b.replace(b"End TriggerBlock", b"")), 2, r"nothing was stored",
+                    quarantined=r"no closing 'End TriggerBlock'", drives=0, ingest=True))
+    out.append(Case("asc-cut-mid-line", "truncated", can_ingest(".asc", lambda b: b[:len(b) // 2]), 2,
+                    r"nothing was stored", quarantined=r"truncated", drives=0, ingest=True))
+    out.append(Case("asc-cut-allowed", "truncated", can_ingest(".asc", lambda b: b[:len(b) // 2], True), 0,
+                    r"truncated file", ingest=True))
+    out.append(Case("trc-cut-mid-record", "truncated", can_ingest(".trc", lambda b: b[:-12]), 2,
+                    r"nothing was stored", quarantined=r"truncated|cut off", drives=0, ingest=True))
+    out.append(Case("blf-cut-in-half", "truncated", can_ingest(".blf", lambda b: b[:len(b) // 2]), 2,
+                    r"nothing was stored", quarantined=r"truncated", drives=0, ingest=True))
+    return out
+
+
+def _garbage() -> list[Case]:
+    return [
+        Case("csv-empty", "garbage", raw_file("e.csv", b""), 2, r"nothing was stored", quarantined=r"zero-length",
+             drives=0, ingest=True),
+        Case("csv-binary", "garbage", raw_file("b.csv", b"\x00\x01garbage\xff" * 40), 2, r"nothing was stored",
+             quarantined=r"NUL bytes", drives=0, ingest=True),
+        Case("csv-header-only", "garbage", raw_file("h.csv", b"t,v\n"), 2, r"nothing was stored",
+             quarantined=r"no data rows", drives=0, ingest=True),
+        Case("csv-nan-speeds", "garbage", raw_file("n.csv", b"t,v\n0,nan\n1,nan\n2,nan\n"), 2, r"nothing was stored",
+             quarantined=r"no row has both", drives=0, ingest=True),
+        Case("csv-wrong-columns", "garbage", raw_file("w.csv", b"time,speed\n0,1\n1,2\n"), 2, r"nothing was stored",
+             quarantined=r"not a column of this file", drives=0, ingest=True),
+        Case("candump-text-garbage", "garbage",
+             raw_file("g.log", b"hello world\nthis is not candump\n",
+                      {"format": "can", "speed": {"dbc": str(CAN_SAMPLE / "opendbc_toyota_prius_2010_pt.dbc"),
+                                                  "message": "SPEED", "signal": "SPEED"}}), 2,
+             r"nothing was stored", quarantined=r"could not read|no frame|cannot read", drives=0, ingest=True),
+    ]
+
+
+def _paths() -> list[Case]:
+    def empty_folder(folder: Path) -> list[str]:
+        (folder / "landing").mkdir()
+        (folder / "landing" / "README.md").write_text("not a log")
+        return ["ingest", str(folder / "landing"), "--profile", str(write_profile(folder)), "--warehouse", WH]
+
+    def into_file(nested: bool) -> Callable[[Path], list[str]]:
+        def make(folder: Path) -> list[str]:
+            f = write_csv(folder / "t.csv", np.arange(300.0), trip_kmh())
+            target = folder / "plain.txt"
+            target.write_text("x")
+            return ["ingest", str(f), "--profile", str(write_profile(folder)), "--warehouse",
+                    str(target / "wh" if nested else target)]
+        return make
+
+    out = [Case("ingest-folder-without-logs", "paths", empty_folder, 2, r"no log files found .*nothing was ingested"),
+           Case("ingest-into-a-regular-file", "paths", into_file(False), 2, r"is a regular file, not a folder"),
+           Case("ingest-below-a-regular-file", "paths", into_file(True), 2, r"is a regular file, not a folder")]
+    for cmd in (["drives", "list"], ["warehouse", "versions"], ["warehouse", "cleanup"],
+                ["drives", "export", "x-0000", "--out", "{folder}/x.parquet"]):
+        for kind, match in (("missing", r"no such folder"), ("file", r"is a regular file, not a warehouse"),
+                            ("empty", r"not an equicycle warehouse: it has no drives table")):
+            def make(folder: Path, cmd=cmd, kind=kind) -> list[str]:
+                wh = folder / "wh"
+                if kind == "file":
+                    wh.write_text("x")
+                elif kind == "empty":
+                    wh.mkdir()
+                return [c.replace("{folder}", str(folder)) for c in cmd] + ["--warehouse", str(wh)]
+            out.append(Case(f"{'-'.join(cmd[:2])}-on-{kind}-path", "paths", make, 2, match))
+    out.append(Case("drives-list-version-minus-1", "paths", lambda f: ["drives", "list", "--version", "-1",
+                                                                       "--warehouse", WH], 2, r"whole numbers ≥ 0"))
+    out.append(Case("drives-list-version-999", "paths", lambda f: ["drives", "list", "--version", "999",
+                                                                   "--warehouse", WH], 2, r"version 999"))
+    return out
+
+
+CYCLE_PROBLEMS: dict[str, tuple[str, str, str]] = {  # name → (file name, content, message regex)
+    "one-sample": ("c.csv", "t_s,speed_mps\n0,0\n", r"at least 2 samples, this one has 1"),
+    "no-time-column": ("c.csv", "speed_mps\n0\n1\n2\n1\n0\n", r"no time column 't_s'.*--dt"),
+    "non-uniform-steps": ("c.csv", "t_s,speed_mps\n0,0\n1,1\n2,2\n4,4\n5,0\n", r"not uniform.*--resample"),
+    "conflicting-speed-columns": ("c.csv", "t_s,speed_mps,speed_kmh\n0,0,0\n1,10,10\n2,0,0\n",
+                                  r"speed columns 'speed_mps' and 'speed_kmh' disagree"),
+    "negative-speed": ("c.csv", "t_s,speed_mps\n0,0\n1,-3\n2,0\n", r"negative speed"),
+    "nan-speed": ("c.csv", "t_s,speed_mps\n0,0\n1,nan\n2,0\n", r"NaN"),
+    "empty": ("c.csv", "t_s,speed_mps\n", r"empty"),
+    "non-numeric": ("c.csv", "t_s,speed_mps\n0,0\n1,fast\n2,0\n", r"holds 'fast'|not a number|cannot read"),
+    "time-backwards": ("c.csv", "t_s,speed_mps\n0,0\n2,1\n1,2\n3,0\n", r"not strictly increasing"),
+    "unknown-suffix": ("c.xlsx", "t_s,speed_mps\n0,0\n", r"unknown cycle file type"),
+}
+
+
+def _cycle_cmd(cmd: str, f: Path, folder: Path, extra: tuple[str, ...] = ()) -> list[str]:
+    if cmd == "measures":
+        return ["measures", str(f), *extra]
+    if cmd == "transform":
+        return ["transform", str(f), "--target", "nedc-1220", "--out", str(folder / "eq.parquet"), *extra]
+    if cmd == "rig":
+        return ["rig", "run", str(f), "--no-store", "--out", str(folder / "rig"), *extra]
+    return ["cycles", "plot", str(f), "--out", str(folder / "p.png"), *extra]
+
+
+def _cycles() -> list[Case]:
+    out: list[Case] = []
+    for cmd in ("measures", "transform", "rig", "plot"):
+        for prob, (name, text, match) in CYCLE_PROBLEMS.items():
+            def make(folder: Path, cmd=cmd, name=name, text=text) -> list[str]:
+                return _cycle_cmd(cmd, cycle_file(name, text)(folder), folder)
+            out.append(Case(f"{cmd}-{prob}", "cycle", make, 2, match))
+        fast = "t_s,speed_mps\n" + "".join(f"{k},{min(k * 25.0, 250.0)}\n" for k in range(30)) + "30,0\n"
+
+        def make_fast(folder: Path, cmd=cmd, strict=False) -> list[str]:
+            return _cycle_cmd(cmd, cycle_file("fast.csv", fast)(folder), folder, ("--strict",) if strict else ())
+        out.append(Case(f"{cmd}-900-kmh-strict", "cycle", lambda f, m=make_fast: m(f, strict=True), 2,
+                        r"speeds up to 900\.0 km/h, above the plausible 252 km/h.*--strict"))
+    out.append(Case("measures-900-kmh-warns", "cycle",
+                    lambda f: _cycle_cmd("measures", cycle_file("fast.csv", "t_s,speed_mps\n0,0\n1,250\n2,0\n")(f), f),
+                    0, r"warning: .*above the plausible 252 km/h"))
+    out.append(Case("measures-no-time-column-with-dt", "cycle",
+                    lambda f: _cycle_cmd("measures", cycle_file("c.csv", "speed_mps\n0\n1\n2\n1\n0\n")(f), f,
+                                         ("--dt", "1")), 0, r"alpha"))
+    out.append(Case("measures-non-uniform-with-resample", "cycle",
+                    lambda f: _cycle_cmd("measures", cycle_file("c.csv", CYCLE_PROBLEMS["non-uniform-steps"][1])(f), f,
+                                         ("--resample",)), 0, r"resampled onto its median step"))
+    out.append(Case("measures-dt-zero", "cycle",
+                    lambda f: _cycle_cmd("measures", cycle_file("c.csv", "speed_mps\n0\n1\n0\n")(f), f, ("--dt", "0")),
+                    2, r"--dt .*positive"))
+    out.append(Case("transform-two-samples", "cycle",
+                    lambda f: _cycle_cmd("transform", cycle_file("c.csv", "t_s,speed_mps\n0,0\n1,5\n")(f), f), 2,
+                    r"2 samples: too short to transform"))
+    out.append(Case("transform-never-moves", "cycle",
+                    lambda f: ["transform", str(cycle_file("c.csv", "t_s,speed_mps\n0,0\n1,0\n2,0\n3,0\n")(f)),
+                               "--alpha", "300", "--beta", "0.8", "--gamma", "0.1", "--out", str(f / "eq.parquet")],
+                    2, r"never moves"))
+    return out
+
+
+def _targets() -> list[Case]:
+    out: list[Case] = []
+    gen = ["generate", "--category", "urban", "--out", "{folder}/gen", "--warehouse", WH, "--n", "1"]
+    for key, val, match in (("beta", "1.5", r"beta=1\.5 must lie in \(0, 1\]"), ("beta", "0", r"beta=0\.0 must be"),
+                            ("beta", "-1", r"beta=-1\.0 must be"), ("beta", "nan", r"beta=nan must be"),
+                            ("alpha", "-1", r"alpha=-1\.0 must be"), ("alpha", "nan", r"alpha=nan must be"),
+                            ("alpha", "inf", r"alpha=inf must be"), ("gamma", "0", r"gamma=0\.0 must be")):
+        explicit = {"alpha": "300", "beta": "0.8", "gamma": "0.1", key: val}
+
+        def make(folder: Path, explicit=explicit) -> list[str]:
+            return [a.replace("{folder}", str(folder)) for a in gen] + [
+                x for k, v in explicit.items() for x in (f"--{k}", v)]
+        out.append(Case(f"generate-{key}-{val}", "target", make, 2, match))
+    tr = ["transform", "nedc-1220", "--out", "{folder}/eq.parquet"]
+    for opt, val, code, match in (
+            ("--beta", "1.5", 3, r"infeasible target β′"), ("--beta", "0", 3, r"infeasible target β′"),
+            ("--alpha", "-5", 3, r"infeasible target α′"), ("--alpha", "nan", 2, r"target alpha=nan must be finite"),
+            ("--gamma", "inf", 2, r"target gamma=inf must be finite"),
+            ("--deviation-weight", "nan", 2, r"deviation_weight=nan must be a finite number"),
+            ("--deviation-weight", "-1", 2, r"deviation_weight=-1\.0 must be a finite number ≥ 0"),
+            ("--v-max-kmh", "nan", 2, r"v_max_mps=nan must be a finite number > 0"),
+            ("--v-max-kmh", "-5", 2, r"v_max_mps=-1\.38.* must be a finite number > 0"),
+            ("--decel-max", "0", 2, r"decel_max_mps2=0\.0 must be a finite number > 0"),
+            ("--decel-max", "nan", 2, r"decel_max_mps2=nan must be")):
+        out.append(Case(f"transform{opt}-{val}", "target",
+                        lambda folder, opt=opt, val=val: [a.replace("{folder}", str(folder)) for a in tr] + [opt, val],
+                        code, match))
+    return out
+
+
+VEHICLES: dict[str, tuple[str, str]] = {
+    "road-load-strings": ("mass_kg: 1500\ncd: 0.3\nfrontal_area_m2: 2.2\ncr: 0.01\nroad_load_n: [a, b, c]\n",
+                          r"road_load_n=.* must be a list of 1 to 5 finite numbers"),
+    "road-load-string": ("base: paper-d\nroad_load_n: abc\n", r"road_load_n='abc' must be a list"),
+    "road-load-seven": ("base: paper-d\nroad_load_n: [1, 2, 3, 4, 5, 6, 7]\n", r"road_load_n=.* 1 to 5"),
+    "mass-text": ("mass_kg: heavy\ncd: 0.3\nfrontal_area_m2: 2.2\ncr: 0.01\n", r"mass_kg='heavy' must be a positive"),
+    "mass-negative": ("base: paper-d\nmass_kg: -5\n", r"mass_kg=-5 must be a positive"),
+    "cd-nan": ("base: paper-d\ncd: .nan\n", r"cd=nan must be a positive"),
+    "mass-bool": ("base: paper-d\nmass_kg: true\n", r"mass_kg=True must be a positive"),
+    "unknown-key": ("base: paper-d\nweight: 1500\n", r"unknown parameter\(s\) \['weight'\]"),
+    "missing-keys": ("mass_kg: 1500\n", r"missing parameter\(s\)"),
+    "not-a-mapping": ("- 1\n- 2\n", r"expected a mapping"),
+    "yaml-syntax": ("mass_kg: [1500\n", r"YAML|yaml|cannot read|not valid"),
+    "unknown-base": ("base: no-such-car\n", r"unknown base preset 'no-such-car'"),
+}
+
+
+def _vehicles() -> list[Case]:
+    out = []
+    for name, (text, match) in VEHICLES.items():
+        def make(folder: Path, text=text) -> list[str]:
+            p = folder / "vehicle.yaml"
+            p.write_text(text)
+            return ["measures", "nedc-1220", "--vehicle", str(p)]
+        out.append(Case(f"vehicle-{name}", "vehicle", make, 2, match))
+    out.append(Case("vehicle-missing-file", "vehicle", lambda f: ["measures", "nedc-1220", "--vehicle",
+                                                                  str(f / "nope.yaml")], 2, r"nope"))
+    return out
+
+
+BASE_ORDER: dict[str, Any] = {"order_id": "bad", "category": "urban", "vehicle": "paper-d",
+                              "targets": {"reference": "nedc-1220"}, "n_cycles": 1, "duration_s": 600, "seed": 1}
+ORDERS: dict[str, tuple[Any, str]] = {
+    "not-utf8": (b"\xff\xfe{\x00", r"not UTF-8 text"),
+    "not-json": (b"{order_id: bad", r"not valid JSON"),
+    "json-array": (b"[1, 2]", r"an order is a JSON object"),
+    "beta-above-one": ({**BASE_ORDER, "targets": {"alpha": 300, "beta": 1.5, "gamma": 0.1}}, r"beta"),
+    "zero-cycles": ({**BASE_ORDER, "n_cycles": 0}, r"n_cycles"),
+    "unknown-key": ({**BASE_ORDER, "colour": "red"}, r"colour"),
+    "no-targets": ({k: v for k, v in BASE_ORDER.items() if k != "targets"}, r"targets"),
+    "seed-text": ({**BASE_ORDER, "seed": "seven"}, r"seed"),
+    "negative-duration": ({**BASE_ORDER, "duration_s": -600}, r"duration_s"),
+    "unknown-category": ({**BASE_ORDER, "category": "lunar"}, r"lunar"),
+    "unknown-reference": ({**BASE_ORDER, "targets": {"reference": "no-such-cycle"}}, r"no-such-cycle"),
+    "bad-order-id": ({**BASE_ORDER, "order_id": "../escape"}, r"order_id"),
+    "missing-dataset-version": ({**BASE_ORDER, "dataset_version": 999}, r"dataset version 999|dataset_version"),
+}
+
+
+def _orders() -> list[Case]:
+    out = []
+    for name, (body, match) in ORDERS.items():
+        def make(folder: Path, body=body) -> list[str]:
+            p = folder / "order.json"
+            p.write_bytes(body if isinstance(body, bytes) else json.dumps(body).encode())
+            return ["order", str(p), "--out", str(folder / "out"), "--warehouse", WH]
+        out.append(Case(f"order-{name}", "order", make, 2, match))
+    out.append(Case("order-missing-file", "order", lambda f: ["order", str(f / "nope.json"), "--warehouse", WH], 2,
+                    r"does not exist"))
+    return out
+
+
+def all_cases() -> list[Case]:
+    cases = _implausible() + _truncated() + _garbage() + _paths() + _cycles() + _targets() + _vehicles() + _orders()
+    ids = [c.id for c in cases]
+    assert len(ids) == len(set(ids)), "case ids must be unique"
+    return cases
+
+
+CASES = all_cases()
+
+
+def main(argv: list[str]) -> int:  # pragma: no cover - a tool for looking at the corpus
+    out = Path(argv[1] if len(argv) > 1 else "bad_inputs")
+    for c in CASES:
+        folder = out / c.id
+        folder.mkdir(parents=True, exist_ok=True)
+        args = c.make(folder)
+        print(f"{c.cls:12s} {c.id:45s} exit {c.exit}  equicycle {' '.join(args)}")
+    print(f"{len(CASES)} cases in {out}/ ({', '.join(sorted({c.cls for c in CASES}))})")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main(sys.argv))
+

@@ -1,0 +1,82 @@
+"""Every bad input of the corpus (:mod:`tests.bad_inputs`) gets its specific, clear answer.
+
+Each case runs through the CLI's ``main`` in this process and must give its exit code and a
+message naming the problem (never a traceback); an ingest case must quarantine or flag what it
+says and store the drives it says, and the warehouse's earlier version must be unchanged — same
+drives, same samples — whatever the case did to the newer ones.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from bad_inputs import CASES, WH, trip_kmh, write_csv, write_profile  # noqa: E402
+
+from equicycle.cli.app import main  # noqa: E402
+from tasks.ingest.warehouse import Warehouse  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def base_warehouse(tmp_path_factory):
+    """A warehouse at version 0 with one good drive, and a snapshot of that version."""
+    root = tmp_path_factory.mktemp("base")
+    f = write_csv(root / "good.csv", np.arange(300.0), trip_kmh())
+    wh = root / "wh"
+    assert main(["ingest", str(f), "--profile", str(write_profile(root)), "--warehouse", str(wh), "--json"]) == 0
+    return wh, _snapshot(wh, 0)
+
+
+def _snapshot(wh: Path, version: int) -> tuple[list[dict], int, float]:
+    w = Warehouse(wh)
+    drives = sorted(w.drives(version=version).to_pylist(), key=lambda r: r["drive_id"])
+    speeds = [sp for _, sp in w.iter_drive_speeds(version)]
+    return drives, sum(s.size for s in speeds), float(sum(s.sum() for s in speeds))
+
+
+def test_the_corpus_is_large_and_covers_every_class():
+    assert len(CASES) >= 150
+    assert {c.cls for c in CASES} == {"implausible", "truncated", "garbage", "paths", "cycle", "target", "vehicle",
+                                      "order"}
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+def test_bad_input(case, base_warehouse, tmp_path, capsys):
+    base, snap = base_warehouse
+    wh = tmp_path / "wh"
+    shutil.copytree(base, wh)
+    folder = tmp_path / "case"
+    folder.mkdir()
+    argv = [str(wh) if a == WH else a for a in case.make(folder)]
+    code = main(argv)
+    out = capsys.readouterr()
+    text = out.out + out.err
+    assert "Traceback" not in text, text
+    assert code == case.exit, f"exit {code}, expected {case.exit}: {text[-2000:]}"
+    assert re.search(case.match, " ".join(text.split())), f"{case.match!r} not in: {text[-2000:]}"
+    if not case.ingest:
+        assert _snapshot(wh, 0) == snap
+        return
+    res_json = main(["warehouse", "versions", "--warehouse", str(wh), "--json"])
+    assert res_json == 0
+    hist = json.loads(capsys.readouterr().out)
+    newest = hist[0]
+    if case.quarantined is not None:
+        reasons = Warehouse(wh).quarantine()["reason"].to_pylist()
+        assert any(re.search(case.quarantined, r) for r in reasons), reasons
+    if case.drives is not None:
+        n_new = newest["n_drives"] if newest["version"] > 0 else 0
+        assert n_new == case.drives, newest
+    if case.check is not None:
+        w = Warehouse(wh)
+        rows = w.drives().to_pylist()
+        new = [json.loads(r["quality"]) for r in rows if r["drive_id"] not in {d["drive_id"] for d in snap[0]}]
+        assert case.check(new), new
+    assert _snapshot(wh, 0) == snap  # the earlier version is untouched
