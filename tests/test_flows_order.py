@@ -180,3 +180,29 @@ def test_an_order_whose_targets_no_candidate_can_meet_is_retried_then_fails_loud
     assert all(a["status"] != "solved" and a["error"] for a in attempts)
     assert manifest["report_passed"] is False
     assert json.loads((out / "report.json").read_text())["passed"] is False
+
+
+def test_an_order_whose_rig_is_unreachable_fails_with_the_reason(ci_run, tmp_path):
+    """Every rig run incomplete (nothing listens on the port): the order fails (exit 3), the report
+    says passed: false with the rig's reason, and the delivery references only its own files."""
+    import socket
+
+    from equicycle.errors import OrderFailedError
+    from flows.ci_sample import CI_ORDER
+    from flows.order import cycle_order
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # a free port nobody answers on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    order = CI_ORDER | {"order_id": "dead-rig", "n_cycles": 1, "rig": {"target": f"udp://127.0.0.1:{port}"}}
+    with pytest.raises(OrderFailedError) as ei:
+        cycle_order(order, warehouse=ci_run["warehouse"], out=str(tmp_path))
+    assert ei.value.exit_code == 3 and "the rig run did not complete" in str(ei.value)
+    out = Path(ei.value.context["out_dir"])
+    report = json.loads((out / "report.json").read_text())
+    assert report["passed"] is False and report["cycles"][0]["checks"]["rig_completed"] is False
+    for name in ("manifest.json", "report.json", "rig/dead-rig-01.json"):
+        text = (out / name).read_text()
+        assert ".staging" not in text, name  # nothing points into the staging folder that is gone
+    rig = json.loads((out / "rig" / "dead-rig-01.json").read_text())
+    assert (out / rig["trace"]).is_file()  # relative to the delivery folder

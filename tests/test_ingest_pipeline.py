@@ -332,3 +332,41 @@ def test_orphans_of_a_killed_run_are_cleaned_up_and_pinned_versions_read_the_sam
     assert again.table_version == 2 and len(again.ingested) == 1 and wh.orphan_samples() == 0
     assert main(["warehouse", "cleanup", "-w", str(root)]) == 0
     assert "0 orphan samples" in capsys.readouterr().out
+
+
+_KILL_BEFORE_FILES = """
+import os, sys
+sys.path.insert(0, {root!r})
+from tasks.ingest import warehouse
+real = warehouse.Warehouse._append
+def append(self, name, tab, meta=None):
+    if name == "files":
+        os._exit(137)  # the process dies after the drives commit (the new dataset version), before the files one
+    return real(self, name, tab, meta)
+warehouse.Warehouse._append = append
+from tasks.ingest.ingest import ingest
+ingest(sys.argv[3:], sys.argv[1], sys.argv[2], progress=False)
+"""
+
+
+@pytest.mark.parametrize("repair_by", ["the next ingest", "warehouse cleanup"])
+def test_a_kill_between_the_drives_and_the_files_commit_is_repaired(tmp_path, repair_by, capsys):
+    root = tmp_path / "wh"
+    script = tmp_path / "kill.py"
+    script.write_text(_KILL_BEFORE_FILES.format(root=str(ROOT)))
+    proc = subprocess.run([sys.executable, str(script), str(PROFILES / "cmap.yaml"), str(root),
+                           str(CMAP / "4033363_1")], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 137, proc.stderr
+    wh = Warehouse(root)
+    assert wh.version() == 0 and wh.files().num_rows == 0  # drives committed, the files table never written
+    n_drives = wh.drives().num_rows
+    if repair_by == "the next ingest":
+        res = ingest([CMAP / "4033363_3"], PROFILES / "cmap.yaml", root, progress=False)
+        assert res.table_version == 1
+    else:
+        assert main(["warehouse", "cleanup", "--warehouse", str(root), "--json"]) == 0
+        assert json.loads(capsys.readouterr().out)["files_repaired"] == 1
+    files = wh.files().to_pylist()
+    repaired = [f for f in files if f["file"].endswith("4033363_1") or "4033363_1/" in f["file"]]
+    assert sum(f["n_drives"] for f in repaired) == n_drives and all("interrupted commit" in f["notes"] for f in repaired)
+    assert ingest([CMAP / "4033363_1"], PROFILES / "cmap.yaml", root, progress=False).ingested == []  # not twice

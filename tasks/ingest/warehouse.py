@@ -98,6 +98,8 @@ class CommitOutcome:
     dropped_sha256: set[str] = field(default_factory=set)
     dropped_drive_ids: list[str] = field(default_factory=list)
     samples_version: int | None = None
+    #: files recorded from the drives table, left unrecorded by an earlier interrupted run
+    files_repaired: int = 0
 
 
 class Warehouse:
@@ -369,6 +371,7 @@ class Warehouse:
         meta = dict(meta or {})
         out = CommitOutcome(version=None)
         with self.commit_lock() as locked:
+            out.files_repaired = self._repair_files()  # an earlier run killed between its drives and files
             if dedupe:
                 samples, drives, files = self._drop_known(samples, drives, files, out)
             m = self._meta(meta, samples, drives, out)
@@ -429,6 +432,39 @@ class Warehouse:
         if files is not None and files.num_rows:
             files = files.filter(pc.invert(pc.is_in(files["sha256"], value_set=dup_arr)))
         return samples, drives, files
+
+    # ------------------------------------------------------------------ repairs
+    def _repair_files(self) -> int:
+        """Record in the files table every source file the drives table has but the files table lacks
+        (a run killed after its drives commit and before its files commit). Its reader notes are lost
+        and said to be. Call under the commit lock; returns the number of files recorded."""
+        d = self._table("drives")
+        if d is None:
+            return 0
+        drives = _read(d, ["source_sha256", "source_file", "source_format", "n_samples", "ingest_id", "ingested_at"])
+        f = self._table("files")
+        have = set(_read(f, ["sha256"])["sha256"].to_pylist()) if f is not None else set()
+        rows: dict[str, dict[str, Any]] = {}
+        for r in drives.to_pylist():
+            if r["source_sha256"] in have:
+                continue
+            e = rows.setdefault(r["source_sha256"], {
+                "sha256": r["source_sha256"], "file": r["source_file"], "format": r["source_format"], "n_drives": 0,
+                "n_samples": 0, "notes": json_str(["recorded from the drives table after an interrupted commit; the "
+                                                   "reader's notes of this file were lost"]),
+                "ingest_id": r["ingest_id"], "time": r["ingested_at"]})
+            e["n_drives"] += 1
+            e["n_samples"] += int(r["n_samples"])
+        if rows:
+            self._append("files", pa.Table.from_pylist(list(rows.values()), schema=FILES_SCHEMA),
+                         {"equicycle.operation": "repair_files"})
+        return len(rows)
+
+    def repair(self) -> dict[str, Any]:
+        """Repair what interrupted ingests left: files missing from the files table, orphan samples."""
+        with self.commit_lock():
+            n = self._repair_files()
+        return {"files_repaired": n, **self.cleanup_orphans()}
 
     # ------------------------------------------------------------------ orphans
     def _orphan_pairs(self) -> tuple[DeltaTable | None, pa.Table]:

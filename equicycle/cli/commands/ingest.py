@@ -142,14 +142,17 @@ def warehouse_versions(warehouse: Optional[str] = WAREHOUSE, json_out: bool = JS
 
 @warehouse_app.command("cleanup")
 def warehouse_cleanup(warehouse: Optional[str] = WAREHOUSE, json_out: bool = JSON) -> None:
-    """Delete orphan samples (left by ingests killed before their drives commit). No VACUUM: every
-    dataset version stays readable and unchanged; adds a samples-table version, not a dataset version."""
+    """Repair what killed ingests left: record files missing from the files table (killed between the
+    drives and the files commit) and delete orphan samples (killed before the drives commit). No VACUUM:
+    every dataset version stays readable and unchanged; adds table versions, not a dataset version."""
     from tasks.ingest.warehouse import Warehouse
 
-    res = Warehouse(warehouse).require_existing().cleanup_orphans()
+    res = Warehouse(warehouse).require_existing().repair()
     if json_out:
         emit_json(res)
         return
+    if res["files_repaired"]:
+        console.print(f"recorded {res['files_repaired']} source files the files table lacked (an interrupted commit)")
     console.print(f"removed {res['rows_removed']} orphan samples ({res['drives_removed']} drive/ingest groups); "
                   f"samples-table version {res['samples_version_before']} → {res['samples_version']}; "
                   f"dataset version {res['dataset_version']} unchanged")
