@@ -20,7 +20,7 @@ from tasks.categorise import (SCHEMES, categorise, categorise_and_store, categor
                               compute_drive_stats, cycle_histogram, get_or_build_tpm, load_tpm, tpm_index)
 from tasks.categorise.stats import drive_stats_table
 from tasks.categorise.store import table_version
-from tasks.categorise.tpm_store import tpm_dir
+from tasks.categorise.tpm_store import tpm_path
 from tasks.ingest.ingest import ingest
 from tasks.ingest.warehouse import Warehouse
 
@@ -125,7 +125,7 @@ def test_rebuilding_an_unchanged_key_reuses_the_stored_tpm(fleet):
 def test_pinning_an_older_dataset_version_rebuilds_exactly_the_older_tpm(fleet):
     old = fleet.urban0
     assert old.meta["dataset_version"] == 0
-    shutil.rmtree(tpm_dir(fleet.wh))  # force a real rebuild, not a reuse
+    shutil.rmtree(Path(tpm_path(fleet.wh, "x")).parent)  # force a real rebuild, not a reuse
     again = get_or_build_tpm(fleet.wh, "urban", version=0)
     assert not again.meta["reused"]
     assert again.meta["tpm_id"] == old.meta["tpm_id"] and again.equals(old)

@@ -11,8 +11,9 @@ with its metadata. :func:`get_or_build_tpm` loads the stored TPM when the key is
 versions are immutable, pinning an older ``version`` rebuilds exactly the TPM of that version
 (same members, same samples, same counts, same id).
 
-The TPM files are written with the local filesystem; warehouses on object stores need a local
-root for this stage (reported as a :class:`WarehouseError`).
+The TPM files live in the warehouse's own storage: a local folder, or an object store through
+pyarrow's filesystems (``s3://…``; credentials and endpoint from the environment, as for the
+Delta tables), so a warehouse on S3 holds its TPMs beside its tables.
 """
 
 from __future__ import annotations
@@ -20,7 +21,6 @@ from __future__ import annotations
 import hashlib
 import json
 from datetime import datetime, timezone
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,23 +28,22 @@ import numpy.typing as npt
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from equicycle.errors import InputError, WarehouseError
+from equicycle.errors import InputError
 from equicycle.units import KMH_PER_MPS
 from schemas.stats import TPM_INDEX_SCHEMA
 from tasks.categorise.categories import Rules, categorise
 from tasks.categorise.rules import definition_hash, definitions, resolve
 from tasks.categorise.stats import _dataset_version, vehicle_hash
 from tasks.categorise.store import append_table, read_table
-from tasks.markov.tpm import TransitionMatrix, build_tpm, forward_accel
+from tasks.markov.tpm import TransitionMatrix, build_tpm, file_exists, forward_accel
 from tasks.vehicle import Vehicle, load_vehicle
 
 INDEX = "tpm_index"
 
 
-def tpm_dir(wh: Any) -> Path:
-    if "://" in wh.root:
-        raise WarehouseError(f"warehouse {wh.root}: TPM artifacts need a local warehouse folder", where=wh.root)
-    return Path(wh.root) / "tpm"
+def tpm_path(wh: Any, tpm_id: str) -> str:
+    """Where the TPM ``tpm_id`` is stored: ``<warehouse root>/tpm/<tpm_id>.parquet`` (path or URI)."""
+    return f"{str(wh.root).rstrip('/')}/tpm/{tpm_id}.parquet"
 
 
 def tpm_id_of(category_hash: str, dataset_version: int, speed_bin_kmh: float, accel_bin_mps2: float,
@@ -69,8 +68,8 @@ def _index_row(wh: Any, tpm_id: str) -> dict[str, Any] | None:
 
 def load_tpm(wh: Any, tpm_id: str) -> TransitionMatrix:
     """The stored TPM ``tpm_id``; :class:`InputError` naming the known ids if there is none."""
-    path = tpm_dir(wh) / f"{tpm_id}.parquet"
-    if not path.exists():
+    path = tpm_path(wh, tpm_id)
+    if not file_exists(path):
         known = read_table(wh, INDEX, TPM_INDEX_SCHEMA, columns=["tpm_id"])["tpm_id"].to_pylist()
         raise InputError(f"no TPM {tpm_id!r} in warehouse {wh.root}; built: {sorted(set(known)) or 'none'} "
                          "(build one with `equicycle tpm build --category NAME`)", where=wh.root, tpm_id=tpm_id)
@@ -92,8 +91,8 @@ def get_or_build_tpm(wh: Any, category: str, version: int | None = None, rules: 
     chash = definition_hash(canon, vehicle_hash(veh))
     dv = _dataset_version(wh, version)
     tid = tpm_id_of(chash, dv, speed_bin_kmh, accel_bin_mps2, dt_s)
-    path = tpm_dir(wh) / f"{tid}.parquet"
-    if path.exists() and _index_row(wh, tid) is not None:
+    path = tpm_path(wh, tid)
+    if file_exists(path) and _index_row(wh, tid) is not None:
         tpm = TransitionMatrix.load(path)
         tpm.meta["reused"] = True
         return tpm

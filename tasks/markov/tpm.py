@@ -64,6 +64,7 @@ from typing import Any, Iterable
 import numpy as np
 import numpy.typing as npt
 import pyarrow as pa
+import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 
 from equicycle.errors import CycleError, InputError
@@ -237,10 +238,9 @@ class TransitionMatrix:
                 "accel_bin_mps2": self.accel_bin_mps2, "n_speed": self.n_speed,
                 "accel_min_mps2": self.accel_min_mps2, "n_accel": self.n_accel, "meta": self.meta}
 
-    def save(self, path: str | Path) -> Path:
-        """Write the sparse Parquet file (see module docstring); returns the path."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
+    def save(self, path: str | Path) -> str | Path:
+        """Write the sparse Parquet file (see module docstring) to a local path or a URI that
+        pyarrow's filesystems support (``s3://``, ``file://`` …); returns where it went."""
         src = np.repeat(np.arange(self.n_states, dtype=np.int64), np.diff(self.indptr))
         schema = pa.schema(
             [pa.field("state_from", pa.int64(), nullable=False, metadata={"unit": "", "doc": "source state id"}),
@@ -249,6 +249,12 @@ class TransitionMatrix:
             metadata={META_KEY: json.dumps(self.header(), sort_keys=True).encode(), b"equicycle.kind": b"tpm"})
         tbl = pa.table({"state_from": src, "state_to": self.indices.astype(np.int64), "count": self.counts},
                        schema=schema)
+        if is_uri(path):  # an object store: one PUT of the whole file is atomic
+            fs, where = pafs.FileSystem.from_uri(str(path))
+            pq.write_table(tbl, where, filesystem=fs)
+            return str(path)
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp")
         pq.write_table(tbl, tmp)
         tmp.replace(path)
@@ -256,11 +262,15 @@ class TransitionMatrix:
 
     @classmethod
     def load(cls, path: str | Path) -> "TransitionMatrix":
-        path = Path(path)
-        if not path.exists():
+        """Read a TPM file from a local path or a URI (``s3://`` …)."""
+        if not file_exists(path):
             raise InputError(f"TPM file {path} does not exist; build it with `equicycle tpm build`", where=str(path))
         try:
-            tbl = pq.read_table(path)
+            if is_uri(path):
+                fs, where = pafs.FileSystem.from_uri(str(path))
+                tbl = pq.read_table(where, filesystem=fs)
+            else:
+                tbl = pq.read_table(Path(path))
             hdr = json.loads(tbl.schema.metadata[META_KEY])
         except (KeyError, TypeError, ValueError, pa.ArrowException) as exc:
             raise InputError(f"{path} is not an equicycle TPM file ({exc})", where=str(path)) from None
@@ -273,6 +283,19 @@ class TransitionMatrix:
                    n_accel=int(hdr["n_accel"]), indptr=indptr,
                    indices=tbl.column("state_to").to_numpy().astype(np.int64),
                    counts=tbl.column("count").to_numpy().astype(np.int64), meta=dict(hdr["meta"]))
+
+
+def is_uri(path: str | Path) -> bool:
+    """``scheme://…`` (an object store or ``file://``), not a plain local path."""
+    return "://" in str(path)
+
+
+def file_exists(path: str | Path) -> bool:
+    """Whether a local path or a URI names an existing file."""
+    if not is_uri(path):
+        return Path(path).is_file()
+    fs, where = pafs.FileSystem.from_uri(str(path))
+    return fs.get_file_info(where).type == pafs.FileType.File
 
 
 # ------------------------------------------------------------------------------------- build

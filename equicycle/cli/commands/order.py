@@ -129,7 +129,8 @@ def serve_cmd(config: Optional[Path] = typer.Option(None, "--config", help="pref
         emit_json({"serving": [s["name"] for s in deployment_specs(config)], "cron": cron, "timezone": timezone})
     else:
         err_console.print("serving the equicycle deployments (Ctrl-C to stop)")
-    serve(config, cron=cron, timezone=timezone, parameters=params, limit=limit)
+    with prefect_session(json_out):  # without PREFECT_API_URL: a temporary server that dies with this process
+        serve(config, cron=cron, timezone=timezone, parameters=params, limit=limit)
 
 
 def register(app: typer.Typer) -> None:

@@ -1,0 +1,127 @@
+"""A warehouse on an S3-compatible object store: moto's server on loopback, started by the tests,
+through the same deltalake and pyarrow clients production uses (endpoint and credentials from the
+environment, as documented in docs/orchestration.md). The results must equal a local warehouse's."""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from equicycle.paths import SAMPLE_DIR
+
+moto_server = pytest.importorskip("moto.server")
+
+PROFILE = SAMPLE_DIR / "profiles" / "cmap.yaml"
+#: a few vehicles of the sample fleet: enough drives for the urban category, quick to ingest
+FLEET = [SAMPLE_DIR / "cmap" / v for v in ("4033363_1", "4033363_3", "4105836_2", "4107032_1", "4108468_1")]
+BUCKET = "equicycle-test"
+
+
+@pytest.fixture(scope="module")
+def s3(tmp_path_factory):
+    """A moto S3 server on 127.0.0.1 with one bucket; the AWS_* environment points at it."""
+    import boto3
+
+    logging.getLogger("werkzeug").setLevel(logging.ERROR)
+    srv = moto_server.ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
+    srv.start()
+    host, port = srv.get_host_and_port()
+    env = {"AWS_ACCESS_KEY_ID": "testing", "AWS_SECRET_ACCESS_KEY": "testing", "AWS_REGION": "us-east-1",
+           "AWS_DEFAULT_REGION": "us-east-1", "AWS_ENDPOINT_URL": f"http://{host}:{port}", "AWS_ALLOW_HTTP": "true",
+           "AWS_CONDITIONAL_PUT": "etag"}
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        boto3.client("s3").create_bucket(Bucket=BUCKET)
+        yield f"s3://{BUCKET}"
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        srv.stop()
+
+
+@pytest.fixture(scope="module")
+def both(s3, tmp_path_factory):
+    """The same files ingested and categorised into an S3 warehouse and a local one."""
+    from tasks.categorise import categorise_and_store, compute_drive_stats
+    from tasks.ingest.ingest import ingest
+    from tasks.ingest.warehouse import Warehouse
+
+    out = {}
+    for kind, root in (("s3", f"{s3}/fleet"), ("local", str(tmp_path_factory.mktemp("local") / "wh"))):
+        res = ingest(FLEET, PROFILE, root, progress=False)
+        wh = Warehouse(root)
+        compute_drive_stats(wh, "paper-d")
+        out[kind] = {"wh": wh, "ingest": res, "categories": categorise_and_store(wh, None, None, "paper-d")}
+    return out
+
+
+def test_ingest_and_categories_on_s3_equal_the_local_warehouse(both):
+    s3, local = both["s3"], both["local"]
+    assert s3["ingest"].table_version == local["ingest"].table_version == 0
+    assert sorted(s3["ingest"].drive_ids) == sorted(local["ingest"].drive_ids)
+    a = s3["wh"].drives().sort_by("drive_id").drop_columns(["ingested_at", "ingest_id", "source_file"])
+    b = local["wh"].drives().sort_by("drive_id").drop_columns(["ingested_at", "ingest_id", "source_file"])
+    assert a.equals(b)
+    counts = {c["category"]: c["n_drives"] for c in s3["categories"]["categories"]}
+    assert counts == {c["category"]: c["n_drives"] for c in local["categories"]["categories"]}
+    assert counts["urban"] > 0
+
+
+def test_tpms_live_in_the_object_store_and_equal_the_local_ones(both):
+    import pyarrow.fs as pafs
+
+    from tasks.categorise.tpm_store import get_or_build_tpm, load_tpm, tpm_path
+
+    t_s3 = get_or_build_tpm(both["s3"]["wh"], "urban")
+    t_local = get_or_build_tpm(both["local"]["wh"], "urban")
+    assert t_s3.meta["tpm_id"] == t_local.meta["tpm_id"] and not t_s3.meta["reused"]
+    np.testing.assert_array_equal(t_s3.counts, t_local.counts)
+    np.testing.assert_array_equal(t_s3.indices, t_local.indices)
+    where = tpm_path(both["s3"]["wh"], t_s3.meta["tpm_id"])
+    assert where.startswith("s3://")
+    fs, key = pafs.FileSystem.from_uri(where)
+    assert fs.get_file_info(key).type == pafs.FileType.File  # in the bucket, beside the tables
+    again = get_or_build_tpm(both["s3"]["wh"], "urban")
+    assert again.meta["reused"]
+    np.testing.assert_array_equal(load_tpm(both["s3"]["wh"], t_s3.meta["tpm_id"]).counts, t_local.counts)
+
+
+@pytest.mark.slow
+def test_an_order_on_the_s3_warehouse_delivers_the_same_cycles_as_on_the_local_one(both, prefect_harness, tmp_path):
+    from flows.ci_sample import CI_ORDER
+    from flows.order import cycle_order
+
+    order = CI_ORDER | {"order_id": "s3-order", "n_cycles": 1}
+    sha = {}
+    for kind in ("s3", "local"):
+        res = cycle_order(order, warehouse=both[kind]["wh"].root, out=str(tmp_path / kind))
+        assert res["passed"] is True
+        files = sorted(Path(res["out_dir"], "cycles").glob("*.parquet"))
+        sha[kind] = [__import__("hashlib").sha256(f.read_bytes()).hexdigest() for f in files]
+    assert sha["s3"] == sha["local"] and sha["s3"]
+
+
+@pytest.mark.slow
+def test_a_refresh_into_an_s3_warehouse_equals_the_local_ingest_and_a_second_one_adds_nothing(both, s3,
+                                                                                             prefect_harness,
+                                                                                             tmp_path):
+    from flows.refresh import refresh_fleet_db
+    from tasks.ingest.warehouse import Warehouse
+
+    sources = [{"profile": str(PROFILE), "paths": [str(p) for p in FLEET]}]
+    root = f"{s3}/refreshed"
+    first = refresh_fleet_db(sources=sources, warehouse=root, report_dir=str(tmp_path / "r1"))
+    assert first["version_before"] is None and first["version_after"] == 0
+    assert {t["category"] for t in first["tpms"] if t["action"] == "built"} >= {"urban"}
+    ids = sorted(Warehouse(root).drives(columns=["drive_id"])["drive_id"].to_pylist())
+    assert ids == sorted(both["local"]["ingest"].drive_ids)
+    second = refresh_fleet_db(sources=sources, warehouse=root, report_dir=str(tmp_path / "r2"))
+    assert second["n_new"] == 0 and second["version_after"] == 0 and not second["new_version"]
