@@ -19,6 +19,9 @@ from equicycle.errors import EquicycleError
 
 #: loggers whose tracebacks are internal noise to a user of the CLI (kept under EQUICYCLE_DEBUG)
 INTERNAL_LOGGERS = ("prefect", "uvicorn", "sqlalchemy", "httpx", "distributed")
+#: Prefect's loggers of task and flow runs: they log the errors of *our* code, whose tracebacks
+#: stay unless the error is an expected one
+RUN_LOGGERS = ("prefect.task_runs", "prefect.flow_runs")
 
 _installed = False
 
@@ -29,11 +32,13 @@ def debug_enabled() -> bool:
 
 
 def _expected(exc: BaseException | None) -> bool:
+    """An error of this product, or one raised *from* one (``raise … from``; an error that merely
+    happened while handling one is a bug and keeps its traceback)."""
     seen = 0
     while exc is not None and seen < 10:
         if isinstance(exc, EquicycleError):
             return True
-        exc = exc.__cause__ or exc.__context__
+        exc = exc.__cause__
         seen += 1
     return False
 
@@ -48,12 +53,15 @@ def shorten(record: logging.LogRecord) -> logging.LogRecord:
     if not record.exc_info or debug_enabled():
         return record
     exc = record.exc_info[1]
-    internal = record.name.split(".", 1)[0] in INTERNAL_LOGGERS
+    run_logger = any(record.name == n or record.name.startswith(n + ".") for n in RUN_LOGGERS)
+    internal = record.name.split(".", 1)[0] in INTERNAL_LOGGERS and not run_logger
     if exc is None or not (internal or _expected(exc)):
         return record
-    msg = " ".join(record.getMessage().split())
-    summary = _one_line(exc)
-    record.msg = msg if " ".join(str(exc).split()) in msg else f"{msg} ({summary})"
+    try:
+        msg = " ".join(record.getMessage().split())
+    except Exception:  # noqa: BLE001 - malformed arguments: leave the record to logging's own error report
+        return record
+    record.msg = msg if " ".join(str(exc).split()) in msg else f"{msg} ({_one_line(exc)})"
     record.args = ()
     record.exc_info = None
     record.exc_text = None

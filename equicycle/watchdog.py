@@ -4,8 +4,9 @@
 (:func:`equicycle.cli.server.prefect_server`). Each line the CLI writes is the pid of a process
 to guard (the temporary Prefect server). When the pipe closes — the CLI closed it, or the kernel
 did because the CLI died, however it died — every guarded process gets SIGTERM, SIGKILL after
-5 s, and the watchdog exits. No polling, no race: the pipe is open from the watchdog's start,
-before the server exists.
+5 s, and the watchdog exits. The pipe is open from the watchdog's start, before the server
+exists; the CLI reports the server's pid within 20 ms of its start. (A child the CLI forks without
+exec, e.g. a fork-based process pool, holds the pipe open until it exits too.)
 """
 
 from __future__ import annotations

@@ -38,7 +38,7 @@ COMPRESSED_CSV = (".csv.gz", ".csv.bz2", ".csv.zst")
 #: speeds above this in a cycle are implausible for a road vehicle (a warning, an error under --strict) [m/s]
 PLAUSIBLE_MAX_SPEED_MPS = 70.0
 #: speed columns of the same trace in two units may differ by this much (rounding in the files) [m/s]
-SPEED_COLUMNS_TOL_MPS = 0.05
+SPEED_COLUMNS_TOL_MPS = 0.25  # whole-km/h or whole-mph rounding (≤ 0.14, 0.22 m/s) passes, a wrong unit does not
 
 
 def speed_factor(unit: str) -> float:
@@ -294,14 +294,20 @@ def write_cycle(cycle: Cycle, path: str | Path, metadata: dict[str, str] | None 
     return p
 
 
+def with_ext(stem: str | Path, ext: str) -> Path:
+    """``stem`` + ``ext`` (a name such as ``fleet.v2-01`` keeps its dot: not ``Path.with_suffix``)."""
+    stem = Path(stem)
+    return stem.parent / f"{stem.name}{ext}"
+
+
 def write_cycle_files(cycle: Cycle, stem: Path, formats: Sequence[str], metadata: dict[str, Any]) -> list[str]:
     """Write ``stem.parquet`` and/or ``stem.csv`` (``t_s,speed_mps``, exact ``repr`` floats)."""
     paths = []
     stem.parent.mkdir(parents=True, exist_ok=True)
     if "parquet" in formats:
-        paths.append(str(write_cycle(cycle, stem.with_suffix(".parquet"), metadata={k: str(v) for k, v in metadata.items()})))
+        paths.append(str(write_cycle(cycle, with_ext(stem, ".parquet"), metadata={k: str(v) for k, v in metadata.items()})))
     if "csv" in formats:
-        p = stem.with_suffix(".csv")
+        p = with_ext(stem, ".csv")
         lines = ["t_s,speed_mps"] + [f"{t!r},{v!r}" for t, v in zip(cycle.t_s.tolist(), cycle.speed_mps.tolist())]
         p.write_text("\n".join(lines) + "\n")
         paths.append(str(p))

@@ -179,6 +179,22 @@ def _implausible() -> list[Case]:
     for n in (1, 2):
         out.append(Case(f"only-{n}-sample-drive", "implausible", csv_ingest(np.arange(float(n)), np.full(n, 30.0)), 2,
                         r"nothing was stored", drives=0, ingest=True))
+    for unit, f in (("ms", 1e3), ("us", 1e6), ("ns", 1e9)):  # epoch time in ms/us/ns read as s
+        tt = (1.7e9 + t) * f
+        out.append(Case(f"epoch-time-in-{unit}", "implausible", csv_ingest(tt, v), 2, r"nothing was stored",
+                        quarantined=rf"time stamps are beyond .*is the time in ms, us or ns since the epoch|"
+                                    rf"is the time in {unit}", drives=0, ingest=True))
+    for noise in (0.05, 0.2, 0.45):  # sensor noise around standstill is not reversing
+        vv = v.copy()
+        vv[:10] = -noise * 3.6
+        out.append(Case(f"negative-noise-{noise}-mps-at-standstill", "implausible", csv_ingest(t, vv), 0,
+                        r"ingested 1 files → 1 drives", drives=1, ingest=True))
+    out.append(Case("newest-first-export", "implausible", csv_ingest(t[::-1], v[::-1]), 0,
+                    r"run backwards .*reversed them", drives=1, ingest=True))
+    tt = t.copy()
+    tt[150] = 40.0  # one sample arriving late is sorted in, not a clock reset
+    out.append(Case("one-late-sample-is-not-a-clock-reset", "implausible", csv_ingest(tt, v), 0,
+                    r"sorted 1 out-of-order time stamps", drives=1, ingest=True))
     tt = np.r_[t, 1000.0]
     out.append(Case("good-drive-and-a-1-sample-blip", "implausible", csv_ingest(tt, np.r_[v, 30.0]), 0,
                     r"dropped 1 drives shorter than min_drive_s", drives=1, ingest=True))

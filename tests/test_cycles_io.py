@@ -1,6 +1,7 @@
 """Cycle files: reading CSV/Parquet with units, writing Parquet with unit metadata, bad input."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -129,3 +130,11 @@ def test_cli_plot_writes_an_image(tmp_path, capsys):
     out = tmp_path / "nedc.png"
     assert main(["cycles", "plot", "nedc-1220", "--out", str(out), "--json"]) == 0
     assert out.stat().st_size > 10_000 and out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_cycle_files_of_a_name_with_a_dot_keep_the_whole_name(tmp_path):
+    from tasks.cycles import Cycle, write_cycle_files
+
+    c = Cycle("fleet.v2-01", np.r_[0.0, 1.0, 0.0])
+    paths = write_cycle_files(c, tmp_path / "fleet.v2-01", ("parquet", "csv"), {})
+    assert [Path(p).name for p in paths] == ["fleet.v2-01.parquet", "fleet.v2-01.csv"]

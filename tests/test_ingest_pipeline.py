@@ -370,3 +370,17 @@ def test_a_kill_between_the_drives_and_the_files_commit_is_repaired(tmp_path, re
     repaired = [f for f in files if f["file"].endswith("4033363_1") or "4033363_1/" in f["file"]]
     assert sum(f["n_drives"] for f in repaired) == n_drives and all("interrupted commit" in f["notes"] for f in repaired)
     assert ingest([CMAP / "4033363_1"], PROFILES / "cmap.yaml", root, progress=False).ingested == []  # not twice
+
+
+def test_a_file_whose_drives_were_all_refused_is_ingested_again_with_a_fixed_profile(tmp_path):
+    """The quarantine message says how to fix the profile; doing so must work, not say 'duplicate'."""
+    t = np.arange(300.0)
+    v = 45 * (1 - np.cos(2 * np.pi * t / 100)) / 2
+    v[150:170] = -40.0
+    f = tmp_path / "reversing.csv"
+    f.write_text("t,v\n" + "".join(f"{a},{b}\n" for a, b in zip(t, v)))
+    prof = {"format": "csv", "speed": {"time_column": "t", "time_unit": "s", "speed_column": "v", "speed_unit": "kmh"}}
+    first = ingest([f], prof, tmp_path / "wh", progress=False)
+    assert first.drive_ids == [] and "signed_speed" in first.quarantined[0]["reason"]
+    again = ingest([f], prof | {"limits": {"signed_speed": True}}, tmp_path / "wh", progress=False)
+    assert len(again.drive_ids) == 1 and again.duplicates == []

@@ -42,6 +42,11 @@ def _report_pids(srv: Any, dog: subprocess.Popen, done: threading.Event) -> None
                 dog.stdin.write(f"{proc.pid}\n")
                 dog.stdin.flush()
             except (OSError, ValueError):
+                import logging
+
+                logging.getLogger("equicycle").warning(
+                    "the watchdog of the temporary Prefect server is gone; if this process is killed, end the "
+                    "server (pid %s) yourself", proc.pid)
                 return
         if done.wait(0.02):
             if srv.server_process is None or srv.server_process.pid in sent:

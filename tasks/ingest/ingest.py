@@ -234,6 +234,9 @@ def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfi
                            "reason": reason, "ingest_id": ingest_id, "time": now})
             res.quarantined.append({"file": str(p), "sha256": sha, "error": "ImplausibleDrive", "reason": reason,
                                     "drive_id": drive_id_of(sha, r["index"])})
+        if norm.rejected and not ids:  # nothing of it went in: not recorded, so a fixed profile can ingest it
+            known.discard(sha)
+            continue
         f_rows.append({"sha256": sha, "file": str(p), "format": fmt, "n_drives": len(ids), "n_samples": n_samp,
                        "notes": json_str(norm.notes), "ingest_id": ingest_id, "time": now})
         res.ingested.append({"file": str(p), "sha256": sha, "format": fmt, "drive_ids": ids, "samples": n_samp,

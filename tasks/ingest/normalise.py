@@ -390,7 +390,7 @@ def _normalise_one(trace: RawTrace, seg: Segmentation, lim: Limits) -> Normalise
     dropped_short = dropped_still = 0
     if pieces:
         method, grid, vv, ex, off, lengths = _resample_pieces(t, v, extras, pieces, rate)
-        neg_idx = _nz(vv < -seg.standstill_mps) if neg else np.zeros(0, np.int64)
+        neg_idx = _nz(vv < -lim.negative_tolerance_mps) if neg else np.zeros(0, np.int64)
         np.abs(vv, out=vv)  # vv is a fresh array
         vv[vv < seg.standstill_mps] = 0.0
         # grid points with no raw sample within 0.5 s were filled
@@ -476,22 +476,36 @@ def _fmt_s(x: float) -> str:
 
 
 def _check_times(trace: RawTrace, lim: Limits) -> tuple[RawTrace, list[str]]:
-    """Drop time stamps beyond ``max_abs_time_s``; refuse a median sample period outside
-    ``sample_period_s`` (a wrong time unit) with an :class:`IngestError` naming the likely unit."""
+    """Refuse a clock in the wrong unit, drop a few absurd time stamps.
+
+    A median sample period (of the positive steps, in file order) outside ``sample_period_s``, or
+    more than a few stamps beyond ``max_abs_time_s`` (epoch ms read as s), raises
+    :class:`IngestError` with the likely unit; a few such stamps (≤ 10, or ≤ 1 %) are dropped
+    with a note.
+    """
     t = trace.t_s
+    fin = np.isfinite(t)
+    far = fin & (np.abs(t) > lim.max_abs_time_s)
+    n_far, n_fin = int(far.sum()), int(fin.sum())
+    if n_far > max(10, 0.01 * n_fin):
+        raise IngestError(f"{n_far} of {n_fin} time stamps are beyond ±{lim.max_abs_time_s:g} s (first "
+                          f"{_fmt_s(float(t[far][0]))}; limits.max_abs_time_s): is the time in ms, us or ns since "
+                          f"the epoch? (CSV: speed.time_unit)", n_far=n_far)
     notes: list[str] = []
-    far = np.isfinite(t) & (np.abs(t) > lim.max_abs_time_s)
-    if far.any():
-        n = int(far.sum())
-        notes.append(f"dropped {n} samples with implausible time stamps (|t| > {lim.max_abs_time_s:g} s, first "
+    if n_far:
+        notes.append(f"dropped {n_far} samples with implausible time stamps (|t| > {lim.max_abs_time_s:g} s, first "
                      f"{_fmt_s(float(t[far][0]))} s; limits.max_abs_time_s)")
         keep = ~far
         trace = replace(trace, t_s=t[keep], speed_mps=trace.speed_mps[keep],
-                        extras={k: x[keep] for k, x in trace.extras.items()},
-                        raw_rate_hz=None if trace.raw_rate_hz is None else median_rate_hz(t[keep]))
-    rate = trace.raw_rate_hz or median_rate_hz(trace.t_s[np.isfinite(trace.t_s)])
-    if rate:
-        period = 1.0 / rate
+                        extras={k: x[keep] for k, x in trace.extras.items()})
+    if trace.raw_rate_hz:
+        period = 1.0 / trace.raw_rate_hz
+    else:
+        tt = trace.t_s[np.isfinite(trace.t_s)]
+        steps = np.abs(np.diff(tt))
+        steps = steps[steps > 0]
+        period = float(np.median(steps)) if steps.size else None
+    if period:
         lo, hi = lim.sample_period_s
         if not lo <= period <= hi:
             hint = ""
@@ -505,15 +519,27 @@ def _check_times(trace: RawTrace, lim: Limits) -> tuple[RawTrace, list[str]]:
     return trace, notes
 
 
-def _clock_resets(t: FloatArray, lim: Limits) -> npt.NDArray[np.int64]:
-    """Indices i where time goes back by more than ``max_time_back_s`` from sample i-1 to i
-    (NaN stamps are skipped: the step is taken between the finite ones around them)."""
+def _clock_resets(t: FloatArray, lim: Limits) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """Clock resets: indices i where time goes back by more than ``max_time_back_s`` and stays back
+    (the next stamp is also before the one before the step; a single late sample is not a reset).
+    Returns (i, index of the last finite stamp before i); NaN stamps are skipped."""
     fin = _nz(np.isfinite(t))
-    if fin.size < 2:
-        return np.zeros(0, np.int64)
+    if fin.size < 3:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
     tf = t[fin]
     back = _nz((tf[1:] - tf[:-1]) < -lim.max_time_back_s) + 1
-    return fin[back]
+    if not back.size:
+        return back, back
+    nxt = np.where(back + 1 < tf.size, tf[np.minimum(back + 1, tf.size - 1)], np.inf)
+    back = back[nxt < tf[back - 1]]
+    return fin[back], fin[back - 1]
+
+
+def _newest_first(t: FloatArray) -> bool:
+    """Time stamps that mostly decrease: an export written newest first."""
+    tf = t[np.isfinite(t)]
+    d = tf[1:] - tf[:-1]
+    return bool(d.size) and int(np.count_nonzero(d < 0)) > int(np.count_nonzero(d > 0))
 
 
 def _violations(d: Drive, lim: Limits) -> list[str]:
@@ -542,12 +568,17 @@ def normalise(trace: RawTrace, seg: Segmentation | None = None, limits: Limits |
     seg = seg or Segmentation()
     lim = limits or Limits()
     trace, notes = _check_times(trace, lim)
-    resets = _clock_resets(trace.t_s, lim)
+    if _newest_first(trace.t_s):
+        trace = replace(trace, t_s=trace.t_s[::-1].copy(), speed_mps=trace.speed_mps[::-1].copy(),
+                        extras={k: x[::-1].copy() for k, x in trace.extras.items()})
+        notes.append("the time stamps run backwards (an export written newest first): reversed them")
+    resets, before = _clock_resets(trace.t_s, lim)
     if not resets.size:
         parts = [replace(trace, notes=list(trace.notes) + notes)]
     else:
         t = trace.t_s
-        shown = ", ".join(f"{_fmt_s(float(t[i - 1]))} → {_fmt_s(float(t[i]))} s" for i in resets[:3].tolist())
+        shown = ", ".join(f"{_fmt_s(float(t[j]))} → {_fmt_s(float(t[i]))} s"
+                          for i, j in zip(resets[:3].tolist(), before[:3].tolist()))
         notes = notes + [f"time went back {resets.size} times (clock reset: {shown}"
                          f"{', …' if resets.size > 3 else ''}); split the trace there (limits.max_time_back_s)"]
         bounds = [0, *resets.tolist(), t.size]

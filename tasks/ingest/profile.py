@@ -84,8 +84,9 @@ class Limits(BaseModel):
     ``max_abs_time_s`` (e.g. ``1e300``) are dropped with a note; time going back by more than
     ``max_time_back_s`` is a clock reset and ends the drive there (smaller steps back are sorted).
 
-    Drive-level: speeds above ``max_speed_mps``, and negative speeds unless ``signed_speed`` says
-    the signal is a signed reversing speed (then |v| is taken), are violations. ``on_violation``
+    Drive-level: speeds above ``max_speed_mps``, and negative speeds below
+    ``-negative_tolerance_mps`` unless ``signed_speed`` says the signal is a signed reversing speed
+    (then |v| is taken), are violations; smaller negatives are noise around standstill (|v| taken). ``on_violation``
     chooses what happens to a violating drive: ``quarantine`` (default; the drive is left out
     and a quarantine row gives the file, the drive and the reason) or ``flag`` (the drive is kept
     and its quality record names the violations, ``violations`` plus the counts).
@@ -98,6 +99,7 @@ class Limits(BaseModel):
     max_abs_time_s: float = 1e10                        # [s] |t| beyond this is not a time stamp
     max_time_back_s: float = 1.0                        # [s] a larger step back is a clock reset
     signed_speed: bool = False                          # negative speed = reversing: take |v|
+    negative_tolerance_mps: float = 0.5                 # [m/s] smaller negatives are sensor noise
     on_violation: Literal["quarantine", "flag"] = "quarantine"
 
 

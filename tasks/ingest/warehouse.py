@@ -160,9 +160,7 @@ class Warehouse:
 
     def _table(self, name: str, version: int | None = None) -> DeltaTable | None:
         uri = self.table_path(name)
-        if version is not None and (isinstance(version, bool) or not isinstance(version, int) or version < 0):
-            raise InputError(f"dataset version {version!r}: versions are whole numbers ≥ 0 "
-                             "(`equicycle warehouse versions` lists them)", where="version", version=str(version))
+        check_version(version)
         try:
             if not DeltaTable.is_deltatable(uri, storage_options=self.storage_options):
                 return None
@@ -371,7 +369,8 @@ class Warehouse:
         meta = dict(meta or {})
         out = CommitOutcome(version=None)
         with self.commit_lock() as locked:
-            out.files_repaired = self._repair_files()  # an earlier run killed between its drives and files
+            if locked:  # an earlier run killed between its drives and files commits (not one running now)
+                out.files_repaired = self._repair_files()
             if dedupe:
                 samples, drives, files = self._drop_known(samples, drives, files, out)
             m = self._meta(meta, samples, drives, out)
@@ -462,8 +461,8 @@ class Warehouse:
 
     def repair(self) -> dict[str, Any]:
         """Repair what interrupted ingests left: files missing from the files table, orphan samples."""
-        with self.commit_lock():
-            n = self._repair_files()
+        with self.commit_lock() as locked:  # without a lock (object stores) a running ingest looks the same
+            n = self._repair_files() if locked else 0
         return {"files_repaired": n, **self.cleanup_orphans()}
 
     # ------------------------------------------------------------------ orphans
@@ -575,9 +574,16 @@ def json_str(obj: Any) -> str:
     return json.dumps(jsonable(obj), sort_keys=True, separators=(",", ":"))
 
 
+def check_version(version: Any) -> None:
+    """A dataset version asked for is None (the current one) or a whole number ≥ 0."""
+    if version is not None and (isinstance(version, bool) or not isinstance(version, int) or version < 0):
+        raise InputError(f"dataset version {version!r}: versions are whole numbers ≥ 0 "
+                         "(`equicycle warehouse versions` lists them)", where="version", version=str(version))
+
+
 def open_warehouse(warehouse: "str | Warehouse | None") -> "Warehouse":
     """The warehouse at ``warehouse`` (a folder or URI; default ``$EQUICYCLE_WAREHOUSE`` or data/warehouse)."""
     return warehouse if isinstance(warehouse, Warehouse) else Warehouse(warehouse)
 
 
-__all__ = ["open_warehouse", "Warehouse", "CommitOutcome", "TABLES", "SAMPLES_VERSION_KEY", "LOCK_NAME", "utcnow", "json_str"]
+__all__ = ["check_version", "open_warehouse", "Warehouse", "CommitOutcome", "TABLES", "SAMPLES_VERSION_KEY", "LOCK_NAME", "utcnow", "json_str"]

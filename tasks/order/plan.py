@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from tasks.cycles import with_ext
 from tasks.markov.generate import DEFAULT_MAX_TRIES
 from tasks.order.manifest import derive_seeds, retry_seed
 from tasks.order.model import Order, resolve_targets
@@ -197,8 +198,8 @@ class OrderPlan:
         """Arguments of the rig task for a cycle's equivalent."""
         stem = Path(self.stage_dir) / RIG_DIR / outcome.name
         return {"cycle": outcome.equivalent.paths[0], "vehicle": self.vehicle, "rig": self.rig_target,
-                "rig_params": self.order.rig.params or None, "trace": str(stem.with_suffix(".parquet")),
-                "metrics_json": str(stem.with_suffix(".json")), "relative_to": self.stage_dir}
+                "rig_params": self.order.rig.params or None, "trace": str(with_ext(stem, ".parquet")),
+                "metrics_json": str(with_ext(stem, ".json")), "relative_to": self.stage_dir}
 
 
 def plan_order(order: Order, pinned: PinnedDataset, tpm: dict[str, Any], out_root: str, stage_dir: str) -> OrderPlan:

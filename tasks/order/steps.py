@@ -139,8 +139,8 @@ def write_order_report(plan: OrderPlan, outcomes: Sequence[CycleOutcome]) -> Ord
         for oc in outcomes:
             if not oc.ok:
                 failures[oc.name] = oc.equivalent.error or f"transformation {oc.equivalent.status}"
-            elif oc.rig is not None and not oc.rig.completed:
-                failures[oc.name] = f"the rig run did not complete: {oc.rig.metrics.get('reason') or 'no reason given'}"
+            elif oc.rig is not None and oc.rig.failure is not None:
+                failures[oc.name] = oc.rig.failure
         return OrderReport(passed=not failures, n_cycles=len(outcomes), n_passed=len(outcomes) - len(failures),
                            failures=failures)
     ref = resolve_cycle(o.targets.reference) if o.targets.reference else None
@@ -208,6 +208,20 @@ class OrderDelivery:
             reasons=self.failures)
 
 
+#: the solver fields the manifest records per cycle (None where a failed transformation has none)
+SOLVER_KEYS = ("status", "iterations", "solve_s", "rel_dev", "modes_kept", "a_max_ok", "method", "error")
+
+
+def _rig_record(plan: OrderPlan, oc: CycleOutcome) -> dict[str, Any] | None:
+    """The manifest's rig entry of a cycle: its run (paths relative to the delivery), a skip with its
+    reason when the order drives cycles but this one had no equivalent, or None without a rig."""
+    if oc.rig is not None:
+        return relative_paths(oc.rig.to_dict(), plan.stage_dir)
+    if plan.rig_target:
+        return {"name": oc.name, "skipped": True, "reason": "no equivalent cycle"}
+    return None
+
+
 def _delivered_files(plan: OrderPlan, outcomes: Sequence[CycleOutcome], report: OrderReport) -> list[str]:
     """Every staged file that is delivered (the work folder's are not)."""
     files = [p for oc in outcomes for p in oc.equivalent.paths]
@@ -225,11 +239,8 @@ def deliver_order(plan: OrderPlan, outcomes: Sequence[CycleOutcome], report: Ord
     o, stage = plan.order, plan.stage_dir
     pinned = plan.pinned
     per_cycle = [{"name": oc.name, "candidate": oc.candidate.record(),
-                  "solver": {k: v for k, v in oc.equivalent.to_dict().items()
-                             if k in ("status", "iterations", "solve_s", "rel_dev", "modes_kept", "a_max_ok",
-                                      "method", "error")},
-                  "attempts": oc.attempt_records(),
-                  "rig": relative_paths(oc.rig.to_dict(), stage) if oc.rig is not None else None}
+                  "solver": {k: oc.equivalent.to_dict().get(k) for k in SOLVER_KEYS},
+                  "attempts": oc.attempt_records(), "rig": _rig_record(plan, oc)}
                  for oc in outcomes]
     manifest = build_manifest(
         order=o.model_dump(mode="json"), warehouse=pinned.warehouse, dataset_version=pinned.dataset_version,

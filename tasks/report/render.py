@@ -183,12 +183,14 @@ def build_report(out_dir: str | Path, *, order_id: str, vehicle: Vehicle, target
             entry["checks"] = {"passed": False, "reason": it.get("error") or "no equivalent cycle"}
         entry["transform"] = it.get("transform")
         entry["rig"] = rig = it.get("rig")
-        if rig is not None:  # a cycle that was to be driven passes only if its rig run completed
-            completed = bool(rig.get("completed")) and bool(rig.get("valid", True))
-            entry["checks"]["rig_completed"] = completed
-            if not completed:
+        if rig is not None and not rig.get("skipped"):  # a driven cycle passes only if its rig run counts
+            from tasks.rig.step import rig_failure
+
+            why = rig_failure(rig)
+            entry["checks"]["rig_completed"] = why is None
+            if why is not None:
                 entry["checks"]["passed"] = False
-                entry["checks"]["reason"] = f"the rig run did not complete: {rig.get('reason') or 'no reason given'}"
+                entry["checks"]["reason"] = why
         cycles_out.append(entry)
     for r in rows:
         r.pop("_m", None)

@@ -44,10 +44,25 @@ class RigResult:
     def completed(self) -> bool:
         return bool(self.run.completed)
 
+    @property
+    def failure(self) -> str | None:
+        """Why the run does not count (None: it does); see :func:`rig_failure`."""
+        return rig_failure(self.metrics)
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: completion and its reason, fuel, J2951, violations, link statistics, files."""
         return jsonable({"name": self.run.cycle_name, "path": self.metrics_path, **self.metrics,
                          "wall_s": self.wall_s, "trace": self.trace, "stored": self.stored})
+
+
+def rig_failure(metrics: dict[str, Any]) -> str | None:
+    """Why a run's metrics do not count as a driven cycle: it did not complete (the reason), or it
+    completed without valid metrics (too short to measure). None when it counts."""
+    if not metrics.get("completed"):
+        return f"the rig run did not complete: {metrics.get('reason') or 'no reason given'}"
+    if not metrics.get("valid", True):
+        return "the rig run completed but gave no valid metrics (fewer than 10 samples driven)"
+    return None
 
 
 def drive_and_record(cycle: Cycle, vehicle: Vehicle | str | None, rig: "str | Rig" = "simulated",
@@ -84,4 +99,4 @@ def drive_and_record(cycle: Cycle, vehicle: Vehicle | str | None, rig: "str | Ri
     return out
 
 
-__all__ = ["RigResult", "drive_and_record"]
+__all__ = ["RigResult", "drive_and_record", "rig_failure"]

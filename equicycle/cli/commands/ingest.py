@@ -85,8 +85,9 @@ def drives_list(warehouse: Optional[str] = WAREHOUSE, version: Optional[int] = V
                 vehicle: Optional[str] = typer.Option(None, "--vehicle", help="only this vehicle_id"),
                 json_out: bool = JSON) -> None:
     """One row per drive: id, vehicle, source file and sha256, format, duration, distance, speeds, tags."""
-    from tasks.ingest.warehouse import Warehouse
+    from tasks.ingest.warehouse import Warehouse, check_version
 
+    check_version(version)  # a bad argument is said before the warehouse is looked at
     wh = Warehouse(warehouse).require_existing()
     rows = []
     for r in wh.drives(version).to_pylist():
@@ -114,8 +115,9 @@ def drives_export(drive_id: str = typer.Argument(..., help="drive id (see `equic
                   json_out: bool = JSON) -> None:
     """Export one drive as a cycle file with columns t_s [s] and speed_mps [m/s]."""
     from tasks.ingest.export import export_drive
-    from tasks.ingest.warehouse import Warehouse
+    from tasks.ingest.warehouse import Warehouse, check_version
 
+    check_version(version)
     p, n = export_drive(drive_id, out, Warehouse(warehouse).require_existing(), version)
     if json_out:
         emit_json({"drive_id": drive_id, "out": str(p), "samples": n})
