@@ -35,7 +35,7 @@ from tasks.markov.select import (
 )
 from tasks.markov.tpm import build_tpm
 from tasks.measures import abg, measure
-from tasks.vehicle import KMH, PRESETS, a_max_mps2, acceleration
+from tasks.vehicle import PRESETS, a_max_mps2, acceleration
 
 VEH = PRESETS["paper-d"]
 
