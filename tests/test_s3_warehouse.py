@@ -125,3 +125,72 @@ def test_a_refresh_into_an_s3_warehouse_equals_the_local_ingest_and_a_second_one
     assert ids == sorted(both["local"]["ingest"].drive_ids)
     second = refresh_fleet_db(sources=sources, warehouse=root, report_dir=str(tmp_path / "r2"))
     assert second["n_new"] == 0 and second["version_after"] == 0 and not second["new_version"]
+
+
+_INGEST = """
+import json, os, sys, time
+from pathlib import Path
+sys.path.insert(0, {root!r})
+from tasks.ingest import warehouse
+real = warehouse.Warehouse._append_samples
+def append_samples(self, samples, meta):  # every writer reaches its dataset commit at the same moment
+    out = real(self, samples, meta)
+    barrier = Path({barrier!r})
+    (barrier / str(os.getpid())).touch()
+    deadline = time.monotonic() + 60
+    while len(list(barrier.iterdir())) < {writers} and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return out
+warehouse.Warehouse._append_samples = append_samples
+from tasks.ingest.ingest import ingest
+r = ingest(sys.argv[2:], {profile!r}, sys.argv[1], progress=False)
+print(json.dumps({{"ingested": [x["sha256"] for x in r.ingested], "taken": [d["sha256"] for d in r.duplicates],
+                  "version": r.table_version}}))
+"""
+
+
+def _concurrent_ingests(root: str, batches: list[list[str]], tmp: Path) -> list[dict]:
+    import json
+    import subprocess
+    import sys
+
+    script = tmp / "ingest.py"
+    barrier = tmp / f"barrier-{abs(hash(root))}"
+    barrier.mkdir()
+    script.write_text(_INGEST.format(root=str(Path(__file__).resolve().parents[1]), profile=str(PROFILE),
+                                     barrier=str(barrier), writers=len(batches)))
+    procs = [subprocess.Popen([sys.executable, str(script), root, *b], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for b in batches]
+    out = []
+    for p in procs:
+        so, se = p.communicate(timeout=300)
+        assert p.returncode == 0, se[-2000:]
+        out.append(json.loads(so.strip().splitlines()[-1]))
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("writers,trials", [(2, 5), (4, 1)])
+def test_concurrent_overlapping_ingests_into_s3_record_each_file_once(s3, writers, trials, tmp_path):
+    """Every writer ingests an overlapping set of day files, and all reach their dataset commit at the
+    same moment (a barrier after their samples commit, past every pre-commit check): only Delta's own
+    conflict detection stands between them and duplicates. Each file ends up exactly once — its
+    drives once, its samples readable once — and a losing writer reports what was already taken."""
+    from tasks.ingest.warehouse import Warehouse
+
+    days = sorted(str(p) for v in FLEET[:2] for p in sorted(v.glob("2007-*.csv.zst")))
+    for trial in range(trials):
+        root = f"{s3}/concurrent-{writers}-{trial}"
+        batches = [days[i::2] + days[:2] for i in range(writers)]  # the first two days in every batch
+        reports = _concurrent_ingests(root, [sorted(set(b)) for b in batches], tmp_path)
+        wh = Warehouse(root)
+        d = wh.drives(columns=["drive_id", "source_sha256"])
+        ids = d["drive_id"].to_pylist()
+        assert len(ids) == len(set(ids)), f"trial {trial}: a drive committed twice"
+        shas = [r for rep in reports for r in rep["ingested"]]
+        assert len(shas) == len(set(shas)), f"trial {trial}: a file reported ingested by two writers"
+        files = wh.files()["sha256"].to_pylist()
+        assert len(files) == len(set(files)) and set(files) == set(d["source_sha256"].to_pylist()) | set(shas)
+        speeds = dict(wh.iter_drive_speeds())
+        assert set(speeds) == set(ids)  # every drive's samples once (the losers' samples are orphans)
+        assert sum(len(rep["taken"]) for rep in reports) >= writers - 1  # the shared days: taken by the losers

@@ -387,12 +387,63 @@ class Warehouse:
                 if drives.num_rows:
                     dm = dict(m)
                     dm[SAMPLES_VERSION_KEY] = "none" if sv is None else str(sv)
-                    out.version = self._append_drives(drives, dm)
+                    if locked or not dedupe:
+                        out.version = self._append_drives(drives, dm)
+                    else:  # no lock: Delta's conflict detection decides which writer records a file
+                        out.version, taken = self._merge_new(
+                            "drives", drives, "t.source_sha256 = s.source_sha256 AND t.drive_id = s.drive_id",
+                            "source_sha256", dm)
+                        if taken:
+                            out.dropped_sha256 |= taken
+                            gone = pc.is_in(drives["source_sha256"], value_set=pa.array(sorted(taken), pa.string()))
+                            out.dropped_drive_ids.extend(drives.filter(gone)["drive_id"].to_pylist())
+                            if files is not None and files.num_rows:
+                                files = files.filter(pc.invert(pc.is_in(files["sha256"], value_set=pa.array(
+                                    sorted(taken), pa.string()))))
             if quarantine is not None and quarantine.num_rows:
                 self._append("quarantine", quarantine, m)
             if files is not None and files.num_rows:
-                self._append("files", files, m)
+                if locked or not dedupe:
+                    self._append("files", files, m)
+                else:
+                    _, taken = self._merge_new("files", files, "t.sha256 = s.sha256", "sha256", m)
+                    out.dropped_sha256 |= taken
         return out
+
+    def _merge_new(self, name: str, rows: pa.Table, predicate: str, key: str, meta: dict[str, str]
+                   ) -> tuple[int, set[str]]:
+        """Insert the rows whose ``key`` the table does not hold yet, by a Delta MERGE: a concurrent
+        writer that commits rows in between makes this commit fail (delta-rs's conflict detection),
+        and it is re-read and retried. Returns the table version and the keys another writer had
+        already committed (their rows are not inserted)."""
+        rows = _conform(rows, TABLES[name])
+        mine = set(rows[key].to_pylist())
+        for attempt in range(COMMIT_ATTEMPTS):
+            dt = self._table(name)
+            if dt is None:  # the first commit creates the table with the rows, and must be version 0: with
+                # retries, delta-rs would re-base it onto a concurrent creator's commit as a plain append,
+                # which no conflict check stops; without them the loser fails, re-reads and MERGEs
+                try:
+                    write_deltalake(self.table_path(name), rows, mode="error", storage_options=self.storage_options,
+                                    commit_properties=CommitProperties(custom_metadata=meta, max_commit_retries=0))
+                    return int(self._table(name).version()), set()
+                except (CommitFailedError, DeltaError, FileExistsError):
+                    time.sleep(0.05 * 2 ** attempt)
+                continue
+            present = set(_read(dt, [key])[key].to_pylist()) & mine
+            todo = rows.filter(pc.invert(pc.is_in(rows[key], value_set=pa.array(sorted(present), pa.string())))) \
+                if present else rows
+            if not todo.num_rows:
+                return int(dt.version()), present
+            try:
+                (dt.merge(todo, predicate=predicate, source_alias="s", target_alias="t",
+                          commit_properties=CommitProperties(custom_metadata=meta))
+                 .when_not_matched_insert_all().execute())
+                return int(self._table(name).version()), present
+            except CommitFailedError:  # another writer committed meanwhile: re-read what it took
+                time.sleep(0.05 * 2 ** attempt)
+        raise WarehouseError(f"warehouse {self.root}: the commit to table {name} kept conflicting with concurrent "
+                             f"writers; the previous dataset version is unchanged, ingest again", table=name)
 
     @staticmethod
     def _meta(meta: dict[str, Any], samples: pa.Table, drives: pa.Table, out: CommitOutcome) -> dict[str, str]:
