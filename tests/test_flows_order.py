@@ -205,3 +205,65 @@ def test_an_order_whose_rig_is_unreachable_fails_with_the_reason(ci_run, tmp_pat
         assert ".staging" not in text, name  # nothing points into the staging folder that is gone
     rig = json.loads((out / "rig" / "dead-rig-01.json").read_text())
     assert (out / rig["trace"]).is_file()  # relative to the delivery folder
+
+
+def test_fan_out_on_an_external_dask_cluster_runs_on_its_workers_with_the_flows_prefect_api(ci_run, tmp_path):
+    """A real ``dask scheduler`` and two ``dask worker`` processes on loopback: the order's tasks run
+    on the workers, the cycles are byte-identical, and no worker starts a Prefect server of its own;
+    a worker without PREFECT_API_URL makes the cluster refused up front."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    from distributed import Client
+    from prefect.settings import PREFECT_API_URL
+
+    from equicycle.errors import InputError
+    from flows._runners import check_workers
+    from flows.ci_sample import CI_ORDER
+    from flows.order import cycle_order
+
+    root = Path(__file__).resolve().parents[1]
+    dask = str(Path(sys.executable).with_name("dask"))
+    api = PREFECT_API_URL.value()
+    env = {**os.environ, "PYTHONPATH": str(root), "PREFECT_API_URL": api}
+    sched_file = tmp_path / "scheduler.json"
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+                               "--scheduler-file", str(sched_file)], env=env, cwd=root,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        deadline = time.monotonic() + 60
+        while not sched_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        address = json.loads(sched_file.read_text())["address"]
+        logs = [tmp_path / f"worker{i}.log" for i in range(2)]
+        for i, log in enumerate(logs):
+            procs.append(subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--no-dashboard",
+                                           "--name", f"w{i}"], env=env, cwd=root, stdout=log.open("w"),
+                                          stderr=subprocess.STDOUT))
+        with Client(address, timeout=60) as client:
+            client.wait_for_workers(2, timeout=60)
+            res = cycle_order(CI_ORDER | {"dataset_version": 0}, warehouse=ci_run["warehouse"],
+                              out=str(tmp_path / "out"), dask=address)
+            executed = client.run(lambda dask_worker: dask_worker.state.executed_count)
+        assert _hashes(Path(res["out_dir"])) == _hashes(Path(ci_run["order"]["out_dir"]))
+        assert sum(executed.values()) >= 4, executed  # transform and rig runs of both cycles ran there
+        for log in logs:
+            assert "Starting temporary server" not in log.read_text(), log.read_text()[-2000:]
+        bare = {k: v for k, v in env.items() if k != "PREFECT_API_URL"}
+        procs.append(subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--no-dashboard", "--name",
+                                       "bare"], env=bare, cwd=root, stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.DEVNULL))
+        with Client(address, timeout=60) as client:
+            client.wait_for_workers(3, timeout=60)
+        with pytest.raises(InputError, match=r"have no PREFECT_API_URL.*PREFECT_API_URL=http"):
+            check_workers(address, api)
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
