@@ -246,12 +246,13 @@ def category_frame(drives: pa.Table, stats: pa.Table) -> pd.DataFrame:
         if c in dr.columns and c not in frame.columns:
             frame[c] = dr[c]
     tags = []
-    for i, raw in enumerate(dr["tags"] if "tags" in dr.columns else [None] * len(dr)):
+    cols = {c: dr[c].tolist() for c in TAG_COLUMNS if c in dr.columns}  # plain lists: no per-row pandas lookups
+    for i, raw in enumerate(dr["tags"].tolist() if "tags" in dr.columns else [None] * len(dr)):
         t = json.loads(raw) if isinstance(raw, str) and raw else {}
         t = dict(t) if isinstance(t, dict) else {}
-        for c in TAG_COLUMNS:
-            if c in dr.columns and c not in t and dr[c].iloc[i] is not None:
-                t[c] = dr[c].iloc[i]
+        for c, vals in cols.items():
+            if c not in t and vals[i] is not None:
+                t[c] = vals[i]
         tags.append({k: _tagval(v) for k, v in t.items() if v is not None})
     frame["_tags"] = tags
     return frame

@@ -168,6 +168,7 @@ def rebuild_changed_tpms(warehouse: str | None, rules: Any = None, vehicle: Any 
     if v is None:
         return []
     now = categorise(wh, rules, v, vehicle, categories=list(categories) if categories else None)
+    at: dict[int, dict[str, list[str]]] = {v: now}
     index = tpm_index(wh)
     out = []
     for cat, members in now.items():
@@ -177,7 +178,11 @@ def rebuild_changed_tpms(warehouse: str | None, rules: Any = None, vehicle: Any 
         rows = index.filter(pc.equal(index["category"], cat)).to_pylist() if index.num_rows else []
         if rows:
             last = rows[-1]
-            then = categorise(wh, rules, int(last["dataset_version"]), vehicle, categories=[cat])[cat]
+            tv = int(last["dataset_version"])
+            if tv not in at:  # every category at that version at once: one frame per version, not per category
+                at[tv] = now if tv == v else categorise(wh, rules, tv, vehicle,
+                                                         categories=list(categories) if categories else None)
+            then = at[tv].get(cat)
             if then == members:
                 out.append({"category": cat, "action": "unchanged", "tpm_id": last["tpm_id"],
                             "tpm_dataset_version": int(last["dataset_version"]), "n_drives": len(members)})
