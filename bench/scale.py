@@ -6,7 +6,8 @@ warehouse (its own sha256). For each N (default 1, 10, 50) a fresh warehouse is 
 bench prints, each measured in its own process (so ``peak RSS`` is that step's own high-water mark):
 
 - ``ingest``: all N·48 files in one run — total and per file, peak RSS;
-- ``refresh, nothing new``: ``equicycle refresh`` on the same landing folder, which must find
+- ``refresh, nothing new``: ``equicycle refresh`` on the same landing folder a second time (the
+  first computes the drive statistics, categories and TPMs of the ingested drives), which must find
   nothing to do: the CLI's wall time (Python start and a temporary Prefect server included) and the
   flow's own time (what a served deployment against a running server pays);
 - ``categorise +1 file``: ingest one new file, then the incremental drive statistics and the
@@ -103,15 +104,21 @@ def measure(n: int, work: Path) -> dict:
                 f"files = [p for p in files if str(p) != {str(extra)!r}]\n"
                 f"r = ingest(files, {str(PROFILE)!r}, {wh!r}, progress=False)\n"
                 f"out = {{'files': len(files), 'drives': len(r.drive_ids)}}")
-    t = time.perf_counter()
     extra.rename(work / "held-back.csv.zst")  # the landing folder holds exactly what was ingested
-    r = subprocess.run([sys.executable, "-m", "equicycle", "refresh", "--landing", str(landing), "--warehouse", wh,
-                        "--report-dir", str(work / "refresh"), "--json"], capture_output=True, text=True, cwd=ROOT)
+    refresh = [sys.executable, "-m", "equicycle", "refresh", "--landing", str(landing), "--warehouse", wh,
+               "--report-dir", str(work / "refresh"), "--json"]
+    t = time.perf_counter()  # the first refresh brings statistics, categories and TPMs up to date
+    r = subprocess.run(refresh, capture_output=True, text=True, cwd=ROOT)
+    first_refresh_s = time.perf_counter() - t
+    if r.returncode != 0:
+        raise SystemExit(f"refresh failed:\n{r.stderr[-3000:]}")
+    t = time.perf_counter()  # the second has nothing at all to do
+    r = subprocess.run(refresh, capture_output=True, text=True, cwd=ROOT)
     refresh_s = time.perf_counter() - t
     if r.returncode != 0:
         raise SystemExit(f"refresh failed:\n{r.stderr[-3000:]}")
     rep = json.loads(r.stdout)
-    assert rep["n_new"] == 0, rep["n_new"]
+    assert rep["n_new"] == 0 and not rep["new_version"], rep["n_new"]
     (work / "held-back.csv.zst").rename(extra)
     cat = _step(f"from tasks.ingest.ingest import ingest\n"
                 f"from tasks.categorise import categorise_and_store, compute_drive_stats\n"
@@ -127,7 +134,7 @@ def measure(n: int, work: Path) -> dict:
     return {"n": n, "files": ing["files"], "drives": ing["drives"], "replicate_s": made,
             "ingest_s": ing["seconds"], "ingest_per_file_ms": 1e3 * ing["seconds"] / ing["files"],
             "ingest_rss_mb": ing["peak_rss_mb"], "refresh_nothing_new_s": refresh_s,
-            "refresh_flow_s": float(rep["seconds"]),
+            "refresh_flow_s": float(rep["seconds"]), "first_refresh_s": first_refresh_s,
             "categorise_plus_one_s": cat["categorise_s"], "categorise_rss_mb": cat["peak_rss_mb"],
             "tpm_build_s": tpm["seconds"], "tpm_transitions": tpm["transitions"], "tpm_rss_mb": tpm["peak_rss_mb"]}
 
@@ -148,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
             r = rows[-1]
             print(f"N={n:3d}: {r['files']:5d} files, {r['drives']:6d} drives | ingest {r['ingest_s']:7.1f} s "
                   f"({r['ingest_per_file_ms']:5.1f} ms/file, peak {r['ingest_rss_mb']:6.0f} MB) | refresh, nothing "
-                  f"new {r['refresh_nothing_new_s']:5.1f} s (flow {r['refresh_flow_s']:4.1f} s) | categorise +1 file {r['categorise_plus_one_s']:5.2f} s "
+                  f"new {r['refresh_nothing_new_s']:5.1f} s (flow {r['refresh_flow_s']:4.1f} s; the first refresh "
+                  f"{r['first_refresh_s']:5.1f} s) | categorise +1 file {r['categorise_plus_one_s']:5.2f} s "
                   f"(peak {r['categorise_rss_mb']:5.0f} MB) | TPM build {r['tpm_build_s']:5.2f} s "
                   f"({r['tpm_transitions']} transitions, peak {r['tpm_rss_mb']:5.0f} MB)", flush=True)
     finally:

@@ -267,3 +267,41 @@ def test_fan_out_on_an_external_dask_cluster_runs_on_its_workers_with_the_flows_
                 p.wait(timeout=15)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+def test_the_work_pool_path_delivers_an_order_end_to_end(ci_run, tmp_path):
+    """Production's path on loopback: a process work pool, `prefect deploy` of prefect.yaml's order
+    deployment, a `prefect worker`, and `prefect deployment run ... --watch`: the order runs in the
+    worker's own process and delivers the same cycles as the in-process run."""
+    import os
+    import subprocess
+    import sys
+
+    from prefect.settings import PREFECT_API_URL
+
+    from flows.ci_sample import CI_ORDER
+
+    root = Path(__file__).resolve().parents[1]
+    prefect = str(Path(sys.executable).with_name("prefect"))
+    env = {**os.environ, "PREFECT_API_URL": PREFECT_API_URL.value(), "EQUICYCLE_ROOT": str(root)}
+
+    def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+        r = subprocess.run([prefect, "--no-prompt", *args], cwd=root, env=env, capture_output=True, text=True,
+                           timeout=timeout)
+        assert r.returncode == 0, f"prefect {' '.join(args)}:\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}"
+        return r
+
+    run("work-pool", "create", "equicycle-process", "--type", "process", "--overwrite")
+    run("deploy", "--name", "order", "--prefect-file", str(root / "prefect.yaml"))
+    worker = subprocess.Popen([prefect, "worker", "start", "--pool", "equicycle-process", "--limit", "1"], cwd=root,
+                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        order = CI_ORDER | {"dataset_version": 0}
+        out = tmp_path / "out"
+        run("deployment", "run", "cycle-order/order", "--param", f"order={json.dumps(order)}",
+            "--param", f"warehouse={json.dumps(ci_run['warehouse'])}", "--param", f"out={json.dumps(str(out))}",
+            "--watch", "--watch-timeout", "280", timeout=300)
+    finally:
+        worker.terminate()
+        worker.wait(timeout=30)
+    assert _hashes(out / "ci-sample") == _hashes(Path(ci_run["order"]["out_dir"]))

@@ -384,3 +384,24 @@ def test_a_file_whose_drives_were_all_refused_is_ingested_again_with_a_fixed_pro
     assert first.drive_ids == [] and "signed_speed" in first.quarantined[0]["reason"]
     again = ingest([f], prof | {"limits": {"signed_speed": True}}, tmp_path / "wh", progress=False)
     assert len(again.drive_ids) == 1 and again.duplicates == []
+
+
+def test_a_batch_that_stages_its_samples_in_chunks_commits_the_same_dataset(tmp_path, monkeypatch):
+    """With tiny chunks every few files' samples go ahead of the commit; the dataset (one version,
+    its drives and every sample) equals the unchunked one, and the history counts all samples."""
+    import tasks.ingest.ingest as ing
+
+    batch = [CMAP / "4033363_1", CMAP / "4033363_3"]
+    plain = ingest(batch, PROFILES / "cmap.yaml", tmp_path / "plain", progress=False)
+    monkeypatch.setattr(ing, "SAMPLES_CHUNK_ROWS", 2000)
+    chunked = ingest(batch, PROFILES / "cmap.yaml", tmp_path / "chunked", progress=False)
+    assert chunked.table_version == plain.table_version == 0
+    a, b = Warehouse(tmp_path / "plain"), Warehouse(tmp_path / "chunked")
+    from deltalake import DeltaTable
+
+    assert DeltaTable(b.table_path("samples")).version() > 1  # really staged in several appends
+    cols = ["drive_id", "k", "t_s", "speed_mps"]
+    assert a.samples(0, columns=cols).equals(b.samples(0, columns=cols))
+    assert a.drives(columns=["drive_id", "n_samples"]).sort_by("drive_id").equals(
+        b.drives(columns=["drive_id", "n_samples"]).sort_by("drive_id"))
+    assert b.history()[0]["n_samples"] == chunked.n_samples == plain.n_samples

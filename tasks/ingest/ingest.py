@@ -8,7 +8,10 @@ For each file (folders are expanded; a folder with ``metadata.yaml`` is one ROS 
 4. on *any* exception from 1–3, *quarantine* it with the reason and go on with the next file.
 
 Then everything is committed at once (:meth:`Warehouse.commit`): samples, then drives
-(= the new dataset version), then quarantine and file records. The commit holds the warehouse's
+(= the new dataset version), then quarantine and file records. A large batch stages its samples
+in chunks of :data:`SAMPLES_CHUNK_ROWS` ahead of the commit (:meth:`Warehouse.stage_samples`):
+they stay invisible until the drives commit names them, so memory is bounded and the commit is
+still one. The commit holds the warehouse's
 commit lock and re-checks the sha256s first, so a file another ingest committed while this one was
 reading is reported as a duplicate (``committed_meanwhile: true``), not committed twice.
 
@@ -30,6 +33,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from equicycle.errors import EquicycleError, IngestError
 from schemas.warehouse import DRIVES_SCHEMA, EXTRA_COLUMNS, FILES_SCHEMA, QUARANTINE_SCHEMA, SAMPLES_SCHEMA
@@ -39,6 +43,8 @@ from tasks.ingest.readers import FORMATS, SUFFIXES, detect_format, effective_suf
 from tasks.ingest.warehouse import Warehouse, json_str, utcnow
 
 _CHUNK = 1 << 20
+#: samples kept in memory before they are staged to the warehouse ahead of the commit (≈ 150 MB)
+SAMPLES_CHUNK_ROWS = 2_000_000
 
 
 @dataclass
@@ -187,6 +193,7 @@ def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfi
     tags_json = json_str(prof.tags)
 
     sample_parts: list[dict[str, np.ndarray]] = []
+    staged_rows, staged_version = 0, None
     drive_rows: list[dict[str, Any]] = []
     q_rows: list[dict[str, Any]] = []
     f_rows: list[dict[str, Any]] = []
@@ -226,7 +233,13 @@ def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfi
             ids.append(did)
             n_samp += d.n_samples
             sample_parts.append(_sample_columns(did, ingest_id, d))
+            staged_rows += d.n_samples
             drive_rows.append(_drive_row(did, vid, p, sha, fmt, profile_json, tags_json, d, ingest_id, now))
+        if staged_rows >= SAMPLES_CHUNK_ROWS:  # bounded memory: the samples go ahead, the commit stays one
+            staged_version = wh.stage_samples(_samples_table(sample_parts), {"ingest_id": ingest_id,
+                                                                             "operation": "stage_samples"})
+            sample_parts.clear()
+            staged_rows = 0
         for r in norm.rejected:  # implausible drives left out: quarantined with the reason, the rest goes on
             reason = (f"drive {drive_id_of(sha, r['index'])} (from t = {r['t0_s']:.6g} s, {r['n_samples']} s): "
                       f"{r['reason']}")
@@ -250,9 +263,9 @@ def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfi
     files_tab = pa.Table.from_pylist(f_rows, schema=FILES_SCHEMA)
     meta = {"ingest_id": ingest_id, "n_files": len(files), "n_ingested": len(res.ingested),
             "n_duplicates": len(res.duplicates), "n_quarantined": len(res.quarantined),
-            "n_drives": drives.num_rows, "n_samples": samples.num_rows}
+            "n_drives": drives.num_rows, "n_samples": int(pc.sum(drives["n_samples"]).as_py() or 0)}
     # guarded commit: files another run committed since `known` was read are dropped, reported as duplicates
-    out = wh.commit(samples, drives, quarantine, files_tab, meta=meta)
+    out = wh.commit(samples, drives, quarantine, files_tab, meta=meta, staged_samples_version=staged_version)
     res.table_version = out.version
     if out.dropped_sha256:
         kept = []

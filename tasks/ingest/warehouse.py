@@ -343,6 +343,14 @@ class Warehouse:
     def _append_samples(self, samples: pa.Table, meta: dict[str, str]) -> int | None:
         return self._append("samples", samples, meta) if samples.num_rows else None
 
+    def stage_samples(self, samples: pa.Table, meta: dict[str, Any] | None = None) -> int | None:
+        """Append a chunk of a running ingest's samples ahead of its commit; returns the samples-table
+        version. Invisible to every reader until the :meth:`commit` of their drives (samples are read
+        through the drives rows that name them); a run that never commits leaves them as orphans for
+        :meth:`cleanup_orphans`. Lets an ingest of any size keep only one chunk in memory."""
+        m = {f"equicycle.{k}": str(v) for k, v in (meta or {}).items()}
+        return self._append_samples(samples, m)
+
     def _append_drives(self, drives: pa.Table, meta: dict[str, str]) -> int:
         return self._append("drives", drives, meta)
 
@@ -358,13 +366,15 @@ class Warehouse:
 
     def commit(self, samples: pa.Table, drives: pa.Table, quarantine: pa.Table | None = None,
                files: pa.Table | None = None, meta: dict[str, Any] | None = None,
-               dedupe: bool = True) -> CommitOutcome:
+               dedupe: bool = True, staged_samples_version: int | None = None) -> CommitOutcome:
         """Commit one ingest run under the commit lock, dropping files committed meanwhile by another run.
 
         With ``dedupe``, the latest drives and files tables are re-read under the lock and every
         drives/samples/files row of a file whose sha256 is already there is dropped from this commit
         (``CommitOutcome.dropped_sha256``). Counts in ``meta`` (``n_drives``, ``n_samples``,
         ``n_ingested``, ``n_duplicates``) are corrected for what was dropped.
+        ``staged_samples_version``: the version of the last chunk :meth:`stage_samples` wrote for
+        this run (``samples`` then holds only the rest).
         """
         meta = dict(meta or {})
         out = CommitOutcome(version=None)
@@ -377,6 +387,8 @@ class Warehouse:
             out.version = self.version()
             if drives.num_rows:
                 sv = self._append_samples(samples, m)
+                if sv is None:
+                    sv = staged_samples_version
                 out.samples_version = sv
                 if dedupe and not locked:  # no lock on object stores: re-check right before the dataset commit
                     n_before = len(out.dropped_sha256)
@@ -451,8 +463,8 @@ class Warehouse:
         if out.dropped_sha256:
             if "n_drives" in m:
                 m["n_drives"] = drives.num_rows
-            if "n_samples" in m:
-                m["n_samples"] = samples.num_rows
+            if "n_samples" in m:  # of the drives committed (their samples may have been staged in chunks)
+                m["n_samples"] = int(pc.sum(drives["n_samples"]).as_py() or 0) if drives.num_rows else 0
             if "n_ingested" in m:
                 m["n_ingested"] = int(m["n_ingested"]) - len(out.dropped_sha256)
             if "n_duplicates" in m:
