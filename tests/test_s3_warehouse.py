@@ -4,6 +4,7 @@ environment, as documented in docs/orchestration.md). The results must equal a l
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 from pathlib import Path
@@ -16,8 +17,8 @@ from equicycle.paths import SAMPLE_DIR
 moto_server = pytest.importorskip("moto.server")
 
 PROFILE = SAMPLE_DIR / "profiles" / "cmap.yaml"
-#: a few vehicles of the sample fleet: enough drives for the urban category, quick to ingest
-FLEET = [SAMPLE_DIR / "cmap" / v for v in ("4033363_1", "4033363_3", "4105836_2", "4107032_1", "4108468_1")]
+#: the whole sample fleet (22 vehicles, 48 day files)
+FLEET = sorted(p for p in (SAMPLE_DIR / "cmap").iterdir() if p.is_dir())
 BUCKET = "equicycle-test"
 
 
@@ -95,15 +96,16 @@ def test_tpms_live_in_the_object_store_and_equal_the_local_ones(both):
 
 
 @pytest.mark.slow
-def test_an_order_on_the_s3_warehouse_delivers_the_same_cycles_as_on_the_local_one(both, prefect_harness, tmp_path):
-    from flows.ci_sample import CI_ORDER
+def test_the_example_order_on_the_s3_warehouse_delivers_the_same_cycles_as_on_the_local_one(both, prefect_harness,
+                                                                                           tmp_path):
+    from equicycle.paths import DATA_DIR
     from flows.order import cycle_order
 
-    order = CI_ORDER | {"order_id": "s3-order", "n_cycles": 1}
+    order = json.loads((DATA_DIR / "orders" / "example-urban-nedc.json").read_text()) | {"dataset_version": 0}
     sha = {}
     for kind in ("s3", "local"):
         res = cycle_order(order, warehouse=both[kind]["wh"].root, out=str(tmp_path / kind))
-        assert res["passed"] is True
+        assert res["passed"] is True and len(res["cycles"]) == 3
         files = sorted(Path(res["out_dir"], "cycles").glob("*.parquet"))
         sha[kind] = [__import__("hashlib").sha256(f.read_bytes()).hexdigest() for f in files]
     assert sha["s3"] == sha["local"] and sha["s3"]
@@ -178,7 +180,7 @@ def test_concurrent_overlapping_ingests_into_s3_record_each_file_once(s3, writer
     drives once, its samples readable once — and a losing writer reports what was already taken."""
     from tasks.ingest.warehouse import Warehouse
 
-    days = sorted(str(p) for v in FLEET[:2] for p in sorted(v.glob("2007-*.csv.zst")))
+    days = sorted(str(p) for v in FLEET[:2] for p in sorted(v.glob("2007-*.csv.zst")))  # two vehicles: quick
     for trial in range(trials):
         root = f"{s3}/concurrent-{writers}-{trial}"
         batches = [days[i::2] + days[:2] for i in range(writers)]  # the first two days in every batch
