@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 OUT ?= out
 
-.PHONY: setup test demo bench clean
+.PHONY: setup test demo bench reproduce clean
 
 setup: $(STAMP)
 
@@ -21,6 +21,9 @@ test: $(STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/equicycle demo --out $(OUT)
+
+reproduce: $(STAMP)
+	$(VENV)/bin/equicycle reproduce --out $(OUT)/reproduce
 
 bench: $(STAMP)
 	@for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

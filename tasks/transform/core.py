@@ -153,10 +153,12 @@ def transform(cycle: Cycle, targets: Mapping[str, float], vehicle: Vehicle | str
         sol = solve_nlp(p)
         v, status, iters, solve_s, build_s = sol.v, sol.status, sol.iterations, sol.solve_s + sol.build_s, sol.build_s
         cpu_s = sol.cpu_s
+        n_ineq = int(sol.g_ineq.size)
     else:
         ts = solve_three_step(p)
         v, status, iters, solve_s, build_s = ts.v, ts.status, ts.iterations, ts.solve_s, 0.0
         cpu_s = ts.solve_s
+        n_ineq = None
     rep = check_result(p, v)
     if method == "nlp" and not rep.ok:
         _raise_for_nlp(p, sol, rep, bad_fixed)
@@ -168,7 +170,7 @@ def transform(cycle: Cycle, targets: Mapping[str, float], vehicle: Vehicle | str
                            a_max_ok=rep.a_max_ok, solve_s=solve_s, iterations=iters, cycle=out, method=method,
                            solver_status=status, build_s=build_s, n_free=int(p.free_idx.size),
                            n_fixed=int(p.n - p.free_idx.size), check=rep,
-                           extra={"cpu_s": cpu_s, "segments": p.segments,
+                           extra={"cpu_s": cpu_s, "segments": p.segments, "n_ineq": n_ineq,
                                   "fixed_mode_violations": [int(i) for i in bad_fixed]})
 
 

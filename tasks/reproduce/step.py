@@ -1,0 +1,112 @@
+"""The step of the reproduce stage: compute every row and figure, write ``reproduce.html`` and ``reproduce.json``.
+
+Covered now: paper D (NEDC measures and power figures, P1–P3 with residuals and solve times),
+paper C (Table 4's NEDC column, the three-step method on FTP-75 → NEDC, the fuel study), paper B
+(UDP round trips), paper A (said: not modelled). Not yet: paper C's Tables 2–3, Figs. 10–14 and
+Table 4's candidate and equivalent columns, Fig. 6's boxplot. The page lists them as such.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from equicycle.jsonable import jsonable
+from tasks.reproduce.rows import SECTIONS, Row
+
+NOT_YET = ["paper C Tables 2–3 (the category split of a fleet) and Fig. 10 (the TPM)",
+           "paper C Fig. 11 and Figs. 12–14 with Table 4's candidate and equivalent columns (Mixed, Urban, Short)",
+           "paper C §5.4: the three-step method on the Figs. 12–14 candidates",
+           "paper C Fig. 6 (the boxplot of the fuel study) and the regression coefficients b"]
+
+
+@dataclass
+class ReproduceResult:
+    """Every row, the figures' files and the verdict: no tight row fails."""
+
+    rows: list[Row]
+    html: str
+    json: str
+    figures: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+
+    @property
+    def tight_failures(self) -> list[Row]:
+        return [r for r in self.rows if r.kind == "tight" and r.verdict != "pass"]
+
+    def to_dict(self) -> dict[str, Any]:
+        return jsonable({"html": self.html, "json": self.json, "seconds": self.seconds,
+                         "n_rows": len(self.rows), "tight_failures": [r.to_dict() for r in self.tight_failures],
+                         "rows": [r.to_dict() for r in self.rows], "not_yet": NOT_YET})
+
+
+def reproduce(out_dir: str | Path, quick: bool = False,
+              progress: Callable[[int, int, str], None] | None = None) -> ReproduceResult:
+    """Regenerate the rows of every section into ``out_dir`` (``--quick``: smaller runs)."""
+    import time
+
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rows: list[Row] = []
+    figures: dict[str, tuple[bytes, str]] = {}
+    sections: list[tuple[str, list[Row]]] = []
+    for i, (title, fn) in enumerate(SECTIONS):
+        if progress is not None:
+            progress(i, len(SECTIONS), title)
+        got = fn(quick, figures)
+        sections.append((title, got))
+        rows += got
+    if progress is not None:
+        progress(len(SECTIONS), len(SECTIONS), "done")
+    files = []
+    for name, (png, _) in figures.items():
+        p = out / f"fig-{name}.png"
+        p.write_bytes(png)
+        files.append(str(p))
+    res = ReproduceResult(rows, str(out / "reproduce.html"), str(out / "reproduce.json"), files,
+                          time.perf_counter() - t0)
+    Path(res.json).write_text(json.dumps(res.to_dict(), indent=2) + "\n")
+    Path(res.html).write_text(_page(sections, figures, quick, res))
+    return res
+
+
+_CSS = ("body{font-family:sans-serif;max-width:1200px;margin:2em auto;color:#222} td,th{border:1px solid #ccc;"
+        "padding:3px 7px;vertical-align:top;font-size:0.85em} table{border-collapse:collapse;margin:0.6em 0}"
+        " .pass,.holds{color:#176d2c;font-weight:bold} .fails,.does{color:#b3261e;font-weight:bold}"
+        " figure{margin:1em 0} figcaption{font-size:0.85em;color:#555}")
+
+
+def _page(sections: list[tuple[str, list[Row]]], figures: dict[str, tuple[bytes, str]], quick: bool,
+          res: ReproduceResult) -> str:
+    e = html.escape
+    n_tight = sum(r.kind == "tight" for r in res.rows)
+    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>equicycle reproduce</title><style>{_CSS}"
+             "</style></head><body><h1>The dissertation, reproduced</h1>",
+             f"<p>{len(res.rows)} rows{' (--quick: smaller runs)' if quick else ''}, {res.seconds:.0f} s. Tight rows "
+             f"(same data and definition as the paper): {n_tight - len(res.tight_failures)} of {n_tight} pass."
+             " Qualitative rows (other data) state the paper's direction and whether ours shows it.</p>"]
+    keys = ("item", "quantity", "paper_value", "ours", "tolerance", "kind", "verdict", "why")
+    for title, rows in sections:
+        parts.append(f"<h2>{e(title)}</h2><table><tr>{''.join(f'<th>{k}</th>' for k in keys)}</tr>")
+        for r in rows:
+            d = r.to_dict()
+            cells = []
+            for k in keys:
+                v = d[k]
+                txt = f"{v:.6g}" if isinstance(v, float) else ("—" if v is None else str(v))
+                cls = f" class='{e(str(v).split()[0])}'" if k == "verdict" else ""
+                cells.append(f"<td{cls}>{e(txt)}</td>")
+            parts.append(f"<tr>{''.join(cells)}</tr>")
+        parts.append("</table>")
+        for name, (png, caption) in figures.items():
+            if caption.startswith(f"Paper {title.split()[1]}"):
+                parts.append(f"<figure><img alt='{e(name)}' src='data:image/png;base64,"
+                             f"{base64.b64encode(png).decode()}'/><figcaption>{e(caption)}</figcaption></figure>")
+    parts.append("<h2>Not reproduced yet</h2><ul>" + "".join(f"<li>{e(x)}</li>" for x in NOT_YET) + "</ul>")
+    parts.append("</body></html>\n")
+    return "".join(parts)
