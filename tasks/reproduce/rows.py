@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -156,58 +157,174 @@ def paper_d(quick: bool, figures: dict[str, tuple[bytes, str]]) -> list[Row]:
     return rows
 
 
-def _residual_row(item: str, res: Any) -> Row:
+def _residual_row(item: str, res: Any, paper: str = "D", paper_value: str = "1e-5 … 1e-2") -> Row:
     worst = max(abs(float(d)) for k, d in res.rel_dev.items() if k != "p_max_w")
-    return Row("D", item, "max |residual| [%]", "1e-5 … 1e-2", f"{100 * worst:.1e}", "≤ 1e-2 %", "tight",
+    return Row(paper, item, "max |residual| [%]", paper_value, f"{100 * worst:.1e}", "≤ 1e-2 %", "tight",
                "re-measured on the output; every mode kept and a_max respected too",
                "pass" if 100 * worst <= 1e-2 and res.modes_kept and res.a_max_ok else "fails")
 
 
 # --------------------------------------------------------------------------------------- paper C
+#: durations asked of the generator per category (a chain stops at the first standstill after
+#: it), chosen so the candidates' distances come near NEDC's 11 km, as in Table 4
+CANDIDATE_DURATIONS_S = {"mixed": 800.0, "urban": 1220.0, "short": 1100.0}
+#: the paper's candidate deviations |1 − θ/θ′| for α, β, γ [%] (paper C Table 4 / Figs. 12–14)
+PAPER_CANDIDATE_DEV = {"mixed": (4, 1, 17), "urban": (1, 1, 11), "short": (1, 1, 21)}
+
+
+def _fleet() -> Any:
+    """A temporary warehouse with the shipped sample fleet, its statistics and categories."""
+    import tempfile
+
+    from equicycle.paths import SAMPLE_DIR
+    from tasks.categorise import categorise_and_store, compute_drive_stats
+    from tasks.ingest.ingest import ingest
+    from tasks.ingest.warehouse import Warehouse
+
+    root = Path(tempfile.mkdtemp(prefix="equicycle-reproduce-")) / "warehouse"
+    ingest([SAMPLE_DIR / "cmap"], SAMPLE_DIR / "profiles" / "cmap.yaml", root, progress=False)
+    wh = Warehouse(root)
+    compute_drive_stats(wh, PAPER_D_VEHICLE)
+    return wh, categorise_and_store(wh, None, None, PAPER_D_VEHICLE)
+
+
 def paper_c(quick: bool, figures: dict[str, tuple[bytes, str]]) -> list[Row]:
-    """Paper C: Table 4's NEDC column (tight), the three-step method, the fuel study (qualitative)."""
-    from tasks.cycles import library_cycle
+    """Paper C: the fleet's categories and a TPM, candidates and equivalents of Mixed, Urban and Short
+    with every Table 4 statistic, Table 4's NEDC column (tight), the three-step method, the fuel study."""
+    from tasks.categorise.plots import plot_occupancy
+    from tasks.categorise.tpm_store import get_or_build_tpm
+    from tasks.cycles import Cycle, library_cycle
+    from tasks.markov.generate import generate_candidates
     from tasks.measures import measure
+    from tasks.report.figures import fig_speed_accel
+    from tasks.report.render import table4_row
     from tasks.transform import targets_from_cycle, transform
     from tasks.vehicle import load_vehicle
 
     veh = load_vehicle(PAPER_D_VEHICLE)
     nedc = library_cycle("nedc-1220")
     m = measure(veh, nedc.speed_mps)
-    rows = [tight("C", "Table 4 NEDC", "distance [km]", 11.01, m["distance_m"] / 1e3, abs_=0.03,
-                  why="the regulation's NEDC at 1 Hz; the paper's rounding"),
-            tight("C", "Table 4 NEDC", "mean positive speed [km/h]", 44.66, m["mean_pos_speed_mps"] * KMH_PER_MPS,
-                  abs_=0.15),
-            tight("C", "Table 4 NEDC", "std of speed [km/h]", 31.03, m["std_speed_mps"] * KMH_PER_MPS, abs_=0.15),
-            tight("C", "Table 4 NEDC", "mean positive acceleration [m/s²]", 0.59, m["mean_pos_accel_mps2"],
-                  abs_=0.01),
-            tight("C", "Table 4 NEDC", "idle [%]", 27.0, 100 * m["idle_share"], abs_=0.5),
-            tight("C", "Table 4 NEDC", "F̄_air [J/m]", 176.0, m["mtf_air_n"], abs_=0.5),
-            tight("C", "Table 4 NEDC", "F̄_roll [J/m]", 175.0, m["mtf_roll_n"], abs_=0.7),
-            tight("C", "Table 4 NEDC", "F̄_m [J/m]", 178.0, m["mtf_m_n"], abs_=0.5)]
-    # the three-step method (paper C §5.4) on FTP-75 → NEDC, beside the NLP
-    res = transform(library_cycle("ftp75"), targets_from_cycle(nedc, veh), veh, method="three-step")
-    worst = max(abs(float(d)) for d in res.rel_dev.values())
-    rows.append(Row("C", "§5.4 three-step method", "max |residual| [%], modes kept",
-                    "0.06 / 0.003 / 0.001", f"{100 * worst:.2g}, {res.modes_kept}", "≤ 0.1 %, modes kept",
-                    "tight", "FTP-75 → NEDC here (the paper's Figs. 12–14 candidates are not reproduced yet); the "
-                    "paper's method as we have it stops short of the paper's residuals",
-                    "pass" if 100 * worst <= 0.1 and res.modes_kept else "fails"))
+    rows = []
+    # Tables 2–3: the category split of the fleet
+    wh, cats = _fleet()
+    counts = {c["category"]: c["n_drives"] for c in cats["categories"]}
+    total = sum(counts[c] for c in ("urban", "mixed", "highway"))
+    for group in (("urban", "mixed", "highway"), ("short", "medium", "long")):
+        rows.append(Row("C", "Tables 2–3 categories", " / ".join(group) + " [drives]", "466 drives (western Sweden)",
+                        " / ".join(str(counts.get(c, 0)) for c in group) + f" of {total}", "—", "info",
+                        "the shipped CMAP sample (Chicago, 2007) instead of the paper's fleet: the split is the "
+                        "fleet's own", "info"))
+    # Fig. 10: a TPM; Figs. 11–14 and Table 4: a candidate and its equivalent per category
+    tpm_png = Path(wh.root) / "fig10.png"
+    urban_tpm = get_or_build_tpm(wh, "urban", vehicle=veh)
+    plot_occupancy(urban_tpm, tpm_png, title="urban TPM: samples per (speed, acceleration) state")
+    figures["C10"] = (tpm_png.read_bytes(), "Paper C Fig. 10: the transition probability matrix of a category "
+                      "(here the occupancy of its states, urban).")
+    targets = targets_from_cycle(nedc, veh)
+    table4 = [table4_row("NEDC-1220", "reference", nedc, veh)]
+    sa, pairs = [], []
+    for cat in ("mixed", "urban", "short"):
+        tpm = get_or_build_tpm(wh, cat, vehicle=veh)
+        gen = generate_candidates(tpm, targets, veh, psi=(0.06, 0.04, 0.24), duration_s=CANDIDATE_DURATIONS_S[cat],
+                                  n=1, seed=1)
+        cand = gen.candidates[0].cycle
+        cand = Cycle(f"{cat} CDC", cand.speed_mps, cand.dt_s)
+        eq = transform(cand, targets, veh)
+        three = transform(cand, targets, veh, method="three-step")
+        dev = [abs(float(gen.candidates[0].rel_dev[k])) * 100 for k in ("alpha", "beta", "gamma")]
+        rows.append(Row("C", f"Table 4 {cat} CDC", "|1 − θ/θ′| α, β, γ [%]", PAPER_CANDIDATE_DEV[cat],
+                        ", ".join(f"{d:.1f}" for d in dev), "within ψ = 6, 4, 24 %", "qualitative",
+                        f"a candidate of duration ≥ {CANDIDATE_DURATIONS_S[cat]:.0f} s from the sample fleet's {cat} "
+                        "chain; the paper's are of its own fleet", "holds" if dev[0] <= 6 and dev[1] <= 4 and
+                        dev[2] <= 24 else "does not hold"))
+        rows.append(_residual_row(f"Table 4 {cat} EqDC (NLP)", eq, paper="C", paper_value="= NEDC's MTF"))
+        worst3 = max(abs(float(d)) for d in three.rel_dev.values()) * 100
+        rows.append(Row("C", f"§5.4 three-step on the {cat} CDC", "max |residual| [%], modes kept",
+                        "0.06 / 0.003 / 0.001", f"{worst3:.2g}, {three.modes_kept}", "≤ 0.1 %, modes kept", "tight",
+                        "the paper's own method on the same candidate as the NLP",
+                        "pass" if worst3 <= 0.1 and three.modes_kept else "fails"))
+        e = Cycle(f"{cat} EqDC", eq.cycle.speed_mps, eq.cycle.dt_s)
+        table4 += [table4_row(cand.name, "candidate", cand, veh), table4_row(e.name, "equivalent", e, veh)]
+        sa += [(cat, "candidate", cand.speed_mps, cand.dt_s), (cat, "equivalent", e.speed_mps, e.dt_s)]
+        pairs.append((cat, cand, e))
+    figures["C11"] = (fig_speed_accel(sa), "Paper C Fig. 11: speed and acceleration of the generated cycles "
+                      "against a_max(v).")
+    for i, (cat, cand, e) in enumerate(pairs):
+        figures[f"C1{2 + i}"] = (_png(_trace_figure, cand, e, f"{cat}: candidate and its NEDC equivalent"),
+                                 f"Paper C Fig. {12 + i}: a {cat} candidate (CDC) and its equivalent (EqDC).")
+    TABLES["Table 4"] = ([{k: v for k, v in r.items() if not k.startswith("_")} for r in table4],
+                         "Paper C Table 4: every statistic of NEDC, the candidates and their equivalents (ours); "
+                         "the equivalents share NEDC's MTF components, the rest differs.")
+    rows += [tight("C", "Table 4 NEDC", "distance [km]", 11.01, m["distance_m"] / 1e3, abs_=0.03,
+                   why="the regulation's NEDC at 1 Hz; the paper's rounding"),
+             tight("C", "Table 4 NEDC", "mean positive speed [km/h]", 44.66, m["mean_pos_speed_mps"] * KMH_PER_MPS,
+                   abs_=0.15),
+             tight("C", "Table 4 NEDC", "std of speed [km/h]", 31.03, m["std_speed_mps"] * KMH_PER_MPS, abs_=0.15),
+             tight("C", "Table 4 NEDC", "mean positive acceleration [m/s²]", 0.59, m["mean_pos_accel_mps2"],
+                   abs_=0.01),
+             tight("C", "Table 4 NEDC", "idle [%]", 27.0, 100 * m["idle_share"], abs_=0.5),
+             tight("C", "Table 4 NEDC", "F̄_air [J/m]", 176.0, m["mtf_air_n"], abs_=0.5),
+             tight("C", "Table 4 NEDC", "F̄_roll [J/m]", 175.0, m["mtf_roll_n"], abs_=0.7),
+             tight("C", "Table 4 NEDC", "F̄_m [J/m]", 178.0, m["mtf_m_n"], abs_=0.5)]
     # the fuel study (paper C §4), on the simulated rig with generated cycles
-    from tasks.rig.fuel_study import fuel_study, generate_study_cycles
+    from tasks.rig.fuel_study import fuel_study, markov_study_cycles
 
-    n = 30 if quick else 100
-    cycles, _ = generate_study_cycles(n, seed=0, vehicle=veh, duration_s=600.0)
-    s = fuel_study(cycles, veh, seed=0).summary
+    n = 30 if quick else 100  # as in the paper: cycles of the Short category's chain
+    cycles, _ = markov_study_cycles(get_or_build_tpm(wh, "short", vehicle=veh), n, 0, veh, 600.0)
+    out = Path(wh.root).parent / "study"
+    study = fuel_study(cycles, veh, seed=0, out_dir=out)
+    s = study.summary
+    why = (f"{s['n_fit']} fit, {s['n_validate']} validated, {s['n_dropped']} dropped (the powertrain could not follow); "
+           "Short cycles of the sample fleet (not the paper's) on a simulated engine (not the paper's rig): the "
+           "direction is what must hold")
     rows += [Row("C", "§4 fuel study (Figs. 7–8)", "r² components / total", "0.68 / 0.09",
-                 f"{s['r2_components']:.2f} / {s['r2_total']:.2f}", "components ≫ total", "qualitative",
-                 f"{s['n_fit']} fit, {s['n_validate']} validated, {s['n_dropped']} dropped; a simulated engine and "
-                 "the CMAP fleet instead of the paper's rig and Swedish fleet: the direction is what must hold",
+                 f"{s['r2_components']:.2f} / {s['r2_total']:.2f}", "components > total", "qualitative", why,
                  "holds" if s["r2_components"] > s["r2_total"] else "does not hold"),
              Row("C", "§4 fuel study (Figs. 7–8)", "MAPE components / total", "0.026 / 0.048",
                  f"{s['mape_components']:.3f} / {s['mape_total']:.3f}", "components < total", "qualitative",
-                 "as above", "holds" if s["mape_components"] < s["mape_total"] else "does not hold")]
+                 "as above", "holds" if s["mape_components"] < s["mape_total"] else "does not hold"),
+             Row("C", "§4 fuel study", "coefficients b (components) / (total)",
+                 "(0.3982, −0.2038, 0.3558, 0.3379) / (0.6671, 0.2335)",
+                 "(" + ", ".join(f"{b:.4f}" for b in s["coef_components"]) + ") / ("
+                 + ", ".join(f"{b:.4f}" for b in s["coef_total"]) + ")", "—", "info",
+                 "b₀ + Σ bⱼ xⱼ on regressors and fuel normalised by their maxima; another engine, another fleet",
+                 "info")]
+    if s.get("plot"):
+        figures["C7"] = (Path(s["plot"]).read_bytes(), "Paper C Figs. 7–8: fuel per distance, predicted against "
+                         "measured, from the MTF components and from the total MTF (validation half).")
+    figures["C6"] = (_png(_boxplot, study.rows), "Paper C Fig. 6: the spread of the MTF components, the total and "
+                     "the fuel per distance over the study's cycles (each normalised by its maximum).")
+    # the three-step method on two library cycles as well
+    res = transform(library_cycle("ftp75"), targets, veh, method="three-step")
+    worst = max(abs(float(d)) for d in res.rel_dev.values())
+    rows.append(Row("C", "§5.4 three-step FTP-75 → NEDC", "max |residual| [%], modes kept",
+                    "0.06 / 0.003 / 0.001", f"{100 * worst:.2g}, {res.modes_kept}", "≤ 0.1 %, modes kept",
+                    "tight", "a library cycle far from NEDC: harder than a candidate within ψ",
+                    "pass" if 100 * worst <= 0.1 and res.modes_kept else "fails"))
     return rows
+
+
+def _boxplot(rows: list[dict[str, Any]]):
+    import matplotlib.pyplot as plt
+
+    keys = [("mtf_air_n", "F̄_air"), ("mtf_roll_n", "F̄_roll"), ("mtf_m_n", "F̄_m"), ("mtf_total_n", "MTF"),
+            ("fuel_g_per_km", "fuel/km")]
+    data, labels = [], []
+    for k, label in keys:
+        x = np.asarray([r[k] for r in rows if r.get(k) is not None], dtype=float)
+        if x.size:
+            data.append(x / x.max())
+            labels.append(label)
+    fig, ax = plt.subplots(figsize=(6, 3))
+    ax.boxplot(data)
+    ax.set_xticks(range(1, len(labels) + 1), labels)
+    ax.set_ylabel("normalised by the maximum")
+    ax.grid(alpha=0.3)
+    return fig
+
+
+#: tables a section adds to the page (name → (rows, caption))
+TABLES: dict[str, tuple[list[dict[str, Any]], str]] = {}
 
 
 # --------------------------------------------------------------------------------------- papers A, B

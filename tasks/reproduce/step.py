@@ -1,9 +1,10 @@
 """The step of the reproduce stage: compute every row and figure, write ``reproduce.html`` and ``reproduce.json``.
 
-Covered now: paper D (NEDC measures and power figures, P1–P3 with residuals and solve times),
-paper C (Table 4's NEDC column, the three-step method on FTP-75 → NEDC, the fuel study), paper B
-(UDP round trips), paper A (said: not modelled). Not yet: paper C's Tables 2–3, Figs. 10–14 and
-Table 4's candidate and equivalent columns, Fig. 6's boxplot. The page lists them as such.
+Covered: paper D (NEDC measures and power figures, P1–P3 with residuals and solve times),
+paper C (the fleet's categories, a TPM, candidates and equivalents of Mixed, Urban and Short with
+Table 4, the three-step method on them, Table 4's NEDC column, the fuel study with its figures and
+coefficients), paper B (UDP round trips), paper A (said: not modelled). What is not reproduced
+yet is listed on the page (:data:`NOT_YET`).
 """
 
 from __future__ import annotations
@@ -16,12 +17,9 @@ from pathlib import Path
 from typing import Any, Callable
 
 from equicycle.jsonable import jsonable
-from tasks.reproduce.rows import SECTIONS, Row
+from tasks.reproduce.rows import SECTIONS, TABLES, Row
 
-NOT_YET = ["paper C Tables 2–3 (the category split of a fleet) and Fig. 10 (the TPM)",
-           "paper C Fig. 11 and Figs. 12–14 with Table 4's candidate and equivalent columns (Mixed, Urban, Short)",
-           "paper C §5.4: the three-step method on the Figs. 12–14 candidates",
-           "paper C Fig. 6 (the boxplot of the fuel study) and the regression coefficients b"]
+NOT_YET = ["the three-step method (paper C §5.4) reaching the paper's residuals: ours is reported, failing"]
 
 
 @dataclass
@@ -41,7 +39,8 @@ class ReproduceResult:
     def to_dict(self) -> dict[str, Any]:
         return jsonable({"html": self.html, "json": self.json, "seconds": self.seconds,
                          "n_rows": len(self.rows), "tight_failures": [r.to_dict() for r in self.tight_failures],
-                         "rows": [r.to_dict() for r in self.rows], "not_yet": NOT_YET})
+                         "rows": [r.to_dict() for r in self.rows], "tables": {k: v[0] for k, v in TABLES.items()},
+                         "not_yet": NOT_YET})
 
 
 def reproduce(out_dir: str | Path, quick: bool = False,
@@ -54,6 +53,7 @@ def reproduce(out_dir: str | Path, quick: bool = False,
     out.mkdir(parents=True, exist_ok=True)
     rows: list[Row] = []
     figures: dict[str, tuple[bytes, str]] = {}
+    TABLES.clear()
     sections: list[tuple[str, list[Row]]] = []
     for i, (title, fn) in enumerate(SECTIONS):
         if progress is not None:
@@ -103,6 +103,14 @@ def _page(sections: list[tuple[str, list[Row]]], figures: dict[str, tuple[bytes,
                 cells.append(f"<td{cls}>{e(txt)}</td>")
             parts.append(f"<tr>{''.join(cells)}</tr>")
         parts.append("</table>")
+        for name, (tab, caption) in TABLES.items():
+            if caption.startswith(f"Paper {title.split()[1]}") and tab:
+                cols = list(tab[0])
+                parts.append(f"<p><b>{e(caption)}</b></p><table><tr>{''.join(f'<th>{e(c)}</th>' for c in cols)}</tr>")
+                for r in tab:
+                    parts.append("<tr>" + "".join(f"<td>{e(f'{r[c]:.4g}' if isinstance(r[c], float) else str(r[c]))}</td>"
+                                                  for c in cols) + "</tr>")
+                parts.append("</table>")
         for name, (png, caption) in figures.items():
             if caption.startswith(f"Paper {title.split()[1]}"):
                 parts.append(f"<figure><img alt='{e(name)}' src='data:image/png;base64,"

@@ -92,6 +92,34 @@ def micro_trips(drives: Sequence[FloatArray]) -> list[FloatArray]:
     return out
 
 
+def markov_study_cycles(tpm: Any, n: int, seed: int, vehicle: Any, duration_s: float) -> tuple[list[Cycle], int]:
+    """``n`` raw chains of ``tpm`` (stopped at the first standstill after ``duration_s``) and how
+    many were capped (never back at standstill) and skipped."""
+    from tasks.markov.generate import compile_chain, generate_states
+
+    chain = compile_chain(tpm, vehicle=load_vehicle(vehicle))
+    cycles: list[Cycle] = []
+    k0, capped = 0, 0
+    label = tpm.meta.get("category") or "fleet"
+    while len(cycles) < n:  # chains that never return to standstill (capped) are skipped
+        if k0 > 20 * n:
+            raise InputError(f"--generate {n}: only {len(cycles)} of {k0} Markov chains returned to "
+                             f"standstill; use a longer --duration or --cycles DIR")
+        batch = range(k0, k0 + (n - len(cycles)) + 8)
+        states = generate_states(chain, seed, batch, duration_s)
+        for k in batch:
+            st = states.get(k)
+            if st is None:
+                capped += 1
+                continue
+            if len(cycles) < n:
+                v = np.asarray(tpm.trace(st), dtype=float)
+                cycles.append(cycle_from_arrays(f"gen_s{seed}_k{k:04d}", np.arange(v.size, dtype=float), v,
+                                                source=f"markov chain {k} of seed {seed}, TPM of {label}"))
+        k0 = batch.stop
+    return cycles, capped
+
+
 def generate_study_cycles(n: int, seed: int = 0, vehicle: Any = None, duration_s: float = 600.0,
                           fleet_dir: str | Path | None = None, method: str = "auto") -> tuple[list[Cycle], dict[str, Any]]:
     """``n`` cycles for the study and a description of how they were made (``source``).
@@ -110,32 +138,13 @@ def generate_study_cycles(n: int, seed: int = 0, vehicle: Any = None, duration_s
     veh = load_vehicle(vehicle)
     if method in ("auto", "markov"):
         try:
-            from tasks.markov.generate import compile_chain, generate_states
             from tasks.markov.tpm import build_tpm
         except ImportError:
             if method == "markov":
                 raise InputError("the Markov stage (tasks.markov) is not available; use method='microtrips'") from None
         else:
             tpm = build_tpm(drives, dt_s=1.0, category="fleet", source=str(folder))
-            chain = compile_chain(tpm, vehicle=veh)
-            cycles = []
-            k0, capped = 0, 0
-            while len(cycles) < n:  # chains that never return to standstill (capped) are skipped
-                if k0 > 20 * n:
-                    raise InputError(f"--generate {n}: only {len(cycles)} of {k0} Markov chains returned to "
-                                     f"standstill; use a longer --duration or --cycles DIR")
-                batch = range(k0, k0 + (n - len(cycles)) + 8)
-                states = generate_states(chain, seed, batch, duration_s)
-                for k in batch:
-                    st = states.get(k)
-                    if st is None:
-                        capped += 1
-                        continue
-                    if len(cycles) < n:
-                        v = np.asarray(tpm.trace(st), dtype=float)
-                        cycles.append(cycle_from_arrays(f"gen_s{seed}_k{k:04d}", np.arange(v.size, dtype=float), v,
-                                                        source=f"markov chain {k} of seed {seed}, TPM of {folder.name}"))
-                k0 = batch.stop
+            cycles, capped = markov_study_cycles(tpm, n, seed, veh, duration_s)
             return cycles, {"source": "markov", "fleet": str(folder), "n_drives": len(drives),
                             "tpm_states": int(tpm.meta.get("n_states", 0)), "duration_s": duration_s, "seed": seed,
                             "chains_capped": capped}
