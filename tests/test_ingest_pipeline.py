@@ -405,3 +405,37 @@ def test_a_batch_that_stages_its_samples_in_chunks_commits_the_same_dataset(tmp_
     assert a.drives(columns=["drive_id", "n_samples"]).sort_by("drive_id").equals(
         b.drives(columns=["drive_id", "n_samples"]).sort_by("drive_id"))
     assert b.history()[0]["n_samples"] == chunked.n_samples == plain.n_samples
+
+
+def test_four_concurrent_overlapping_ingests_into_a_local_warehouse_record_each_file_once(tmp_path):
+    """Four runs take their duplicate snapshot together (a barrier at their first file), then race to
+    commit under the warehouse's commit lock: every file's drives go in once, every run reports the rest."""
+    import threading
+
+    root = tmp_path / "wh"
+    vehicles = [CMAP / v for v in ("4033363_1", "4115766_2", "4116361_1", "4105836_2")]
+    batches = [[vehicles[i], vehicles[(i + 1) % 4]] for i in range(4)]  # every folder in two batches
+    barrier = threading.Barrier(4, timeout=60)
+    entered: set[int] = set()
+
+    def first_file(_p):
+        if threading.get_ident() not in entered:
+            entered.add(threading.get_ident())
+            barrier.wait()
+
+    results = [None] * 4
+    threads = [threading.Thread(target=lambda i=i: results.__setitem__(
+        i, ingest(batches[i], PROFILES / "cmap.yaml", root, progress=False, on_file=first_file))) for i in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(180)
+    assert all(r is not None for r in results)
+    wh = Warehouse(root)
+    d = wh.drives(columns=["drive_id", "source_sha256"])
+    assert len(d["drive_id"].to_pylist()) == len(set(d["drive_id"].to_pylist()))
+    files = wh.files()["sha256"].to_pylist()
+    assert len(files) == len(set(files))
+    ingested = [r["sha256"] for res in results for r in res.ingested]
+    assert len(ingested) == len(set(ingested)) and set(ingested) == set(files)
+    assert sum(len(res.duplicates) for res in results) == len(ingested)  # each file also came in a second batch

@@ -125,8 +125,13 @@ def test_a_refresh_into_an_s3_warehouse_equals_the_local_ingest_and_a_second_one
     assert {t["category"] for t in first["tpms"] if t["action"] == "built"} >= {"urban"}
     ids = sorted(Warehouse(root).drives(columns=["drive_id"])["drive_id"].to_pylist())
     assert ids == sorted(both["local"]["ingest"].drive_ids)
-    second = refresh_fleet_db(sources=sources, warehouse=root, report_dir=str(tmp_path / "r2"))
+    second = refresh_fleet_db(sources=sources, warehouse=root, report_dir=f"{root}/reports")  # in the bucket too
     assert second["n_new"] == 0 and second["version_after"] == 0 and not second["new_version"]
+    import pyarrow.fs as pafs
+
+    fs, key = pafs.FileSystem.from_uri(second["report"]["markdown"])
+    with fs.open_input_stream(key) as f:
+        assert f.read().decode().startswith("# Fleet DB refresh")
 
 
 _INGEST = """

@@ -54,6 +54,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import json
+import os
 import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -116,6 +117,11 @@ class Warehouse:
         root = str(path) if path is not None else default_warehouse()
         if not _is_uri(root):
             root = str(Path(root).expanduser().resolve())
+        elif root.startswith(("s3://", "s3a://")) and not (os.environ.get("AWS_CONDITIONAL_PUT")
+                                                           or os.environ.get("AWS_S3_LOCKING_PROVIDER")):
+            # delta-rs's safe commits on S3 (and S3-compatible stores): a conditional PUT of each log
+            # entry; without it (or a locking provider) two writers could both commit one version
+            os.environ["AWS_CONDITIONAL_PUT"] = "etag"
         self.root = root.rstrip("/") or "/"
         self.storage_options = storage_options
 

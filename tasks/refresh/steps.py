@@ -195,17 +195,27 @@ def rebuild_changed_tpms(warehouse: str | None, rules: Any = None, vehicle: Any 
 
 
 def write_refresh_report(report_dir: str | Path, report: dict[str, Any]) -> dict[str, str]:
-    """``refresh-<UTC time>.json`` and ``.md`` in ``report_dir``; returns their paths."""
+    """``refresh-<UTC time>.json`` and ``.md`` in ``report_dir`` — a local folder or a URI
+    (``s3://…``, beside an object-store warehouse) through pyarrow's filesystems; returns their paths."""
     from datetime import datetime, timezone
 
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
+    texts = {"json": json.dumps(jsonable(report), indent=2) + "\n", "markdown": refresh_markdown(report)}
+    names = {"json": f"refresh-{stamp}.json", "markdown": f"refresh-{stamp}.md"}
+    if "://" in str(report_dir):
+        import pyarrow.fs as pafs
+
+        fs, base = pafs.FileSystem.from_uri(str(report_dir).rstrip("/"))
+        fs.create_dir(base, recursive=True)
+        for k, text in texts.items():
+            with fs.open_output_stream(f"{base}/{names[k]}") as out:
+                out.write(text.encode())
+        return {k: f"{str(report_dir).rstrip('/')}/{names[k]}" for k in texts}
     d = Path(report_dir)
     d.mkdir(parents=True, exist_ok=True)
-    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
-    pj = d / f"refresh-{stamp}.json"
-    pj.write_text(json.dumps(jsonable(report), indent=2) + "\n")
-    pm = pj.with_suffix(".md")
-    pm.write_text(refresh_markdown(report))
-    return {"json": str(pj), "markdown": str(pm)}
+    for k, text in texts.items():
+        (d / names[k]).write_text(text)
+    return {k: str(d / names[k]) for k in texts}
 
 
 def _cell(text: Any) -> str:
