@@ -75,7 +75,8 @@ def order_cmd(order: Path = typer.Argument(..., help="order JSON file (schema: s
 def refresh_cmd(landing: Optional[Path] = typer.Option(None, "--landing",
                                                        help="landing folder (sub-folders with profile.yaml, or sources.yaml)"),
                 warehouse: Optional[str] = WAREHOUSE,
-                report_dir: str = typer.Option("out/refresh", "--report-dir", help="where refresh reports go (a folder or a URI such as s3://bucket/reports)"),
+                report_dir: str = typer.Option("out/refresh", "--report-dir",
+                                               help="where refresh reports go (a folder or a URI: s3://bucket/reports)"),
                 vehicle: str = typer.Option("paper-d", "--vehicle", help="reference vehicle of the statistics"),
                 rules: Optional[str] = typer.Option(None, "--rules", help="category rules file (YAML)"),
                 json_out: bool = JSON) -> None:
