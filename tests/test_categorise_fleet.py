@@ -214,3 +214,18 @@ def test_prefect_tasks_return_small_results(fleet):
     s = tpm_task.fn("long", fleet.wh.root)
     assert s["category"] == "long" and isinstance(s["tpm_id"], str)
     assert table_version(fleet.wh, "drive_stats") == 1
+
+
+def test_a_tpm_built_from_the_warehouse_in_small_chunks_is_the_same_file(fleet, tmp_path, monkeypatch):
+    """The store reads and counts a category's drives DRIVES_PER_CHUNK at a time; with chunks of 17
+    drives the urban TPM of the fleet is the same TPM, to the byte."""
+    import tasks.categorise.tpm_store as store
+
+    ref = store.get_or_build_tpm(fleet.wh, "urban", version=1)
+    stored = Path(store.tpm_path(fleet.wh, ref.meta["tpm_id"])).read_bytes()
+    monkeypatch.setattr(store, "DRIVES_PER_CHUNK", 17)
+    monkeypatch.setattr(store, "file_exists", lambda path: False)  # build again, do not reuse
+    monkeypatch.setattr(store, "tpm_path", lambda wh, tid: str(tmp_path / f"{tid}.parquet"))
+    again = store.get_or_build_tpm(fleet.wh, "urban", version=1)
+    assert again.meta["n_drives"] > 17 and not again.meta["reused"]
+    assert (tmp_path / f"{again.meta['tpm_id']}.parquet").read_bytes() == stored

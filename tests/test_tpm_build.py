@@ -198,3 +198,26 @@ def test_load_of_a_non_tpm_file_raises(tmp_path):
         TransitionMatrix.load(tmp_path / "x.parquet")
     with pytest.raises(InputError, match="does not exist"):
         TransitionMatrix.load(tmp_path / "missing.parquet")
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), chunk=st.integers(1, 7))
+def test_a_tpm_counted_chunk_by_chunk_equals_the_one_shot_build(seed, chunk, tmp_path_factory):
+    """Chunks of drives on their own grids, moved onto the common grid and added: the same counts,
+    grid, metadata and file bytes as build_tpm of all drives (one-sample drives included)."""
+    from tasks.markov.tpm import build_tpm_chunked
+
+    rng = np.random.default_rng(seed)
+    drives = []
+    for _ in range(int(rng.integers(1, 12))):
+        n = int(rng.choice([1, 2, int(rng.integers(3, 200))]))
+        drives.append(np.abs(np.cumsum(rng.normal(0, 1.5, n))) * rng.uniform(0.2, 3.0))
+    whole = build_tpm(drives, tpm_id="x", category="c")
+    parts = build_tpm_chunked((drives[k:k + chunk] for k in range(0, len(drives), chunk)), tpm_id="x", category="c")
+    assert (parts.n_speed, parts.n_accel, parts.accel_min_mps2) == (whole.n_speed, whole.n_accel, whole.accel_min_mps2)
+    assert_array_equal(parts.indptr, whole.indptr)
+    assert_array_equal(parts.indices, whole.indices)
+    assert_array_equal(parts.counts, whole.counts)
+    assert parts.meta == whole.meta
+    d = tmp_path_factory.mktemp("tpm")
+    assert open(parts.save(d / "a.parquet"), "rb").read() == open(whole.save(d / "b.parquet"), "rb").read()

@@ -35,10 +35,12 @@ from tasks.categorise.categories import Rules, categorise
 from tasks.categorise.rules import definition_hash, definitions, resolve
 from tasks.categorise.stats import _dataset_version, vehicle_hash
 from tasks.categorise.store import append_table, read_table
-from tasks.markov.tpm import TransitionMatrix, build_tpm, file_exists, forward_accel
+from tasks.markov.tpm import TransitionMatrix, build_tpm_chunked, file_exists, forward_accel
 from tasks.vehicle import Vehicle, load_vehicle
 
 INDEX = "tpm_index"
+#: drives read and counted at a time when a TPM is built (bounded memory; the TPM does not depend on it)
+DRIVES_PER_CHUNK = 2000
 
 
 def tpm_path(wh: Any, tpm_id: str) -> str:
@@ -101,11 +103,12 @@ def get_or_build_tpm(wh: Any, category: str, version: int | None = None, rules: 
         raise InputError(f"category {category!r} has no drives at dataset version {dv}; check the rules or "
                          "ingest more drives (`equicycle categorise` shows the counts)", where="tpm build",
                          category=category, dataset_version=dv)
-    speeds = [v for _, v in wh.iter_drive_speeds(dv, drive_ids=members)]
     ids_hash = hashlib.sha256("\n".join(members).encode()).hexdigest()[:16]
-    tpm = build_tpm(speeds, dt_s=dt_s, speed_bin_kmh=speed_bin_kmh, accel_bin_mps2=accel_bin_mps2,
-                    tpm_id=tid, category=category, category_hash=chash, definition=canon, dataset_version=dv,
-                    drive_ids_sha256=ids_hash, vehicle=veh.name)
+    chunks = ([v for _, v in wh.iter_drive_speeds(dv, drive_ids=members[k:k + DRIVES_PER_CHUNK])]
+              for k in range(0, len(members), DRIVES_PER_CHUNK))  # one chunk of samples in memory at a time
+    tpm = build_tpm_chunked(chunks, dt_s=dt_s, speed_bin_kmh=speed_bin_kmh, accel_bin_mps2=accel_bin_mps2,
+                            tpm_id=tid, category=category, category_hash=chash, definition=canon, dataset_version=dv,
+                            drive_ids_sha256=ids_hash, vehicle=veh.name)
     tpm.save(path)
     m = tpm.meta
     row = {"tpm_id": tid, "category": category, "category_hash": chash,

@@ -59,7 +59,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -425,6 +425,63 @@ def build_tpm(drives: Iterable[np.ndarray], dt_s: float = 1.0, speed_bin_kmh: fl
                             accel_min_mps2=float((m0 - 0.5) * accel_bin_mps2), n_accel=n_accel,
                             indptr=indptr, indices=cols.astype(np.int64), counts=cnt.astype(np.int64),
                             meta=info)
+
+
+def build_tpm_chunked(chunks: Iterable[Sequence[np.ndarray]], dt_s: float = 1.0, speed_bin_kmh: float = 1.0,
+                      accel_bin_mps2: float = 0.2, **meta: Any) -> TransitionMatrix:
+    """:func:`build_tpm` of all the drives of ``chunks`` (an iterable of lists of drives), holding one
+    chunk at a time: each chunk is counted on its own grid, then the counts are moved onto the
+    common grid (the largest speed bin, the widest acceleration range) and added. Drives are never
+    split across chunks, so every count, the grid and the metadata equal :func:`build_tpm` of all
+    the drives at once (tested), while memory is bounded by the largest chunk."""
+    parts: list[tuple[TransitionMatrix, IntArray]] = []
+    for chunk in chunks:
+        drives = [np.asarray(d, dtype=float).reshape(-1) for d in chunk]
+        drives = [d for d in drives if d.size]
+        if not drives:
+            continue
+        part = build_tpm(drives, dt_s=dt_s, speed_bin_kmh=speed_bin_kmh, accel_bin_mps2=accel_bin_mps2, **meta)
+        src = np.repeat(np.arange(part.n_states, dtype=np.int64), np.diff(part.indptr))
+        lone = [d for d in drives if d.size == 1]  # a one-sample drive is visited without any transition
+        extra = np.atleast_1d(part.state_of(np.concatenate(lone), np.zeros(len(lone)))) if lone else np.zeros(0, np.int64)
+        parts.append((part, np.unique(np.concatenate([src, part.indices, np.asarray(extra, np.int64)]))))
+    if not parts:
+        raise InputError("build_tpm: no drives (or only empty ones) to build a TPM from; check the category and "
+                         "dataset version", where="build_tpm")
+    if len(parts) == 1:
+        return parts[0][0]
+    b = float(accel_bin_mps2)
+    m0s = [int(round(p.accel_min_mps2 / b + 0.5)) for p, _ in parts]
+    m0 = min(m0s)
+    n_accel = max(m + p.n_accel for (p, _), m in zip(parts, m0s)) - m0
+    n_speed = max(p.n_speed for p, _ in parts)
+    n_states = n_speed * n_accel
+
+    def to_global(ids: IntArray, p: TransitionMatrix, m: int) -> IntArray:
+        i, j = np.divmod(ids, p.n_accel)
+        return i * n_accel + (j + m - m0)
+
+    keys, counts, visited = [], [], []
+    for (p, vis), m in zip(parts, m0s):
+        src = np.repeat(np.arange(p.n_states, dtype=np.int64), np.diff(p.indptr))
+        keys.append(to_global(src, p, m) * n_states + to_global(p.indices, p, m))
+        counts.append(p.counts)
+        visited.append(to_global(vis, p, m))
+    uniq, inv = np.unique(np.concatenate(keys), return_inverse=True)
+    cnt = np.bincount(inv, weights=np.concatenate(counts).astype(float)).astype(np.int64)
+    rows, cols = uniq // n_states, uniq % n_states
+    indptr = np.zeros(n_states + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=n_states), out=indptr[1:])
+    n_visited = int(np.unique(np.concatenate(visited)).size)
+    info = dict(parts[0][0].meta)
+    info.update({"n_drives": sum(int(p.meta["n_drives"]) for p, _ in parts),
+                 "n_samples": sum(int(p.meta["n_samples"]) for p, _ in parts),
+                 "n_transitions": sum(int(p.meta["n_transitions"]) for p, _ in parts),
+                 "n_states": n_visited, "n_states_visited": n_visited,
+                 "n_states_live": int(np.count_nonzero(np.diff(indptr)))})
+    return TransitionMatrix(speed_bin_mps=parts[0][0].speed_bin_mps, accel_bin_mps2=b, n_speed=n_speed,
+                            accel_min_mps2=float((m0 - 0.5) * b), n_accel=n_accel, indptr=indptr,
+                            indices=cols.astype(np.int64), counts=cnt, meta=info)
 
 
 def drive_states(tpm: TransitionMatrix, v: npt.ArrayLike, dt_s: float = 1.0, clip: bool = False) -> IntArray:
