@@ -291,14 +291,7 @@ def deliver(stage_dir: str, out_root: str | Path, order_id: str) -> str:
 def relative_paths(obj: Any, root: str) -> Any:
     """Every path string under ``root`` in a nested record made relative to ``root`` (what a delivery's
     own files say, so they stay valid wherever the delivery folder is moved)."""
-    prefix = str(root).rstrip("/") + "/"
-    if isinstance(obj, str):
-        return obj[len(prefix):] if obj.startswith(prefix) else obj
-    if isinstance(obj, list):
-        return [relative_paths(x, root) for x in obj]
-    if isinstance(obj, dict):
-        return {k: relative_paths(v, root) for k, v in obj.items()}
-    return obj
+    return rebase_paths(obj, str(root).rstrip("/") + "/", "")
 
 
 def rebase_paths(obj: Any, old: str, new: str) -> Any:
