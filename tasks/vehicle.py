@@ -280,6 +280,20 @@ class _NumpyOps:
         return np.maximum(a, b)
 
 
+class ScalarOps:
+    """Plain-float operations for :func:`v_coast` and :func:`a_max_mps2` in sequential loops
+    (a trace rebuilt sample by sample), where numpy's per-call overhead dominates."""
+
+    tan = staticmethod(math.tan)
+    atan = staticmethod(math.atan)
+    fmax = staticmethod(max)
+    fmin = staticmethod(min)
+
+    @staticmethod
+    def if_else(cond: bool, a: float, b: float) -> float:
+        return a if cond else b
+
+
 def v_coast(veh: Vehicle, v_prev: Any, dt: float = 1.0, ops: Any = None) -> Any:
     """Speed after coasting (F = 0) for Δt from ``v_prev`` [m/s] → [m/s].
 

@@ -1,5 +1,5 @@
-"""``equicycle reproduce --quick``: the page and reproduce.json are written, and every tight row passes
-except the three-step method's, which issue 15 leaves open (it must still be reported, with its residual)."""
+"""``equicycle reproduce --quick``: the page and reproduce.json are written, and every tight row passes,
+the three-step method's on the three candidates included."""
 
 from __future__ import annotations
 
@@ -21,9 +21,9 @@ def test_reproduce_quick_writes_the_page_and_the_tight_rows_pass(tmp_path, capsy
     assert rows[("§6 NEDC-1220", "α [m²/s²]")]["verdict"] == "pass"
     assert rows[("P1 (Fig. 2)", "free variables")]["ours"] == 870
     assert rows[("Table 4 NEDC", "F̄_m [J/m]")]["verdict"] == "pass"
-    failing = [(r["item"], r["quantity"]) for r in on_disk["tight_failures"]]
-    assert all(item.startswith("§5.4 three-step") for item, _ in failing), failing
-    assert code == (3 if failing else 0)  # a failing tight row is never a success
+    assert on_disk["tight_failures"] == [] and code == 0, on_disk["tight_failures"]
+    three = [r for r in on_disk["rows"] if r["item"].startswith("§5.4 three-step on the")]
+    assert len(three) == 3 and all(r["kind"] == "tight" and r["verdict"] == "pass" for r in three)
     for r in on_disk["rows"]:
         if r["kind"] == "qualitative":
             assert r["verdict"] in ("holds", "does not hold") and r["why"]

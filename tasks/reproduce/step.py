@@ -3,8 +3,7 @@
 Covered: paper D (NEDC measures and power figures, P1–P3 with residuals and solve times),
 paper C (the fleet's categories, a TPM, candidates and equivalents of Mixed, Urban and Short with
 Table 4, the three-step method on them, Table 4's NEDC column, the fuel study with its figures and
-coefficients), paper B (UDP round trips), paper A (said: not modelled). What is not reproduced
-yet is listed on the page (:data:`NOT_YET`).
+coefficients), paper B (UDP round trips), paper A (said: not modelled).
 """
 
 from __future__ import annotations
@@ -18,9 +17,6 @@ from typing import Any, Callable
 
 from equicycle.jsonable import jsonable
 from tasks.reproduce.rows import SECTIONS, TABLES, Row
-
-NOT_YET = ["the three-step method (paper C §5.4) reaching the paper's residuals: ours is reported, failing"]
-
 
 @dataclass
 class ReproduceResult:
@@ -39,8 +35,7 @@ class ReproduceResult:
     def to_dict(self) -> dict[str, Any]:
         return jsonable({"html": self.html, "json": self.json, "seconds": self.seconds,
                          "n_rows": len(self.rows), "tight_failures": [r.to_dict() for r in self.tight_failures],
-                         "rows": [r.to_dict() for r in self.rows], "tables": {k: v[0] for k, v in TABLES.items()},
-                         "not_yet": NOT_YET})
+                         "rows": [r.to_dict() for r in self.rows], "tables": {k: v[0] for k, v in TABLES.items()}})
 
 
 def reproduce(out_dir: str | Path, quick: bool = False,
@@ -115,6 +110,5 @@ def _page(sections: list[tuple[str, list[Row]]], figures: dict[str, tuple[bytes,
             if caption.startswith(f"Paper {title.split()[1]}"):
                 parts.append(f"<figure><img alt='{e(name)}' src='data:image/png;base64,"
                              f"{base64.b64encode(png).decode()}'/><figcaption>{e(caption)}</figcaption></figure>")
-    parts.append("<h2>Not reproduced yet</h2><ul>" + "".join(f"<li>{e(x)}</li>" for x in NOT_YET) + "</ul>")
     parts.append("</body></html>\n")
     return "".join(parts)

@@ -1,4 +1,4 @@
-"""Transformation of cycles to equivalence targets (paper D): NLP with CasADi + IPOPT, three-step baseline.
+"""Transformation of cycles to equivalence targets (paper D): NLP with CasADi + IPOPT, the three-step method of paper C.
 
 Public names are re-exported here; see :mod:`tasks.transform.core` for :func:`transform`.
 """

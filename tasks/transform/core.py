@@ -125,7 +125,7 @@ def transform(cycle: Cycle, targets: Mapping[str, float], vehicle: Vehicle | str
     vehicle : parameter set Ω (preset name, file, Vehicle; default ``paper-d``).
     inserts : (segment speeds [m/s], start time [s]) pairs; each segment replaces the samples
         from its start time on and is kept fixed.
-    method : ``nlp`` (CasADi + IPOPT) or ``three-step`` (baseline, α β γ only).
+    method : ``nlp`` (CasADi + IPOPT) or ``three-step`` (paper C §5.4, α β γ only).
     options : :class:`TransformOptions` or a mapping of its fields.
 
     Raises
