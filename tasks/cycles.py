@@ -11,6 +11,12 @@ which interpolates onto the median step and records ``resampled=True``); time th
 one speed column (several that disagree are an error naming them); no negative or non-finite
 speed. Speeds above :data:`PLAUSIBLE_MAX_SPEED_MPS` are a warning in ``meta["warnings"]`` (the
 CLI prints it; ``--strict`` makes it an error).
+
+Grade (:mod:`tasks.grade`): a ``grade_frac`` column (or FASTSim's ``grade``) gives the grade
+p = tan θ under every sample. With a ``distance_m`` column as well the grade belongs to the road
+(by distance, ``grade_by="distance"``): a transformed trace meets the grade of the place it has
+reached. Without one it belongs to the samples (``grade_by="time"``). A cycle without a grade
+column is flat (``grade_frac is None``) and says so.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ import pyarrow.parquet as pq
 from equicycle.errors import CycleError, UnitError, UnknownCycleError
 from equicycle.paths import CYCLES_DIR
 from equicycle.units import SPEED_UNITS, TIME_UNITS
-from schemas.cycle import CYCLE_SCHEMA
+from schemas.cycle import CYCLE_GRADE_FIELDS, CYCLE_SCHEMA
 
 
 CATALOG_FILE = "catalog.json"
@@ -68,6 +74,9 @@ class Cycle:
     dt_s : sample time Δt. [s]
     t0_s : time of the first sample. [s]
     source : provenance (repository, file, licence) or file path.
+    grade_frac : grade p = tan θ under every sample, or ``None`` (flat). [-]
+    grade_by : ``time`` (the grade belongs to the samples) or ``distance`` (to the road: see
+        :meth:`road_profile` and :meth:`with_speed`).
     """
 
     name: str
@@ -76,11 +85,51 @@ class Cycle:
     t0_s: float = 0.0
     source: str = ""
     meta: dict[str, Any] = field(default_factory=dict)
+    grade_frac: npt.NDArray[np.float64] | None = None
+    grade_by: str = "time"
 
     def __post_init__(self) -> None:
+        from tasks.grade import MAX_PLAUSIBLE_GRADE
         from tasks.measures import check_speed
 
         self.speed_mps = check_speed(np.asarray(self.speed_mps, dtype=float).reshape(-1), self.dt_s, self.name)
+        if self.grade_by not in ("time", "distance"):
+            raise CycleError(f"{self.name}: grade_by must be 'time' or 'distance', not {self.grade_by!r}")
+        if self.grade_frac is not None:
+            g = np.asarray(self.grade_frac, dtype=float).reshape(-1)
+            if g.size != self.speed_mps.size:
+                raise CycleError(f"{self.name}: {g.size} grades for {self.speed_mps.size} speeds")
+            bad = ~np.isfinite(g) | (np.abs(g) > MAX_PLAUSIBLE_GRADE)
+            if bad.any():
+                k = int(np.flatnonzero(bad)[0])
+                raise CycleError(f"{self.name}: grade {g[k]!r} at sample {k} is not a road grade (|p| ≤ "
+                                 f"{MAX_PLAUSIBLE_GRADE}, rise over run: is it in %?)", sample=k)
+            self.grade_frac = g
+
+    @property
+    def is_flat(self) -> bool:
+        return self.grade_frac is None
+
+    def road_profile(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """(distance at the end of every sample [m], grade there [-]): the road this cycle drives."""
+        from tasks.grade import distance_m
+
+        if self.grade_frac is None:
+            raise CycleError(f"{self.name}: the cycle is flat; it has no road profile")
+        return distance_m(self.speed_mps, self.dt_s), self.grade_frac
+
+    def with_speed(self, speed_mps: npt.ArrayLike, name: str | None = None, **kw: Any) -> "Cycle":
+        """A cycle with new speeds and this one's grade: the same grade per sample (by time) or the
+        grade of the road at the new trace's travelled distance (by distance)."""
+        from tasks.grade import distance_m, grade_at_distance
+
+        v = np.asarray(speed_mps, dtype=float)
+        g = self.grade_frac
+        if g is not None and self.grade_by == "distance":
+            g = grade_at_distance(*self.road_profile(), distance_m(v, self.dt_s))
+        return Cycle(name or self.name, v, self.dt_s, kw.pop("t0_s", self.t0_s), kw.pop("source", self.source),
+                     kw.pop("meta", dict(self.meta)), grade_frac=None if g is None else np.array(g),
+                     grade_by=self.grade_by)
 
     @property
     def t_s(self) -> npt.NDArray[np.float64]:
@@ -144,6 +193,8 @@ def resolve_cycle(spec: "str | Path | Cycle", speed_unit: str | None = None, dt_
 # file I/O
 # ---------------------------------------------------------------------------------------
 _UNIT_COLUMNS = (("speed_mps", "mps"), ("speed_kmh", "kmh"), ("speed_mph", "mph"))
+#: grade columns of a cycle file (rise over run), in order of preference
+GRADE_COLUMNS = ("grade_frac", "grade")
 
 
 def _speed_column(columns: list[str], speed_column: str | None, speed_unit: str | None) -> tuple[str, float]:
@@ -190,7 +241,8 @@ def _float_column(tab: Any, col: str, p: Path) -> np.ndarray:
 
 
 def cycle_from_arrays(name: str, t_s: npt.ArrayLike, speed_mps: npt.ArrayLike, source: str = "",
-                      resample: bool = False) -> Cycle:
+                      resample: bool = False, grade_frac: npt.ArrayLike | None = None,
+                      grade_by: str = "time") -> Cycle:
     """Build a Cycle from time [s] and speed [m/s] arrays, checking time and speed (see the module
     docstring); non-uniform steps are an error unless ``resample`` (then interpolated onto the median step)."""
     t = np.asarray(t_s, dtype=float)
@@ -224,11 +276,13 @@ def cycle_from_arrays(name: str, t_s: npt.ArrayLike, speed_mps: npt.ArrayLike, s
                              f"median step)", sample=k + 1, dt_s=dt)
         tn = t[0] + dt * np.arange(int(np.floor((t[-1] - t[0]) / dt + 1e-9)) + 1)
         v = np.interp(tn, t, v)
+        if grade_frac is not None:
+            grade_frac = np.interp(tn, t, np.asarray(grade_frac, dtype=float))
         meta["resampled"] = True
     if v.max() > PLAUSIBLE_MAX_SPEED_MPS:
         meta["warnings"] = [f"{name}: speeds up to {v.max() * 3.6:.1f} km/h, above the plausible "
                             f"{PLAUSIBLE_MAX_SPEED_MPS * 3.6:.0f} km/h for a road vehicle (a wrong unit?)"]
-    return Cycle(name, v, round(dt, 9), float(t[0]), source, meta)
+    return Cycle(name, v, round(dt, 9), float(t[0]), source, meta, grade_frac=grade_frac, grade_by=grade_by)
 
 
 def read_cycle(path: str | Path, name: str | None = None, speed_unit: str | None = None,
@@ -273,8 +327,11 @@ def read_cycle(path: str | Path, name: str | None = None, speed_unit: str | None
     else:
         raise CycleError(f"{p}: no time column {time_column!r} (columns: {cols}); add one, or give the sample step "
                          f"explicitly (--dt SECONDS)", where=str(p), columns=cols)
+    gcol = next((c for c in GRADE_COLUMNS if c in cols), None)
+    grade = _float_column(tab, gcol, p) if gcol else None
+    by = "distance" if grade is not None and "distance_m" in cols else "time"
     try:
-        return cycle_from_arrays(name, t, v, source=str(p), resample=resample)
+        return cycle_from_arrays(name, t, v, source=str(p), resample=resample, grade_frac=grade, grade_by=by)
     except CycleError as exc:
         raise CycleError(exc.message if exc.message.startswith(str(p)) else f"{p}: {exc.message}",
                          **exc.context) from None
@@ -289,9 +346,22 @@ def write_cycle(cycle: Cycle, path: str | Path, metadata: dict[str, str] | None 
                b"equicycle.source": cycle.source.encode()})
     for k, v in (metadata or {}).items():
         md[k.encode()] = str(v).encode()
-    tab = pa.table({"t_s": cycle.t_s, "speed_mps": cycle.speed_mps}, schema=CYCLE_SCHEMA.with_metadata(md))
-    pq.write_table(tab, p)
+    cols, schema = _columns(cycle)
+    pq.write_table(pa.table(cols, schema=schema.with_metadata(md)), p)
     return p
+
+
+def _columns(cycle: Cycle) -> tuple[dict[str, Any], pa.Schema]:
+    """The file's columns: t_s, speed_mps, and grade_frac (+ distance_m when by distance) if it has a grade."""
+    cols: dict[str, Any] = {"t_s": cycle.t_s, "speed_mps": cycle.speed_mps}
+    schema = CYCLE_SCHEMA
+    if cycle.grade_frac is not None:
+        cols["grade_frac"] = cycle.grade_frac
+        schema = schema.append(CYCLE_GRADE_FIELDS["grade_frac"])
+        if cycle.grade_by == "distance":
+            cols["distance_m"] = cycle.road_profile()[0]
+            schema = schema.append(CYCLE_GRADE_FIELDS["distance_m"])
+    return cols, schema
 
 
 def with_ext(stem: str | Path, ext: str) -> Path:
@@ -301,14 +371,17 @@ def with_ext(stem: str | Path, ext: str) -> Path:
 
 
 def write_cycle_files(cycle: Cycle, stem: Path, formats: Sequence[str], metadata: dict[str, Any]) -> list[str]:
-    """Write ``stem.parquet`` and/or ``stem.csv`` (``t_s,speed_mps``, exact ``repr`` floats)."""
+    """Write ``stem.parquet`` and/or ``stem.csv`` (``t_s,speed_mps`` [, ``grade_frac`` [, ``distance_m``]],
+    exact ``repr`` floats)."""
     paths = []
     stem.parent.mkdir(parents=True, exist_ok=True)
     if "parquet" in formats:
         paths.append(str(write_cycle(cycle, with_ext(stem, ".parquet"), metadata={k: str(v) for k, v in metadata.items()})))
     if "csv" in formats:
         p = with_ext(stem, ".csv")
-        lines = ["t_s,speed_mps"] + [f"{t!r},{v!r}" for t, v in zip(cycle.t_s.tolist(), cycle.speed_mps.tolist())]
+        cols, _ = _columns(cycle)
+        lines = [",".join(cols)] + [",".join(repr(x) for x in row)
+                                    for row in zip(*(np.asarray(c).tolist() for c in cols.values()))]
         p.write_text("\n".join(lines) + "\n")
         paths.append(str(p))
     return paths

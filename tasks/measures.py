@@ -12,6 +12,16 @@ set T of :func:`tasks.vehicle.modes`::
     β = Σ_{i∈T} v_i  Δt / x_tot          F̄_roll = m g c_r β           [N]
     γ = Σ_{i∈T} (v_i² − v_{i−1}²)/2 / x_tot   F̄_m = m γ               [N]
 
+On a grade (``grade``: p = tan θ per sample, :mod:`tasks.grade`) the modes see the slope, and the
+decomposition gains a fourth component, the potential energy gained in traction per metre::
+
+    δ = Σ_{i∈T} g sin θ_i v_i Δt / x_tot      F̄_grade = m δ             [N]
+
+so F̄ = F̄_air + F̄_roll + F̄_m + F̄_grade. α, β, γ keep their definitions (their traction set T
+is the one on the slope); δ extends them as γ does for the kinetic energy: m δ x_tot is the work
+the traction samples do against gravity. With no grade the keys ``delta`` and ``mtf_grade_n`` are
+absent; with θ ≡ 0 they are 0 and every other number is the flat one, bit for bit.
+
 γ is the kinetic energy gained during traction per metre: summed over one traction run the
 terms telescope to [v²/2] from the speed before the run to its last speed. The form is
 separable per sample, which keeps the transformation's Hessian banded. Power uses the same
@@ -28,6 +38,7 @@ import numpy as np
 import numpy.typing as npt
 
 from equicycle.errors import CycleError
+from tasks.grade import grade_statistics, sin_theta
 from tasks.vehicle import (
     BRAKING,
     IDLE,
@@ -45,6 +56,9 @@ FloatArray = npt.NDArray[np.float64]
 CRUISE_ACCEL_MPS2 = 0.1
 
 MTF_KEYS = ("alpha", "beta", "gamma", "mtf_air_n", "mtf_roll_n", "mtf_m_n", "mtf_total_n")
+#: the grade's measures, present when a grade is given
+GRADE_KEYS = ("delta", "mtf_grade_n", "elevation_gain_m", "elevation_loss_m", "elevation_gain_m_per_100km",
+              "mean_grade", "max_grade", "min_grade")
 
 
 def check_speed(v: npt.ArrayLike, dt: float = 1.0, where: str = "cycle") -> FloatArray:
@@ -69,10 +83,11 @@ def check_speed(v: npt.ArrayLike, dt: float = 1.0, where: str = "cycle") -> Floa
     return arr
 
 
-def abg(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0, mode: Any = None) -> tuple[FloatArray, FloatArray, FloatArray]:
+def abg(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0, mode: Any = None,
+        grade: Any = None) -> tuple[FloatArray, FloatArray, FloatArray]:
     """(α [m²/s²], β [-], γ [m/s²]) along the last axis; ``mode`` may be passed if known."""
     v = np.asarray(v, dtype=float)
-    m = modes(veh, v, dt) if mode is None else mode
+    m = modes(veh, v, dt, grade=grade) if mode is None else mode
     trac = m == TRACTION
     x_tot = v.sum(axis=-1) * dt
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -83,17 +98,31 @@ def abg(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0, mode: Any = None) -> tu
     return alpha, beta, gamma
 
 
-def mtf(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0) -> dict[str, Any]:
-    """α, β, γ and the mean tractive force components and total [N] (= J/m)."""
-    alpha, beta, gamma = abg(veh, v, dt)
+def delta(veh: Vehicle, v: npt.ArrayLike, dt: float, grade: npt.ArrayLike, mode: Any = None) -> FloatArray:
+    """δ = Σ_{i∈T} g sin θ_i v_i Δt / x_tot [m/s²]: potential energy gained in traction per metre and kg."""
+    v = np.asarray(v, dtype=float)
+    m = modes(veh, v, dt, grade=grade) if mode is None else mode
+    x_tot = v.sum(axis=-1) * dt
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(m == TRACTION, veh.g_mps2 * sin_theta(grade) * v, 0.0).sum(axis=-1) * dt / x_tot
+
+
+def mtf(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0, grade: Any = None) -> dict[str, Any]:
+    """α, β, γ (and δ on a grade) and the mean tractive force components and total [N] (= J/m)."""
+    m = modes(veh, np.asarray(v, dtype=float), dt, grade=grade)
+    alpha, beta, gamma = abg(veh, v, dt, mode=m)
     air = veh.k_air * alpha
     roll = veh.f_roll_n * beta
     mass = veh.mass_kg * gamma
-    return {"alpha": alpha, "beta": beta, "gamma": gamma, "mtf_air_n": air, "mtf_roll_n": roll,
-            "mtf_m_n": mass, "mtf_total_n": air + roll + mass}
+    out = {"alpha": alpha, "beta": beta, "gamma": gamma, "mtf_air_n": air, "mtf_roll_n": roll,
+           "mtf_m_n": mass, "mtf_total_n": air + roll + mass}
+    if grade is not None:
+        d = delta(veh, v, dt, grade, mode=m)
+        out.update({"delta": d, "mtf_grade_n": veh.mass_kg * d, "mtf_total_n": air + roll + mass + veh.mass_kg * d})
+    return out
 
 
-def power_measures(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0) -> dict[str, Any]:
+def power_measures(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0, grade: Any = None) -> dict[str, Any]:
     """P_avg [W] over the whole cycle, P_max [W], E_recup [J] (energy lost in braking).
 
     With P_k of :func:`tasks.vehicle.power_w` (energy-consistent: resistive power plus the
@@ -101,8 +130,8 @@ def power_measures(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0) -> dict[str,
     P_max = max P_k, E_recup = −Σ_{k∈braking} P_k Δt.
     """
     v = np.asarray(v, dtype=float)
-    p = power_w(veh, v, dt)
-    m = modes(veh, v, dt)
+    p = power_w(veh, v, dt, grade=0.0 if grade is None else grade)
+    m = modes(veh, v, dt, grade=grade)
     n = v.shape[-1]
     duration = n * dt
     return {
@@ -152,8 +181,8 @@ def statistics(v: npt.ArrayLike, dt: float = 1.0) -> dict[str, Any]:
     }
 
 
-def measure(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0, where: str = "cycle") -> dict[str, Any]:
-    """Every measure of one cycle (or a batch): MTF, power and statistics.
+def measure(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0, where: str = "cycle", grade: Any = None) -> dict[str, Any]:
+    """Every measure of one cycle (or a batch): MTF, power and statistics (and the grade's, with ``grade``).
 
     Raises :class:`~equicycle.errors.CycleError` on an empty trace, NaN/negative speed,
     or a cycle that never moves (α, β, γ are undefined when x_tot = 0).
@@ -161,11 +190,15 @@ def measure(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0, where: str = "cycle
     v = check_speed(v, dt, where)
     if np.any(v.sum(axis=-1) == 0):
         raise CycleError(f"{where}: the vehicle never moves (distance 0), so α, β, γ are undefined", where=where)
+    if grade is not None:
+        grade = np.broadcast_to(np.asarray(grade, dtype=float), v.shape)
     out: dict[str, Any] = {}
-    out.update(mtf(veh, v, dt))
-    out.update(power_measures(veh, v, dt))
+    out.update(mtf(veh, v, dt, grade))
+    out.update(power_measures(veh, v, dt, grade))
     out.update(statistics(v, dt))
-    m = modes(veh, v, dt)
+    if grade is not None:
+        out.update(grade_statistics(v, dt, grade))
+    m = modes(veh, v, dt, grade=grade)
     out["traction_share"] = (m == TRACTION).mean(axis=-1)
     out["idle_samples"] = (m == IDLE).sum(axis=-1)
     return _to_python(out) if v.ndim == 1 else out

@@ -6,11 +6,15 @@ measures, the candidate selection and the transformation constraints.
 
 Road load (METHOD §1), on a flat road unless ``grade`` is given::
 
-    F(t)   = F_air + F_roll + F_m (+ F_climb)
+    F(t)   = F_air + F_roll + F_m (+ F_grade)
     F_air  = ½ ρ_a c_d A_f (v + v0)²        v0 = head wind [m/s]
     F_roll = m g c_r                       only while v > 0
     F_m    = m a
-    F_climb = m g p                        p = grade (rise/run)
+    F_grade = m g sin θ                    p = tan θ = grade (rise/run), see tasks.grade
+
+With a grade, coasting and the modes see it too: a sample that holds its speed down a hill
+is coasting (or braking), not traction. With no grade (``None``) or θ ≡ 0 every function takes
+the flat code path, so every flat number is unchanged to the bit.
 
 or, when dyno coefficients are given, ``F_air + F_roll = F0 + F1 v + F2 v² + F3 v³ + F4 v⁴``.
 
@@ -34,6 +38,7 @@ import numpy as np
 import numpy.typing as npt
 
 from equicycle.errors import VehicleError
+from tasks.grade import is_flat, sin_theta
 from equicycle.units import KMH  # noqa: F401 - 1 km/h in m/s, re-exported
 
 FloatArray = npt.NDArray[np.float64]
@@ -201,7 +206,7 @@ def load_vehicle(spec: "str | Path | dict | Vehicle | None" = None) -> Vehicle:
 # road load and power
 # ---------------------------------------------------------------------------------------
 def resistance_n(veh: Vehicle, v: npt.ArrayLike, grade: npt.ArrayLike = 0.0) -> FloatArray:
-    """F_air + F_roll (+ F_climb) at speed ``v`` [m/s] → [N]. F_roll only while v > 0."""
+    """F_air + F_roll (+ F_grade = m g sin θ, p = tan θ) at speed ``v`` [m/s] → [N]. F_roll only while v > 0."""
     v = np.asarray(v, dtype=float)
     moving = v > IDLE_SPEED_MPS
     if veh.road_load_n is not None:
@@ -211,11 +216,11 @@ def resistance_n(veh: Vehicle, v: npt.ArrayLike, grade: npt.ArrayLike = 0.0) -> 
         f = np.where(moving, f, 0.0)
     else:
         f = veh.k_air * (v + veh.headwind_mps) ** 2 * np.sign(v + veh.headwind_mps) + np.where(moving, veh.f_roll_n, 0.0)
-    return f + veh.mass_kg * veh.g_mps2 * np.asarray(grade, dtype=float)
+    return f + veh.mass_kg * veh.g_mps2 * sin_theta(grade)
 
 
 def road_load_n(veh: Vehicle, v: npt.ArrayLike, a: npt.ArrayLike, grade: npt.ArrayLike = 0.0) -> FloatArray:
-    """Tractive force F(v, a) = F_air + F_roll + m a (+ m g p). [N]"""
+    """Tractive force F(v, a) = F_air + F_roll + m a (+ m g sin θ). [N]"""
     return resistance_n(veh, v, grade) + veh.mass_kg * np.asarray(a, dtype=float)
 
 
@@ -239,7 +244,7 @@ def tractive_power_w(veh: Vehicle, v: Any, v_prev: Any, f_res_n: Any, dt: float 
     """The power formula of :func:`power_w` from its pieces, for numpy arrays or CasADi symbols. [W]
 
     ``P_k = f_res,k v_k + m (v_k² − v_{k−1}²) / (2Δt)`` with ``f_res_n`` = F_air + F_roll
-    (+ F_climb) at v_k [N] and ``v_prev`` = v_{k−1} [m/s]. Plain arithmetic only, so the
+    (+ F_grade) at v_k [N] and ``v_prev`` = v_{k−1} [m/s]. Plain arithmetic only, so the
     transformation NLP calls it on CasADi expressions and sees exactly this definition.
     """
     return f_res_n * v + veh.mass_kg * (v * v - v_prev * v_prev) / (2.0 * dt)
@@ -250,7 +255,7 @@ def power_w(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0, grade: npt.ArrayLik
 
     ::
 
-        P_k = (F_air(v_k) + F_roll(v_k) (+ F_climb)) v_k + m (v_k² − v_{k−1}²) / (2Δt)
+        P_k = (F_air(v_k) + F_roll(v_k) (+ F_grade)) v_k + m (v_k² − v_{k−1}²) / (2Δt)
 
     (v_{−1} := v_0, so P_0 has no inertial term). The inertial part is the exact rate of
     change of kinetic energy over the step k−1 → k, i.e. m a_k (v_k + v_{k−1})/2 with the
@@ -294,32 +299,37 @@ class ScalarOps:
         return a if cond else b
 
 
-def v_coast(veh: Vehicle, v_prev: Any, dt: float = 1.0, ops: Any = None) -> Any:
+def v_coast(veh: Vehicle, v_prev: Any, dt: float = 1.0, ops: Any = None, grade: Any = None) -> Any:
     """Speed after coasting (F = 0) for Δt from ``v_prev`` [m/s] → [m/s].
 
     ``ops`` supplies ``tan``, ``atan`` and ``fmax``: numpy by default; pass the ``casadi``
     module to get the same expression symbolically for the transformation NLP. For a
-    vehicle with dyno coefficients F0…F4 the coasting ODE is integrated with RK4 (10
-    sub-steps), with the same operations.
+    vehicle with dyno coefficients F0…F4, or on a grade (``grade``: p = tan θ, a number or one
+    per step, numeric also under casadi), the coasting ODE m dv/dt = −F_res(v) − m g sin θ is
+    integrated with RK4 (10 sub-steps), with the same operations. Down a hill steeper than the
+    rolling resistance a coasting car speeds up, from standstill too.
     """
     ops = ops or _NumpyOps
-    if veh.road_load_n is None and veh.headwind_mps == 0.0:
+    climb = None if is_flat(grade) else veh.g_mps2 * sin_theta(grade)
+    if climb is None and veh.road_load_n is None and veh.headwind_mps == 0.0:
         k1, k2 = veh.k1, veh.k2
         arg = ops.atan((k1 / k2) * v_prev) - k1 * k2 * dt
         return (k2 / k1) * ops.tan(ops.fmax(arg, 0.0))
+    if climb is not None:
+        climb = float(climb) if np.ndim(climb) == 0 else (ops.DM(climb) if hasattr(ops, "DM") else climb)
     n = 10
     h = dt / n
     v = v_prev
     for _ in range(n):
-        s1 = _coast_rate(veh, v, ops)
-        s2 = _coast_rate(veh, v + 0.5 * h * s1, ops)
-        s3 = _coast_rate(veh, v + 0.5 * h * s2, ops)
-        s4 = _coast_rate(veh, v + h * s3, ops)
+        s1 = _coast_rate(veh, v, ops, climb)
+        s2 = _coast_rate(veh, v + 0.5 * h * s1, ops, climb)
+        s3 = _coast_rate(veh, v + 0.5 * h * s2, ops, climb)
+        s4 = _coast_rate(veh, v + h * s3, ops, climb)
         v = ops.fmax(v + h / 6.0 * (s1 + 2 * s2 + 2 * s3 + s4), 0.0)
     return v
 
 
-def _coast_rate(veh: Vehicle, v: Any, ops: Any) -> Any:
+def _coast_rate(veh: Vehicle, v: Any, ops: Any, climb: Any = None) -> Any:
     if veh.road_load_n is not None:
         f = 0.0
         for i, c in enumerate(veh.road_load_n):
@@ -327,17 +337,19 @@ def _coast_rate(veh: Vehicle, v: Any, ops: Any) -> Any:
     else:
         w = v + veh.headwind_mps
         f = veh.k_air * w * w + veh.f_roll_n
-    return -f / veh.mass_kg
+    rate = -f / veh.mass_kg
+    return rate if climb is None else rate - climb
 
 
-def modes(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0) -> npt.NDArray[np.int8]:
+def modes(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0, grade: Any = None) -> npt.NDArray[np.int8]:
     """Operating mode of every sample (METHOD §2), along the last axis.
 
     idle: v_k < IDLE_SPEED_MPS; otherwise traction if v_k > v_coast(v_{k−1}) + MODE_TOL_MPS,
-    braking if v_k < v_coast(v_{k−1}) − MODE_TOL_MPS, coasting in between.
+    braking if v_k < v_coast(v_{k−1}) − MODE_TOL_MPS, coasting in between. ``grade`` (one per
+    sample, the grade under the step k−1 → k) makes v_coast the coasting speed on that slope.
     """
     v = np.asarray(v, dtype=float)
-    vc = v_coast(veh, previous(v), dt)
+    vc = v_coast(veh, previous(v), dt, grade=grade)
     out = np.full(v.shape, COASTING, dtype=np.int8)
     out[v > vc + MODE_TOL_MPS] = TRACTION
     out[v < vc - MODE_TOL_MPS] = BRAKING

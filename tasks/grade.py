@@ -1,0 +1,165 @@
+"""Road grade: its force, the elevation statistics, road profiles by distance, grade from altitude.
+
+Convention (used everywhere in equicycle)::
+
+    grade_frac p = tan θ        rise over horizontal run; "6 %" is 0.06, downhill negative
+    sin θ = p / √(1 + p²)
+    F_grade = m g sin θ         joins the road load (tasks.vehicle.resistance_n)
+
+``grade_frac[k]`` is the grade under sample k and acts on the step k−1 → k, as the mode and the
+acceleration of sample k do. Over that step the car travels v_k Δt along the road and climbs
+Δz_k = v_k Δt sin θ_k. Rolling resistance stays m g c_r (cos θ ≥ 0.998 for |p| ≤ 6 %: neglected, as in
+the paper's road-load model), so with θ ≡ 0 every number is the flat one, bit for bit.
+
+A grade is *by time* when it belongs to the samples (it moves with them when a cycle is changed) or
+*by distance* when it belongs to the road (a profile p(x) over the travelled distance x, the
+chassis dyno's road-profile mode, paper A): a changed trace then meets the grade of the place it has
+reached, :func:`grade_at_distance`.
+
+Altitude from GPS is noisy (σ of several metres, with jumps): :func:`grade_from_altitude` derives a
+grade from it by distance, not by time, so standing still adds no slope.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+
+#: steeper than this is not a road (the steepest public streets reach ~0.35 over a few metres) [-]
+MAX_PLAUSIBLE_GRADE = 0.30
+#: RDE (EU 2017/1151 Annex IIIA, 4.5): a trip's cumulative positive elevation gain below this [m/100 km]
+RDE_ELEVATION_GAIN_M_PER_100KM = 1200.0
+#: the altitude → grade filter: bin width and slope window along the road [m]
+ALTITUDE_BIN_M = 10.0
+ALTITUDE_WINDOW_M = 200.0
+#: trips shorter than this get no grade from altitude (a slope over less is noise) [m]
+ALTITUDE_MIN_DISTANCE_M = 100.0
+
+
+def is_flat(grade: Any) -> bool:
+    """True for no grade (``None``) or a grade that is zero everywhere."""
+    return grade is None or not np.any(np.asarray(grade, dtype=float))
+
+
+def sin_theta(grade: Any) -> Any:
+    """sin θ of a grade p = tan θ. [-]"""
+    g = np.asarray(grade, dtype=float)
+    return g / np.sqrt(1.0 + g * g)
+
+
+def grade_force_n(mass_kg: float, g_mps2: float, grade: Any) -> Any:
+    """F_grade = m g sin θ. [N]"""
+    return mass_kg * g_mps2 * sin_theta(grade)
+
+
+def elevation_m(v: npt.ArrayLike, dt: float, grade: npt.ArrayLike) -> FloatArray:
+    """Elevation of every sample relative to the start, z_k = Σ_{j≤k} v_j Δt sin θ_j. [m]"""
+    v = np.asarray(v, dtype=float)
+    return np.cumsum(v * dt * sin_theta(grade), axis=-1)
+
+
+def grade_statistics(v: npt.ArrayLike, dt: float, grade: npt.ArrayLike) -> dict[str, Any]:
+    """Elevation gain and loss [m], gain per 100 km [m/100 km], distance-weighted mean, max and min grade.
+
+    The gain is Σ max(Δz_k, 0) with Δz_k = v_k Δt sin θ_k (the RDE quantity, summed per step).
+    """
+    v = np.asarray(v, dtype=float)
+    g = np.asarray(grade, dtype=float)
+    dx = v * dt
+    dz = dx * sin_theta(g)
+    x = dx.sum(axis=-1)
+    gain = np.where(dz > 0, dz, 0.0).sum(axis=-1)
+    loss = -np.where(dz < 0, dz, 0.0).sum(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        per100 = np.where(x > 0, gain / x * 1e5, 0.0)
+        mean = np.where(x > 0, (g * dx).sum(axis=-1) / x, 0.0)
+    return {"elevation_gain_m": gain, "elevation_loss_m": loss, "elevation_gain_m_per_100km": per100,
+            "mean_grade": mean, "max_grade": g.max(axis=-1), "min_grade": g.min(axis=-1)}
+
+
+def distance_m(v: npt.ArrayLike, dt: float) -> FloatArray:
+    """Travelled distance at the end of every sample, x_k = Σ_{j≤k} v_j Δt. [m]"""
+    return np.cumsum(np.asarray(v, dtype=float) * dt, axis=-1)
+
+
+def grade_at_distance(profile_distance_m: npt.ArrayLike, profile_grade: npt.ArrayLike, x: npt.ArrayLike) -> FloatArray:
+    """The road profile's grade at distances ``x`` (linear between its points, held past its ends). [-]"""
+    return np.interp(np.asarray(x, dtype=float), np.asarray(profile_distance_m, dtype=float),
+                     np.asarray(profile_grade, dtype=float))
+
+
+@dataclass
+class AltitudeGrade:
+    """Grade derived from altitude (:func:`grade_from_altitude`): per sample, with how it was made."""
+
+    grade: FloatArray
+    quality: dict[str, Any] = field(default_factory=dict)
+
+
+def grade_from_altitude(x_m: npt.ArrayLike, altitude_m: npt.ArrayLike, window_m: float = ALTITUDE_WINDOW_M,
+                        bin_m: float = ALTITUDE_BIN_M, max_grade: float = MAX_PLAUSIBLE_GRADE) -> AltitudeGrade:
+    """Grade along the road from a noisy altitude trace, robust to GPS altitude noise.
+
+    ``x_m`` is each sample's travelled distance (non-decreasing), ``altitude_m`` its altitude
+    (NaN where unknown). The filter works on distance, not time:
+
+    1. The altitudes are averaged in bins of ``bin_m`` of travelled distance (a car standing still
+       puts all its samples in one bin: its noise averages out and adds no slope); empty bins are
+       interpolated.
+    2. A running median over 5 bins removes isolated jumps (GPS multipath).
+    3. The grade of each bin is the least-squares slope of the altitude over ``window_m`` of road
+       centred on it (shorter at the ends of the trip): a slope fitted over 200 m turns a σ of 3 m
+       into a grade error of about 3·√12 / 200^1.5 · √10 ≈ 0.2 %.
+    4. Grades beyond ±``max_grade`` are clamped, and counted.
+
+    The samples get the grade of their place by linear interpolation. Trips shorter than
+    :data:`ALTITUDE_MIN_DISTANCE_M`, or with fewer than 2 known altitudes, get no grade (NaN): the
+    caller stores them flat and says so.
+    """
+    x = np.asarray(x_m, dtype=float)
+    z = np.asarray(altitude_m, dtype=float)
+    known = np.isfinite(z) & np.isfinite(x)
+    n = x.size
+    quality: dict[str, Any] = {"source": "altitude", "window_m": window_m, "bin_m": bin_m}
+    if known.sum() < 2 or (x[known].max() - x[known].min()) < ALTITUDE_MIN_DISTANCE_M:
+        quality["reason"] = (f"fewer than 2 altitudes or under {ALTITUDE_MIN_DISTANCE_M:.0f} m of road with "
+                             "altitude: no grade")
+        return AltitudeGrade(np.full(n, np.nan), quality)
+    xs, zs = x[known], z[known]
+    edges0 = float(xs.min())
+    nb = int(np.floor((xs.max() - edges0) / bin_m)) + 1
+    b = np.minimum(((xs - edges0) / bin_m).astype(int), nb - 1)
+    cnt = np.bincount(b, minlength=nb).astype(float)
+    zsum = np.bincount(b, weights=zs, minlength=nb)
+    centres = edges0 + (np.arange(nb) + 0.5) * bin_m
+    have = cnt > 0
+    zb = np.interp(centres, centres[have], zsum[have] / cnt[have])
+    if nb >= 5:
+        pad = np.pad(zb, 2, mode="edge")
+        zb = np.median(np.lib.stride_tricks.sliding_window_view(pad, 5), axis=1)
+    half = max(1, int(round(window_m / bin_m / 2)))
+    slope = np.zeros(nb)
+    for i in range(nb):
+        lo, hi = max(0, i - half), min(nb, i + half + 1)
+        xc = centres[lo:hi] - centres[lo:hi].mean()
+        den = float((xc * xc).sum())
+        slope[i] = float((xc * (zb[lo:hi] - zb[lo:hi].mean())).sum()) / den if den > 0 else 0.0
+    # a slope dz/dx along the road is sin θ; the grade is tan θ
+    s = np.clip(slope, -0.999, 0.999)
+    g = s / np.sqrt(1.0 - s * s)
+    clamped = np.abs(g) > max_grade
+    g = np.clip(g, -max_grade, max_grade)
+    resid = (zsum[have] / cnt[have]) - zb[have]
+    quality.update({"clamped_share": float(clamped.mean()),
+                    "altitude_noise_m": float(1.4826 * np.median(np.abs(resid - np.median(resid)))),
+                    "altitude_known_share": float(known.mean())})
+    return AltitudeGrade(np.interp(x, centres, g), quality)
+
+
+__all__ = ["MAX_PLAUSIBLE_GRADE", "RDE_ELEVATION_GAIN_M_PER_100KM", "AltitudeGrade", "distance_m", "elevation_m",
+           "grade_at_distance", "grade_force_n", "grade_from_altitude", "grade_statistics", "is_flat", "sin_theta"]
