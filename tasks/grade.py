@@ -14,7 +14,8 @@ the paper's road-load model), so with θ ≡ 0 every number is the flat one, bit
 A grade is *by time* when it belongs to the samples (it moves with them when a cycle is changed) or
 *by distance* when it belongs to the road (a profile p(x) over the travelled distance x, the
 chassis dyno's road-profile mode, paper A): a changed trace then meets the grade of the place it has
-reached, :func:`grade_at_distance`.
+reached, :func:`grade_at_distance` — a cubic B-spline through the profile on 10 m knots, smooth so
+that the transformation NLP can move the trace along it.
 
 Altitude from GPS is noisy (σ of several metres, with jumps): :func:`grade_from_altitude` derives a
 grade from it by distance, not by time, so standing still adds no slope.
@@ -37,19 +38,28 @@ RDE_ELEVATION_GAIN_M_PER_100KM = 1200.0
 #: the altitude → grade filter: bin width and slope window along the road [m]
 ALTITUDE_BIN_M = 10.0
 ALTITUDE_WINDOW_M = 200.0
+#: knot spacing of a road profile's smooth grade p(x) (tasks.grade.road_function) [m]
+ROAD_KNOT_M = 10.0
 #: trips shorter than this get no grade from altitude (a slope over less is noise) [m]
 ALTITUDE_MIN_DISTANCE_M = 100.0
 
 
+def is_symbolic(x: Any) -> bool:
+    """True for a CasADi expression (a grade that the transformation NLP solves for)."""
+    return hasattr(x, "sparsity")
+
+
 def is_flat(grade: Any) -> bool:
-    """True for no grade (``None``) or a grade that is zero everywhere."""
+    """True for no grade (``None``) or a numeric grade that is zero everywhere."""
+    if is_symbolic(grade):
+        return False
     return grade is None or not np.any(np.asarray(grade, dtype=float))
 
 
 def sin_theta(grade: Any) -> Any:
-    """sin θ of a grade p = tan θ. [-]"""
-    g = np.asarray(grade, dtype=float)
-    return g / np.sqrt(1.0 + g * g)
+    """sin θ of a grade p = tan θ (numbers, or a CasADi expression). [-]"""
+    g = grade if is_symbolic(grade) else np.asarray(grade, dtype=float)
+    return g / (1.0 + g * g) ** 0.5
 
 
 def grade_force_n(mass_kg: float, g_mps2: float, grade: Any) -> Any:
@@ -87,10 +97,43 @@ def distance_m(v: npt.ArrayLike, dt: float) -> FloatArray:
     return np.cumsum(np.asarray(v, dtype=float) * dt, axis=-1)
 
 
+def road_function(profile_distance_m: npt.ArrayLike, profile_grade: npt.ArrayLike) -> Any:
+    """The road's grade p(x) as a smooth function: the cubic B-spline (CasADi ``bspline``
+    interpolant) through the profile resampled linearly onto knots every :data:`ROAD_KNOT_M`,
+    constant past the profile's ends. One definition for the numbers (:func:`grade_at_distance`)
+    and for the transformation NLP, which needs p(x) twice differentiable: with a piecewise-linear
+    p(x) IPOPT stalls (1000 iterations, 10⁻⁴ residuals on a hilly NEDC), with this it converges in
+    ~40. Evaluate it with :func:`eval_road` (a CasADi ``Function`` of one scalar distance).
+    """
+    import casadi as ca
+
+    d = np.asarray(profile_distance_m, dtype=float)
+    g = np.asarray(profile_grade, dtype=float)
+    if d.size == 0 or d.shape != g.shape or np.any(np.diff(d) < 0):
+        raise ValueError("a road profile needs as many grades as distances, the distances non-decreasing")
+    lo, hi = float(d[0]) - 4 * ROAD_KNOT_M, float(d[-1]) + 4 * ROAD_KNOT_M
+    grid = lo + ROAD_KNOT_M * np.arange(int(np.ceil((hi - lo) / ROAD_KNOT_M)) + 1)
+    f = ca.interpolant("road", "bspline", [grid.tolist()], np.interp(grid, d, g).tolist())
+    return f, (float(grid[1]), float(grid[-2]))
+
+
+def eval_road(road: Any, x: Any) -> Any:
+    """p(x) of a :func:`road_function` at distances ``x`` (numbers, or a CasADi column), clamped to its range."""
+    f, (lo, hi) = road
+    if is_symbolic(x):
+        import casadi as ca
+
+        xc = ca.fmin(ca.fmax(x, lo), hi)
+        return f.map(int(x.shape[0]))(xc.T).T
+    xs = np.clip(np.asarray(x, dtype=float), lo, hi)
+    flat = xs.reshape(-1)
+    out = np.asarray(f.map(flat.size)(flat.reshape(1, -1))).reshape(-1) if flat.size else flat
+    return out.reshape(xs.shape)
+
+
 def grade_at_distance(profile_distance_m: npt.ArrayLike, profile_grade: npt.ArrayLike, x: npt.ArrayLike) -> FloatArray:
-    """The road profile's grade at distances ``x`` (linear between its points, held past its ends). [-]"""
-    return np.interp(np.asarray(x, dtype=float), np.asarray(profile_distance_m, dtype=float),
-                     np.asarray(profile_grade, dtype=float))
+    """The road profile's grade at distances ``x`` (see :func:`road_function`). [-]"""
+    return eval_road(road_function(profile_distance_m, profile_grade), x)
 
 
 @dataclass
@@ -161,5 +204,5 @@ def grade_from_altitude(x_m: npt.ArrayLike, altitude_m: npt.ArrayLike, window_m:
     return AltitudeGrade(np.interp(x, centres, g), quality)
 
 
-__all__ = ["MAX_PLAUSIBLE_GRADE", "RDE_ELEVATION_GAIN_M_PER_100KM", "AltitudeGrade", "distance_m", "elevation_m",
-           "grade_at_distance", "grade_force_n", "grade_from_altitude", "grade_statistics", "is_flat", "sin_theta"]
+__all__ = ["is_symbolic", "MAX_PLAUSIBLE_GRADE", "RDE_ELEVATION_GAIN_M_PER_100KM", "AltitudeGrade", "distance_m", "elevation_m",
+           "eval_road", "grade_at_distance", "road_function", "ROAD_KNOT_M", "grade_force_n", "grade_from_altitude", "grade_statistics", "is_flat", "sin_theta"]

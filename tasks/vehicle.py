@@ -38,7 +38,7 @@ import numpy as np
 import numpy.typing as npt
 
 from equicycle.errors import VehicleError
-from tasks.grade import is_flat, sin_theta
+from tasks.grade import is_flat, is_symbolic, sin_theta
 from equicycle.units import KMH  # noqa: F401 - 1 km/h in m/s, re-exported
 
 FloatArray = npt.NDArray[np.float64]
@@ -315,7 +315,7 @@ def v_coast(veh: Vehicle, v_prev: Any, dt: float = 1.0, ops: Any = None, grade: 
         k1, k2 = veh.k1, veh.k2
         arg = ops.atan((k1 / k2) * v_prev) - k1 * k2 * dt
         return (k2 / k1) * ops.tan(ops.fmax(arg, 0.0))
-    if climb is not None:
+    if climb is not None and not is_symbolic(climb):
         climb = float(climb) if np.ndim(climb) == 0 else (ops.DM(climb) if hasattr(ops, "DM") else climb)
     n = 10
     h = dt / n

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from tasks.measures import abg, power_measures, rel_dev
+from tasks.measures import abg, delta, power_measures, rel_dev
 from tasks.transform.problem import EQ_KEYS, Problem
 from tasks.vehicle import MODE_NAMES, a_max_mps2, modes
 
@@ -53,9 +53,13 @@ class CheckReport:
 
 def achieved_measures(p: Problem, v: FloatArray) -> dict[str, float]:
     """The measures named by the problem's targets, re-measured on ``v``."""
-    a, b, g = abg(p.veh, v, p.dt)
+    grade = p.grade_of(v)
+    m = modes(p.veh, v, p.dt, grade=grade)
+    a, b, g = abg(p.veh, v, p.dt, mode=m)
     out = {"alpha": float(a), "beta": float(b), "gamma": float(g)}
-    out.update({k: float(x) for k, x in power_measures(p.veh, v, p.dt).items()})
+    out.update({k: float(x) for k, x in power_measures(p.veh, v, p.dt, grade=grade).items()})
+    if "delta" in p.targets:
+        out["delta"] = float(delta(p.veh, v, p.dt, grade, mode=m))
     return {k: out[k] for k in p.targets}
 
 
@@ -69,7 +73,7 @@ def check_result(p: Problem, v: FloatArray) -> CheckReport:
     met = all(d <= o.tol for d in eq_dev)
     if "p_max_w" in p.targets:
         met = met and ach["p_max_w"] <= p.targets["p_max_w"] * (1 + INEQ_SLACK)
-    m = modes(p.veh, v, p.dt)
+    m = modes(p.veh, v, p.dt, grade=p.grade_of(v))
     mv = np.flatnonzero(m != p.want)
     step = v[1:] - v[:-1] - a_max_mps2(v[:-1]) * p.dt
     av = np.flatnonzero(step > INEQ_SLACK)
@@ -84,6 +88,6 @@ def check_result(p: Problem, v: FloatArray) -> CheckReport:
 
 
 def describe_mode_violations(p: Problem, v: FloatArray, limit: int = 5) -> str:
-    m = modes(p.veh, v, p.dt)
+    m = modes(p.veh, v, p.dt, grade=p.grade_of(v))
     bad = np.flatnonzero(m != p.want)[:limit]
     return ", ".join(f"sample {i}: {MODE_NAMES[int(m[i])]} instead of {MODE_NAMES[int(p.want[i])]}" for i in bad)

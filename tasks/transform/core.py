@@ -92,7 +92,9 @@ def targets_from_cycle(cycle: Cycle, vehicle: Vehicle | str | None = None,
     unknown = sorted(set(keys) - set(TARGET_KEYS))
     if unknown:
         raise InputError(f"unknown target key(s) {unknown}; known: {list(TARGET_KEYS)}")
-    m = measure(veh, cycle.speed_mps, cycle.dt_s, where=cycle.name)
+    if "delta" in keys and cycle.grade_frac is None:
+        raise InputError(f"cycle {cycle.name} is flat: it has no grade component δ", cycle=cycle.name)
+    m = measure(veh, cycle.speed_mps, cycle.dt_s, where=cycle.name, grade=cycle.grade_frac)
     return {k: float(m[k]) for k in keys}
 
 
@@ -155,6 +157,9 @@ def transform(cycle: Cycle, targets: Mapping[str, float], vehicle: Vehicle | str
         cpu_s = sol.cpu_s
         n_ineq = int(sol.g_ineq.size)
     else:
+        if p.road is not None:
+            raise InputError(f"the three-step method takes a grade by time; cycle {cycle.name}'s grade is by distance "
+                             "(use method='nlp', or give the grade by time)", cycle=cycle.name)
         ts = solve_three_step(p)
         v, status, iters, solve_s, build_s = ts.v, ts.status, ts.iterations, ts.solve_s, 0.0
         cpu_s = ts.solve_s
@@ -162,16 +167,16 @@ def transform(cycle: Cycle, targets: Mapping[str, float], vehicle: Vehicle | str
     rep = check_result(p, v)
     if method == "nlp" and not rep.ok:
         _raise_for_nlp(p, sol, rep, bad_fixed)
-    out = Cycle(f"{cycle.name}-transformed", v, cycle.dt_s, cycle.t0_s,
-                source=f"transformed from {cycle.name} ({method})",
-                meta={"transform_targets": dict(p.targets), "method": method, "vehicle": veh.name})
+    out = cycle.with_speed(v, f"{cycle.name}-transformed", source=f"transformed from {cycle.name} ({method})",
+                           meta={"transform_targets": dict(p.targets), "method": method, "vehicle": veh.name})
     return TransformResult(status="solved" if rep.ok else "inaccurate", target=dict(p.targets),
                            achieved=rep.achieved, rel_dev=rep.rel_dev, modes_kept=rep.modes_kept,
                            a_max_ok=rep.a_max_ok, solve_s=solve_s, iterations=iters, cycle=out, method=method,
                            solver_status=status, build_s=build_s, n_free=int(p.free_idx.size),
                            n_fixed=int(p.n - p.free_idx.size), check=rep,
                            extra={"cpu_s": cpu_s, "segments": p.segments, "n_ineq": n_ineq,
-                                  "fixed_mode_violations": [int(i) for i in bad_fixed]})
+                                  "fixed_mode_violations": [int(i) for i in bad_fixed],
+                                  "grade_by": None if cycle.grade_frac is None else cycle.grade_by})
 
 
 def _moved(p: Problem) -> str:

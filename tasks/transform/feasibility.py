@@ -25,6 +25,7 @@ import numpy.typing as npt
 
 from equicycle.errors import InfeasibleTargetError
 from tasks.transform.problem import SYMBOL, Problem
+from tasks.grade import sin_theta
 from tasks.vehicle import BRAKING, COASTING, IDLE_SPEED_MPS, KMH, TRACTION, a_max_mps2, modes, power_w, v_coast
 
 FloatArray = npt.NDArray[np.float64]
@@ -65,8 +66,9 @@ def speed_bounds(p: Problem) -> tuple[FloatArray, FloatArray]:
             lo_prev, hi_prev = idle_lo, p.options.v_max_mps
         else:
             lo_prev, hi_prev = lo[i - 1], hi[i - 1]
-        vc_lo = float(v_coast(veh, lo_prev, dt))
-        vc_hi = float(v_coast(veh, hi_prev, dt))
+        gi = None if p.grade is None else float(p.grade[i])
+        vc_lo = float(v_coast(veh, lo_prev, dt, grade=gi))
+        vc_hi = float(v_coast(veh, hi_prev, dt, grade=gi))
         up = min(p.options.v_max_mps, _reach(hi_prev, dt)) if i > 0 else p.options.v_max_mps
         if w == TRACTION:
             lo[i] = max(idle_lo, vc_lo + m) if i > 0 else idle_lo
@@ -163,8 +165,26 @@ def check_feasible(p: Problem) -> Bounds:
                                 "E_recup is 0")
     if "p_max_w" in t and t["p_max_w"] <= 0 and trac_n:
         _raise("p_max_w", f"P′_max={_fmt(t['p_max_w'])} W must be positive when the cycle has traction")
+    if "delta" in t and p.road is None:  # by distance the grade moves with the trace: no a-priori bound
+        lo, hi = delta_bounds(p, b)
+        if not lo - 1e-12 <= t["delta"] <= hi + 1e-12:
+            _raise("delta", f"δ′={_fmt(t['delta'])} m/s² is outside what the cycle's traction samples on its grade can "
+                            f"reach ([{_fmt(lo)}, {_fmt(hi)}] m/s²: δ = Σ_T g sin θ v Δt / x_tot with the grade "
+                            "given); change the road profile or δ′")
     _check_fixed(p)
     return b
+
+
+def delta_bounds(p: Problem, b: Bounds) -> tuple[float, float]:
+    """[min δ, max δ] over the speed intervals (each traction sample at its bound that lowers or raises Σ)."""
+    trac = p.want == TRACTION
+    gs = p.veh.g_mps2 * sin_theta(p.grade if p.grade is not None else np.zeros(p.n))
+    lo_t, hi_t = gs * b.lo, gs * b.hi
+    num_lo = float(np.where(trac, np.minimum(lo_t, hi_t), 0.0).sum() * p.dt)
+    num_hi = float(np.where(trac, np.maximum(lo_t, hi_t), 0.0).sum() * p.dt)
+    x_lo, x_hi = float(b.lo.sum() * p.dt), float(b.hi.sum() * p.dt)
+    ends = [num_lo / x_lo, num_lo / x_hi, num_hi / x_lo, num_hi / x_hi]
+    return min(ends), max(ends)
 
 
 def _check_fixed(p: Problem) -> None:
@@ -180,7 +200,7 @@ def _check_fixed(p: Problem) -> None:
                          f"{(v[k + 1] - v[k]) / dt:.3g} m/s², above a_max({v[k] / KMH:.1f} km/h)="
                          f"{float(a_max_mps2(v[k])):.3g} m/s²; move or change the inserted segment")
     if "p_max_w" in p.targets:
-        pw = power_w(p.veh, v, dt)
+        pw = power_w(p.veh, v, dt, grade=0.0 if p.grade is None else p.grade)
         prev_fixed = np.concatenate([[fixed[0]], fixed[:-1]])
         bad = np.flatnonzero(fixed & prev_fixed & (pw > p.targets["p_max_w"]))
         if bad.size:
@@ -191,7 +211,7 @@ def _check_fixed(p: Problem) -> None:
 
 def fixed_mode_violations(p: Problem) -> npt.NDArray[np.int64]:
     """Samples whose mode is decided by fixed samples only and differs from the wanted one."""
-    m = modes(p.veh, p.v_start, p.dt)
+    m = modes(p.veh, p.v_start, p.dt, grade=p.grade)
     fixed = ~p.free
     prev_fixed = np.concatenate([[fixed[0]], fixed[:-1]])
     return np.flatnonzero(fixed & prev_fixed & (m != p.want))

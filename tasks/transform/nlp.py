@@ -19,6 +19,7 @@ import casadi as ca
 import numpy as np
 import numpy.typing as npt
 
+from tasks.grade import eval_road, road_function
 from tasks.transform.problem import CA, NP, Problem
 
 FloatArray = npt.NDArray[np.float64]
@@ -76,14 +77,23 @@ def build_solver(p: Problem) -> tuple[Any, dict[str, Any], list[tuple[str, Any]]
     # Hessian in ~0.1 s; scalar SX nodes give the same sparsity but take ~20x longer to build.
     x = ca.MX.sym("v", int(p.free_idx.size))
     v = p.full(x, CA)
-    g_in, blocks = p.inequalities(v, CA)
-    h = p.equalities(v, CA)
-    g = ca.vertcat(g_in, h)
-    n_in = int(g_in.shape[0])
-    nlp = {"x": x, "f": p.cost(v, CA), "g": g}
-    solver = ca.nlpsol("transform", "ipopt", nlp, ipopt_options(p))
     lo = np.full(p.free_idx.size, 1e-2 + p.options.margin_mps)
     hi = np.full(p.free_idx.size, p.options.v_max_mps)
+    grade, link, z = None, [], x
+    if p.road is not None:
+        # a grade by distance: the travelled distance X_i is a variable too (see tasks.transform.problem)
+        pos = ca.MX.sym("x", p.n)
+        grade = eval_road(road_function(*p.road), pos)
+        link = [ca.vertcat(pos[0] - v[0] * p.dt, pos[1:] - pos[:-1] - v[1:] * p.dt) / max(p.x0 / p.n, 1.0)]
+        z = ca.vertcat(x, pos)
+        lo = np.concatenate([lo, np.zeros(p.n)])
+        hi = np.concatenate([hi, np.full(p.n, np.inf)])
+    g_in, blocks = p.inequalities(v, CA, grade)
+    h = ca.vertcat(p.equalities(v, CA, grade), *link)
+    g = ca.vertcat(g_in, h)
+    n_in = int(g_in.shape[0])
+    nlp = {"x": z, "f": p.cost(v, CA), "g": g}
+    solver = ca.nlpsol("transform", "ipopt", nlp, ipopt_options(p))
     bounds = {"lbx": lo, "ubx": hi, "lbg": np.concatenate([np.full(n_in, -np.inf), np.zeros(int(h.shape[0]))]),
               "ubg": np.zeros(n_in + int(h.shape[0]))}
     return solver, bounds, blocks, n_in
@@ -96,11 +106,13 @@ def solve_nlp(p: Problem, x0: FloatArray | None = None) -> NlpSolution:
     solver, bounds, blocks, n_in = build_solver(p)
     t1 = time.perf_counter()
     x_init = p.x_start() if x0 is None else np.asarray(x0, dtype=float)
+    if p.road is not None:
+        x_init = np.concatenate([x_init, np.cumsum(p.full(x_init, NP)) * p.dt])
     sol = solver(x0=x_init, **bounds)
     t2 = time.perf_counter()
     c2 = time.process_time()
     stats = solver.stats()
-    xs = np.asarray(sol["x"], dtype=float).reshape(-1)
+    xs = np.asarray(sol["x"], dtype=float).reshape(-1)[:p.free_idx.size]
     g = np.asarray(sol["g"], dtype=float).reshape(-1)
     v = p.full(xs, NP)
     return NlpSolution(v=v, status=str(stats.get("return_status", "unknown")), success=bool(stats.get("success")),

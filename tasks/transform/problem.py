@@ -22,6 +22,16 @@ Constraint forms (all scaled to be O(1), every one with a banded Hessian)::
     h3: (Σ_T (v_i² − v_{i−1}²)/2 − γ′ Σ v Δt) / (γ′ x0)       = 0
     P_avg: Σ P_i Δt / (n Δt P′_avg) − 1                       = 0          (optional)
     E_recup: −Σ_B P_i Δt / E′_recup − 1                       = 0          (optional)
+    δ:  (Σ_T g sin θ_i v_i Δt − δ′ Σ v Δt) / (|δ′| x0)          = 0          (optional, on a grade)
+
+On a grade the coasting speed is the one on the slope, F_grade = m g sin θ joins the power's
+road load, and δ (the grade component, F̄_grade = m δ, :mod:`tasks.measures`) may be a target.
+A grade by time (``grade``: p_i under every sample) is data. A grade by distance (``road``: the
+profile p(x) over the travelled distance, linear between its points) depends on the solution:
+the NLP gets the travelled distance X_i as extra variables, linked by the banded equalities
+X_i − X_{i−1} − v_i Δt = 0, and p_i = p(X_i) through the road's smooth p(x)
+(:func:`tasks.grade.road_function`, the same function :func:`tasks.grade.grade_at_distance` uses
+to re-measure) — so the Hessian stays banded and the check sees what the solver saw.
 
 x0 is the start trace's distance [m], a constant: the ratios α = Σ_T v³Δt / x_tot are
 multiplied out (METHOD §7), so no constraint couples all samples non-linearly. Because
@@ -41,6 +51,7 @@ import numpy.typing as npt
 from equicycle.errors import InputError
 from equicycle.units import KMH_PER_MPS
 from tasks.cycles import Cycle
+from tasks.grade import distance_m, grade_at_distance, grade_force_n, is_symbolic, sin_theta
 from tasks.vehicle import (
     BRAKING,
     COASTING,
@@ -59,7 +70,7 @@ from tasks.vehicle import (
 FloatArray = npt.NDArray[np.float64]
 
 #: keys of the equality targets, in the order of the constraint vector
-EQ_KEYS = ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j")
+EQ_KEYS = ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j", "delta")
 #: keys of the bound targets (achieved ≤ target)
 UB_KEYS = ("p_max_w",)
 TARGET_KEYS = EQ_KEYS + UB_KEYS
@@ -67,7 +78,9 @@ TARGET_KEYS = EQ_KEYS + UB_KEYS
 COSTS = ("jerk-change", "jerk")
 #: symbols used in messages
 SYMBOL = {"alpha": "α′", "beta": "β′", "gamma": "γ′", "p_avg_w": "P′_avg", "e_recup_j": "E′_recup",
-          "p_max_w": "P′_max"}
+          "p_max_w": "P′_max", "delta": "δ′"}
+#: δ′ is scaled by max(|δ′|, this) in its constraint (δ′ may be 0 or negative) [m/s²]
+DELTA_SCALE_MPS2 = 1e-3
 
 
 class _NumpyOps:
@@ -92,6 +105,7 @@ class _NumpyOps:
 
 
 class _CasadiOps:
+    DM = staticmethod(ca.DM)
     tan = staticmethod(ca.tan)
     atan = staticmethod(ca.atan)
     fmax = staticmethod(ca.fmax)
@@ -203,6 +217,8 @@ class Problem:
     targets : target values (keys of :data:`TARGET_KEYS`), SI units.
     options : settings.
     segments : (first sample, last sample) of every user segment, for reports.
+    grade : grade p = tan θ under every sample (by time; for a road, the start trace's), or ``None``. [-]
+    road : (distance [m], grade [-]) of a road profile by distance, or ``None`` (the grade is by time).
     """
 
     veh: Vehicle
@@ -213,6 +229,8 @@ class Problem:
     targets: dict[str, float]
     options: TransformOptions = field(default_factory=TransformOptions)
     segments: list[tuple[int, int]] = field(default_factory=list)
+    grade: FloatArray | None = None
+    road: tuple[FloatArray, FloatArray] | None = None
 
     def __post_init__(self) -> None:
         n = self.v_start.size
@@ -246,11 +264,24 @@ class Problem:
     def x_start(self) -> FloatArray:
         return self.v_start[self.free_idx].copy()
 
+    def grade_of(self, v: FloatArray) -> FloatArray | None:
+        """The grade under every sample of the numeric trace ``v``: by time as given, by distance
+        the road's at ``v``'s own travelled distance."""
+        if self.road is None:
+            return self.grade
+        return grade_at_distance(*self.road, distance_m(v, self.dt))
+
+    def _g(self, v: Any, ops: Any, grade: Any) -> Any:
+        """The grade to build with: the one passed (a symbolic road grade from the NLP), else by trace."""
+        if grade is not None:
+            return grade
+        return self.grade_of(v) if ops is NP else self.grade
+
     # -- pieces --------------------------------------------------------------------------
     def _prev(self, v: Any, ops: Any) -> Any:
         return ops.cat([v[0], v[0:self.n - 1]])
 
-    def power(self, v: Any, ops: Any) -> Any:
+    def power(self, v: Any, ops: Any, grade: Any = None) -> Any:
         """P_i = (F_air + F_roll) v_i + m (v_i² − v_{i−1}²)/(2Δt), as tasks.vehicle.power_w.
 
         numpy: the foundation's :func:`tasks.vehicle.power_w` itself. CasADi: the
@@ -258,11 +289,15 @@ class Problem:
         load of moving samples from :func:`resistance_sym` on free samples (always moving)
         and the constant foundation value on fixed samples.
         """
+        g = self._g(v, ops, grade)
         if ops is NP:
-            return power_w(self.veh, v, self.dt)
+            return power_w(self.veh, v, self.dt, grade=0.0 if g is None else g)
         m = ca.DM(self.free.astype(float))
         res_fixed = ca.DM(resistance_n(self.veh, self.v_start) * (~self.free))
         f_res = m * resistance_sym(self.veh, v, ops) + res_fixed
+        if g is not None:  # on every sample (idle ones have v = 0, so no power)
+            climb = grade_force_n(self.veh.mass_kg, self.veh.g_mps2, g)
+            f_res = f_res + (climb if is_symbolic(climb) else ca.DM(climb))
         return tractive_power_w(self.veh, v, self._prev(v, ops), f_res, self.dt)
 
     def cost(self, v: Any, ops: Any) -> Any:
@@ -279,11 +314,12 @@ class Problem:
             f = f + o.deviation_weight * ops.sum(d * d)
         return f
 
-    def inequalities(self, v: Any, ops: Any) -> tuple[Any, list[tuple[str, npt.NDArray[np.int64]]]]:
+    def inequalities(self, v: Any, ops: Any, grade: Any = None) -> tuple[Any, list[tuple[str, npt.NDArray[np.int64]]]]:
         """All inequality constraints g(v) ≤ 0 and the (name, sample index) of each block."""
         o = self.options
+        g_road = self._g(v, ops, grade)
         vp = self._prev(v, ops)
-        vc = v_coast(self.veh, vp, self.dt, ops=ops)
+        vc = v_coast(self.veh, vp, self.dt, ops=ops, grade=g_road)
         d = v - vc
         blocks: list[tuple[str, npt.NDArray[np.int64]]] = []
         parts = []
@@ -304,19 +340,20 @@ class Problem:
                 parts.append(ops.take(g, self.amax_rows))
                 blocks.append(("d_max", self.amax_rows))
         if "p_max_w" in self.targets and self.power_rows.size:
-            p = self.power(v, ops)
+            p = self.power(v, ops, g_road)
             parts.append(ops.take(p, self.power_rows) / self.targets["p_max_w"] - 1.0)
             blocks.append(("p_max_w", self.power_rows))
         return ops.cat(parts), blocks
 
-    def equalities(self, v: Any, ops: Any) -> Any:
+    def equalities(self, v: Any, ops: Any, grade: Any = None) -> Any:
         """Equality constraints h(v) = 0: coasting samples, then the targets in EQ_KEYS order."""
         t = self.targets
         dt = self.dt
+        g_road = self._g(v, ops, grade)
         parts = []
         if self.coast_rows.size:
             vp = self._prev(v, ops)
-            d = v - v_coast(self.veh, vp, dt, ops=ops)
+            d = v - v_coast(self.veh, vp, dt, ops=ops, grade=g_road)
             parts.append(ops.take(d, self.coast_rows))
         trac = np.flatnonzero(self.want == TRACTION)
         x_tot = ops.sum(v) * dt
@@ -329,12 +366,17 @@ class Problem:
             vpt = ops.take(self._prev(v, ops), trac)
             parts.append((ops.sum(0.5 * (vt**2 - vpt**2)) - t["gamma"] * x_tot) / (t["gamma"] * self.x0))
         if "p_avg_w" in t or "e_recup_j" in t:
-            p = self.power(v, ops)
+            p = self.power(v, ops, g_road)
             if "p_avg_w" in t:
                 parts.append(ops.sum(p) * dt / (self.n * dt * t["p_avg_w"]) - 1.0)
             if "e_recup_j" in t:
                 brk = np.flatnonzero(self.want == BRAKING)
                 parts.append(-ops.sum(ops.take(p, brk)) * dt / t["e_recup_j"] - 1.0)
+        if "delta" in t:
+            gs = self.veh.g_mps2 * sin_theta(g_road if g_road is not None else np.zeros(self.n))
+            w = ops.take(gs, trac) if is_symbolic(gs) else (ca.DM(gs[trac]) if ops is CA else gs[trac])
+            scale = max(abs(t["delta"]), DELTA_SCALE_MPS2) * self.x0
+            parts.append((ops.sum(w * vt) * dt - t["delta"] * x_tot) / scale)
         return ops.cat(parts)
 
     @property
@@ -380,8 +422,16 @@ def paste_inserts(cycle: Cycle, inserts: Sequence[tuple[Any, float]]) -> tuple[F
 
 
 def build_problem(cycle: Cycle, targets: dict[str, float], veh: Vehicle,
-                  inserts: Sequence[tuple[Any, float]] = (), options: TransformOptions | None = None) -> Problem:
-    """Set up a :class:`Problem`: free samples, wanted modes, targets checked for keys/values."""
+                  inserts: Sequence[tuple[Any, float]] = (), options: TransformOptions | None = None,
+                  grade: Any = None, road: tuple[Any, Any] | None = None) -> Problem:
+    """Set up a :class:`Problem`: free samples, wanted modes, targets checked for keys/values.
+
+    ``grade``: the grade under every sample (by time) that the constraints use; default the
+    cycle's own ``grade_frac`` (``None`` for a flat cycle). The modes to keep are always the
+    cycle's own on its own grade (a grade by distance is re-mapped onto a changed trace, and the
+    kept modes must not move with it). ``road``: a road profile (distance [m], grade) by
+    distance; default the cycle's own when its ``grade_by`` is ``distance``. A δ target needs a
+    grade."""
     options = options or TransformOptions()
     if options.cost not in COSTS:
         raise InputError(f"unknown cost {options.cost!r}; use one of {list(COSTS)}", cost=options.cost)
@@ -406,18 +456,30 @@ def build_problem(cycle: Cycle, targets: dict[str, float], veh: Vehicle,
                          "traction samples between standstills)", cycle=cycle.name, samples=len(cycle))
     if not np.any(cycle.speed_mps > IDLE_SPEED_MPS):
         raise InputError(f"cycle {cycle.name} never moves: nothing to transform", cycle=cycle.name)
-    orig_modes = modes(veh, cycle.speed_mps, cycle.dt_s)
+    g = cycle.grade_frac if grade is None else np.asarray(grade, dtype=float)
+    if g is not None and g.shape != cycle.speed_mps.shape:
+        raise InputError(f"cycle {cycle.name}: {g.size} grades for {len(cycle)} samples", cycle=cycle.name)
+    if "delta" in clean and g is None:
+        raise InputError(f"a δ′ (grade component) target needs a grade, and cycle {cycle.name} is flat; give it a "
+                         "grade_frac column or a road profile", target="delta")
+    # the modes to keep are the cycle's own, on its own grade
+    orig_modes = modes(veh, cycle.speed_mps, cycle.dt_s, grade=cycle.grade_frac)
     v, in_seg, spans = paste_inserts(cycle, inserts)
     want = orig_modes.copy()
     if spans:
-        pasted_modes = modes(veh, v, cycle.dt_s)
+        pasted_modes = modes(veh, v, cycle.dt_s, grade=g)
         want[in_seg] = pasted_modes[in_seg]
     idle = orig_modes == IDLE
     free = ~idle & ~in_seg
     # a non-idle sample starts at least at the idle margin (the solver's bound)
     lo = IDLE_SPEED_MPS + options.margin_mps
     v = np.where(free, np.clip(v, lo, options.v_max_mps), v)
-    return Problem(veh, float(cycle.dt_s), v, free, want, clean, options, spans)
+    if road is None and cycle.grade_frac is not None and cycle.grade_by == "distance" and grade is None:
+        road = cycle.road_profile()
+    if road is not None:
+        road = (np.asarray(road[0], dtype=float), np.asarray(road[1], dtype=float))
+        g = grade_at_distance(*road, distance_m(v, cycle.dt_s))
+    return Problem(veh, float(cycle.dt_s), v, free, want, clean, options, spans, grade=g, road=road)
 
 
 def want_modes_named(p: Problem) -> dict[str, int]:

@@ -84,8 +84,9 @@ class _Shape:
 def _shape(p: Problem) -> _Shape:
     v0, want, n, dt = p.v_start, p.want, p.n, p.dt
     prev = np.r_[v0[0], v0[:-1]]
-    coast_drop = prev - v_coast(p.veh, prev, dt)
-    excess = v0 - v_coast(p.veh, prev, dt)
+    coast = v_coast(p.veh, prev, dt, grade=p.grade)
+    coast_drop = prev - coast
+    excess = v0 - coast
     run_end = np.zeros(n, dtype=bool)
     entry, exit_, reserve = np.zeros(n), np.zeros(n), np.zeros(n)
     i = 0
@@ -114,12 +115,13 @@ def rebuild(p: Problem, sh: _Shape, levers: FloatArray) -> FloatArray:
     m, lo, vmax = o.margin_mps, IDLE_SPEED_MPS + o.margin_mps, o.v_max_mps
     dmax = o.decel_max_mps2
     v = p.v_start.copy()
+    grade = None if p.grade is None else p.grade.tolist()
     entry_now = 0.0
     for i in range(1, p.n):
         if not free[i]:
             continue
         vp = float(v[i - 1])
-        vc = v_coast(veh, vp, dt, ops=ScalarOps)
+        vc = v_coast(veh, vp, dt, ops=ScalarOps, grade=None if grade is None else grade[i])
         w = want[i]
         if w == TRACTION:
             y = vc + max((s_end if sh.run_end[i] else s_in) * sh.excess[i], m)
