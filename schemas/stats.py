@@ -3,7 +3,8 @@
 ``drive_stats`` holds one row per (drive_id, ingest_id, vehicle_hash): every statistic and measure
 of :func:`tasks.measures.measure` for a reference vehicle. Column names are the measure keys, with
 the two unit-less keys renamed to carry their units: ``alpha`` → ``alpha_m2ps2`` [m²/s²] and
-``gamma`` → ``gamma_mps2`` [m/s²] (``beta`` is dimensionless).
+``gamma`` → ``gamma_mps2`` [m/s²] (``beta`` is dimensionless), and ``delta`` → ``delta_mps2``
+[m/s²]. The grade columns (:data:`GRADE_STAT_COLUMNS`) are null for flat drives.
 """
 
 from __future__ import annotations
@@ -46,6 +47,23 @@ STAT_COLUMNS: dict[str, tuple[str, pa.DataType, str, str]] = {
     "traction_share": ("traction_share", pa.float64(), "1", "share of samples in traction"),
     "idle_samples": ("idle_samples", pa.int64(), "1", "samples in idle mode"),
 }
+
+#: the grade's measures (tasks.measures.GRADE_KEYS) → drive_stats column: null for a flat drive
+#: (no grade known); for a drive with a grade the MTF columns above are the ones on its slope
+GRADE_STAT_COLUMNS: dict[str, tuple[str, pa.DataType, str, str]] = {
+    "delta": ("delta_mps2", pa.float64(), "m/s2", "δ = Σ_T g sin θ v Δt / x_tot (work against gravity in traction per "
+              "metre and kg)"),
+    "mtf_grade_n": ("mtf_grade_n", pa.float64(), "N", "mean tractive force, grade part m δ (in mtf_total_n)"),
+    "elevation_gain_m": ("elevation_gain_m", pa.float64(), "m", "cumulative positive elevation gain Σ max(v Δt sin θ, 0)"),
+    "elevation_loss_m": ("elevation_loss_m", pa.float64(), "m", "cumulative elevation loss"),
+    "elevation_gain_m_per_100km": ("elevation_gain_m_per_100km", pa.float64(), "m/100km",
+                                   "elevation gain per 100 km (RDE: below 1200)"),
+    "mean_grade": ("mean_grade", pa.float64(), "1", "distance-weighted mean grade (rise over run)"),
+    "max_grade": ("max_grade", pa.float64(), "1", "maximum grade"),
+    "min_grade": ("min_grade", pa.float64(), "1", "minimum grade (steepest descent)"),
+}
+#: every measure column (the grade's last, so an older table gains them by schema evolution in place)
+STAT_COLUMNS.update(GRADE_STAT_COLUMNS)
 
 DRIVE_STATS_SCHEMA = pa.schema(
     [

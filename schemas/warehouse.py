@@ -2,6 +2,10 @@
 
 Units are in the column names and in each field's metadata (key ``unit``). JSON-valued columns
 (``profile``, ``tags``, ``quality``) hold compact JSON strings.
+
+Schema evolution: a nullable column added here (``samples.grade_frac``, issue 16) is added to an
+existing table by its next append (Delta ``schema_mode="merge"``); reading a table, or a pinned
+version, written before the column gives nulls for it (for ``grade_frac``: flat drives).
 """
 
 from __future__ import annotations
@@ -25,11 +29,16 @@ SAMPLES_SCHEMA = pa.schema(
         field("lat_deg", pa.float64(), "deg", "latitude WGS84"),
         field("lon_deg", pa.float64(), "deg", "longitude WGS84"),
         field("fuel_rate_gps", pa.float64(), "g/s", "fuel mass flow"),
+        # last, so that a table written before it gains it by schema evolution in the same place
+        field("grade_frac", pa.float64(), "1", "road grade p = tan θ (rise over run) used for the drive: measured, "
+              "or from elevation_m along the travelled distance (drives.quality.grade says which); null: flat"),
     ],
     metadata={"equicycle.kind": "warehouse.samples"},
 )
 
 EXTRA_COLUMNS = ("elevation_m", "grade", "lat_deg", "lon_deg", "fuel_rate_gps")
+#: samples columns derived per drive at ingest (nullable; null where the drive has none)
+DERIVED_COLUMNS = ("grade_frac",)
 
 DRIVES_SCHEMA = pa.schema(
     [

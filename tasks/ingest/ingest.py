@@ -36,7 +36,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from equicycle.errors import EquicycleError, IngestError
-from schemas.warehouse import DRIVES_SCHEMA, EXTRA_COLUMNS, FILES_SCHEMA, QUARANTINE_SCHEMA, SAMPLES_SCHEMA
+from schemas.warehouse import DERIVED_COLUMNS, DRIVES_SCHEMA, EXTRA_COLUMNS, FILES_SCHEMA, QUARANTINE_SCHEMA, SAMPLES_SCHEMA
+from tasks.ingest.grade import GRADE_SOURCES
 from tasks.ingest.normalise import Drive, normalise
 from tasks.ingest.profile import SourceProfile, load_profile
 from tasks.ingest.readers import FORMATS, SUFFIXES, detect_format, effective_suffix, read_source
@@ -54,7 +55,8 @@ class IngestResult:
     ingest_id: str
     warehouse: str
     table_version: int | None
-    ingested: list[dict[str, Any]] = field(default_factory=list)     # file, sha256, format, drive_ids, samples, notes
+    ingested: list[dict[str, Any]] = field(default_factory=list)     # file, sha256, format, drive_ids, samples, notes,
+    #                                                                   grade_sources (drives per grade source)
     duplicates: list[dict[str, Any]] = field(default_factory=list)   # file, sha256
     quarantined: list[dict[str, Any]] = field(default_factory=list)  # file, sha256, error, reason
 
@@ -66,8 +68,19 @@ class IngestResult:
     def n_samples(self) -> int:
         return int(sum(r["samples"] for r in self.ingested))
 
+    @property
+    def grade_sources(self) -> dict[str, int]:
+        """Drives committed by this run per grade source: ``measured``, ``altitude``, ``none`` (flat)."""
+        out = {s: 0 for s in GRADE_SOURCES}
+        for r in self.ingested:
+            for s, n in (r.get("grade_sources") or {}).items():
+                out[s] = out.get(s, 0) + n
+        return out
+
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        d = asdict(self)
+        d["grade_sources"] = self.grade_sources
+        return d
 
 
 def sha256_of(path: str | Path) -> str:
@@ -228,10 +241,13 @@ def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfi
         vid = _vehicle_id(p, prof)
         ids = []
         n_samp = 0
+        by_source: dict[str, int] = {}
         for d in norm.drives:
             did = drive_id_of(sha, d.index)
             ids.append(did)
             n_samp += d.n_samples
+            src = d.quality.get("grade", {}).get("source", "none")
+            by_source[src] = by_source.get(src, 0) + 1
             sample_parts.append(_sample_columns(did, ingest_id, d))
             staged_rows += d.n_samples
             drive_rows.append(_drive_row(did, vid, p, sha, fmt, profile_json, tags_json, d, ingest_id, now))
@@ -253,7 +269,7 @@ def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfi
         f_rows.append({"sha256": sha, "file": str(p), "format": fmt, "n_drives": len(ids), "n_samples": n_samp,
                        "notes": json_str(norm.notes), "ingest_id": ingest_id, "time": now})
         res.ingested.append({"file": str(p), "sha256": sha, "format": fmt, "drive_ids": ids, "samples": n_samp,
-                             "notes": norm.notes})
+                             "notes": norm.notes, "grade_sources": by_source})
 
     if report is not None:
         report(len(files), len(files))
@@ -285,6 +301,7 @@ def _sample_columns(drive_id: str, ingest_id: str, d: Drive) -> dict[str, np.nda
                             "speed_mps": d.speed_mps.astype(np.float64)}
     for c in EXTRA_COLUMNS:
         cols[c] = d.extras.get(c)
+    cols["grade_frac"] = d.grade_frac  # None: flat (null)
     return cols
 
 
@@ -299,7 +316,7 @@ def _samples_table(parts: list[dict[str, Any]]) -> pa.Table:
             dict_arr = pa.DictionaryArray.from_arrays(pa.array(np.repeat(np.arange(len(parts)), counts), pa.int32()),
                                                       pa.array(vals, pa.string()))
             arrays.append(dict_arr.cast(pa.string()))
-        elif f.name in EXTRA_COLUMNS:
+        elif f.name in EXTRA_COLUMNS or f.name in DERIVED_COLUMNS:
             chunks = [p[f.name] if p[f.name] is not None else np.full(p["k"].size, np.nan) for p in parts]
             x = np.concatenate(chunks)
             arrays.append(pa.array(x, pa.float64(), mask=~np.isfinite(x)))

@@ -28,6 +28,9 @@ Steps (all in SI units), applied to a :class:`~tasks.ingest.readers.base.RawTrac
 7. **Quality flags** per drive: ``implausible_accel`` (count of 1-s steps with
    ``|Δv/Δt| > implausible_accel_mps2``, default 6 m/s²; flagged, not altered),
    ``max_abs_accel_mps2``, and the counts above.
+8. **Grade** per drive (:mod:`tasks.ingest.grade`): ``grade_frac`` from a measured ``grade``
+   extra, else from ``elevation_m`` along the travelled distance, else none (``grade_frac`` is
+   None: the drive is flat); ``quality["grade"]`` says which and how.
 
 Before all this, the profile's plausibility limits (:class:`~tasks.ingest.profile.Limits`): time
 stamps beyond ``max_abs_time_s`` are dropped, a median sample period outside ``sample_period_s``
@@ -51,6 +54,7 @@ import numpy.typing as npt
 
 from equicycle.errors import IngestError
 from equicycle.units import KMH_PER_MPS
+from tasks.ingest.grade import drive_grade
 from tasks.ingest.profile import Limits, Segmentation
 from tasks.ingest.readers.base import RawTrace, median_rate_hz
 
@@ -72,6 +76,8 @@ class Drive:
     extras : extra channels on the same grid (NaN where unknown).
     start_time : wall-clock time of the first sample (UTC), if known.
     quality : flags and counts (JSON-able).
+    grade_frac : road grade p = tan θ under every sample (:mod:`tasks.ingest.grade`), or None:
+        no grade known, the drive is flat (``quality["grade"]`` says why). [-]
     """
 
     index: int
@@ -80,6 +86,7 @@ class Drive:
     extras: dict[str, FloatArray] = field(default_factory=dict)
     start_time: datetime | None = None
     quality: dict[str, Any] = field(default_factory=dict)
+    grade_frac: FloatArray | None = None
 
     @property
     def n_samples(self) -> int:
@@ -604,6 +611,10 @@ def normalise(trace: RawTrace, seg: Segmentation | None = None, limits: Limits |
     flagged = sum(1 for d in kept if d.quality.get("violations"))
     if flagged:
         res.notes.append(f"kept {flagged} implausible drives with quality flags (limits.on_violation: flag)")
+    for d in kept:  # after the 1 Hz resampling: the drive's grade and its provenance
+        dg = drive_grade(d.speed_mps, d.extras)
+        d.grade_frac = dg.grade_frac
+        d.quality["grade"] = dg.quality
     res.drives = kept
     return res
 

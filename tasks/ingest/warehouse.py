@@ -47,6 +47,14 @@ Example
 >>> drives = wh.drives(version=v)          # pyarrow.Table
 >>> for drive_id, v_mps in wh.iter_drive_speeds(version=v):
 ...     pass                               # 1 Hz speed of each drive [m/s]
+>>> for drive_id, v_mps, grade in wh.iter_drive_grades(version=v):
+...     pass                               # and its road grade (None: flat)
+
+Schema evolution
+----------------
+An append to a table written before a nullable column was added to its schema (``samples.grade_frac``)
+adds the column (``schema_mode="merge"``, in the same commit); reads of such a table or of a pinned
+version from before it give nulls for the column.
 """
 
 from __future__ import annotations
@@ -236,7 +244,8 @@ class Warehouse:
         st = self._table("samples", self.samples_version_of(version)) if drives.num_rows else None
         if st is None:
             return SAMPLES_SCHEMA.empty_table().select(cols)
-        read_cols = list(dict.fromkeys(cols + ["ingest_id"]))
+        have = {f.name for f in st.schema().fields}  # a version written before a column was added lacks it
+        read_cols = [c for c in dict.fromkeys(cols + ["ingest_id"]) if c in have]
         flt = [("drive_id", "in", drives["drive_id"].to_pylist())] if drive_ids is not None else None
         raw = _read(st, read_cols, flt)
         # keep only committed (drive_id, ingest_id) pairs
@@ -244,7 +253,7 @@ class Warehouse:
         ok = pc.binary_join_element_wise(drives["drive_id"], drives["ingest_id"], "\x1f")
         raw = raw.filter(pc.is_in(key, value_set=ok))
         raw = raw.sort_by([("drive_id", "ascending"), ("k", "ascending")])
-        return _conform(raw.select(cols), pa.schema([SAMPLES_SCHEMA.field(c) for c in cols]))
+        return _conform(raw, pa.schema([SAMPLES_SCHEMA.field(c) for c in cols]))  # missing nullable columns: null
 
     def iter_drive_speeds(self, version: int | None = None, drive_ids: Iterable[str] | None = None
                           ) -> Iterator[tuple[str, npt.NDArray[np.float64]]]:
@@ -259,6 +268,22 @@ class Warehouse:
         ends = np.r_[starts[1:], len(v)]
         for s, e in zip(starts, ends):
             yield ids[int(s)].as_py(), v[s:e].copy()
+
+    def iter_drive_grades(self, version: int | None = None, drive_ids: Iterable[str] | None = None
+                          ) -> Iterator[tuple[str, npt.NDArray[np.float64], npt.NDArray[np.float64] | None]]:
+        """(drive_id, speed_mps [m/s], grade_frac [-] or None) for every committed drive, in drive_id
+        order: None for a flat drive (no grade known, or samples written before the column existed)."""
+        tab = self.samples(version, drive_ids, columns=["speed_mps", "grade_frac"])
+        if tab.num_rows == 0:
+            return
+        ids = tab["drive_id"].combine_chunks()
+        v = tab["speed_mps"].to_numpy()
+        g = tab["grade_frac"].to_numpy(zero_copy_only=False).astype(np.float64)  # null → NaN
+        starts = np.flatnonzero(np.r_[True, pc.not_equal(ids[1:], ids[:-1]).to_numpy(zero_copy_only=False)])
+        ends = np.r_[starts[1:], len(v)]
+        for s, e in zip(starts, ends):
+            gd = g[s:e]
+            yield ids[int(s)].as_py(), v[s:e].copy(), (gd.copy() if np.isfinite(gd).all() else None)
 
     def quarantine(self) -> pa.Table:
         """All quarantine records (latest version)."""
@@ -331,6 +356,7 @@ class Warehouse:
         for attempt in range(COMMIT_ATTEMPTS):
             try:
                 write_deltalake(self.table_path(name), tab, mode="append", storage_options=self.storage_options,
+                                schema_mode=self._schema_mode(name, tab.schema),
                                 commit_properties=CommitProperties(custom_metadata=meta or {}))
                 break
             except CommitFailedError as e:  # a concurrent writer won the race: appends are safe to retry
@@ -345,6 +371,16 @@ class Warehouse:
         dt = self._table(name)
         assert dt is not None
         return int(dt.version())
+
+    def _schema_mode(self, name: str, schema: pa.Schema) -> str | None:
+        """``"merge"`` when the table ``name`` exists without some of ``schema``'s columns (a table
+        written before a nullable column was added, e.g. ``samples.grade_frac``): the append adds them
+        (Delta schema evolution; the older rows read as null). None otherwise (a plain append)."""
+        dt = self._table(name)
+        if dt is None:
+            return None
+        have = {f.name for f in dt.schema().fields}
+        return "merge" if any(n not in have for n in schema.names) else None
 
     def _append_samples(self, samples: pa.Table, meta: dict[str, str]) -> int | None:
         return self._append("samples", samples, meta) if samples.num_rows else None

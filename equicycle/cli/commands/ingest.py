@@ -54,12 +54,22 @@ def ingest_cmd(paths: List[Path] = typer.Argument(..., help="log files or folder
         console.print(f"ingested {len(res.ingested)} files → {len(res.drive_ids)} drives, {res.n_samples} samples; "
                       f"{len(res.duplicates)} duplicates, {len(res.quarantined)} quarantined; "
                       f"dataset version {res.table_version}")
+        if res.drive_ids:
+            console.print(grade_line(res.grade_sources))
         print_ingest_warnings(res.ingested, res.quarantined)
         if failed:
             err_console.print("nothing was stored: every file or drive was quarantined or dropped; fix the profile "
                               "or the files above and ingest again")
     if failed:
         raise SystemExit(2)  # nothing went in: a script must not take this for a success
+
+
+def grade_line(sources: dict[str, int]) -> str:
+    """'road grade: 3 drives measured, 17 from altitude, 2 flat (no grade)' for the ingest summary."""
+    n = sum(sources.values())
+    parts = [f"{sources.get('measured', 0)} measured", f"{sources.get('altitude', 0)} from altitude",
+             f"{sources.get('none', 0)} flat (no usable grade; drives.quality.grade says why)"]
+    return f"road grade of the {n} drives: " + ", ".join(parts)
 
 
 def print_ingest_warnings(ingested: list[dict], quarantined: list[dict], first: int = 5) -> None:
@@ -113,7 +123,8 @@ def drives_export(drive_id: str = typer.Argument(..., help="drive id (see `equic
                   out: Path = typer.Option(..., "--out", "-o", help="output file: .parquet (cycle file) or .csv"),
                   warehouse: Optional[str] = WAREHOUSE, version: Optional[int] = VERSION,
                   json_out: bool = JSON) -> None:
-    """Export one drive as a cycle file with columns t_s [s] and speed_mps [m/s]."""
+    """Export one drive as a cycle file with columns t_s [s] and speed_mps [m/s] (and grade_frac [-] with
+    distance_m [m] when the drive has a road grade)."""
     from tasks.ingest.export import export_drive
     from tasks.ingest.warehouse import Warehouse, check_version
 
