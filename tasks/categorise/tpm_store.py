@@ -123,6 +123,34 @@ def get_or_build_tpm(wh: Any, category: str, version: int | None = None, rules: 
     return tpm
 
 
+def category_roads(wh: Any, category: str, version: int | None = None, rules: Rules = None,
+                   vehicle: str | Vehicle = "paper-d") -> list[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]]:
+    """The roads of ``category``'s drives that have a grade: (travelled distance [m], grade [-]) per sample."""
+    from tasks.grade import distance_m
+
+    dv = _dataset_version(wh, version)
+    members = categorise(wh, rules, dv, load_vehicle(vehicle), categories=[category])[category]
+    roads = []
+    for k in range(0, len(members), DRIVES_PER_CHUNK):
+        for _, v, g in wh.iter_drive_grades(dv, drive_ids=members[k:k + DRIVES_PER_CHUNK]):
+            if g is not None:
+                roads.append((distance_m(v, 1.0), g))
+    return roads
+
+
+def category_grade_chain(wh: Any, category: str, version: int | None = None, rules: Rules = None,
+                         vehicle: str | Vehicle = "paper-d") -> Any:
+    """The grade chain (:class:`tasks.markov.road.GradeChain`) of ``category``'s roads; an
+    :class:`InputError` that says so when none of its drives has a grade."""
+    from tasks.markov.road import build_grade_chain
+
+    roads = category_roads(wh, category, version, rules, vehicle)
+    if not roads:
+        raise InputError(f"category {category!r}: none of its drives has a grade (all flat); ingest drives with a "
+                         "grade or an altitude to generate roads", where="grade chain", category=category)
+    return build_grade_chain(roads)
+
+
 # ------------------------------------------------------------------------------------- histograms
 def occupancy_grid(tpm: TransitionMatrix) -> npt.NDArray[np.int64]:
     """Samples per (speed bin, accel bin) of the TPM's drives, shape (n_speed, n_accel)."""
