@@ -7,6 +7,8 @@ from scipy.stats import ks_2samp
 
 from tasks.cycles import library_cycle
 from tasks.grade import distance_m, grade_at_distance
+from tasks.measures import measure
+from tasks.vehicle import PRESETS
 from tasks.markov.road import (
     GradeChain,
     RoadWindows,
@@ -18,6 +20,7 @@ from tasks.markov.road import (
 )
 
 STRETCH_M = 5000.0
+PAPER_D = PRESETS["paper-d"]
 
 
 def _rolling_roads(n: int, scale: float = 1.0, seed: int = 0):
@@ -82,3 +85,64 @@ def test_road_windows():
     assert w.admits({"delta": 0.02, "elevation_gain_m_per_100km": 900.0})
     assert not w.admits({"delta": 0.005, "elevation_gain_m_per_100km": 900.0})
     assert not w.admits({"delta": 0.02, "elevation_gain_m_per_100km": 1300.0})
+
+
+@pytest.fixture(scope="module")
+def hilly_warehouse(tmp_path_factory):
+    """The synthetic hilly sample fleet (data/sample/hilly: CMAP speed traces on generated roads with GPS-like
+    altitude), ingested: every drive's grade is derived from its altitude."""
+    from equicycle.paths import SAMPLE_DIR
+    from tasks.categorise import compute_drive_stats
+    from tasks.ingest.ingest import ingest
+    from tasks.ingest.warehouse import Warehouse
+
+    root = tmp_path_factory.mktemp("hilly") / "wh"
+    ingest([SAMPLE_DIR / "hilly"], SAMPLE_DIR / "profiles" / "hilly.yaml", root, progress=False)
+    wh = Warehouse(root)
+    compute_drive_stats(wh, "paper-d")
+    return wh
+
+
+def test_generated_hilly_candidates_match_their_categorys_elevation_gain_distribution(hilly_warehouse):
+    """60 candidates of the Short category on roads from its grade chain, against the category's own road
+    stretches of the candidates' median length: KS p > 0.05; the same candidates on roads from a chain learnt
+    on the category's roads at twice their grade are told apart (p < 1e-3)."""
+    from tasks.categorise.tpm_store import category_grade_chain, category_roads, get_or_build_tpm
+    from tasks.markov.generate import generate_candidates
+    from tasks.markov.road import put_on_roads
+
+    wh = hilly_warehouse
+    tpm = get_or_build_tpm(wh, "short", vehicle="paper-d")
+    roads = category_roads(wh, "short")
+    speed = generate_candidates(tpm, "nedc-1220", "paper-d", psi=(0.5, 0.5, 0.9), duration_s=300.0, n=60, seed=0)
+    on_roads = put_on_roads(speed, category_grade_chain(wh, "short"), PAPER_D)
+    hillier = put_on_roads(speed, build_grade_chain([(d, 2 * g) for d, g in roads]), PAPER_D)
+    assert len(on_roads.candidates) >= 50 and len(hillier.candidates) >= 50
+    length = float(np.median([c.cycle.distance_m for c in on_roads.candidates]))
+    ref = [stretch_gain_per_100km(s) for s in road_stretches(roads, length)]
+    assert len(ref) >= 10
+    gains = [c.measures["elevation_gain_m_per_100km"] for c in on_roads.candidates]
+    assert ks_2samp(gains, ref).pvalue > 0.05
+    assert ks_2samp([c.measures["elevation_gain_m_per_100km"] for c in hillier.candidates], ref).pvalue < 1e-3
+    # every kept candidate is on its road and within ψ there
+    for c in on_roads.candidates:
+        assert c.cycle.grade_by == "distance" and max(abs(d) for d in c.rel_dev.values()) <= 0.9
+
+
+def test_generate_roads_from_the_cli_writes_graded_candidates(hilly_warehouse, tmp_path, capsys):
+    import json
+
+    from equicycle.cli.app import main
+    from tasks.cycles import read_cycle
+
+    out = tmp_path / "cands"
+    code = main(["generate", "--category", "short", "--target", "nedc-1220", "--n", "3", "--seed", "1", "--roads",
+                 "--elevation-gain", ",1500", "--warehouse", str(hilly_warehouse.root), "--out", str(out), "--json"])
+    doc = json.loads(capsys.readouterr().out)
+    assert code == 0 and len(doc["candidates"]) == 3 and doc["roads"]["kept"] >= 3
+    for c in doc["candidates"]:
+        assert c["elevation_gain_m_per_100km"] <= 1500
+        cyc = read_cycle(c["path"])
+        assert cyc.grade_by == "distance" and cyc.grade_frac is not None
+        m = measure(PAPER_D, cyc.speed_mps, cyc.dt_s, grade=cyc.grade_frac)
+        assert m["elevation_gain_m_per_100km"] == pytest.approx(c["elevation_gain_m_per_100km"], rel=1e-9)

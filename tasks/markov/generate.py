@@ -93,10 +93,13 @@ class Candidate:
 
     def summary(self) -> dict[str, Any]:
         m = self.measures
-        return {"k": self.k, "alpha": m["alpha"], "beta": m["beta"], "gamma": m["gamma"], "rel_dev": self.rel_dev,
-                "duration_s": m["duration_s"], "distance_m": m["distance_m"],
-                "mean_pos_speed_kmh": m["mean_pos_speed_mps"] * KMH_PER_MPS, "idle_share": m["idle_share"],
-                "sa_distance": self.sa_distance, "how": self.how}
+        out = {"k": self.k, "alpha": m["alpha"], "beta": m["beta"], "gamma": m["gamma"], "rel_dev": self.rel_dev,
+               "duration_s": m["duration_s"], "distance_m": m["distance_m"],
+               "mean_pos_speed_kmh": m["mean_pos_speed_mps"] * KMH_PER_MPS, "idle_share": m["idle_share"],
+               "sa_distance": self.sa_distance, "how": self.how}
+        if "delta" in m:  # on a road
+            out.update({k: m[k] for k in ("delta", "mtf_grade_n", "elevation_gain_m_per_100km", "max_grade")})
+        return out
 
 
 @dataclass
@@ -553,7 +556,8 @@ def write_candidate_files(result: GenerationResult, out_dir: str | Path, names: 
         raise InputError(f"{len(result.candidates)} candidates but only {len(names)} names", where="generate")
     paths = []
     for c, name in zip(result.candidates, names):
-        cyc = Cycle(name, c.cycle.speed_mps, c.cycle.dt_s, 0.0, source=c.cycle.source)
+        cyc = Cycle(name, c.cycle.speed_mps, c.cycle.dt_s, 0.0, source=c.cycle.source, grade_frac=c.cycle.grade_frac,
+                    grade_by=c.cycle.grade_by)
         paths.append(write_cycle_files(cyc, out / name, formats, candidate_metadata(result, c)))
     return paths
 
@@ -585,13 +589,17 @@ class GeneratedCandidates:
 
 def generate_and_write(tpm: TransitionMatrix | str | Path, targets: Any, vehicle: Any, out_dir: str | Path,
                        names: Sequence[str] | None = None, formats: Sequence[str] = ("parquet",),
-                       criteria: Criteria | Mapping[str, Any] | None = None, **options: Any) -> GeneratedCandidates:
+                       criteria: Criteria | Mapping[str, Any] | None = None, roads: Any = None,
+                       road_windows: Any = None, **options: Any) -> GeneratedCandidates:
     """The step of the generation stage: :func:`generate_candidates`, then :func:`write_candidates`.
 
     tpm : a :class:`TransitionMatrix` or the path of a saved one.
     criteria : a :class:`Criteria`, or a JSON-able mapping of its windows (``duration_s``,
         ``idle_share``, ``distance_m``, ``mean_pos_speed_mps``: [low, high]) plus optionally
         ``sa_max_distance`` (the category distribution is then the TPM's own occupancy).
+    roads : a :class:`tasks.markov.road.GradeChain`: the candidates are put on generated roads
+        (:func:`tasks.markov.road.put_on_roads`, windows ``road_windows``); 3n + 5 speed traces
+        are generated, and the first ``n`` that a road admits are kept.
     options : every other keyword of :func:`generate_candidates` (psi, duration_s, n, seed, method…).
 
     Called by ``equicycle generate``, by the stage's Prefect task and, through it, by the order flow.
@@ -604,9 +612,30 @@ def generate_and_write(tpm: TransitionMatrix | str | Path, targets: Any, vehicle
         c = dict(criteria)
         sa = c.pop("sa_max_distance", None)
         crit = Criteria(**c, sa_hist=category_sa_histogram(t) if sa is not None else None, sa_max_distance=sa)
-    res = generate_candidates(t, targets, vehicle, criteria=crit, **options)
+    if roads is None:
+        res = generate_candidates(t, targets, vehicle, criteria=crit, **options)
+    else:
+        from tasks.markov.road import put_on_roads
+
+        want = int(options.pop("n", 10))
+        partial = bool(options.pop("partial_ok", False))
+        res = put_on_roads(generate_candidates(t, targets, vehicle, criteria=crit, n=ROAD_OVERSAMPLE * want + 5,
+                                               partial_ok=True, **options), roads, load_vehicle(vehicle), road_windows)
+        got = len(res.candidates)
+        if got < want and not partial:
+            r = res.meta["roads"]
+            raise GenerationError(f"roads admitted {got} of the {r['candidates_in']} speed candidates, {want} wanted "
+                                  f"({r['tries']} roads drawn per candidate; a road must keep α, β, γ within ψ on "
+                                  "its slope and meet the δ and elevation-gain windows): loosen ψ or the windows, "
+                                  "or raise max_tries", where="roads", wanted=want, accepted=got)
+        res.candidates = res.candidates[:want]
+        res.accepted = len(res.candidates)
     names = list(names) if names is not None else [Path(c.file_name).stem for c in res.candidates]
     return GeneratedCandidates(res, names[:len(res.candidates)], write_candidate_files(res, out_dir, names, formats))
+
+
+#: with roads, this many times the wanted number of speed candidates (plus 5) are generated
+ROAD_OVERSAMPLE = 3
 
 
 def default_workers() -> int:

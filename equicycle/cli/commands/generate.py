@@ -85,6 +85,12 @@ def generate_cmd(
     max_share: Optional[float] = typer.Option(None, "--max-share", help="conditioned: largest share of samples two "
                                                                         "candidates may take from the same "
                                                                         "excursions (default 0.1)"),
+    roads: bool = typer.Option(False, "--roads", help="with --category: put the candidates on roads generated from "
+                                                       "the category's grade chain (its drives with a grade)"),
+    delta: Optional[str] = typer.Option(None, "--delta", help="with --roads: accept grade components δ LO,HI "
+                                                              "[m/s²] (F̄_grade = m δ)"),
+    elevation_gain: Optional[str] = typer.Option(None, "--elevation-gain", help="with --roads: accept elevation "
+                                                                                "gains LO,HI [m/100 km] (RDE: < 1200)"),
     json_out: bool = JSON,
 ) -> None:
     """Generate candidate cycles from a category's Markov chain and keep those meeting ψ."""
@@ -131,6 +137,17 @@ def generate_cmd(
                     sa_hist=sa_hist, sa_max_distance=sa_max_distance)
     if not crit.describe():
         crit = None  # type: ignore[assignment]
+    chain = windows = None
+    if roads:
+        from tasks.categorise.tpm_store import category_grade_chain
+        from tasks.markov.road import RoadWindows
+
+        if category is None:
+            raise InputError("--roads needs --category: the roads are learnt from the category's drives", where="roads")
+        chain = category_grade_chain(wh, category, dataset_version, rules, vehicle=veh)
+        windows = RoadWindows(_window(delta, "delta"), _window(elevation_gain, "elevation-gain"))
+    elif delta is not None or elevation_gain is not None:
+        raise InputError("--delta and --elevation-gain are windows on the road: give --roads too", where="roads")
 
     with progress(enabled=not json_out) as bar:
         task = bar.add_task("candidates (tried 0)", total=n)
@@ -141,7 +158,8 @@ def generate_cmd(
         gen = generate_and_write(tpm, targets, veh, out, criteria=crit, psi=psi, duration_s=duration, n=n, seed=seed,
                                  workers=workers, batch=batch, max_tries=max_tries, a_max=_a_max(a_max),
                                  cap_factor=cap_factor, time_budget_s=time_budget, partial_ok=partial,
-                                 progress=on_progress, method=method, pool_seed=pool_seed, max_share=max_share)
+                                 progress=on_progress, method=method, pool_seed=pool_seed, max_share=max_share,
+                                 roads=chain, road_windows=windows)
         res = gen.result
         bar.update(task, completed=res.accepted, description=f"candidates (tried {res.tried})")
     cands = [{"path": ps[0], **c.summary()} for ps, c in zip(gen.paths, res.candidates)]
@@ -153,13 +171,17 @@ def generate_cmd(
            "method": method}
     if method == "conditioned":
         doc["sampler"] = _sampler_summary(res.meta["sampler"])
+    if "roads" in res.meta:
+        doc["roads"] = res.meta["roads"]
     if json_out:
         emit_json(doc)
         return
     rows = [{"file": Path(c["path"]).name, "alpha": c["alpha"], "beta": c["beta"], "gamma": c["gamma"],
              "dα %": 100 * c["rel_dev"]["alpha"], "dβ %": 100 * c["rel_dev"]["beta"],
              "dγ %": 100 * c["rel_dev"]["gamma"], "duration_s": c["duration_s"],
-             "distance_km": c["distance_m"] / 1000.0} for c in cands]
+             "distance_km": c["distance_m"] / 1000.0,
+             **({"gain m/100km": c["elevation_gain_m_per_100km"], "F̄_grade N": c["mtf_grade_n"]} if "delta" in c
+                else {})} for c in cands]
     if method == "conditioned":
         st = res.meta["sampler"]
         title = (f"{res.accepted} candidates (conditioned: {st['by_rejection']} by excursion-level rejection, "
@@ -169,7 +191,8 @@ def generate_cmd(
         title = (f"{res.accepted} candidates of {res.tried} tried ({100 * res.acceptance_rate:.2f} %) "
                  f"in {res.seconds:.2f} s")
     console.print(table(rows, title=title,
-                        fmt={"dα %": "+.2f", "dβ %": "+.2f", "dγ %": "+.2f", "distance_km": ".2f"}))
+                        fmt={"dα %": "+.2f", "dβ %": "+.2f", "dγ %": "+.2f", "distance_km": ".2f", "gain m/100km": ".0f",
+                             "F̄_grade N": ".1f"}))
 
 
 def _sampler_summary(st: dict) -> dict:
