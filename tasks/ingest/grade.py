@@ -3,10 +3,12 @@
 Called per drive after the 1 Hz resampling (:func:`tasks.ingest.normalise.normalise`). The drive's
 extras decide where its grade ``grade_frac`` (p = tan θ, rise over run, per sample) comes from:
 
-1. **measured** — a ``grade`` extra (an inclinometer, a CAN grade signal, a CSV column). Gaps of
-   at most :data:`MAX_MEASURED_GAP_S` are interpolated linearly; longer gaps (and the ends before
-   the first or after the last known value, if longer than that) are stored flat (0) and counted
-   (``flat_filled_samples``); values beyond ±:data:`~tasks.grade.MAX_PLAUSIBLE_GRADE` are
+1. **measured** — a ``grade`` extra (an inclinometer, a CAN grade signal, a CSV column). A sample
+   is *known* when a raw value lies within 0.5 s of it (:func:`raw_present`: the 1 Hz resampling
+   interpolates extras across any gap, this undoes that for the grade). Gaps whose known values lie
+   at most :data:`MAX_MEASURED_GAP_S` apart are interpolated linearly (``interpolated_samples``),
+   and so are the ends within that time of a known value (held); longer gaps are stored flat (0)
+   and counted (``flat_filled_samples``); values beyond ±:data:`~tasks.grade.MAX_PLAUSIBLE_GRADE` are
    clamped and counted (``clamped_share``).
 2. **altitude** — an ``elevation_m`` extra (GPS altitude, a barometric altitude): the grade along
    the drive's travelled distance x_k = Σ_{j≤k} v_j Δt by :func:`tasks.grade.grade_from_altitude`
@@ -79,6 +81,19 @@ def _summary(v: FloatArray, dt_s: float, g: FloatArray) -> dict[str, Any]:
             "level": bool(amax <= LEVEL_GRADE)}
 
 
+def raw_present(grid_s: npt.ArrayLike, t_s: npt.ArrayLike, x: npt.ArrayLike) -> npt.NDArray[np.bool_]:
+    """Grid times [s] with a finite raw value of the channel ``x`` (at sorted times ``t_s``) within 0.5 s."""
+    grid = np.asarray(grid_s, dtype=float)
+    t = np.asarray(t_s, dtype=float)
+    tf = t[np.isfinite(np.asarray(x, dtype=float))]
+    if tf.size == 0:
+        return np.zeros(grid.size, dtype=bool)
+    j = np.searchsorted(tf, grid)
+    prev = tf[np.maximum(j - 1, 0)]
+    nxt = tf[np.minimum(j, tf.size - 1)]
+    return np.minimum(np.abs(grid - prev), np.abs(nxt - grid)) <= 0.5 + 1e-9
+
+
 def measured_grade(grade: npt.ArrayLike, dt_s: float = 1.0) -> tuple[FloatArray | None, dict[str, Any]]:
     """A measured grade on the 1 Hz grid → (grade per sample or None if unusable, quality)."""
     g = np.asarray(grade, dtype=float)
@@ -92,13 +107,15 @@ def measured_grade(grade: npt.ArrayLike, dt_s: float = 1.0) -> tuple[FloatArray 
     idx = np.arange(n, dtype=float)
     kn = np.flatnonzero(known)
     out = np.interp(idx, kn, g[kn])
-    # distance (in samples) from each unknown sample to the known ones around it: the gap's length
+    # the gap of each unknown sample [samples]: from the known value before it to the one after it, or
+    # at the ends (held values) from the nearest known one
     nxt = np.searchsorted(kn, np.arange(n))                   # first known index ≥ i
     prev_k = np.where(nxt > 0, kn[np.maximum(nxt - 1, 0)], -1)
     next_k = np.where(nxt < kn.size, kn[np.minimum(nxt, kn.size - 1)], n)
     max_gap = MAX_MEASURED_GAP_S / dt_s
     interior = (prev_k >= 0) & (next_k < n)
-    gap_len = np.where(interior, next_k - prev_k - 1, np.where(prev_k < 0, next_k, n - 1 - prev_k))
+    i = np.arange(n)
+    gap_len = np.where(interior, next_k - prev_k, np.where(prev_k < 0, next_k - i, i - prev_k))
     too_long = ~known & (gap_len > max_gap)
     out[too_long] = 0.0
     clamped = np.abs(out) > MAX_PLAUSIBLE_GRADE
@@ -137,7 +154,10 @@ def altitude_grade(speed_mps: npt.ArrayLike, altitude_m: npt.ArrayLike, dt_s: fl
 
 
 def drive_grade(speed_mps: npt.ArrayLike, extras: Mapping[str, npt.ArrayLike], dt_s: float = 1.0) -> DriveGrade:
-    """The grade of one 1 Hz drive from its extras (see the module docstring for the order and the rules)."""
+    """The grade of one 1 Hz drive from its extras (see the module docstring for the order and the rules).
+
+    ``extras``: ``grade`` and/or ``elevation_m`` on the drive's grid, NaN where no raw value is near
+    (:func:`raw_present`)."""
     v = np.asarray(speed_mps, dtype=float)
     rejected: list[dict[str, Any]] = []
     for key, fn in (("grade", lambda x: measured_grade(x, dt_s)), ("elevation_m", lambda x: altitude_grade(v, x, dt_s))):
@@ -171,4 +191,4 @@ def grade_counts(qualities: Any) -> dict[str, int]:
 
 
 __all__ = ["DriveGrade", "GRADE_SOURCES", "LEVEL_GRADE", "MAX_CLAMPED_SHARE", "MAX_MEASURED_GAP_S",
-           "MIN_KNOWN_SHARE", "altitude_grade", "drive_grade", "grade_counts", "measured_grade"]
+           "MIN_KNOWN_SHARE", "altitude_grade", "drive_grade", "grade_counts", "measured_grade", "raw_present"]

@@ -54,7 +54,7 @@ import numpy.typing as npt
 
 from equicycle.errors import IngestError
 from equicycle.units import KMH_PER_MPS
-from tasks.ingest.grade import drive_grade
+from tasks.ingest.grade import drive_grade, raw_present
 from tasks.ingest.profile import Limits, Segmentation
 from tasks.ingest.readers.base import RawTrace, median_rate_hz
 
@@ -469,6 +469,8 @@ def _normalise_one(trace: RawTrace, seg: Segmentation, lim: Limits) -> Normalise
                                     extras={kk: x[s0:e0].copy() for kk, x in ex.items()} if ex else {},
                                     start_time=start,
                                     quality=q))
+    for d in drives:  # after the 1 Hz resampling: the drive's grade and its provenance
+        _add_grade(d, t, extras)
     if dropped_still:
         notes.append(f"dropped {dropped_still} pieces without motion")
     if dropped_short:
@@ -476,6 +478,24 @@ def _normalise_one(trace: RawTrace, seg: Segmentation, lim: Limits) -> Normalise
     stats = {"raw_samples": n_raw, "raw_rate_hz": rate, **counts, "negative_speed": neg,
              "pieces_without_motion": dropped_still, "drives_too_short": dropped_short}
     return Normalised(drives=drives, stats=stats, notes=notes)
+
+
+#: the extras a drive's grade comes from (tasks.ingest.grade)
+GRADE_EXTRAS = ("grade", "elevation_m")
+
+
+def _add_grade(d: Drive, t: FloatArray, extras: dict[str, FloatArray]) -> None:
+    """Set ``d.grade_frac`` and ``d.quality["grade"]``: from its grade extras, NaN on the grid points the
+    resampling filled without a raw value within 0.5 s (``t``, ``extras``: the sorted raw trace)."""
+    src = {}
+    for k in GRADE_EXTRAS:
+        x = d.extras.get(k)
+        if x is not None and k in extras:
+            grid = d.t0_s + np.arange(d.n_samples, dtype=float)
+            src[k] = np.where(raw_present(grid, t, extras[k]), x, np.nan)
+    dg = drive_grade(d.speed_mps, src)
+    d.grade_frac = dg.grade_frac
+    d.quality["grade"] = dg.quality
 
 
 def _fmt_s(x: float) -> str:
@@ -611,10 +631,6 @@ def normalise(trace: RawTrace, seg: Segmentation | None = None, limits: Limits |
     flagged = sum(1 for d in kept if d.quality.get("violations"))
     if flagged:
         res.notes.append(f"kept {flagged} implausible drives with quality flags (limits.on_violation: flag)")
-    for d in kept:  # after the 1 Hz resampling: the drive's grade and its provenance
-        dg = drive_grade(d.speed_mps, d.extras)
-        d.grade_frac = dg.grade_frac
-        d.quality["grade"] = dg.quality
     res.drives = kept
     return res
 
