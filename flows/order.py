@@ -64,7 +64,7 @@ def cycle_order(order: dict[str, Any] | str, warehouse: str | None = None, out: 
     timings: dict[str, float] = {}
     try:
         t = time.perf_counter()
-        plan = plan_order(o, pinned, prepare_tpm_task(pinned, o.category_name(), o.filters, stage), out, stage)
+        plan = plan_order(o, pinned, prepare_tpm_task(pinned, o.category_name(), o.filters, stage, o.roads.enabled), out, stage)
         timings["tpm"], t = time.perf_counter() - t, time.perf_counter()
         runner = task_runner(dask, max_workers=min(4, max(2, o.n_cycles)))
         outcomes = order_fanout.with_options(task_runner=runner)(plan)

@@ -146,3 +146,33 @@ def test_generate_roads_from_the_cli_writes_graded_candidates(hilly_warehouse, t
         assert cyc.grade_by == "distance" and cyc.grade_frac is not None
         m = measure(PAPER_D, cyc.speed_mps, cyc.dt_s, grade=cyc.grade_frac)
         assert m["elevation_gain_m_per_100km"] == pytest.approx(c["elevation_gain_m_per_100km"], rel=1e-9)
+
+
+def test_a_hilly_order_delivers_equivalents_on_their_roads_measured_on_the_slope(hilly_warehouse, tmp_path, capsys):
+    """An order with roads: candidates of Short on generated roads, transformed to NEDC's α, β, γ on those
+    roads (by distance), the report re-measures them on their slope and plots the roads."""
+    import json
+
+    from equicycle.cli.app import main
+    from tasks.cycles import read_cycle
+
+    order = {"order_id": "hilly", "category": "short", "targets": {"reference": "nedc-1220"}, "n_cycles": 2,
+             "seed": 7, "max_tries": 200, "roads": {"enabled": True, "elevation_gain_m_per_100km": [None, 1200]},
+             "rig": {"target": "none"}, "outputs": {"formats": ["parquet"], "report": True, "candidates": True}}
+    f = tmp_path / "order.json"
+    f.write_text(json.dumps(order))
+    code = main(["order", str(f), "--out", str(tmp_path / "out"), "--warehouse", str(hilly_warehouse.root), "--json"])
+    capsys.readouterr()
+    assert code == 0
+    report = json.loads((tmp_path / "out" / "hilly" / "report.json").read_text())
+    assert report["passed"]
+    eq_rows = [r for r in report["table4"] if r["kind"] == "equivalent"]
+    assert len(eq_rows) == 2 and all(r["elevation_gain_m_per_100km"] <= 1300 and r["mtf_grade_n"] for r in eq_rows)
+    nedc = measure(PAPER_D, library_cycle("nedc-1220").speed_mps)
+    for p in sorted((tmp_path / "out" / "hilly" / "cycles").glob("*.parquet")):
+        c = read_cycle(p)
+        assert c.grade_by == "distance"
+        m = measure(PAPER_D, c.speed_mps, c.dt_s, grade=c.grade_frac)
+        for k in ("alpha", "beta", "gamma"):
+            assert m[k] == pytest.approx(nedc[k], rel=1e-6)
+    assert "Roads: elevation over travelled distance" in (tmp_path / "out" / "hilly" / "report.html").read_text()

@@ -597,7 +597,7 @@ def generate_and_write(tpm: TransitionMatrix | str | Path, targets: Any, vehicle
     criteria : a :class:`Criteria`, or a JSON-able mapping of its windows (``duration_s``,
         ``idle_share``, ``distance_m``, ``mean_pos_speed_mps``: [low, high]) plus optionally
         ``sa_max_distance`` (the category distribution is then the TPM's own occupancy).
-    roads : a :class:`tasks.markov.road.GradeChain`: the candidates are put on generated roads
+    roads : a :class:`tasks.markov.road.GradeChain` (or its file): the candidates are put on generated roads
         (:func:`tasks.markov.road.put_on_roads`, windows ``road_windows``); 3n + 5 speed traces
         are generated, and the first ``n`` that a road admits are kept.
     options : every other keyword of :func:`generate_candidates` (psi, duration_s, n, seed, method…).
@@ -615,7 +615,12 @@ def generate_and_write(tpm: TransitionMatrix | str | Path, targets: Any, vehicle
     if roads is None:
         res = generate_candidates(t, targets, vehicle, criteria=crit, **options)
     else:
-        from tasks.markov.road import put_on_roads
+        from tasks.markov.road import GradeChain, RoadWindows, put_on_roads
+
+        if isinstance(roads, (str, Path)):
+            roads = GradeChain.load(roads)
+        if isinstance(road_windows, Mapping):
+            road_windows = RoadWindows(**{k: (None if w is None else tuple(w)) for k, w in road_windows.items()})
 
         want = int(options.pop("n", 10))
         partial = bool(options.pop("partial_ok", False))

@@ -21,11 +21,14 @@ def generate_candidates_task(tpm_path: str, targets: Any, vehicle: Any, psi: Seq
                              n: int, seed: int, out_dir: str, max_tries: int | None = None, workers: int = 1,
                              criteria: dict[str, Any] | None = None, time_budget_s: float | None = None,
                              names: Sequence[str] | None = None, formats: Sequence[str] = ("parquet",),
-                             method: str = "conditioned", pool_seed: int | None = None) -> "GeneratedCandidates":
-    """Generate ``n`` candidates of seed ``seed`` from the TPM file and write them to ``out_dir``."""
+                             method: str = "conditioned", pool_seed: int | None = None, roads: str | None = None,
+                             road_windows: dict[str, Any] | None = None) -> "GeneratedCandidates":
+    """Generate ``n`` candidates of seed ``seed`` from the TPM file and write them to ``out_dir``
+    (on roads from the grade chain file ``roads`` when given)."""
     from tasks.markov.generate import DEFAULT_MAX_TRIES, generate_and_write  # noqa: PLC0415
 
     return generate_and_write(tpm_path, targets, vehicle, out_dir, names=names, formats=formats, criteria=criteria,
                               psi=psi, duration_s=float(duration_s), n=int(n), seed=int(seed),
                               max_tries=int(max_tries or DEFAULT_MAX_TRIES), workers=int(workers),
-                              time_budget_s=time_budget_s, method=method, pool_seed=pool_seed)
+                              time_budget_s=time_budget_s, method=method, pool_seed=pool_seed, roads=roads,
+                              road_windows=road_windows)

@@ -31,10 +31,10 @@ from equicycle.errors import EquicycleError, OrderError
 from equicycle.units import KMH
 
 
-#: measures a reference cycle can lend to the targets
-MATCHABLE = ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j", "p_max_w")
+#: measures a reference cycle can lend to the targets (delta: a reference with a grade)
+MATCHABLE = ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j", "p_max_w", "delta")
 #: measures the transformation keeps equal (P_max is an upper bound there)
-EQUALITY_TARGETS = ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j")
+EQUALITY_TARGETS = ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j", "delta")
 
 _ID_RE = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
 
@@ -47,15 +47,18 @@ class Targets(_Strict):
     """Equivalence targets: a reference cycle's measures and/or explicit values (SI)."""
 
     reference: str | None = Field(None, description="library cycle name (e.g. nedc-1220) or a CSV/Parquet file")
-    match: list[Literal["alpha", "beta", "gamma", "p_avg_w", "e_recup_j", "p_max_w"]] = Field(
+    match: list[Literal["alpha", "beta", "gamma", "p_avg_w", "e_recup_j", "p_max_w", "delta"]] = Field(
         default_factory=lambda: ["alpha", "beta", "gamma"],
-        description="measures of the reference to match (alpha, beta, gamma by default)")
+        description="measures of the reference to match (alpha, beta, gamma by default; delta needs a reference "
+                    "with a grade)")
     alpha: float | None = Field(None, gt=0, description="α [m²/s²]; overrides the reference's")
     beta: float | None = Field(None, gt=0, le=1, description="β [-]; overrides the reference's")
     gamma: float | None = Field(None, gt=0, description="γ [m/s²]; overrides the reference's")
     p_avg_w: float | None = Field(None, description="average tractive power P_avg [W] (equality)")
     e_recup_j: float | None = Field(None, ge=0, description="recuperable braking energy E_recup [J] (equality)")
     p_max_w: float | None = Field(None, gt=0, description="upper bound on tractive power P_max [W]")
+    delta: float | None = Field(None, description="grade component δ [m/s²] (F̄_grade = m δ; equality, needs roads "
+                                                  "or graded candidates)")
 
 
 class Psi(_Strict):
@@ -89,6 +92,16 @@ class RigSpec(_Strict):
     params: dict[str, Any] = Field(default_factory=dict, description="rig parameters passed to the rig stage")
 
 
+class Roads(_Strict):
+    """Put the candidates on roads generated from the category's grade chain (its drives with a grade)."""
+
+    enabled: bool = Field(False, description="generate a road for every candidate (tasks.markov.road)")
+    delta: tuple[float | None, float | None] | None = Field(
+        None, description="window [low, high] on the candidates' grade component δ [m/s²]")
+    elevation_gain_m_per_100km: tuple[float | None, float | None] | None = Field(
+        None, description="window [low, high] on the candidates' elevation gain [m/100 km] (RDE: below 1200)")
+
+
 class Outputs(_Strict):
     """What is delivered to ``out/<order_id>/``."""
 
@@ -119,6 +132,7 @@ class Order(_Strict):
     transform_method: str = Field("nlp", description="transformation method: nlp (paper D) or three-step (baseline)")
     inserts: list[Insert] = Field(default_factory=list)
     rig: RigSpec = Field(default_factory=RigSpec)
+    roads: Roads = Field(default_factory=Roads)
     outputs: Outputs = Field(default_factory=Outputs)
     notes: str = ""
 
@@ -194,10 +208,19 @@ def _semantic_problems(data: dict[str, Any], warehouse: Any = None) -> list[str]
         ref = targets.get("reference")
         if isinstance(ref, str):
             try:
-                resolve_cycle(ref)
+                ref_cycle = resolve_cycle(ref)
             except EquicycleError:
                 problems.append(f"targets.reference: unknown cycle {ref!r}; library cycles: "
                                 f"{', '.join(catalog())} (or an existing CSV/Parquet file)")
+            else:
+                if "delta" in (targets.get("match") or []) and ref_cycle.grade_frac is None:
+                    problems.append(f"targets.match: delta asked but the reference {ref!r} is flat (no grade_frac "
+                                    "column); give a reference with a grade, or an explicit delta")
+        roads = data.get("roads") or {}
+        wants_delta = targets.get("delta") is not None or "delta" in (targets.get("match") or [])
+        if wants_delta and not (isinstance(roads, dict) and roads.get("enabled")):
+            problems.append("targets: a delta (grade component) target needs graded candidates: set roads.enabled "
+                            "(roads from the category's grade chain)")
         elif ref is None:
             missing = [k for k in ("alpha", "beta", "gamma") if targets.get(k) is None]
             if missing:
@@ -330,7 +353,7 @@ def resolve_targets(order: Order) -> dict[str, float]:
     out: dict[str, float] = {}
     if t.reference is not None:
         ref = resolve_cycle(t.reference)
-        m = measure(order.vehicle_obj(), ref.speed_mps, ref.dt_s, where=ref.name)
+        m = measure(order.vehicle_obj(), ref.speed_mps, ref.dt_s, where=ref.name, grade=ref.grade_frac)
         for k in t.match:
             out[k] = float(m[k])
     for k in MATCHABLE:

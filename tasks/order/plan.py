@@ -182,7 +182,15 @@ class OrderPlan:
                 "psi": (o.psi.alpha, o.psi.beta, o.psi.gamma), "duration_s": o.duration_s, "n": n, "seed": seed,
                 "out_dir": str(Path(self.stage_dir) / cand_dir), "max_tries": o.max_tries or DEFAULT_MAX_TRIES,
                 "names": names, "formats": list(o.outputs.formats), "method": o.generation_method,
-                "pool_seed": o.seed}
+                "pool_seed": o.seed, **self.roads()}
+
+    def roads(self) -> dict[str, Any]:
+        """The generation's road arguments: the staged grade chain and the windows (none without roads)."""
+        r = self.order.roads
+        if not r.enabled:
+            return {}
+        return {"roads": self.tpm["grade_chain_path"],
+                "road_windows": {"delta": r.delta, "elevation_gain_m_per_100km": r.elevation_gain_m_per_100km}}
 
     def transformation(self, i: int, candidate: Candidate) -> dict[str, Any]:
         """Arguments of the transformation task for cycle i's candidate (failures are recorded)."""

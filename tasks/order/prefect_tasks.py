@@ -43,8 +43,8 @@ def pin_dataset_task(warehouse: str | None, dataset_version: int | None) -> Pinn
 
 @task(name="get-or-build-tpm", retries=2, retry_delay_seconds=[2, 5], retry_condition_fn=retry_if_transient)
 def prepare_tpm_task(pinned: PinnedDataset, category: str | None, filters: dict[str, Any] | None,
-                     work_dir: str) -> dict[str, Any]:
-    return steps.prepare_tpm(pinned, category, filters, work_dir)
+                     work_dir: str, roads: bool = False) -> dict[str, Any]:
+    return steps.prepare_tpm(pinned, category, filters, work_dir, roads)
 
 
 @task(name="write-report")

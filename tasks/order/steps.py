@@ -76,20 +76,31 @@ def pin_dataset(warehouse: str | None, dataset_version: int | None = None) -> Pi
 
 
 def prepare_tpm(pinned: PinnedDataset, category: str | None, filters: dict[str, Any] | None,
-                work_dir: str | Path) -> dict[str, Any]:
-    """Get (or build) the category's TPM at the pinned version and save it as ``tpm.parquet``."""
+                work_dir: str | Path, roads: bool = False) -> dict[str, Any]:
+    """Get (or build) the category's TPM at the pinned version and save it as ``tpm.parquet``; with
+    ``roads``, also the category's grade chain as ``grade_chain.json`` (``grade_chain_path``)."""
     from tasks.categorise import get_or_build_tpm
+    from tasks.categorise.tpm_store import category_grade_chain
 
     wh = open_warehouse(pinned.warehouse)
     tpm = get_or_build_tpm(wh, category or "custom", version=pinned.dataset_version, rules=filters)
     path = tpm.save(Path(work_dir) / TPM_FILE)
     meta = dict(tpm.meta)
-    return jsonable({"path": str(path), "tpm_id": meta.get("tpm_id"), "category": meta.get("category", category),
+    extra: dict[str, Any] = {}
+    if roads:
+        chain = category_grade_chain(wh, category or "custom", version=pinned.dataset_version, rules=filters)
+        extra = {"grade_chain_path": str(chain.save(Path(work_dir) / GRADE_CHAIN_FILE)), "grade_chain_roads": chain.n_roads,
+                 "grade_chain_road_km": chain.road_m / 1e3}
+    return jsonable({**extra, "path": str(path), "tpm_id": meta.get("tpm_id"), "category": meta.get("category", category),
                      "dataset_version": meta.get("dataset_version", pinned.dataset_version),
                      "n_drives": meta.get("n_drives"), "n_transitions": meta.get("n_transitions"),
                      "n_states": int(tpm.n_states), "live_states": int(tpm.live_states().size),
                      "speed_bin_mps": tpm.speed_bin_mps, "accel_bin_mps2": tpm.accel_bin_mps2,
                      "dead_end_policy": meta.get("dead_end_policy")})
+
+
+#: the staged grade chain of an order with roads
+GRADE_CHAIN_FILE = "grade_chain.json"
 
 
 def category_sa_points(warehouse: str | None, category: str, filters: dict[str, Any] | None,

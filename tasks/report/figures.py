@@ -67,6 +67,30 @@ def fig_traces(rows: Sequence[dict], reference: tuple[str, np.ndarray, np.ndarra
     return _png(fig)
 
 
+def fig_roads(rows: Sequence[dict], bound_m_per_100km: float) -> bytes:
+    """One panel per graded cycle: elevation over travelled distance of the candidate (blue) and the
+    equivalent (red, dashed), the elevation gain per 100 km of each against the RDE-style bound.
+
+    ``rows``: ``{"name", "candidate": (x_m, z_m, gain) | None, "equivalent": (x_m, z_m, gain) | None}``.
+    """
+    n = max(len(rows), 1)
+    fig, axes = plt.subplots(n, 1, figsize=(11, 2.2 * n + 0.4), dpi=100, squeeze=False)
+    for ax, row in zip(axes[:, 0], rows):
+        for kind, ls in (("candidate", "-"), ("equivalent", "--")):
+            if row.get(kind) is not None:
+                x, z, gain = row[kind]
+                flag = "above" if gain > bound_m_per_100km else "within"
+                ax.plot(x / 1000.0, z, color=COLORS[kind], lw=1.0, ls=ls,
+                        label=f"{kind}: gain {gain:.0f} m/100 km ({flag} {bound_m_per_100km:.0f})")
+        ax.set_ylabel("elevation [m]")
+        ax.set_title(row["name"], fontsize=10, loc="left")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+    axes[-1, 0].set_xlabel("travelled distance [km]")
+    fig.tight_layout()
+    return _png(fig)
+
+
 def backward_accel(v: np.ndarray, dt_s: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """(v_{k−1} [m/s], (v_k − v_{k−1})/Δt [m/s²]) for k = 1..n−1."""
     v = np.asarray(v, dtype=float)

@@ -15,7 +15,10 @@ trusted. Contents:
 6. constraint checks per equivalent: targets met (|rel dev| ≤ ``tol``, P_max as a bound),
    operating modes kept (traction stays traction, idle stays idle, outside inserted segments),
    acceleration limit, same length as the candidate;
-7. rig metrics (SAE J2951, tolerance band) and fuel.
+7. rig metrics (SAE J2951, tolerance band) and fuel;
+8. for cycles with a grade: their roads (elevation over distance), the elevation gain against the
+   RDE-style bound of :data:`tasks.grade.RDE_ELEVATION_GAIN_M_PER_100KM`, and the grade component
+   F̄_grade in the table. Every measure of a graded cycle is taken on its slope.
 
 :func:`build_report` writes the two files and returns the JSON document;
 :func:`report_markdown` turns it into the Markdown published as a Prefect artifact.
@@ -34,11 +37,13 @@ import numpy as np
 from equicycle.jsonable import jsonable
 from equicycle.units import KMH_PER_MPS
 from tasks.cycles import Cycle
+from tasks.grade import RDE_ELEVATION_GAIN_M_PER_100KM, distance_m, elevation_m, grade_statistics
 from tasks.measures import measure
 from tasks.report.figures import (
     cycles_sa_points,
     fig_sa_distributions,
     fig_speed_accel,
+    fig_roads,
     fig_traces,
     hellinger,
     sa_histogram,
@@ -54,17 +59,23 @@ REPORT_JSON = "report.json"
 
 TABLE4_KEYS = ("duration_s", "distance_km", "mean_pos_speed_kmh", "idle_pct", "alpha", "beta", "gamma",
                "mtf_air_n", "mtf_roll_n", "mtf_m_n", "mtf_total_n", "p_avg_kw", "e_recup_kj", "p_max_kw")
-EQUALITY_KEYS = ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j")
+EQUALITY_KEYS = ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j", "delta")
+#: table columns of cycles with a grade
+GRADE_TABLE_KEYS = ("mtf_grade_n", "elevation_gain_m_per_100km", "max_grade_pct")
 
 
 def table4_row(label: str, kind: str, c: Cycle, veh: Vehicle) -> dict[str, Any]:
-    m = measure(veh, c.speed_mps, c.dt_s, where=label)
-    return {"label": label, "kind": kind, "duration_s": m["duration_s"], "distance_km": m["distance_m"] / 1000.0,
-            "mean_pos_speed_kmh": m["mean_pos_speed_mps"] * KMH_PER_MPS, "idle_pct": 100.0 * m["idle_share"],
-            "alpha": m["alpha"], "beta": m["beta"], "gamma": m["gamma"], "mtf_air_n": m["mtf_air_n"],
-            "mtf_roll_n": m["mtf_roll_n"], "mtf_m_n": m["mtf_m_n"], "mtf_total_n": m["mtf_total_n"],
-            "p_avg_kw": m["p_avg_w"] / 1000.0, "e_recup_kj": m["e_recup_j"] / 1000.0,
-            "p_max_kw": m["p_max_w"] / 1000.0, "_m": m}
+    m = measure(veh, c.speed_mps, c.dt_s, where=label, grade=c.grade_frac)
+    row = {"label": label, "kind": kind, "duration_s": m["duration_s"], "distance_km": m["distance_m"] / 1000.0,
+           "mean_pos_speed_kmh": m["mean_pos_speed_mps"] * KMH_PER_MPS, "idle_pct": 100.0 * m["idle_share"],
+           "alpha": m["alpha"], "beta": m["beta"], "gamma": m["gamma"], "mtf_air_n": m["mtf_air_n"],
+           "mtf_roll_n": m["mtf_roll_n"], "mtf_m_n": m["mtf_m_n"], "mtf_total_n": m["mtf_total_n"],
+           "p_avg_kw": m["p_avg_w"] / 1000.0, "e_recup_kj": m["e_recup_j"] / 1000.0,
+           "p_max_kw": m["p_max_w"] / 1000.0, "_m": m}
+    if c.grade_frac is not None:
+        row.update({"mtf_grade_n": m["mtf_grade_n"], "elevation_gain_m_per_100km": m["elevation_gain_m_per_100km"],
+                    "max_grade_pct": 100.0 * m["max_grade"]})
+    return row
 
 
 def deviations(m: dict[str, Any], targets: dict[str, float]) -> dict[str, float]:
@@ -75,7 +86,7 @@ def deviations(m: dict[str, Any], targets: dict[str, float]) -> dict[str, float]
 def check_equivalent(veh: Vehicle, cand: Cycle | None, eq: Cycle, targets: dict[str, float],
                      fixed_mask: np.ndarray | None = None, tol: float = DEFAULT_TOL) -> dict[str, Any]:
     """Constraint checks of one equivalent cycle, re-measured (see the module docstring)."""
-    m = measure(veh, eq.speed_mps, eq.dt_s, where=eq.name)
+    m = measure(veh, eq.speed_mps, eq.dt_s, where=eq.name, grade=eq.grade_frac)
     dev = deviations(m, targets)
     eq_targets = {k: v for k, v in dev.items() if k in EQUALITY_KEYS}
     targets_ok = all(abs(v) <= tol for v in eq_targets.values())
@@ -94,7 +105,8 @@ def check_equivalent(veh: Vehicle, cand: Cycle | None, eq: Cycle, targets: dict[
         same_len = len(cand) == len(eq)
         out["same_length"] = same_len
         if same_len:
-            mc, me = modes(veh, cand.speed_mps, cand.dt_s), modes(veh, eq.speed_mps, eq.dt_s)
+            mc = modes(veh, cand.speed_mps, cand.dt_s, grade=cand.grade_frac)
+            me = modes(veh, eq.speed_mps, eq.dt_s, grade=eq.grade_frac)
             free = np.ones(len(eq), bool) if fixed_mask is None else ~np.asarray(fixed_mask, bool)
             trac_diff = int(np.sum(((mc == TRACTION) != (me == TRACTION)) & free))
             idle_diff = int(np.sum(((mc == IDLE) != (me == IDLE)) & free))
@@ -223,7 +235,19 @@ def build_report(out_dir: str | Path, *, order_id: str, vehicle: Vehicle, target
             sa_cycles.append((it["name"], "candidate", it["candidate"].speed_mps, it["candidate"].dt_s))
         if it.get("equivalent") is not None:
             sa_cycles.append((it["name"], "equivalent", it["equivalent"].speed_mps, it["equivalent"].dt_s))
+    roads = []
+    for it in items:
+        row: dict[str, Any] = {"name": it["name"]}
+        for kind in ("candidate", "equivalent"):
+            c = it.get(kind)
+            if c is not None and c.grade_frac is not None:
+                x = distance_m(c.speed_mps, c.dt_s)
+                gain = float(grade_statistics(c.speed_mps, c.dt_s, c.grade_frac)["elevation_gain_m_per_100km"])
+                row[kind] = (x, elevation_m(c.speed_mps, c.dt_s, c.grade_frac), gain)
+        if len(row) > 1:
+            roads.append(row)
     figs = {"traces": fig_traces(traces, ref_trace) if traces else None,
+            "roads": fig_roads(roads, RDE_ELEVATION_GAIN_M_PER_100KM) if roads else None,
             "speed_accel": fig_speed_accel(sa_cycles) if sa_cycles else None,
             "sa_distributions": fig_sa_distributions(panels) if panels else None}
 
@@ -265,11 +289,20 @@ def _render_html(doc: dict[str, Any], figs: dict[str, bytes | None]) -> str:
         parts += ["<h2>3. Speed–acceleration frequency distributions</h2>",
                   f"<p>Share of samples per 2 km/h × 1 km/h/s (0.278 m/s²) bin, acceleration (v_(k+1) − v_k)/Δt (log colour){dist}.</p>",
                   _img(figs["sa_distributions"], "speed-accel distributions")]
+    graded = any("mtf_grade_n" in r for r in doc["table4"])
+    if figs.get("roads"):
+        parts += ["<h2>Roads: elevation over travelled distance</h2>",
+                  f"<p>Cycles with a grade are measured on their slope (modes, α, β, γ, power), and their grade "
+                  f"component F̄_grade = m δ joins the MTF (table 4). The elevation gain is the sum of the climbs "
+                  f"v Δt sin θ, per 100 km; the RDE-style bound is {RDE_ELEVATION_GAIN_M_PER_100KM:.0f} m/100 km.</p>",
+                  _img(figs["roads"], "roads")]
     parts.append("<h2>4. Statistics (paper C Table 4 style)</h2>")
-    parts.append(_html_table(doc["table4"], ["label", *TABLE4_KEYS],
+    parts.append(_html_table(doc["table4"], ["label", *TABLE4_KEYS, *(GRADE_TABLE_KEYS if graded else ())],
                              ["cycle", "duration [s]", "distance [km]", "mean pos. speed [km/h]", "idle [%]", "α [m²/s²]",
                               "β [-]", "γ [m/s²]", "F̄_air [N]", "F̄_roll [N]", "F̄_m [N]", "MTF [N]", "P_avg [kW]",
-                              "E_recup [kJ]", "P_max [kW]"], cls_key="kind"))
+                              "E_recup [kJ]", "P_max [kW]",
+                              *(("F̄_grade [N]", "elevation gain [m/100 km]", "max grade [%]") if graded else ())],
+                             cls_key="kind"))
     keys = list(doc["targets"])
     dev_rows = []
     for c in doc["cycles"]:

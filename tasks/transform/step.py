@@ -93,7 +93,8 @@ def transform_and_write(cycle: Cycle, targets: Mapping[str, float], vehicle: Veh
                                 error=str(exc), error_type=type(exc).__name__, seconds=time.perf_counter() - t0)
     seconds = time.perf_counter() - t0
     out_cycle = Cycle(name or res.cycle.name, res.cycle.speed_mps, res.cycle.dt_s, res.cycle.t0_s,
-                      source=source or res.cycle.source, meta=res.cycle.meta)
+                      source=source or res.cycle.source, meta=res.cycle.meta, grade_frac=res.cycle.grade_frac,
+                      grade_by=res.cycle.grade_by)
     md = {"equicycle.kind": kind, **(metadata or {}), "equicycle.method": method}
     if formats is None:
         paths = [str(write_cycle(out_cycle, Path(out), metadata={k: str(v) for k, v in md.items()}))]
