@@ -156,8 +156,11 @@ def grade_from_altitude(x_m: npt.ArrayLike, altitude_m: npt.ArrayLike, window_m:
        interpolated.
     2. A running median over 5 bins removes isolated jumps (GPS multipath).
     3. The grade of each bin is the least-squares slope of the altitude over ``window_m`` of road
-       centred on it (shorter at the ends of the trip): a slope fitted over 200 m turns a σ of 3 m
-       into a grade error of about 3·√12 / 200^1.5 · √10 ≈ 0.2 %.
+       centred on it (shorter at the ends of the trip). Its noise is σ_b √(12 h / W³) for a bin
+       noise σ_b, bin width h and window W: with one fix per 10 m bin and σ = 3 m, about 1.2 %. The
+       slopes of neighbouring bins are correlated, but on gentle roads the noise still adds climbs
+       that are not there: on the hilly sample fleet the derived elevation gain is 0.4–3.8 m/km
+       above the noise-free one (tests/test_ingest_grade.py bounds it).
     4. Grades beyond ±``max_grade`` are clamped, and counted.
 
     The samples get the grade of their place by linear interpolation. Trips shorter than
