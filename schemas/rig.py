@@ -21,6 +21,9 @@ RIG_TRACE_SCHEMA = pa.schema(
         field("fuel_rate_gps", pa.float64(), "g/s", "fuel mass flow"),
         field("fuel_g", pa.float64(), "g", "cumulative fuel since the start of the run"),
         field("distance_m", pa.float64(), "m", "cumulative driven distance"),
+        field("grade_frac", pa.float64(), "1", "road grade the rig applied, rise over run tan θ (0 flat; null in "
+                                              "runs stored before grades were recorded)"),
+        field("elevation_m", pa.float64(), "m", "elevation relative to the start of the run"),
     ],
     metadata={"equicycle.kind": "rig_trace"},
 )
@@ -48,6 +51,9 @@ RIG_RUNS_SCHEMA = pa.schema(
         field("link", pa.string(), None, "UDP link statistics (JSON, null on the embedded rig)"),
         field("started_at", pa.timestamp("us", tz="UTC"), None, "wall-clock start of the run"),
         field("wall_time_s", pa.float64(), "s", "wall-clock duration of the run"),
+        field("road", pa.string(), None, "the road driven (JSON: mode flat/constant/profile, source cycle/rig, points, "
+                                         "elevation gain/loss, grade range; null in runs stored before)"),
+        field("elevation_gain_m", pa.float64(), "m", "cumulative positive elevation of the driven trace"),
     ],
     metadata={"equicycle.kind": "rig_runs"},
 )

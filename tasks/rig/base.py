@@ -12,6 +12,12 @@ following").
 a link fault (:class:`~equicycle.errors.RigError` from the rig) or a vehicle that cannot
 follow the reference — is returned with ``completed=False`` and its ``reason``; its fuel and
 drive-quality metrics are never reported as valid (:func:`tasks.rig.j2951.rig_metrics`).
+
+A cycle with a grade is driven on its road profile (road-profile mode; :func:`tasks.rig.road.resolve_road`
+says which road wins when the rig file has one too): the rig applies the grade at the distance it
+has travelled and reports it in every state, the driver's feed-forward carries the grade force at
+the reference's position, and the run records the grade and the elevation of every stored sample.
+A flat cycle runs exactly as before.
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ from equicycle.units import KMH_PER_MPS
 from tasks.cycles import Cycle
 from tasks.rig.driver import PIDriver
 from tasks.rig.params import RigParams, load_rig_params
+from tasks.rig.road import elevation_from_trace, feed_forward_grade_n, resolve_road
 from tasks.vehicle import Vehicle
 
 FloatArray = npt.NDArray[np.float64]
@@ -47,12 +54,18 @@ TRACE_COLUMNS: dict[str, Any] = {
     "ref_speed_mps": np.float64, "speed_mps": np.float64, "wheel_torque_nm": np.float64,
     "accel_pedal": np.float64, "brake_pedal": np.float64, "gear": np.int8,
     "engine_speed_rpm": np.float64, "engine_torque_nm": np.float64, "fuel_rate_gps": np.float64,
-    "fuel_g": np.float64, "distance_m": np.float64,
+    "fuel_g": np.float64, "distance_m": np.float64, "grade_frac": np.float64, "elevation_m": np.float64,
 }
+#: trace columns a run made before the road grade was recorded lacks (flat: zeros)
+GRADE_COLUMNS = ("grade_frac", "elevation_m")
 
 
 class Rig(Protocol):
-    """What :func:`drive` needs from a rig."""
+    """What :func:`drive` needs from a rig.
+
+    A rig that applies a road grade also keeps ``last_grade``: the grade it applied over the last
+    step (tan θ; at ``open`` the grade under the car). Without the attribute the road is flat.
+    """
 
     name: str
 
@@ -78,8 +91,10 @@ class RigRun:
     Trace arrays (one value per stored sample, ``t_s`` from 0 at ``dt_s``): reference and driven
     speed [m/s], wheel torque [N m] (drive minus brake), accelerator and brake pedal [0…1], gear
     (0 = neutral), engine speed [rpm] and torque [N m], fuel rate [g/s], cumulative fuel [g] and
-    distance [m]. ``completed`` is False when the run stopped early; ``reason`` then says why.
-    ``link`` holds the UDP round-trip statistics (None on the embedded rig).
+    distance [m], the grade the rig applied (p = tan θ) [-] and the elevation from the start [m].
+    ``completed`` is False when the run stopped early; ``reason`` then says why.
+    ``link`` holds the UDP round-trip statistics (None on the embedded rig); ``road`` what was
+    driven (:class:`tasks.rig.road.Road`: mode flat/constant/profile, source cycle/rig, points).
     """
 
     cycle_name: str
@@ -98,6 +113,7 @@ class RigRun:
     started_at: str = field(default_factory=lambda: _dt.datetime.now(_dt.timezone.utc).isoformat())
     wall_time_s: float = 0.0
     cycle_duration_s: float = 0.0
+    road: dict[str, Any] = field(default_factory=lambda: {"mode": "flat", "source": None, "points": 0})
 
     def __getattr__(self, name: str) -> Any:  # run.speed_mps etc.
         trace = self.__dict__.get("trace")
@@ -122,6 +138,8 @@ class RigRun:
 
         cols = {"run_id": pa.array([self.run_id] * len(self), pa.string()), "t_s": self.t_s}
         cols.update(self.trace)
+        for name in GRADE_COLUMNS:  # a trace made without them is flat
+            cols.setdefault(name, np.zeros(len(self)))
         md = {b"equicycle.run_id": self.run_id.encode(), b"equicycle.cycle": self.cycle_name.encode(),
               b"equicycle.cycle_sha256": self.cycle_sha256.encode(), b"equicycle.completed": str(self.completed).encode(),
               b"equicycle.reason": (self.reason or "").encode(), b"equicycle.dt_s": repr(self.dt_s).encode()}
@@ -142,7 +160,7 @@ class RigRun:
                 "vehicle": self.vehicle, "rig": self.rig, "completed": self.completed, "reason": self.reason,
                 "samples": len(self), "dt_s": self.dt_s, "duration_driven_s": float(self.t_s[-1]) if len(self) else 0.0,
                 "cycle_duration_s": self.cycle_duration_s, "wall_time_s": self.wall_time_s,
-                "started_at": self.started_at, "link": self.link}
+                "started_at": self.started_at, "link": self.link, "road": self.road}
 
     def params_json(self) -> str:
         return json.dumps(self.params, sort_keys=True)
@@ -154,21 +172,28 @@ def reference_at(cycle: Cycle, t_s: FloatArray) -> FloatArray:
 
 
 def drive(rig: Rig, cycle: Cycle, vehicle: Vehicle, params: "RigParams | dict | str | None" = None,
-          on_progress: Any = None) -> RigRun:
+          on_progress: Any = None, cycle_grade: bool = True) -> RigRun:
     """Follow ``cycle`` on ``rig`` with the driver model; a :class:`RigRun` (complete or not).
 
     The cycle's samples are joined linearly; the run covers t = 0 … (n − 1) Δt. ``on_progress``,
-    if given, is called with the fraction done about once per simulated second.
+    if given, is called with the fraction done about once per simulated second. A cycle with a
+    grade runs on its road profile unless ``cycle_grade`` is False (then the rig file's road);
+    a rig file with another road is an :class:`~equicycle.errors.InputError`
+    (:func:`tasks.rig.road.resolve_road`).
     """
     params = load_rig_params(params)
     if len(cycle) < 2:
         raise CycleError(f"{cycle.name}: a rig run needs at least 2 samples, got {len(cycle)}", where=cycle.name)
+    params, road = resolve_road(cycle, params, cycle_grade)
     step_hz = params.rig.step_hz
     every = int(round(step_hz / params.rig.store_hz))
     h = 1.0 / step_hz
     t_end = (len(cycle) - 1) * cycle.dt_s
     n_steps = int(round(t_end * step_hz))
-    ref = reference_at(cycle, np.arange(n_steps + 2) * h).tolist()
+    ref_a = reference_at(cycle, np.arange(n_steps + 2) * h)
+    ref = ref_a.tolist()
+    # the grade force at the reference's position, for the driver's feed-forward (None: flat road)
+    fg = None if road.mode == "flat" else feed_forward_grade_n(params, vehicle.mass_kg, vehicle.g_mps2, ref_a, h)
     driver = PIDriver(vehicle, params)
     abort_err = params.driver.abort_error_kmh / KMH_PER_MPS
     abort_steps = int(round(params.driver.abort_after_s * step_hz))
@@ -180,26 +205,31 @@ def drive(rig: Rig, cycle: Cycle, vehicle: Vehicle, params: "RigParams | dict | 
     state = None
     try:
         state = rig.open(vehicle, params)
-        rows.append((ref[0], 0.0, 0.0) + tuple(state))
+        rows.append((ref[0], 0.0, 0.0) + tuple(state) + (getattr(rig, "last_grade", 0.0),))
         bad = 0
         progress_every = int(step_hz)
         for k in range(n_steps):
             v = state[1]
             vr = ref[k]
-            accel, brake = driver.command(vr, ref[k + 1], v, state[8])
+            if fg is None:
+                accel, brake = driver.command(vr, ref[k + 1], v, state[8])
+            else:
+                accel, brake = driver.command(vr, ref[k + 1], v, state[8], fg[k])
             state = rig.step(accel, brake)
             err = ref[k + 1] - state[1]
             if err > abort_err or err < -abort_err:
                 bad += 1
                 if bad >= abort_steps:
                     completed = False
+                    where = (f" at x={state[7]:.0f} m on a grade of {getattr(rig, 'last_grade', 0.0) * 100:+.1f} %"
+                             if road.mode != "flat" else "")
                     reason = (f"the vehicle cannot follow the reference: speed error {err * KMH_PER_MPS:+.1f} km/h for "
-                              f"{params.driver.abort_after_s:g} s at t={state[0]:.1f} s (engine or brake limit)")
+                              f"{params.driver.abort_after_s:g} s at t={state[0]:.1f} s{where} (engine or brake limit)")
                     break
             else:
                 bad = 0
             if (k + 1) % every == 0:
-                rows.append((ref[k + 1], accel, brake) + tuple(state))
+                rows.append((ref[k + 1], accel, brake) + tuple(state) + (getattr(rig, "last_grade", 0.0),))
             if on_progress is not None and (k + 1) % progress_every == 0:
                 on_progress((k + 1) / n_steps)
     except RigError as exc:
@@ -213,15 +243,16 @@ def drive(rig: Rig, cycle: Cycle, vehicle: Vehicle, params: "RigParams | dict | 
     if link is not None and link.get("fault") and completed:
         completed, reason = False, link["fault"]
     n = len(rows)
-    arr = list(zip(*rows)) if rows else [[] for _ in range(3 + len(STATE_FIELDS))]
+    names = ("ref_speed_mps", "accel_pedal", "brake_pedal") + STATE_FIELDS + ("grade_frac",)
+    arr = list(zip(*rows)) if rows else [[] for _ in names]
     t_s = np.asarray(arr[3], dtype=float) if n else np.zeros(0)
-    names = ("ref_speed_mps", "accel_pedal", "brake_pedal") + STATE_FIELDS
     trace = {}
     for i, name in enumerate(names):
         if name == "t_s":
             continue
         trace[name] = np.asarray(arr[i], dtype=TRACE_COLUMNS[name]) if n else np.zeros(0, TRACE_COLUMNS[name])
+    trace["elevation_m"] = elevation_from_trace(trace["distance_m"], trace["grade_frac"])
     return RigRun(cycle_name=cycle.name, cycle_sha256=cycle_sha256(cycle), vehicle=vehicle.name, rig=rig.name,
                   dt_s=every * h, t_s=t_s, trace=trace, completed=completed, reason=reason, link=link,
                   params=params.model_dump(mode="json"), vehicle_params=vehicle.to_dict(),
-                  wall_time_s=time.perf_counter() - t0, cycle_duration_s=t_end)
+                  wall_time_s=time.perf_counter() - t0, cycle_duration_s=t_end, road=road.to_dict())

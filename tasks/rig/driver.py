@@ -3,7 +3,13 @@
 At every control step k (Δt = 1/step_hz) the driver wants the wheel force::
 
     F = F_ff + m (kp e_k + ki Σ e Δt),     e_k = v_ref(t_k) − v_k
-    F_ff = m a_ref,k + F_res(v_ref(t_k))   a_ref,k = (v_ref(t_{k+1}) − v_ref(t_k)) / Δt
+    F_ff = m a_ref,k + F_res(v_ref(t_k)) + m g sin θ(x_ref,k)
+    a_ref,k = (v_ref(t_{k+1}) − v_ref(t_k)) / Δt
+
+with x_ref,k the reference's travelled distance at t_k and θ the grade the rig's road puts there
+(:func:`tasks.rig.road.feed_forward_grade_n`; 0 on a flat road, which then adds nothing), so
+that the PI part only corrects what the model misses and tracking stays as tight on hills as on
+the flat.
 
 and turns it into pedals with its own model of the powertrain (the rig file's engine and
 gearbox, at the gear and engine speed the rig reports)::
@@ -63,9 +69,9 @@ class PIDriver:
         self.brake = 0.0 if brake == 0.0 and b < 1e-3 else b
         return self.accel, self.brake
 
-    def command(self, v_ref: float, v_ref_next: float, v: float, gear: int) -> tuple[float, float]:
+    def command(self, v_ref: float, v_ref_next: float, v: float, gear: int, f_grade: float = 0.0) -> tuple[float, float]:
         """Pedals for the step from t_k to t_k+1: reference now and next [m/s], measured speed [m/s],
-        the rig's gear (0 = neutral)."""
+        the rig's gear (0 = neutral), the grade force m g sin θ at the reference's position [N]."""
         if v_ref <= 0.0 and v_ref_next <= 0.0 and v < 0.5:
             self.integral = 0.0
             return self._actuate(0.0, self.hold)
@@ -74,6 +80,8 @@ class PIDriver:
         f = m * (self.kp * e + self.ki * self.integral)
         if self.ff:
             f += m * (v_ref_next - v_ref) / self.h + self.res(v_ref)
+            if f_grade:
+                f += f_grade
         gb = self.gearbox
         g = gear if gear > 0 else 1
         ratio = gb.ratios[g - 1] * gb.efficiency

@@ -4,16 +4,21 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 from equicycle.errors import InputError
 from tasks.cycles import Cycle, resolve_cycle
 from tasks.rig.base import Rig, RigRun, drive
 from tasks.rig.j2951 import j2951, tolerance_violations
 from tasks.rig.params import RigParams, load_rig_params
+from tasks.rig.road import road_statistics
 from tasks.rig.simulated import SimulatedRig
 from tasks.vehicle import Vehicle, load_vehicle, vehicle_from_dict
 
 #: J2951 keys reported by :func:`rig_metrics`
 J2951_KEYS = ("er", "dr", "eer", "ascr", "iwr", "rmsse_kmh")
+#: an accelerator at or above this counts as full load in ``full_load_s`` (the pedal lag never quite reaches 1)
+FULL_LOAD_PEDAL = 0.99
 
 
 def make_rig(rig: "str | Rig" = "simulated") -> Rig:
@@ -31,17 +36,20 @@ def make_rig(rig: "str | Rig" = "simulated") -> Rig:
 
 
 def run_on_rig(cycle: "Cycle | str", vehicle: "Vehicle | str | None" = None, rig: "str | Rig" = "simulated",
-               rig_params: "RigParams | dict | str | None" = None, on_progress: Any = None) -> RigRun:
+               rig_params: "RigParams | dict | str | None" = None, on_progress: Any = None,
+               cycle_grade: bool = True) -> RigRun:
     """Run a reference cycle on a rig and return the :class:`RigRun` (complete or not).
 
     ``cycle``: a Cycle, a library name or a cycle file; ``vehicle``: a Vehicle, preset or file
     (default ``paper-d``); ``rig``: ``"simulated"`` (embedded) or ``"udp://HOST:PORT"``;
     ``rig_params``: a rig file, mapping or RigParams (default ``data/rigs/default.yaml``).
     Link faults do not raise: the run comes back with ``completed=False`` and ``reason``.
+    A cycle with a grade is driven on its road profile unless ``cycle_grade`` is False
+    (:func:`tasks.rig.road.resolve_road`: a rig file with another road is an error).
     """
     c = resolve_cycle(cycle) if not isinstance(cycle, Cycle) else cycle
     veh = load_vehicle(vehicle)
-    return drive(make_rig(rig), c, veh, load_rig_params(rig_params), on_progress=on_progress)
+    return drive(make_rig(rig), c, veh, load_rig_params(rig_params), on_progress=on_progress, cycle_grade=cycle_grade)
 
 
 def _vehicle_of(run: RigRun) -> Vehicle:
@@ -53,13 +61,23 @@ def rig_metrics(run: RigRun, vehicle: Vehicle | None = None) -> dict[str, Any]:
     """Fuel, J2951 and tolerance-band results of a run, JSON-friendly.
 
     For an incomplete run ``valid`` is False and fuel, J2951 and violations are None: a run
-    that did not finish is never reported as a good one.
+    that did not finish is never reported as a good one. ``road`` (always) says what was driven
+    — mode flat/constant/profile, source cycle/rig, points — and the driven trace's elevation
+    gain and loss [m], final elevation [m] and grade range [-]; ``elevation_gain_m`` repeats the gain;
+    ``full_load_s`` is the time the accelerator was at full load (≥ 99 %) [s] (the powertrain's limit: on a
+    hill it cannot climb, the run stops incomplete when the error stays beyond the abort limit).
     """
     out: dict[str, Any] = {"run_id": run.run_id, "cycle": run.cycle_name, "cycle_sha256": run.cycle_sha256,
                            "vehicle": run.vehicle, "rig": run.rig, "completed": run.completed, "reason": run.reason,
                            "valid": False, "fuel_g": None, "fuel_l_per_100km": None, "distance_m": None,
                            "j2951": None, "tolerance_violations": None, "violations": None,
                            "wall_time_s": run.wall_time_s, "link": run.link}
+    tr = run.trace
+    road = {**run.road, **(road_statistics(tr["distance_m"], tr["grade_frac"]) if "grade_frac" in tr
+                           else road_statistics((), ()))}
+    # time at full accelerator: where the powertrain, not the driver, limited the tracking (steep hills)
+    full = float(np.count_nonzero(np.asarray(tr["accel_pedal"]) >= FULL_LOAD_PEDAL) * run.dt_s) if "accel_pedal" in tr else 0.0
+    out.update({"road": road, "elevation_gain_m": road["elevation_gain_m"], "full_load_s": full})
     if not run.completed or len(run) < 10:
         return out
     veh = vehicle or _vehicle_of(run)

@@ -2,25 +2,30 @@
 
 The dyno integrates the vehicle speed from the wheel force (METHOD §9, paper C §4)::
 
-    m dv/dt = T_w / r_w − F_res(v) − m g p(x),      T_w = T_e · i_g · η − T_brake
+    m dv/dt = T_w / r_w − F_res(v) − m g sin θ(x),   T_w = T_e · i_g · η − T_brake,   tan θ = p
 
 with F_res the vehicle's road load (physical ½ ρ c_d A (v + v0)² + m g c_r while moving, or the
 dyno polynomial F0…F4 — the same model as :func:`tasks.vehicle.resistance_n`), an optional
-grade p (constant or a profile by travelled distance, road-profile mode) and an optional head
-wind v0. The powertrain (:mod:`tasks.rig.powertrain`) turns the pedal commands into wheel
-torque and fuel. Semi-implicit Euler at ``rig.step_hz`` (100 Hz by default); speed is clipped
-at 0 (brakes and rolling resistance do not reverse the car).
+grade p and an optional head wind v0. The grade is constant, or a profile by travelled distance
+(road-profile mode): the grade at the distance x the rig has travelled at the start of the step,
+linear between the profile's points and held beyond its ends (as
+:func:`tasks.grade.grade_at_distance`). Its force is m g sin θ (:func:`tasks.grade.grade_force_n`);
+a flat road adds nothing, so a flat run's numbers do not depend on this code. The powertrain
+(:mod:`tasks.rig.powertrain`) turns the pedal commands into wheel torque and fuel. Semi-implicit
+Euler at ``rig.step_hz`` (100 Hz by default); speed is clipped at 0 (brakes and rolling
+resistance do not reverse the car; a car held on a hill by its brakes stays put).
 
 Each :meth:`SimulatedRig.step` takes the pedal positions for the next step and returns the
-rig state after it (a plain tuple, see :data:`tasks.rig.base.STATE_FIELDS`); the loop is plain
-Python on floats, ~122,000 steps for 1220 s of cycle.
+rig state after it (a plain tuple, see :data:`tasks.rig.base.STATE_FIELDS`), and leaves the
+grade it applied over the step in :attr:`SimulatedRig.last_grade`; the loop is plain Python on floats, ~122,000 steps for 1220 s
+of cycle. The profile lookup follows the distance with a cursor (the car never reverses), so a
+step costs the same on any profile length.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Callable
-
-import numpy as np
 
 from equicycle.errors import InputError
 from tasks.rig.params import RigParams, load_rig_params
@@ -58,15 +63,13 @@ def scalar_resistance(veh: Vehicle, headwind_mps: float | None = None) -> Callab
     return f_phys
 
 
-def grade_lookup(params: RigParams) -> tuple[float, list[float] | None]:
-    """(constant grade, or a 1-m-resolution profile list indexed by distance in metres)."""
+def grade_lookup(params: RigParams) -> tuple[float, list[float] | None, list[float] | None]:
+    """(constant grade, profile distances [m], profile grades [-]); the profile lists are None
+    without a road profile."""
     r = params.road
     if r.grade_profile is None:
-        return r.grade, None
-    d = np.asarray(r.grade_profile_distance_m, dtype=float)
-    g = np.asarray(r.grade_profile, dtype=float)
-    grid = np.arange(0.0, float(d[-1]) + 2.0)
-    return r.grade, np.interp(grid, d, g).tolist()
+        return r.grade, None, None
+    return r.grade, [float(x) for x in r.grade_profile_distance_m], [float(g) for g in r.grade_profile]
 
 
 class SimulatedRig:
@@ -91,12 +94,19 @@ class SimulatedRig:
         self.mg = vehicle.mass_kg * vehicle.g_mps2
         self.f_brake_max = vehicle.mass_kg * params.brakes.max_decel_mps2
         self.res = scalar_resistance(vehicle, params.road.headwind_mps)
-        self.grade, self.grade_profile = grade_lookup(params)
+        self.grade, self._pd, self._pg = grade_lookup(params)
+        self.graded = self._pd is not None or self.grade != 0.0
+        self.sin_grade = self.grade / math.sqrt(1.0 + self.grade * self.grade)
+        if self._pd is not None:  # the cursor starts before the first point (its grade held)
+            self._pi = -1
+            self._seg = (0.0, self._pg[0], 0.0, self._pd[0])
         self.k = 0
         self.v = 0.0
         self.x = 0.0
         self.fuel_g = 0.0
         self.gear = 0
+        #: the grade under the car at the start, then the grade applied over the last step [-]
+        self.last_grade = self._grade_at(0.0) if self._pd is not None else self.grade
         self.last = (0.0, 0.0, 0.0, self.engine.idle_rpm, 0.0, self.engine.idle_fuel_gps, 0.0, 0.0, 0)
         return self.last
 
@@ -131,13 +141,20 @@ class SimulatedRig:
             f_drive = t_e * ratio * self.gearbox.efficiency / self.rw
         # brake force opposes motion (or holds the car still)
         f_brake = brake * self.f_brake_max
-        if self.grade_profile is None:
+        if not self.graded:
+            grade = 0.0
+            f_res = self.res(v)
+        elif self._pd is None:
             grade = self.grade
+            f_res = self.res(v) + self.mg * self.sin_grade
         else:
-            i = int(self.x)
-            prof = self.grade_profile
-            grade = prof[i] if i < len(prof) else prof[-1]
-        f_res = self.res(v) + self.mg * grade
+            x = self.x
+            x0, g0, slope, x1 = self._seg
+            if x >= x1:
+                self._advance(x)
+                x0, g0, slope, x1 = self._seg
+            grade = g0 + (x - x0) * slope
+            f_res = self.res(v) + self.mg * (grade / math.sqrt(1.0 + grade * grade))
         if v <= IDLE_SPEED_MPS:
             # standing: brakes and static friction hold the car unless the drive force wins
             net = f_drive - f_res
@@ -157,7 +174,31 @@ class SimulatedRig:
         self.k += 1
         self.last = (self.k * h, v_new, (f_drive - (f_brake if v > IDLE_SPEED_MPS else 0.0)) * self.rw, n, t_e,
                      fuel, self.fuel_g, self.x, gear)
+        self.last_grade = grade
         return self.last
+
+    # -- road profile -------------------------------------------------------------------
+    def _advance(self, x: float) -> None:
+        """Move the profile cursor to the segment that holds ``x`` (the distance never decreases)."""
+        d, g = self._pd, self._pg
+        i = self._pi
+        last = len(d) - 1
+        while i < last and x >= d[i + 1]:
+            i += 1
+        self._pi = i
+        if i < 0:  # still before the first point: its grade held
+            self._seg = (0.0, g[0], 0.0, d[0])
+        elif i >= last:  # beyond the last point: its grade held
+            self._seg = (d[last], g[last], 0.0, math.inf)
+        else:
+            self._seg = (d[i], g[i], (g[i + 1] - g[i]) / (d[i + 1] - d[i]), d[i + 1])
+
+    def _grade_at(self, x: float) -> float:
+        x0, g0, slope, x1 = self._seg
+        if x >= x1:
+            self._advance(x)
+            x0, g0, slope, x1 = self._seg
+        return g0 + (x - x0) * slope
 
     def close(self, completed: bool = True) -> dict | None:
         """End of the run; the simulated rig has no link statistics."""

@@ -69,7 +69,7 @@ def drive_and_record(cycle: Cycle, vehicle: Vehicle | str | None, rig: "str | Ri
                      rig_params: "RigParams | dict | str | None" = None, *, trace: str | Path,
                      metrics_json: str | Path | None = None, store: bool = False, warehouse: str | None = None,
                      on_progress: Callable[[float], Any] | None = None,
-                     relative_to: str | Path | None = None) -> RigResult:
+                     relative_to: str | Path | None = None, cycle_grade: bool = True) -> RigResult:
     """Drive ``cycle`` on ``rig`` (:func:`~tasks.rig.runner.run_on_rig`) and record the run.
 
     trace : the Parquet file of the run's trace; ``{run_id}`` in it becomes the run id's first 12 characters.
@@ -77,11 +77,17 @@ def drive_and_record(cycle: Cycle, vehicle: Vehicle | str | None, rig: "str | Ri
     relative_to : the JSON file names the trace relative to this folder (a delivery that is moved
         as a whole keeps valid references).
     store : store the run in the warehouse's ``rig_runs`` / ``rig_traces`` tables.
+    cycle_grade : a cycle with a grade runs on its road profile (road-profile mode); False drives it
+        on the rig file's road instead (flat by default). A rig file with another road than the
+        cycle's is an :class:`~equicycle.errors.InputError` (:func:`tasks.rig.road.resolve_road`).
+        The metrics carry ``road`` (mode, source, elevation gain/loss, grade range) and
+        ``elevation_gain_m``; the trace ``grade_frac`` and ``elevation_m`` per sample.
     A link fault does not raise: the result has ``completed`` False and the metrics carry ``reason``.
     """
     veh = load_vehicle(vehicle)
     t0 = time.perf_counter()
-    run = run_on_rig(cycle, veh, rig=rig, rig_params=rig_params or None, on_progress=on_progress)
+    run = run_on_rig(cycle, veh, rig=rig, rig_params=rig_params or None, on_progress=on_progress,
+                     cycle_grade=cycle_grade)
     metrics = jsonable(rig_metrics(run, veh))
     wall_s = time.perf_counter() - t0
     trace_path = str(run.write_trace(Path(str(trace).replace("{run_id}", run.run_id[:12]))))

@@ -10,6 +10,11 @@ The trace is appended first, then the run row; the ``rig_runs`` version is the v
 rig-run record, and a trace whose run_id is not in ``rig_runs`` is an orphan no reader uses
 (a process killed between the two commits leaves the table consistent). Incomplete runs are
 stored too, with ``completed=False``, their ``reason`` and ``valid=False`` (fuel, J2951 null).
+
+The road: every trace row has the grade the rig applied (``grade_frac``) and the elevation from
+the start (``elevation_m``); every run row the road driven (``road``, JSON) and its
+``elevation_gain_m``. Tables written before these columns existed gain them on the next append
+(Delta schema merge; their older rows read null), so an existing warehouse keeps working.
 """
 
 from __future__ import annotations
@@ -73,6 +78,8 @@ def run_row(run: RigRun, metrics: dict[str, Any]) -> pa.Table:
         "tolerance_violations": metrics.get("tolerance_violations") if valid else None,
         "link": json.dumps(run.link, default=str) if run.link is not None else None,
         "started_at": started, "wall_time_s": run.wall_time_s,
+        "road": json.dumps(metrics["road"], sort_keys=True) if metrics.get("road") is not None else None,
+        "elevation_gain_m": metrics.get("elevation_gain_m"),
     }
     return pa.Table.from_pylist([row], schema=RIG_RUNS_SCHEMA)
 
@@ -95,8 +102,8 @@ def store_run(run: RigRun, warehouse: Any = None, metrics: dict[str, Any] | None
     try:
         if len(run):
             write_deltalake(traces_uri, run.to_table().replace_schema_metadata(RIG_TRACE_SCHEMA.metadata),
-                            mode="append", storage_options=opts)
-        write_deltalake(runs_uri, run_row(run, metrics), mode="append", storage_options=opts)
+                            mode="append", schema_mode="merge", storage_options=opts)
+        write_deltalake(runs_uri, run_row(run, metrics), mode="append", schema_mode="merge", storage_options=opts)
         version = int(DeltaTable(runs_uri, storage_options=opts).version())
     except (DeltaError, OSError) as exc:
         raise WarehouseError(f"cannot store rig run {run.run_id} in {runs_uri}: {exc}; the previous rig_runs "

@@ -4,9 +4,10 @@ The protocol is documented in ``docs/rig_protocol.md``; in short: little-endian 
 datagrams, a 32-byte header (magic ``EQRG``, version, message type, flags, sequence number,
 acknowledged peer sequence number, send time and echo of the peer's send time, both in ns of the
 sender's monotonic clock) and a fixed payload per message type. The client (the flow, with
-the driver model) sends HELLO with the vehicle and rig parameters, then one COMMAND (pedals)
-per control step; the rig answers each with a STATE (wheel speed and torque, engine speed and
-torque, fuel). The loop is **lock-step**: the rig advances one step (1/step_hz, 100 Hz by
+the driver model) sends HELLO with the vehicle and rig parameters (the road included: a
+constant grade or the road profile by distance), then one COMMAND (pedals) per control step;
+the rig answers each with a STATE (wheel speed and torque, engine speed and torque, fuel and,
+since version 2, the grade it applied). The loop is **lock-step**: the rig advances one step (1/step_hz, 100 Hz by
 default) per COMMAND, so a run is as fast as the link allows and gives the same numbers as the
 embedded rig; with ``link.realtime`` the client paces the steps to wall-clock time.
 
@@ -16,6 +17,11 @@ run is returned as incomplete with the reason): a reply missing after ``reply_ti
 numbers (loss), replies out of order (``max_reordered``), a round trip over ``max_rtt_s``
 (excessive delay) and no reply at all for ``silent_s`` (silent rig). Round-trip statistics as in
 paper B (min, median, max, 99.9 %, drops, reordering) come back in ``RigRun.link``.
+
+Versions: 2 adds the applied grade to STATE and fragmented HELLOs (a long road profile does
+not fit one datagram). The client speaks version 1 for a run without any grade, so a rig that
+implements only version 1 keeps running flat cycles, and version 2 for a run with one; the
+server speaks both, each session in the version of its HELLO.
 
 The server wraps :class:`~tasks.rig.simulated.SimulatedRig`, so the link can be tested on
 loopback; :class:`Faults` injects drops, delays, reordering and death for tests.
@@ -40,22 +46,61 @@ from tasks.rig.simulated import SimulatedRig
 from tasks.vehicle import Vehicle, vehicle_from_dict
 
 MAGIC = b"EQRG"
-VERSION = 1
+#: the protocol version this side writes by default; it reads and serves every one of VERSIONS
+VERSION = 2
+VERSIONS = (1, 2)
 HEADER = struct.Struct("<4sBBHIIqq")  # magic, version, type, flags, seq, ack, t_send_ns, t_echo_ns
-HELLO, READY, COMMAND, STATE, STOP, STOPPED, ERROR = 1, 2, 3, 4, 5, 6, 7
+HELLO, READY, COMMAND, STATE, STOP, STOPPED, ERROR, HELLO_ACK = 1, 2, 3, 4, 5, 6, 7, 8
 TYPE_NAMES = {HELLO: "HELLO", READY: "READY", COMMAND: "COMMAND", STATE: "STATE", STOP: "STOP",
-              STOPPED: "STOPPED", ERROR: "ERROR"}
+              STOPPED: "STOPPED", ERROR: "ERROR", HELLO_ACK: "HELLO_ACK"}
 COMMAND_PAYLOAD = struct.Struct("<ddb7x")  # accelerator 0..1, brake 0..1, gear request (-1 = automatic)
-STATE_PAYLOAD = struct.Struct("<8db7x")  # t_s, speed, wheel torque, engine rpm, engine Nm, fuel g/s, fuel g, distance m, gear
+#: version 2: t_s, speed, wheel torque, engine rpm, engine Nm, fuel g/s, fuel g, distance m, gear, grade applied
+STATE_PAYLOAD = struct.Struct("<8db7xd")
+STATE_PAYLOAD_V1 = struct.Struct("<8db7x")  # version 1: the same without the grade
+STATE_PAYLOADS = {1: STATE_PAYLOAD_V1, 2: STATE_PAYLOAD}
+#: header flag of a HELLO fragment (version 2): the payload is FRAGMENT then a piece of the JSON document
+FLAG_FRAGMENT = 0x0001
+FRAGMENT = struct.Struct("<HH")  # fragment index (0-based), fragment count
+#: the JSON document's bytes per HELLO fragment
+HELLO_FRAGMENT_BYTES = 32000
 GEAR_AUTO = -1
 MAX_DATAGRAM = 65507
 
 _now_ns = time.perf_counter_ns
 
 
-def pack(msg_type: int, seq: int, ack: int, t_echo_ns: int, payload: bytes = b"", flags: int = 0) -> bytes:
+def pack(msg_type: int, seq: int, ack: int, t_echo_ns: int, payload: bytes = b"", flags: int = 0,
+         version: int = VERSION) -> bytes:
     """One datagram: header + payload."""
-    return HEADER.pack(MAGIC, VERSION, msg_type, flags, seq & 0xFFFFFFFF, ack & 0xFFFFFFFF, _now_ns(), t_echo_ns) + payload
+    return HEADER.pack(MAGIC, version, msg_type, flags, seq & 0xFFFFFFFF, ack & 0xFFFFFFFF, _now_ns(), t_echo_ns) + payload
+
+
+def pack_state(state: tuple, grade: float = 0.0, version: int = VERSION) -> bytes:
+    """A STATE payload of a rig state tuple and the grade applied (version 1 has no grade)."""
+    return STATE_PAYLOAD.pack(*state, grade) if version >= 2 else STATE_PAYLOAD_V1.pack(*state)
+
+
+def unpack_state(body: bytes, version: int = VERSION) -> tuple[tuple, float]:
+    """(rig state tuple, grade applied) of a STATE payload (version 1: no grade, flat, 0.0);
+    RigError on a wrong size."""
+    st = STATE_PAYLOADS.get(version, STATE_PAYLOAD)
+    if len(body) != st.size:
+        raise RigError(f"rig link: a state of {len(body)} bytes, protocol version {version} has {st.size}")
+    vals = st.unpack(body)
+    return (vals[:9], vals[9]) if version >= 2 else (vals, 0.0)
+
+
+def hello_datagrams(document: bytes, version: int = VERSION) -> list[tuple[bytes, int]]:
+    """The HELLO payloads (and header flags) of a JSON document: one datagram if it fits, else
+    fragments of :data:`HELLO_FRAGMENT_BYTES` (version 2)."""
+    if len(document) + HEADER.size <= MAX_DATAGRAM:
+        return [(document, 0)]
+    if version < 2:
+        raise InputError("rig link: the HELLO does not fit one datagram, and protocol version 1 has no fragments")
+    pieces = [document[i:i + HELLO_FRAGMENT_BYTES] for i in range(0, len(document), HELLO_FRAGMENT_BYTES)]
+    if len(pieces) > 0xFFFF:
+        raise InputError(f"rig link: the HELLO ({len(document)} bytes) needs more than 65535 fragments")
+    return [(FRAGMENT.pack(i, len(pieces)) + p, FLAG_FRAGMENT) for i, p in enumerate(pieces)]
 
 
 def unpack(data: bytes) -> tuple[int, int, int, int, int, bytes]:
@@ -65,8 +110,9 @@ def unpack(data: bytes) -> tuple[int, int, int, int, int, bytes]:
     magic, ver, mtype, _flags, seq, ack, t_send, t_echo = HEADER.unpack_from(data)
     if magic != MAGIC:
         raise RigError(f"rig link: bad magic {magic!r} (expected {MAGIC!r}); is the peer an equicycle rig?")
-    if ver != VERSION:
-        raise RigError(f"rig link: protocol version {ver}, this client speaks version {VERSION}")
+    if ver not in VERSIONS:
+        raise RigError(f"rig link: protocol version {ver}, this side speaks versions "
+                       f"{', '.join(map(str, VERSIONS))}")
     return mtype, seq, ack, t_send, t_echo, data[HEADER.size:]
 
 
@@ -105,6 +151,9 @@ class UdpRig:
         self.name = f"udp://{host}:{port}"
         self.sock: socket.socket | None = None
         self.fault: str | None = None
+        self.ver = VERSION
+        #: the grade the rig applied over the last step (version 2 STATEs; 0 in version 1) [-]
+        self.last_grade = 0.0
 
     # -- rig interface ------------------------------------------------------------------
     def open(self, vehicle: Vehicle, params: "RigParams | dict | None" = None) -> tuple:
@@ -123,30 +172,41 @@ class UdpRig:
             self.sock.connect((self.host, self.port))
         except OSError as exc:
             raise RigError(f"rig {self.name}: cannot open the UDP socket: {exc}") from None
+        road = params.road
+        # version 1 for a run without any grade (a version-1 rig keeps running it), else version 2
+        self.ver = 2 if road.grade_profile is not None or road.grade != 0.0 else 1
         hello = json.dumps({"vehicle": vehicle.to_dict() | {"extra": {}}, "params": params.model_dump(mode="json")})
-        payload = hello.encode()
-        if len(payload) + HEADER.size > MAX_DATAGRAM:
-            raise InputError(f"rig {self.name}: the rig parameters are too large for one datagram")
-        deadline = time.monotonic() + lp.silent_s
+        datagrams = hello_datagrams(hello.encode(), self.ver)
         self.sock.settimeout(lp.reply_timeout_s)
-        while True:
-            self._send(HELLO, 0, payload)
-            try:
-                mtype, seq, ack, t_send, t_echo, body = self._recv()
-            except socket.timeout:
-                if time.monotonic() > deadline:
-                    self._fail(f"rig {self.name} is silent: no answer to HELLO within {lp.silent_s:g} s "
-                               f"(is `equicycle rig serve --port {self.port}` running?)")
-                continue
-            if mtype == ERROR:
-                self._fail(f"rig {self.name} refused the run: {body.decode(errors='replace')}")
-            if mtype == READY and ack == 0:
-                break
+        n = len(datagrams)
+        for i, (payload, flags) in enumerate(datagrams):  # each until answered: HELLO_ACK, the last READY
+            deadline = time.monotonic() + lp.silent_s
+            while True:
+                self._send(HELLO, 0, payload, flags)
+                try:
+                    mtype, seq, ack, t_send, t_echo, body = self._recv()
+                except socket.timeout:
+                    if time.monotonic() > deadline:
+                        part = f" (fragment {i + 1} of {n})" if n > 1 else ""
+                        self._fail(f"rig {self.name} is silent: no answer to HELLO{part} within {lp.silent_s:g} s "
+                                   f"(is `equicycle rig serve --port {self.port}` running?)")
+                    continue
+                if mtype == ERROR:
+                    text = body.decode(errors="replace")
+                    hint = (" (this run has a road grade, which needs protocol version 2: is the rig older?)"
+                            if self.ver >= 2 and "version" in text else "")
+                    self._fail(f"rig {self.name} refused the run: {text}{hint}")
+                if i < n - 1 and mtype == HELLO_ACK and body == FRAGMENT.pack(i, n):
+                    break
+                if i == n - 1 and mtype == READY and ack == 0:
+                    break
         self.peer_seq = seq
         self.started = True
         self.t_start = time.perf_counter()
         self.last_reply = time.monotonic()
-        return STATE_PAYLOAD.unpack(body)
+        self._state_size = STATE_PAYLOADS[self.ver].size
+        state, self.last_grade = unpack_state(body, self.ver)
+        return state
 
     def step(self, accel: float, brake: float) -> tuple:
         lp = self.lp
@@ -213,7 +273,14 @@ class UdpRig:
                            f"{lp.max_rtt_s * 1e3:.0f} ms at command {seq} (t={seq * self.h:.2f} s)")
             elif retransmits:
                 self.late += 1
-            return STATE_PAYLOAD.unpack(body)
+            if len(body) != self._state_size or data[4] != self.ver:
+                self._fail(f"rig {self.name} answered command {seq} with a state of {len(body)} bytes in protocol "
+                           f"version {data[4]}; this session speaks version {self.ver}")
+            if self.ver >= 2:
+                vals = STATE_PAYLOAD.unpack(body)
+                self.last_grade = vals[9]  # the grade the rig applied over this step
+                return vals[:9]
+            return STATE_PAYLOAD_V1.unpack(body)
 
     def close(self, completed: bool = True) -> dict | None:
         """Send STOP (pedals released; best effort) and return the link statistics."""
@@ -221,7 +288,7 @@ class UdpRig:
             return None
         stats = round_trip_stats(self.rtt, self.drops, self.reordered, self.duplicates, self.late)
         stats.update({"host": self.host, "port": self.port, "lock_step": not self.lp.realtime,
-                      "step_hz": 1.0 / self.h, "fault": self.fault})
+                      "step_hz": 1.0 / self.h, "fault": self.fault, "protocol_version": self.ver})
         stopped = False
         if self.started:
             try:
@@ -246,11 +313,11 @@ class UdpRig:
         return stats
 
     # -- helpers ------------------------------------------------------------------------
-    def _send(self, mtype: int, seq: int, payload: bytes) -> int:
+    def _send(self, mtype: int, seq: int, payload: bytes, flags: int = 0) -> int:
         """Send one message; its send time [ns] (the rig echoes it)."""
         t = _now_ns()
         try:
-            self.sock.send(HEADER.pack(MAGIC, VERSION, mtype, 0, seq & 0xFFFFFFFF,  # type: ignore[union-attr]
+            self.sock.send(HEADER.pack(MAGIC, self.ver, mtype, flags, seq & 0xFFFFFFFF,  # type: ignore[union-attr]
                                        self.peer_seq & 0xFFFFFFFF, t, 0) + payload)
         except OSError as exc:
             self._fail(f"rig {self.name}: cannot send ({exc})")
@@ -356,6 +423,8 @@ class RigServer:
         last_payload = b""
         hello_body = b""
         prev_reply = b""
+        ver = VERSION  # the session's protocol version (its HELLO's)
+        frag: dict[str, Any] | None = None  # a fragmented HELLO being assembled: addr, count, parts
         last_cmd_t = time.monotonic()
         f = self.faults
         replies = 0
@@ -377,9 +446,31 @@ class RigServer:
             try:
                 mtype, seq, _ack, t_send, _t_echo, body = unpack(data)
             except RigError as exc:
-                sock.sendto(pack(ERROR, out_seq, 0, 0, str(exc).encode()), addr)
+                sock.sendto(pack(ERROR, out_seq, 0, 0, str(exc).encode(), version=min(VERSIONS)), addr)
                 continue
             if mtype == HELLO:
+                hver = data[4]
+                if HEADER.unpack_from(data)[3] & FLAG_FRAGMENT:  # a piece of a long HELLO (version 2)
+                    if hver < 2 or len(body) < FRAGMENT.size:
+                        sock.sendto(pack(ERROR, out_seq, seq, t_send, b"bad HELLO: a fragment needs protocol "
+                                         b"version 2 and its fragment header", version=hver), addr)
+                        continue
+                    i, n = FRAGMENT.unpack_from(body)
+                    piece = body[FRAGMENT.size:]
+                    have = frag["parts"] if frag is not None and frag["addr"] == addr and frag["count"] == n else None
+                    if i == 0 and not (have and len(have) < n and have[0] == piece):  # a new document
+                        frag = {"addr": addr, "count": n, "parts": [piece]}
+                    elif have is not None and i == len(have):
+                        have.append(piece)
+                    elif not (have is not None and i < len(have) and have[i] == piece):
+                        sock.sendto(pack(ERROR, out_seq, seq, t_send, f"bad HELLO: fragment {i + 1} of {n} out of "
+                                         f"order".encode(), version=hver), addr)
+                        continue
+                    parts = frag["parts"]  # type: ignore[index]
+                    if i < n - 1:  # more to come (or a retransmitted fragment): acknowledge it
+                        sock.sendto(pack(HELLO_ACK, out_seq, seq, t_send, FRAGMENT.pack(i, n), version=hver), addr)
+                        continue
+                    body = b"".join(parts)  # the whole document: on as an unfragmented HELLO
                 if rig is not None and addr == peer and applied == 0 and body == hello_body:
                     sock.sendto(last_reply, addr)  # a retransmitted HELLO: same READY, no new session
                     continue
@@ -391,26 +482,26 @@ class RigServer:
                     rig = SimulatedRig()
                     state = rig.open(vehicle, load_rig_params(cfg["params"]))
                 except Exception as exc:  # noqa: BLE001 - any bad HELLO is refused with the reason
-                    sock.sendto(pack(ERROR, out_seq, seq, t_send, f"bad HELLO: {exc}".encode()), addr)
+                    sock.sendto(pack(ERROR, out_seq, seq, t_send, f"bad HELLO: {exc}".encode(), version=hver), addr)
                     rig = None
                     continue
-                peer, applied, hello_body = addr, 0, body
+                peer, applied, hello_body, ver = addr, 0, body, hver
                 self.session_active = True
                 self.sessions += 1
                 out_seq += 1
-                last_reply = pack(READY, out_seq, 0, t_send, STATE_PAYLOAD.pack(*state))
+                last_reply = pack(READY, out_seq, 0, t_send, pack_state(state, rig.last_grade, ver), version=ver)
                 sock.sendto(last_reply, addr)
                 last_cmd_t = time.monotonic()
                 self.log(f"session {self.sessions} from {addr[0]}:{addr[1]} (vehicle {vehicle.name})")
                 continue
             if rig is None or addr != peer:
-                sock.sendto(pack(ERROR, out_seq, seq, t_send, b"no session: send HELLO first"), addr)
+                sock.sendto(pack(ERROR, out_seq, seq, t_send, b"no session: send HELLO first", version=data[4]), addr)
                 continue
             if mtype == STOP:
                 _safe_stop(rig)
                 self.session_active = False
                 out_seq += 1
-                sock.sendto(pack(STOPPED, out_seq, seq, t_send, STATE_PAYLOAD.pack(*rig.last)), addr)
+                sock.sendto(pack(STOPPED, out_seq, seq, t_send, pack_state(rig.last, rig.last_grade, ver), version=ver), addr)
                 self.log(f"session {self.sessions} stopped after {applied} steps")
                 rig, peer = None, None
                 continue
@@ -423,22 +514,22 @@ class RigServer:
                 self.log(f"fault injection: dead after {f.die_after} commands")
                 continue
             if seq == applied and applied > 0:  # retransmission: answer again (same state seq), do not step
-                reply = pack(STATE, out_seq, seq, t_send, last_payload)
+                reply = pack(STATE, out_seq, seq, t_send, last_payload, version=ver)
             elif seq == applied + 1:
                 accel, brake, _gear = COMMAND_PAYLOAD.unpack(body)
                 try:
                     state = rig.step(accel, brake)
                 except InputError as exc:
-                    sock.sendto(pack(ERROR, out_seq, seq, t_send, str(exc).encode()), addr)
+                    sock.sendto(pack(ERROR, out_seq, seq, t_send, str(exc).encode(), version=ver), addr)
                     continue
                 applied = seq
                 out_seq += 1
                 prev_reply = last_reply
-                last_payload = STATE_PAYLOAD.pack(*state)
-                reply = last_reply = pack(STATE, out_seq, seq, t_send, last_payload)
+                last_payload = pack_state(state, rig.last_grade, ver)
+                reply = last_reply = pack(STATE, out_seq, seq, t_send, last_payload, version=ver)
             else:
                 sock.sendto(pack(ERROR, out_seq, seq, t_send,
-                                 f"sequence gap: command {seq} after {applied}".encode()), addr)
+                                 f"sequence gap: command {seq} after {applied}".encode(), version=ver), addr)
                 continue
             replies += 1
             if f.drop_every and replies % f.drop_every == 0:

@@ -29,11 +29,17 @@ def rig_run(cycle: str = typer.Argument(..., help="library name or CSV/Parquet c
             out: Path = typer.Option(Path("out/rig"), "--out", help="folder of the Parquet trace"),
             realtime: bool = typer.Option(False, "--realtime", help="UDP: pace the lock-step loop to wall-clock "
                                           "time (default: as fast as the link allows)"),
+            cycle_grade: bool = typer.Option(True, "--cycle-grade/--no-cycle-grade",
+                                             help="drive a cycle's road grade in road-profile mode (default), or "
+                                                  "ignore it and drive the rig file's road (flat by default); a rig "
+                                                  "file with another road than the cycle's is an error"),
             dt: Optional[float] = DT, resample: bool = RESAMPLE, strict: bool = STRICT,
             json_out: bool = JSON) -> None:
     """Drive CYCLE on the rig: completion, fuel, SAE J2951 metrics and tolerance-band violations.
 
-    Exit code 4 when the run did not complete (the JSON still carries ``reason``)."""
+    A cycle with a grade (``grade_frac`` column) is driven on its road profile by distance; the
+    result's ``road`` and ``elevation_gain_m`` say what was driven. Exit code 4 when the run did
+    not complete (the JSON still carries ``reason``)."""
     from tasks.rig.params import load_rig_params
     from tasks.rig.step import drive_and_record
     from tasks.vehicle import load_vehicle
@@ -50,7 +56,8 @@ def rig_run(cycle: str = typer.Argument(..., help="library name or CSV/Parquet c
     with progress(enabled=not json_out) as p:
         task = p.add_task(f"{c.name} on {rig}", total=1.0)
         done = drive_and_record(c, veh, rig, params, trace=Path(out) / f"{c.name}_{{run_id}}.parquet", store=store,
-                                warehouse=warehouse, on_progress=lambda f: p.update(task, completed=f))
+                                warehouse=warehouse, on_progress=lambda f: p.update(task, completed=f),
+                                cycle_grade=cycle_grade)
     run, m, trace = done.run, done.metrics, done.trace
     res = done.to_dict()
     if json_out:
@@ -58,6 +65,14 @@ def rig_run(cycle: str = typer.Argument(..., help="library name or CSV/Parquet c
     else:
         status = "[green]completed[/]" if run.completed else f"[bold red]INCOMPLETE[/]: {escape(str(run.reason))}"
         console.print(f"{c.name} on {run.rig} with {run.vehicle}: {status}")
+        road = m.get("road") or {}
+        if road.get("mode", "flat") != "flat":
+            src = "the cycle's" if road.get("source") == "cycle" else "the rig file's"
+            what = (f"{src} road profile ({road.get('points')} points)" if road["mode"] == "profile"
+                    else f"{src} constant grade")
+            console.print(escape(f"road: {what}; grade {road['min_grade'] * 100:+.1f} … {road['max_grade'] * 100:+.1f} %, "
+                                 f"elevation gain {road['elevation_gain_m']:.1f} m, loss {road['elevation_loss_m']:.1f} m"
+                                 if road.get("max_grade") is not None else f"road: {what}"))
         if m["valid"]:
             rows = [{"metric": "fuel [l/100 km]", "value": m["fuel_l_per_100km"]},
                     {"metric": "fuel [g]", "value": m["fuel_g"]},
