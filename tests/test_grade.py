@@ -185,3 +185,24 @@ def test_a_graded_cycle_file_round_trips(tmp_path):
         assert back.grade_by == by and np.array_equal(back.grade_frac, c.grade_frac)
     flat = read_cycle(write_cycle(library_cycle("nedc-1220"), tmp_path / "flat.parquet"))
     assert flat.grade_frac is None
+
+
+def test_the_cli_measures_and_transforms_a_graded_cycle_file(tmp_path, capsys):
+    import json
+
+    from equicycle.cli.app import main
+
+    src = write_cycle(_hilly("nedc-1220", by="distance"), tmp_path / "hilly.parquet")
+    assert main(["measures", str(src), "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert m["grade"] == "by distance" and m["delta"] > 0 and m["elevation_gain_m"] > 0
+    assert main(["measures", "nedc-1220", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["grade"] == "flat"
+    out = tmp_path / "t.parquet"
+    assert main(["transform", str(src), "--delta", f"{m['delta'] * 1.05!r}", "--out", str(out), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["status"] == "solved" and abs(doc["rel_dev"]["delta"]) <= 1e-9
+    back = read_cycle(out)
+    mm = measure(PAPER_D, back.speed_mps, back.dt_s, grade=back.grade_frac)
+    assert back.grade_by == "distance" and mm["delta"] == pytest.approx(m["delta"] * 1.05, rel=1e-8)
+    assert mm["alpha"] == pytest.approx(m["alpha"], rel=1e-8)

@@ -58,15 +58,20 @@ def measures_cmd(cycle: str = typer.Argument(..., help="library name or CSV/Parq
                                                           help="unit of a file's speed column (mps, kmh, mph)"),
                  dt: Optional[float] = DT, resample: bool = RESAMPLE, strict: bool = STRICT,
                  json_out: bool = JSON) -> None:
-    """Measures of a cycle: α [m²/s²], β [-], γ [m/s²], MTF components [N], power [W], E_recup [J], statistics."""
+    """Measures of a cycle: α [m²/s²], β [-], γ [m/s²], MTF components [N], power [W], E_recup [J], statistics.
+
+    A cycle with a grade (a grade_frac column) is measured on its slope, with its grade component
+    δ [m/s²] (F̄_grade = m δ [N]) and elevation statistics; a flat one says so (grade: flat)."""
     c = read_cycle_arg(cycle, dt, resample, strict, speed_unit=speed_unit)
     veh = load_vehicle(vehicle)
-    m = {"cycle": c.name, "vehicle": veh.name, **measure(veh, c.speed_mps, c.dt_s, where=c.name)}
+    m = {"cycle": c.name, "vehicle": veh.name,
+         "grade": "flat" if c.grade_frac is None else f"by {c.grade_by}",
+         **measure(veh, c.speed_mps, c.dt_s, where=c.name, grade=c.grade_frac)}
     if json_out:
         emit_json(m)
     else:
-        rows = [{"measure": k, "value": v} for k, v in m.items() if k not in ("cycle", "vehicle")]
-        console.print(table(rows, title=f"{c.name} with {veh.name}"))
+        rows = [{"measure": k, "value": v} for k, v in m.items() if k not in ("cycle", "vehicle", "grade")]
+        console.print(table(rows, title=f"{c.name} with {veh.name} (grade: {m['grade']})"))
 
 
 def register(app: typer.Typer) -> None:

@@ -27,6 +27,8 @@ def transform_cmd(
     p_avg: Optional[float] = typer.Option(None, "--p-avg", help="P′_avg over the whole cycle [W]"),
     e_recup: Optional[float] = typer.Option(None, "--e-recup", help="E′_recup, energy lost in braking [J]"),
     p_max: Optional[float] = typer.Option(None, "--p-max", help="upper bound P′_max on the power [W]"),
+    delta: Optional[float] = typer.Option(None, "--delta", help="δ′, the grade component [m/s²] (F̄_grade = m δ; "
+                                                                "CYCLE needs a grade_frac column)"),
     insert: List[Path] = typer.Option([], "--insert", help="speed segment file (t_s, speed_*) to fix; repeatable"),
     at: List[float] = typer.Option([], "--at", help="start time [s] of each --insert, in order"),
     vehicle: str = typer.Option("paper-d", "--vehicle", help="preset name (paper-d, passat-2009) or a YAML/JSON file"),
@@ -44,7 +46,9 @@ def transform_cmd(
     """Transform CYCLE so that α, β, γ (and optionally P_avg, E_recup, P_max) equal the targets.
 
     Every sample keeps its operating mode, idle and inserted segments stay fixed, a_max(v) holds.
-    α, β, γ not given (and no --target) default to CYCLE's own values. An infeasible target
+    α, β, γ not given (and no --target) default to CYCLE's own values. A CYCLE with a grade is
+    transformed on it: by time (the grade stays with the samples) or, with a distance_m column,
+    by distance (the road stays where it is and the trace moves along it). An infeasible target
     exits non-zero without writing the output file.
     """
     veh = load_vehicle(vehicle)
@@ -57,7 +61,7 @@ def transform_cmd(
         raise InputError(f"{len(insert)} --insert file(s) but {len(at)} --at time(s); give one --at per --insert")
     targets = targets_from_cycle(read_cycle_arg(target, dt, resample, strict) if target else c, veh)
     for k, val in (("alpha", alpha), ("beta", beta), ("gamma", gamma), ("p_avg_w", p_avg),
-                   ("e_recup_j", e_recup), ("p_max_w", p_max)):
+                   ("e_recup_j", e_recup), ("p_max_w", p_max), ("delta", delta)):
         if val is not None:
             targets[k] = float(val)
     inserts = [(read_cycle(f).speed_mps, float(t)) for f, t in zip(insert, at)]
