@@ -6,7 +6,9 @@ In one process:
    paper-d: wall time and the ratio to real time; next to it the **baseline**, the same plant
    stepped with numpy scalar calls (``np.interp`` for the full-load curve,
    ``tasks.vehicle.resistance_n`` per step), timed on the first 300 s — the per-step cost ratio
-   says what the scalar tables save.
+   says what the scalar tables save. Then the same NEDC on a road (±4 % sinusoid of 2 km
+   wavelength by distance, the cycle's grade, road-profile mode): wall time, RMSSE and fuel
+   beside the flat run.
 2. **UDP lock-step** — the same run against ``equicycle rig serve`` in a subprocess on
    loopback: wall time, ratio to the embedded run, and round-trip statistics as in paper B
    (min, median, max, 99.9 %, drops, reordering), plus whether the metrics match (≤ 2 %).
@@ -29,7 +31,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tasks.cycles import cycle_from_arrays, library_cycle  # noqa: E402
+from tasks.cycles import Cycle, cycle_from_arrays, library_cycle  # noqa: E402
+from tasks.grade import distance_m  # noqa: E402
 from tasks.rig.base import drive  # noqa: E402
 from tasks.rig.params import RigParams  # noqa: E402
 from tasks.rig.runner import rig_metrics, run_on_rig  # noqa: E402
@@ -74,6 +77,16 @@ def bench_sim() -> dict:
           f"{m['j2951']['rmsse_kmh']:.4f} km/h, tolerance violations {m['tolerance_violations']}")
     print(f"[sim] first 300 s: scalar tables {t_fast:.3f} s vs numpy-per-step baseline {t_base:.3f} s "
           f"-> ratio {t_base / t_fast:.1f}x (same trace: {same})")
+    x = distance_m(c.speed_mps, c.dt_s)
+    hill = Cycle("nedc-sine", c.speed_mps, c.dt_s, grade_frac=0.04 * np.sin(2 * np.pi * x / 2000.0), grade_by="distance")
+    t0 = time.perf_counter()
+    hr = run_on_rig(hill, veh)
+    t_hill = time.perf_counter() - t0
+    mh = rig_metrics(hr)
+    print(f"[sim] NEDC-1220 on a ±4 % road (2 km sinusoid by distance): {t_hill:.2f} s wall -> {1220 / t_hill:.0f}x "
+          f"real time ({t_hill / wall:.2f}x the flat run); RMSSE {mh['j2951']['rmsse_kmh']:.4f} km/h (flat "
+          f"{m['j2951']['rmsse_kmh']:.4f}), fuel {mh['fuel_g']:.1f} g vs flat {m['fuel_g']:.1f} g "
+          f"({(mh['fuel_g'] / m['fuel_g'] - 1) * 100:+.1f} %), elevation gain {mh['elevation_gain_m']:.1f} m")
     return m
 
 
