@@ -331,7 +331,9 @@ def _render_html(doc: dict[str, Any], figs: dict[str, bytes | None]) -> str:
         if not r:
             continue
         j = r.get("j2951") or {}
+        road = r.get("road") or {}
         rig_rows.append({"cycle": c["name"], "completed": r.get("completed"), "reason": r.get("reason"),
+                         "road": road.get("mode"), "elevation_gain_m": r.get("elevation_gain_m"),
                          "fuel_l_per_100km": r.get("fuel_l_per_100km"), "fuel_g": r.get("fuel_g"),
                          **{f"j2951_{k}": v for k, v in j.items()},
                          "tolerance_violations": r.get("tolerance_violations")})
