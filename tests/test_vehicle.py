@@ -41,9 +41,9 @@ def test_road_load_by_hand_at_20_mps_and_1_mps2():
     assert_allclose(road_load_n(PAPER_D, 20.0, 1.0), 221.88 + 204.048 + 1600.0, rtol=1e-12)
     # no rolling resistance at standstill
     assert road_load_n(PAPER_D, 0.0, 0.0) == 0.0
-    # grade 2 %: + m g p
+    # grade 2 % (p = tan θ = 0.02): + m g sin θ = 1600·9.81·0.02/√1.0004 = 313.857 N (m g p would be 313.92)
     assert_allclose(road_load_n(PAPER_D, 20.0, 0.0, grade=0.02) - road_load_n(PAPER_D, 20.0, 0.0),
-                    1600 * 9.81 * 0.02)
+                    1600 * 9.81 * 0.02 / 1.0004 ** 0.5, rtol=1e-12)
 
 
 def test_dyno_polynomial_form_replaces_air_and_roll():
