@@ -225,6 +225,26 @@ def _check_speed_columns(tab: Any, chosen: str, v_mps: np.ndarray, p: Path) -> N
                              columns=[chosen, col], sample=k)
 
 
+#: a file's distance_m may differ from Σ v Δt by this much before it is refused [m, share]
+DISTANCE_COLUMN_TOL = (1.0, 0.005)
+
+
+def _check_distance_column(d: np.ndarray, v: np.ndarray, t: np.ndarray, p: Path) -> None:
+    """A ``distance_m`` column places the grade on the road: it must be the distance the speeds travel
+    (x_k = Σ_{j≤k} v_j Δt, the convention of the measures), else the grade would be put in the wrong place."""
+    if d.size < 2 or t.size != d.size:
+        return
+    x = np.cumsum(v * np.median(np.diff(t)))
+    x = x - x[0] + d[0]
+    err = np.abs(d - x)
+    lim = DISTANCE_COLUMN_TOL[0] + DISTANCE_COLUMN_TOL[1] * np.abs(x)
+    if np.any(err > lim):
+        k = int(np.argmax(err - lim))
+        raise CycleError(f"{p}: the distance_m column ({d[k]:.1f} m at data row {k + 1}) is not the distance the "
+                         f"speeds travel ({x[k]:.1f} m, Σ v Δt); the grade by distance would be put in the wrong place "
+                         "— drop the column (grade by time) or fix it", where=str(p), sample=k)
+
+
 def _float_column(tab: Any, col: str, p: Path) -> np.ndarray:
     """A column as float; a non-numeric cell is a CycleError naming the file, column and row."""
     raw = tab.column(col).to_numpy(zero_copy_only=False)
@@ -330,6 +350,8 @@ def read_cycle(path: str | Path, name: str | None = None, speed_unit: str | None
     gcol = next((c for c in GRADE_COLUMNS if c in cols), None)
     grade = _float_column(tab, gcol, p) if gcol else None
     by = "distance" if grade is not None and "distance_m" in cols else "time"
+    if by == "distance":
+        _check_distance_column(_float_column(tab, "distance_m", p), v, t, p)
     try:
         return cycle_from_arrays(name, t, v, source=str(p), resample=resample, grade_frac=grade, grade_by=by)
     except CycleError as exc:

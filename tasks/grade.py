@@ -14,8 +14,8 @@ the paper's road-load model), so with θ ≡ 0 every number is the flat one, bit
 A grade is *by time* when it belongs to the samples (it moves with them when a cycle is changed) or
 *by distance* when it belongs to the road (a profile p(x) over the travelled distance x, the
 chassis dyno's road-profile mode, paper A): a changed trace then meets the grade of the place it has
-reached, :func:`grade_at_distance` — a cubic B-spline through the profile on 10 m knots, smooth so
-that the transformation NLP can move the trace along it.
+reached, :func:`grade_at_distance` — a cubic B-spline through the profile's points, smooth so that
+the transformation NLP can move the trace along it.
 
 Altitude from GPS is noisy (σ of several metres, with jumps): :func:`grade_from_altitude` derives a
 grade from it by distance, not by time, so standing still adds no slope.
@@ -38,7 +38,7 @@ RDE_ELEVATION_GAIN_M_PER_100KM = 1200.0
 #: the altitude → grade filter: bin width and slope window along the road [m]
 ALTITUDE_BIN_M = 10.0
 ALTITUDE_WINDOW_M = 200.0
-#: knot spacing of a road profile's smooth grade p(x) (tasks.grade.road_function) [m]
+#: a road profile of a single point is made a flat stretch of this length (tasks.grade.road_function) [m]
 ROAD_KNOT_M = 10.0
 #: trips shorter than this get no grade from altitude (a slope over less is noise) [m]
 ALTITUDE_MIN_DISTANCE_M = 100.0
@@ -99,11 +99,15 @@ def distance_m(v: npt.ArrayLike, dt: float) -> FloatArray:
 
 def road_function(profile_distance_m: npt.ArrayLike, profile_grade: npt.ArrayLike) -> Any:
     """The road's grade p(x) as a smooth function: the cubic B-spline (CasADi ``bspline``
-    interpolant) through the profile resampled linearly onto knots every :data:`ROAD_KNOT_M`,
-    constant past the profile's ends. One definition for the numbers (:func:`grade_at_distance`)
-    and for the transformation NLP, which needs p(x) twice differentiable: with a piecewise-linear
-    p(x) IPOPT stalls (1000 iterations, 10⁻⁴ residuals on a hilly NEDC), with this it converges in
-    ~40. Evaluate it with :func:`eval_road` (a CasADi ``Function`` of one scalar distance).
+    interpolant) through the profile's points, constant past its ends. Points at the same distance
+    (a car standing still) count once, the first. One definition for the numbers
+    (:func:`grade_at_distance`) and for the transformation NLP, which needs p(x) twice
+    differentiable: with a piecewise-linear p(x) IPOPT stalls (1000 iterations, 10⁻⁴ residuals on a
+    hilly NEDC), with this it converges in ~40. It passes through every point (to ~10⁻¹⁵), so a
+    cycle's own ``grade_frac`` is its road's grade at its samples: measuring the samples and
+    measuring on the road agree. Between points it may overshoot where the grade jumps (a ±4 %
+    square wave reaches −7 %); real roads and the generated ones (:mod:`tasks.markov.road`) change
+    grade gradually. Evaluate it with :func:`eval_road`.
     """
     import casadi as ca
 
@@ -111,10 +115,12 @@ def road_function(profile_distance_m: npt.ArrayLike, profile_grade: npt.ArrayLik
     g = np.asarray(profile_grade, dtype=float)
     if d.size == 0 or d.shape != g.shape or np.any(np.diff(d) < 0):
         raise ValueError("a road profile needs as many grades as distances, the distances non-decreasing")
-    lo, hi = float(d[0]) - 4 * ROAD_KNOT_M, float(d[-1]) + 4 * ROAD_KNOT_M
-    grid = lo + ROAD_KNOT_M * np.arange(int(np.ceil((hi - lo) / ROAD_KNOT_M)) + 1)
-    f = ca.interpolant("road", "bspline", [grid.tolist()], np.interp(grid, d, g).tolist())
-    return f, (float(grid[1]), float(grid[-2]))
+    keep = np.r_[True, np.diff(d) > 0]
+    d, g = d[keep], g[keep]
+    if d.size < 2:  # one place: a constant grade
+        d, g = np.r_[d[0], d[0] + ROAD_KNOT_M], np.r_[g[0], g[0]]
+    f = ca.interpolant("road", "bspline", [d.tolist()], g.tolist())
+    return f, (float(d[0]), float(d[-1]))
 
 
 def eval_road(road: Any, x: Any) -> Any:

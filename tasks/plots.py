@@ -43,7 +43,8 @@ def _shade(ax, t, mask, color, label):
 
 
 def plot_cycle(t_s: np.ndarray, speed_mps: np.ndarray, veh: Vehicle, out: str | Path, title: str = "",
-               dt_s: float = 1.0, overlays: Sequence[tuple[str, np.ndarray, np.ndarray]] = ()) -> Path:
+               dt_s: float = 1.0, overlays: Sequence[tuple[str, np.ndarray, np.ndarray]] = (),
+               grade: np.ndarray | None = None) -> Path:
     """Speed [km/h] over time with traction (and braking) regions shaded, as in paper D's figures.
 
     ``overlays`` are extra (label, t_s, speed_mps) traces drawn on top (e.g. original vs
@@ -51,7 +52,7 @@ def plot_cycle(t_s: np.ndarray, speed_mps: np.ndarray, veh: Vehicle, out: str | 
     """
     out = check_image_path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    m = modes(veh, speed_mps, dt_s)
+    m = modes(veh, speed_mps, dt_s, grade=grade)  # a graded cycle's modes are those on its slope
     fig, ax = plt.subplots(figsize=(11, 3.6), dpi=110)
     _shade(ax, t_s, m == TRACTION, "tab:green", "traction")
     _shade(ax, t_s, m == BRAKING, "tab:red", "braking")

@@ -206,3 +206,37 @@ def test_the_cli_measures_and_transforms_a_graded_cycle_file(tmp_path, capsys):
     mm = measure(PAPER_D, back.speed_mps, back.dt_s, grade=back.grade_frac)
     assert back.grade_by == "distance" and mm["delta"] == pytest.approx(m["delta"] * 1.05, rel=1e-8)
     assert mm["alpha"] == pytest.approx(m["alpha"], rel=1e-8)
+
+
+def test_a_distance_column_that_is_not_the_speeds_distance_is_refused(tmp_path):
+    from equicycle.errors import CycleError
+
+    c = _hilly("nedc-1220", by="distance")
+    x = np.cumsum(c.speed_mps)
+    f = tmp_path / "odo.csv"
+    rows = ["t_s,speed_mps,grade_frac,distance_m"] + [f"{k},{float(v)!r},{float(g)!r},{float(d) * 1.05!r}" for k, (v, g, d)
+                                                       in enumerate(zip(c.speed_mps, c.grade_frac, x))]
+    f.write_text("\n".join(rows) + "\n")
+    with pytest.raises(CycleError, match="not the distance the speeds travel"):
+        read_cycle(f)
+
+
+def test_a_road_by_distance_refuses_inserts_and_a_trace_past_its_end_says_so():
+    from equicycle.errors import InputError
+    from tasks.transform import max_accel_segment
+
+    c = _hilly("nedc-1220", by="distance")
+    t = targets_from_cycle(c, PAPER_D)
+    with pytest.raises(InputError, match="inserted segments on a grade by distance"):
+        transform(c, t, PAPER_D, inserts=[(max_accel_segment(70 / 3.6, 120 / 3.6), 1072.0)])
+    r = transform(c, {**t, "alpha": t["alpha"] * 1.08}, PAPER_D)  # faster: the trace drives past the road's end
+    assert r.status == "solved" and r.cycle.distance_m > c.distance_m + 10
+    assert any("past the end of its road" in w for w in r.extra["warnings"])
+
+
+def test_targets_from_a_graded_cycle_are_measured_on_its_slope():
+    from tasks.markov.select import targets_from
+
+    c = _hilly("nedc-1220")
+    m = measure(PAPER_D, c.speed_mps, grade=c.grade_frac)
+    assert targets_from(c, PAPER_D).as_tuple() == (m["alpha"], m["beta"], m["gamma"])

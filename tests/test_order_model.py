@@ -141,3 +141,18 @@ def test_psi_is_accepted_exactly_when_every_threshold_is_in_0_1(alpha, beta, gam
             validate_order(d)
         bad = sum(not (0 < x <= 1) for x in (alpha, beta, gamma))
         assert sum(p.startswith("psi.") for p in ei.value.context["problems"]) == bad
+
+
+def test_roads_are_validated_with_the_rest_of_the_order():
+    from equicycle.errors import OrderError
+
+    base = {"order_id": "r", "category": "short", "targets": {}, "roads": {"enabled": True},
+            "transform_method": "three-step", "inserts": [{"speed_kmh": [10.0, 20.0], "t_start_s": 5}]}
+    with pytest.raises(OrderError) as ei:
+        validate_order(base)
+    text = " | ".join(ei.value.context["problems"])
+    assert "missing alpha, beta, gamma" in text and "three-step takes a grade by time" in text
+    assert "inserted segments on candidates with a road" in text
+    with pytest.raises(OrderError) as ei:
+        validate_order({"order_id": "d", "category": "short", "targets": {"reference": "nedc-1220", "delta": 0.05}})
+    assert "needs graded candidates" in " | ".join(ei.value.context["problems"])

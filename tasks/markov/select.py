@@ -93,7 +93,7 @@ def targets_from(spec: Any, vehicle: Any = None) -> Targets:
     if isinstance(spec, (str, Path, Cycle)):
         c = resolve_cycle(spec)
         veh = load_vehicle(vehicle)
-        a, b, g = abg(veh, c.speed_mps, c.dt_s)
+        a, b, g = abg(veh, c.speed_mps, c.dt_s, grade=c.grade_frac)  # a graded cycle on its slope
         if not all(math.isfinite(float(x)) for x in (a, b, g)):
             raise InputError(f"target cycle {c.name}: never moves, so α, β, γ are undefined", where="targets")
         return Targets(float(a), float(b), float(g), f"{c.name} ({veh.name})")

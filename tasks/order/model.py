@@ -216,16 +216,24 @@ def _semantic_problems(data: dict[str, Any], warehouse: Any = None) -> list[str]
                 if "delta" in (targets.get("match") or []) and ref_cycle.grade_frac is None:
                     problems.append(f"targets.match: delta asked but the reference {ref!r} is flat (no grade_frac "
                                     "column); give a reference with a grade, or an explicit delta")
-        roads = data.get("roads") or {}
-        wants_delta = targets.get("delta") is not None or "delta" in (targets.get("match") or [])
-        if wants_delta and not (isinstance(roads, dict) and roads.get("enabled")):
-            problems.append("targets: a delta (grade component) target needs graded candidates: set roads.enabled "
-                            "(roads from the category's grade chain)")
         elif ref is None:
             missing = [k for k in ("alpha", "beta", "gamma") if targets.get(k) is None]
             if missing:
                 problems.append(f"targets: without a reference cycle give alpha, beta and gamma explicitly "
                                 f"(missing {', '.join(missing)})")
+    roads = data.get("roads") or {}
+    roads_on = isinstance(roads, dict) and bool(roads.get("enabled"))
+    if isinstance(targets, dict):
+        wants_delta = targets.get("delta") is not None or "delta" in (targets.get("match") or [])
+        if wants_delta and not roads_on:
+            problems.append("targets: a delta (grade component) target needs graded candidates: set roads.enabled "
+                            "(roads from the category's grade chain)")
+    if roads_on and data.get("transform_method") == "three-step":
+        problems.append("transform_method: three-step takes a grade by time, and candidates on roads have theirs "
+                        "by distance; use nlp with roads")
+    if roads_on and data.get("inserts"):
+        problems.append("inserts: inserted segments on candidates with a road (a grade by distance) are not "
+                        "supported; drop the inserts or the roads")
     dur = data.get("duration_s", 1220.0)
     inserts = data.get("inserts") or []
     if isinstance(inserts, list):

@@ -28,6 +28,8 @@ from tasks.vehicle import Vehicle, a_max_mps2, load_vehicle
 FloatArray = npt.NDArray[np.float64]
 
 METHODS = ("nlp", "three-step")
+#: a trace may end this far past its road (by distance) before the result says so [m]
+ROAD_END_SLACK_M = 10.0
 
 
 @dataclass
@@ -165,6 +167,12 @@ def transform(cycle: Cycle, targets: Mapping[str, float], vehicle: Vehicle | str
         cpu_s = ts.solve_s
         n_ineq = None
     rep = check_result(p, v)
+    warnings = []
+    if p.road is not None:
+        past = float(np.sum(v) * p.dt - p.road[0][-1])
+        if past > ROAD_END_SLACK_M:
+            warnings.append(f"{cycle.name}: the transformed trace drives {past:.0f} m past the end of its road "
+                            f"({p.road[0][-1]:.0f} m); the grade there is held at the road's last value")
     if method == "nlp" and not rep.ok:
         _raise_for_nlp(p, sol, rep, bad_fixed)
     out = cycle.with_speed(v, f"{cycle.name}-transformed", source=f"transformed from {cycle.name} ({method})",
@@ -176,7 +184,8 @@ def transform(cycle: Cycle, targets: Mapping[str, float], vehicle: Vehicle | str
                            n_fixed=int(p.n - p.free_idx.size), check=rep,
                            extra={"cpu_s": cpu_s, "segments": p.segments, "n_ineq": n_ineq,
                                   "fixed_mode_violations": [int(i) for i in bad_fixed],
-                                  "grade_by": None if cycle.grade_frac is None else cycle.grade_by})
+                                  "grade_by": None if cycle.grade_frac is None else cycle.grade_by,
+                                  **({"warnings": warnings} if warnings else {})})
 
 
 def _moved(p: Problem) -> str:

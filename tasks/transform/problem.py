@@ -476,6 +476,10 @@ def build_problem(cycle: Cycle, targets: dict[str, float], veh: Vehicle,
     v = np.where(free, np.clip(v, lo, options.v_max_mps), v)
     if road is None and cycle.grade_frac is not None and cycle.grade_by == "distance" and grade is None:
         road = cycle.road_profile()
+    if road is not None and spans:
+        raise InputError(f"cycle {cycle.name}: inserted segments on a grade by distance are not supported (their "
+                         "modes would move with the road); give the grade by time, or no inserts",
+                         cycle=cycle.name)
     if road is not None:
         road = (np.asarray(road[0], dtype=float), np.asarray(road[1], dtype=float))
         g = grade_at_distance(*road, distance_m(v, cycle.dt_s))

@@ -6,7 +6,7 @@ traction speeds around their mean. Moving speeds directly, as the paper describe
 the mode of the samples next to the moved ones, which then changes the measures' sample sets;
 done that way it stalls at residuals of 10–300 % with modes lost. Here each step is a
 one-parameter deformation that holds every sample's mode by construction, so the three
-targets are met to 10⁻¹²:
+targets are met to ``tol``·10⁻³ (10⁻⁹ by default):
 
 - **Coordinates.** Write every traction sample as its excess over coasting,
   e_i = v_i − v_coast(v_{i−1}) > 0, and every braking run by its entry speed (the traction

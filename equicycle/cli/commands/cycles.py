@@ -45,7 +45,7 @@ def cycles_plot(cycle: str = typer.Argument(..., help="library name or CSV/Parqu
     """Plot speed over time with the traction regions marked."""
     c = read_cycle_arg(cycle, dt, resample, strict)
     veh = load_vehicle(vehicle)
-    p = plot_cycle(c.t_s, c.speed_mps, veh, out, title=c.name, dt_s=c.dt_s)
+    p = plot_cycle(c.t_s, c.speed_mps, veh, out, title=c.name, dt_s=c.dt_s, grade=c.grade_frac)
     if json_out:
         emit_json({"cycle": c.name, "out": str(p)})
     else:

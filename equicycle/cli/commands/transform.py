@@ -8,7 +8,7 @@ from typing import List, Optional
 import typer
 
 from equicycle.errors import InputError
-from equicycle.cli.output import console, emit_json, table
+from equicycle.cli.output import console, emit_json, err_console, table
 from equicycle.cli.options import DT, RESAMPLE, STRICT, read_cycle_arg
 from tasks.cycles import read_cycle
 from tasks.transform import TransformOptions, targets_from_cycle
@@ -70,6 +70,9 @@ def transform_cmd(
     done = transform_and_write(c, targets, veh, out, inserts=inserts, method=method, options=opts)
     res, p = done.result, done.paths[0]
     doc = done.to_dict()
+    for w in res.extra.get("warnings", []):
+        err_console.print(f"warning: {w}", soft_wrap=True)
+    doc["warnings"] = res.extra.get("warnings", [])
     if plot is not None:
         doc["plot"] = str(plot_transform(c, res.cycle, veh, plot, segments=res.extra.get("segments")))
     if json_out:
