@@ -106,10 +106,6 @@ class Cycle:
                                  f"{MAX_PLAUSIBLE_GRADE}, rise over run: is it in %?)", sample=k)
             self.grade_frac = g
 
-    @property
-    def is_flat(self) -> bool:
-        return self.grade_frac is None
-
     def road_profile(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """(distance at the end of every sample [m], grade there [-]): the road this cycle drives."""
         from tasks.grade import distance_m
