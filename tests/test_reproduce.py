@@ -10,7 +10,9 @@ tasks.measures), gives what its row says.
 from __future__ import annotations
 
 import csv
+import html
 import math
+import re
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -167,3 +169,26 @@ def test_the_recuperation_study_is_a_beyond_the_papers_section_with_its_table(ru
 
     table = list(csv.DictReader((out / "recuperation" / "recuperation.csv").open()))
     assert len(table) == 3 and all(float(t["bev_kwh_per_100km"]) > 0 for t in table)
+
+
+@pytest.mark.slow
+def test_the_page_keeps_the_papers_order_while_the_link_study_runs_in_its_own_lane(run):
+    """The link study runs in a process of its own beside the other sections and paper B's echo runs
+    last, alone (it times the machine); the page and reproduce.json keep the papers' order, and every
+    section's time is in the notes."""
+    from tasks.reproduce.rows import QUIET_SECTIONS, SECTIONS, TITLE_LINK
+
+    out, _, doc, _ = run
+    titles = [t for t, _ in SECTIONS]
+    page = (out / "reproduce.html").read_text()
+    assert [html.unescape(h) for h in re.findall(r"<h2>(.*?)</h2>", page)] == titles
+    seconds = doc["notes"]["section_seconds"]
+    assert set(titles) <= set(seconds) and all(v >= 0 for v in seconds.values())
+    # executed in this order: the quiet sections last
+    assert list(seconds)[-len(QUIET_SECTIONS):] == list(QUIET_SECTIONS)
+    link = doc["notes"]["link_study"]
+    assert link["workers"] == 1 and link["quick"] and link["runs"] >= 18
+    # the rows of the link section come after the recuperation section's, as on the page
+    items = [r["item"] for r in doc["rows"]]
+    assert items.index("§1.5 the outlook's question") > items.index("§1.5 recuperation study")
+    assert (out / "link" / "link.csv").is_file() and TITLE_LINK in page

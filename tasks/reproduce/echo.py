@@ -102,10 +102,8 @@ class _Link:
         parent, child = ctx.Pipe()
         self.proc = ctx.Process(target=_server, args=(child, gc_off, prealloc, slack), daemon=True)
         self.proc.start()
-        if not parent.poll(30):
-            self.proc.terminate()
-            raise RuntimeError("the echo server did not start within 30 s")
-        self.dest = ("127.0.0.1", parent.recv())
+        self._pipe = parent
+        self.dest: tuple[str, int] | None = None
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.settimeout(timeout_s)
         self.seq = 0
@@ -113,8 +111,18 @@ class _Link:
         self.drops = self.reorders = 0
         self.seconds = 0.0
 
+    def ready(self) -> _Link:
+        """Wait for the server's port (servers start in parallel: :meth:`ready` after every ``_Link()``)."""
+        if self.dest is None:
+            if not self._pipe.poll(30):
+                self.proc.terminate()
+                raise RuntimeError("the echo server did not start within 30 s")
+            self.dest = ("127.0.0.1", self._pipe.recv())
+        return self
+
     def block(self, n: int, rate_hz: float) -> None:
         """``n`` round trips at ``rate_hz`` with this variant's client settings."""
+        self.ready()
         s, dest, prealloc = self.sock, self.dest, self.prealloc
         rtt = np.full(n, np.nan)
         out_buf, in_buf = bytearray(_FMT.size), bytearray(64)
@@ -164,10 +172,11 @@ class _Link:
 
     def close(self) -> None:
         try:
-            self.sock.sendto(_STOP, self.dest)
+            if self.dest is not None:
+                self.sock.sendto(_STOP, self.dest)
             self.sock.close()
         finally:
-            self.proc.join(5)
+            self.proc.join(5 if self.dest is not None else 0.5)  # (a server never reached got no stop)
             if self.proc.is_alive():
                 self.proc.terminate()
 
@@ -210,8 +219,10 @@ def echo_study(n_each: int, n_final: int, blocks: int = 5, rate_hz: float = RATE
     from minute to minute on a shared machine, falls on every variant alike."""
     links = []
     try:
-        for v in VARIANTS:
+        for v in VARIANTS:  # the server processes start side by side
             links.append(_Link(*v, timeout_s=0.1))
+        for link in links:
+            link.ready()
         for b in range(blocks):
             for i, link in enumerate(links):
                 n = n_final if i == len(links) - 1 else n_each

@@ -79,6 +79,8 @@ class Context:
     notes: dict[str, Any] = field(default_factory=dict)
     #: a section's own HTML (its tables and figures), placed after its rows; keyed by the section's title
     section_html: dict[str, str] = field(default_factory=dict)
+    #: work already under way in a process of its own (a future), keyed by the section's title
+    pending: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.data is None:
@@ -380,8 +382,12 @@ def candidate(wh: Any, cat: str, veh: Any, targets: dict[str, float], seed: int 
                     mean_pos_speed_mps=(None if lo is None else lo / KMH_PER_MPS + 1e-9,
                                         None if hi is None else hi / KMH_PER_MPS))
     tpm = stage_tpm(wh, cat, vehicle=veh).tpm
+    # the duration at which the category's chain covers the paper's length at its drives' mean speed (the
+    # samples' mean speed, idle included, from the TPM's occupancy); a chain runs on to its next standstill
+    occ = np.asarray(tpm.occupancy(), dtype=float)
+    v_mean = float(occ @ tpm.speed_of(np.arange(tpm.n_states)) / occ.sum())
     last = None
-    for dur in (km * 1000 / 17.0, km * 1000 / 12.0, km * 1000 / 9.0):  # a chain stops at the first standstill after it
+    for dur in (km * 1000 / v_mean * f for f in (1.0, 0.8, 1.25)):
         try:
             gen = generate_candidates(tpm, targets, veh, psi=(0.06, 0.012, 0.24), duration_s=dur, n=1, seed=seed,
                                       criteria=crit, time_budget_s=30.0)
@@ -714,12 +720,16 @@ def beyond_link(quick: bool, ctx: Context) -> list[Row]:
     tasks.rig.link_study)."""
     from tasks.rig.link_study import reproduce_rows
 
-    return reproduce_rows(quick, ctx, TITLE_LINK)
+    pending = ctx.pending.pop(TITLE_LINK, None)
+    return reproduce_rows(quick, ctx, TITLE_LINK, study=None if pending is None else pending.result())
 
 
 TITLE_RECUPERATION = "Beyond the papers — recuperation energy on electrified vehicles (outlook §1.5)"
 TITLE_LINK = "Beyond the papers — what delay can a rig link take? (outlook §1.5)"
+TITLE_B = "Paper B — the rig link"
+#: sections that measure time on the machine itself: run last, when no other section's work is running
+QUIET_SECTIONS = (TITLE_B,)
 SECTIONS: tuple[tuple[str, Callable[[bool, Context], list[Row]]], ...] = (
     ("Paper D — measures and transformation", paper_d), ("Paper C — cycles, three-step method, fuel", paper_c),
-    ("Paper B — the rig link", paper_b), ("Papers A and B — the hub dyno's envelope", paper_a),
+    (TITLE_B, paper_b), ("Papers A and B — the hub dyno's envelope", paper_a),
     (TITLE_RECUPERATION, beyond_recuperation), (TITLE_LINK, beyond_link))

@@ -14,16 +14,19 @@ from __future__ import annotations
 import base64
 import html
 import json
+import multiprocessing as mp
 import os
 import shutil
 import tempfile
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from equicycle.jsonable import jsonable
-from tasks.reproduce.rows import SECTIONS, Context, Row, _fleet
+from tasks.reproduce.rows import QUIET_SECTIONS, SECTIONS, TITLE_LINK, Context, Row, _fleet
+from tasks.rig.link_study import reproduce_study
 
 
 @dataclass
@@ -76,18 +79,36 @@ def reproduce(out_dir: str | Path, quick: bool = False,
     sections: list[tuple[str, list[Row]]] = []
     load_start = _load()
     tmp = Path(tempfile.mkdtemp(prefix="equicycle-reproduce-"))
+    section_seconds: dict[str, float] = {}
+    # two lanes on the machine's cores: the link study (hundreds of rig runs, independent of the rest) in a
+    # process of its own from the start, the other sections here; the sections that time the machine itself
+    # (paper B's echo) run last, alone; the page keeps the papers' order
+    lane = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"))
+    order = sorted(range(len(SECTIONS)), key=lambda i: SECTIONS[i][0] in QUIET_SECTIONS)
+    got_by: dict[str, list[Row]] = {}
     try:
+        ctx.pending[TITLE_LINK] = lane.submit(reproduce_study, quick, str(out / "link"), 1)
+        ts = time.perf_counter()
         ctx.notes["fleet"], ctx.notes["categories"] = _fleet(tmp)
-        for i, (title, fn) in enumerate(SECTIONS):
+        section_seconds["the sample fleet's warehouse"] = round(time.perf_counter() - ts, 2)
+        for n_done, i in enumerate(order):
+            title, fn = SECTIONS[i]
             if progress is not None:
-                progress(i, len(SECTIONS), title)
-            got = fn(quick, ctx)
-            sections.append((title, got))
-            rows += got
+                progress(n_done, len(SECTIONS), title)
+            ts = time.perf_counter()
+            got_by[title] = fn(quick, ctx)
+            # (the link study's own time, in its lane, is in notes["link_study"]; this is the wait for it)
+            section_seconds[title] = round(time.perf_counter() - ts, 2)
     finally:
+        for f in ctx.pending.values():
+            f.cancel()
+        lane.shutdown(wait=True, cancel_futures=True)
         ctx.notes.pop("fleet", None)
         ctx.notes.pop("categories", None)
         shutil.rmtree(tmp, ignore_errors=True)
+    for title, _ in SECTIONS:
+        sections.append((title, got_by[title]))
+        rows += got_by[title]
     if progress is not None:
         progress(len(SECTIONS), len(SECTIONS), "done")
     files = []
@@ -96,6 +117,7 @@ def reproduce(out_dir: str | Path, quick: bool = False,
         p.write_bytes(png)
         files.append(p.name)
     ctx.notes["load"] = {"start": load_start, "end": _load()}
+    ctx.notes["section_seconds"] = section_seconds
     res = ReproduceResult(rows, str(out / "reproduce.html"), str(out / "reproduce.json"), files,
                           time.perf_counter() - t0, data=ctx.data.files,
                           tables={k: v[0] for k, v in ctx.tables.items()}, notes=ctx.notes)

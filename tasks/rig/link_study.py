@@ -66,8 +66,13 @@ DRIVERS = ("none", "smith")
 #: paper B's regime: median round trip 0.22 ms (paper B, as restated in METHOD.md §9), no loss
 PAPER_B_DELAY_MS = 0.22
 #: the quick variant (``--quick``, ``reproduce --quick``): NEDC-1220, fewer points, one seed
-QUICK = {"cycles": ("nedc-1220",), "delays_ms": (0.0, 10.0, 50.0, 100.0, 200.0), "losses_pct": (0.0, 5.0),
+QUICK = {"cycles": ("nedc-1220",), "delays_ms": (0.0, 50.0, 100.0, 200.0), "losses_pct": (0.0, 5.0),
          "seeds": (0,)}
+#: ``equicycle reproduce``'s variant (the full run): both cycles, the delays that decide the answer, four loss
+#: rates, one seed, so that the whole reproduction stays within its 5 minutes; ``equicycle study link`` runs
+#: the full grid (DELAYS_MS × LOSSES_PCT × SEEDS), the README gives its answer
+REPRODUCE = {"cycles": CYCLES, "delays_ms": (0.0, 10.0, 50.0, 100.0, 200.0), "losses_pct": (0.0, 5.0, 10.0),
+             "seeds": (0,)}
 METRICS = ("rmsse_kmh", "er", "dr", "eer", "ascr", "iwr")
 
 
@@ -522,7 +527,7 @@ def link_section_html(study: LinkStudy | dict[str, Any], heading: str = "Beyond 
     d = study.to_dict() if isinstance(study, LinkStudy) else study
     e = html.escape
     lim = d["limits"]
-    parts = [f"<h2>{e(heading)}</h2>",
+    parts = [f"<h2>{e(heading)}</h2>" if heading else "",
              f"<p>{e(', '.join(d['settings']['cycles']))} on the simulated rig behind a seeded link impairment on the "
              f"simulated clock ({e(d['settings']['impairment'])}); one-way delays "
              f"{e(', '.join(f'{x:g}' for x in d['settings']['delays_ms']))} ms × loss "
@@ -561,7 +566,8 @@ def link_section_html(study: LinkStudy | dict[str, Any], heading: str = "Beyond 
 
 
 __all__ = ["CYCLES", "DELAYS_MS", "DRIVERS", "LOSSES_PCT", "LinkStudy", "PAPER_B_DELAY_MS", "QUICK", "SEEDS",
-           "acceptable", "fig_link", "limits", "link_section_html", "link_study", "plan", "run_point",
+           "REPRODUCE", "acceptable", "fig_link", "limits", "link_section_html", "link_study", "plan",
+           "reproduce_study", "run_point",
            "summary_sentences"]
 
 
@@ -573,14 +579,24 @@ PAPER_B_SRC = ("paper B's link, as restated in METHOD.md §9: median round trip 
                "no drops, no reordering")
 
 
-def reproduce_rows(quick: bool, ctx: Any, title: str) -> list[Any]:
+def reproduce_study(quick: bool, out_dir: str | Path, workers: int | None = None) -> LinkStudy:
+    """The study as ``equicycle reproduce`` runs it: :data:`QUICK` with ``--quick``, else :data:`REPRODUCE`
+    (reproduce runs it in a process of its own beside the other sections, on one worker)."""
+    grid = QUICK if quick else REPRODUCE
+    return link_study(grid["cycles"], grid["delays_ms"], grid["losses_pct"], grid["seeds"], quick=quick,
+                      workers=workers, out_dir=out_dir)
+
+
+def reproduce_rows(quick: bool, ctx: Any, title: str, study: LinkStudy | None = None) -> list[Any]:
     """``equicycle reproduce``'s "beyond the papers" section: paper B's regime row, the acceptable delays
     per driver, what compensation buys; the tables and the figure go on the page as the section's own HTML
-    (``ctx.section_html[title]``), the study's files beside the page under ``link/``."""
+    (``ctx.section_html[title]``), the study's files beside the page under ``link/``. ``study``: the study
+    already run into ``ctx.out / "link"`` (:func:`reproduce_study`); else it runs here."""
     from tasks.reproduce.rows import Row
 
     out = ctx.out / "link"
-    study = link_study(quick=quick, out_dir=out)
+    if study is None:
+        study = reproduce_study(quick, out)
     d = study.to_dict()
     files = [str((out / "link.csv").relative_to(ctx.out)), str((out / "link.json").relative_to(ctx.out))]
     rows = []
@@ -607,8 +623,11 @@ def reproduce_rows(quick: bool, ctx: Any, title: str) -> list[Any]:
                         f"{names.get(drv, drv)} (worst of {', '.join(d['settings']['cycles'])})", "— (an open question)",
                         OUTLOOK_QUOTE, txt, lim_txt, "measured", "simulated rig behind a seeded impairment on the "
                         "simulated clock (tasks/rig/impair.py), the same delay and Bernoulli loss both ways; swept "
-                        f"delays {', '.join(f'{x:g}' for x in d['settings']['delays_ms'])} ms; a point passes when "
-                        "every seed does", "measured"))
+                        f"delays {', '.join(f'{x:g}' for x in d['settings']['delays_ms'])} ms × loss "
+                        f"{', '.join(f'{x:g}' for x in d['settings']['losses_pct'])} %, seeds "
+                        f"{', '.join(str(x) for x in d['settings']['seeds'])} ({d['settings']['runs']} runs); a point "
+                        "passes when every seed does. This page's grid is smaller than the study's own: `equicycle "
+                        "study link` runs delays 0–200 ms (9 values) × loss 0–10 % (5) × 3 seeds", "measured"))
     if "none" in summ and "smith" in summ:
         bits = []
         for lo in summ["none"]:
