@@ -179,3 +179,31 @@ def test_per_drive_quality_counts_equal_a_direct_count_on_each_drive(seed, rate,
         assert q["max_abs_accel_mps2"] == (float(a.max()) if a.size else 0.0)
         assert q["raw_samples"] == int(((t >= grid[0] - 0.5) & (t <= grid[-1] + 0.5)).sum())
         assert d.start_time == datetime.fromtimestamp(d.t0_s, tz=UTC)
+
+
+@given(seed=st.integers(min_value=0, max_value=2**31 - 1), rate=st.sampled_from([0.5, 1.0, 2.0, 10.0, 50.0]),
+       base=st.sampled_from([0.0, 0.25, 1.2e9]), halves=st.booleans())
+@settings(max_examples=60, deadline=None)
+@example(seed=0, rate=2.0, base=1.2e9, halves=True)  # stamps on the half second: ties count for both
+def test_the_filled_grid_points_are_the_same_found_per_raw_sample_or_per_grid_point(seed, rate, base, halves):
+    """normalise finds the filled grid points per raw sample near 1 Hz and per grid point above it (cheaper
+    there); both ways give the same points, gaps, half-second ties and epoch times included."""
+    from tasks.ingest.normalise import _filled, _resample_pieces
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(5, 600))
+    t = base + np.sort(np.arange(n) / rate + rng.normal(0, 0.3 / rate, n) * rng.integers(0, 2))
+    for _ in range(int(rng.integers(0, 3))):
+        t[int(rng.integers(1, n)):] += float(rng.choice([0.5, 1.5, 3.0, 40.0]))
+    if halves:
+        t = np.round(t * 2) / 2
+    t = np.unique(t)
+    pieces = split_at_gaps(t, float(rng.choice([0.6, 2.0, 30.0])))
+    _, grid, _, _, off, lengths = _resample_pieces(t, np.ones(t.size), {}, pieces, rate)
+    a = _filled(t, grid, pieces, off, lengths, per_grid=False)
+    b = _filled(t, grid, pieces, off, lengths, per_grid=True)
+    assert np.array_equal(a, b)
+    # and by definition: no raw sample of the grid point's own piece within 0.5 s (+ 1e-9)
+    gp = np.repeat(np.arange(len(pieces)), lengths)
+    want = np.array([not np.any(np.abs(t[pieces[p]] - g) <= 0.5 + 1e-9) for g, p in zip(grid, gp)])
+    assert np.array_equal(a, want)

@@ -190,24 +190,30 @@ def _interp_finite(grid: FloatArray, t: FloatArray, x: FloatArray) -> FloatArray
     return np.interp(grid, t[fin], x[fin])
 
 
-def _bin_means(t: FloatArray, x: FloatArray, g0: float, n: int) -> tuple[FloatArray, FloatArray]:
+def _bin_index(t: FloatArray, g0: float, n: int) -> npt.NDArray[np.int64]:
+    """The 1-Hz bin of every sample: the grid point within half a second, clipped to 0 … n − 1."""
     idx = np.floor(t - g0 + 0.5).astype(np.int64)
-    idx = np.minimum(np.maximum(idx, 0), n - 1)
-    fin = np.isfinite(x)
-    s = np.bincount(idx[fin], weights=x[fin], minlength=n)
-    c = np.bincount(idx[fin], minlength=n).astype(float)
-    return s, c
+    np.clip(idx, 0, n - 1, out=idx)
+    return idx
 
 
-def _binned(grid: FloatArray, t: FloatArray, x: FloatArray, g0: float, n: int) -> FloatArray:
-    """Bin means of x, placed at the mean time of their samples, interpolated onto the grid."""
+def _binned(grid: FloatArray, t: FloatArray, x: FloatArray, g0: float, n: int,
+            idx: npt.NDArray[np.int64] | None = None) -> FloatArray:
+    """Bin means of x, placed at the mean time of their samples, interpolated onto the grid (``idx``:
+    the samples' bins, :func:`_bin_index`, shared by the channels of one time base)."""
     fin = np.isfinite(x)
     if not fin.any():
         return np.full(n, np.nan)
-    st, c = _bin_means(t[fin], t[fin], g0, n)
-    sx, _ = _bin_means(t[fin], x[fin], g0, n)
+    if idx is None:
+        idx = _bin_index(t, g0, n)
+    if not fin.all():
+        idx, t, x = idx[fin], t[fin], x[fin]
+    c = np.bincount(idx, minlength=n)
+    st = np.bincount(idx, weights=t, minlength=n)
+    sx = np.bincount(idx, weights=x, minlength=n)
     have = c > 0
-    return np.interp(grid, st[have] / c[have], sx[have] / c[have])
+    cc = c[have]
+    return np.interp(grid, st[have] / cc, sx[have] / cc)
 
 
 def resample_1hz(t: FloatArray, v: FloatArray, extras: dict[str, FloatArray], rate_hz: float | None
@@ -226,8 +232,9 @@ def resample_1hz(t: FloatArray, v: FloatArray, extras: dict[str, FloatArray], ra
         g0, g1 = np.round(t[0]), np.round(t[-1])
         n = int(g1 - g0) + 1
         grid = g0 + np.arange(n, dtype=float)
-        vv = _binned(grid, t, v, g0, n)
-        ex = {k: _binned(grid, t, x, g0, n) for k, x in extras.items()}
+        idx = _bin_index(t, g0, n)
+        vv = _binned(grid, t, v, g0, n, idx)
+        ex = {k: _binned(grid, t, x, g0, n, idx) for k, x in extras.items()}
     # grid points with no raw sample within 0.5 s were filled
     d = np.diff(t)
     if method == "interp" and np.array_equal(t, np.floor(t)):
@@ -374,6 +381,40 @@ def _count_in(idx: npt.NDArray[np.int64], S: npt.NDArray[np.int64], E: npt.NDArr
     return idx.searchsorted(E) - idx.searchsorted(S)
 
 
+def _filled(t: FloatArray, grid: FloatArray, pieces: list[slice], off: npt.NDArray[np.int64],
+            lengths: npt.NDArray[np.int64], per_grid: bool | None = None) -> npt.NDArray[np.bool_]:
+    """The grid points with no raw sample of their own piece within 0.5 s (a sample half-way between two
+    grid points, to 1e-9 s, counts for both): the resampling filled them. Two ways to the same answer, the
+    cheaper one for the data: per raw sample (its nearest grid point) when the raw rate is near 1 Hz, per
+    grid point (a search of the raw times) when there are many more raw samples than grid points
+    (``per_grid`` forces one: the tests check that both agree)."""
+    if per_grid if per_grid is not None else t.size > 2 * grid.size:
+        lo = t.searchsorted(grid - (0.5 + 1e-9))
+        hi = t.searchsorted(grid + (0.5 + 1e-9), side="right")
+        if len(pieces) > 1:
+            gp = np.repeat(np.arange(len(pieces)), lengths)
+            np.maximum(lo, np.fromiter((p.start for p in pieces), np.int64, len(pieces))[gp], out=lo)
+            np.minimum(hi, np.fromiter((p.stop for p in pieces), np.int64, len(pieces))[gp], out=hi)
+        return hi <= lo
+    pid = np.repeat(np.arange(len(pieces)), [p.stop - p.start for p in pieces])
+    g0 = grid[off]
+    x = t - g0[pid]
+    k = np.rint(x).astype(np.int64)
+    ok = (k >= 0) & (k < lengths[pid])
+    present = np.zeros(grid.size, bool)
+    if ok.all():
+        present[off[pid] + k] = True
+    else:
+        present[off[pid[ok]] + k[ok]] = True
+    # a sample exactly half-way between two grid points is within 0.5 s of both (rint keeps one)
+    tie = np.flatnonzero(np.abs(np.abs(x - k) - 0.5) <= 1e-9)
+    if tie.size:
+        k2 = 2 * np.floor(x[tie]).astype(np.int64) + 1 - k[tie]  # the other neighbour
+        ok2 = (k2 >= 0) & (k2 < lengths[pid[tie]])
+        present[off[pid[tie][ok2]] + k2[ok2]] = True
+    return ~present
+
+
 def _normalise_one(trace: RawTrace, seg: Segmentation, lim: Limits) -> Normalised:
     """:func:`normalise` of a trace without clock resets.
 
@@ -400,24 +441,7 @@ def _normalise_one(trace: RawTrace, seg: Segmentation, lim: Limits) -> Normalise
         neg_idx = _nz(vv < -lim.negative_tolerance_mps) if neg else np.zeros(0, np.int64)
         np.abs(vv, out=vv)  # vv is a fresh array
         vv[vv < seg.standstill_mps] = 0.0
-        # grid points with no raw sample within 0.5 s were filled
-        pid = np.repeat(np.arange(len(pieces)), [p.stop - p.start for p in pieces])
-        g0 = grid[off]
-        x = t - g0[pid]
-        k = np.rint(x).astype(np.int64)
-        ok = (k >= 0) & (k < lengths[pid])
-        present = np.zeros(vv.size, bool)
-        if ok.all():
-            present[off[pid] + k] = True
-        else:
-            present[off[pid[ok]] + k[ok]] = True
-        # a sample exactly half-way between two grid points is within 0.5 s of both (rint keeps one)
-        tie = np.flatnonzero(np.abs(np.abs(x - k) - 0.5) <= 1e-9)
-        if tie.size:
-            k2 = 2 * np.floor(x[tie]).astype(np.int64) + 1 - k[tie]  # the other neighbour
-            ok2 = (k2 >= 0) & (k2 < lengths[pid[tie]])
-            present[off[pid[tie][ok2]] + k2[ok2]] = True
-        filled = ~present
+        filled = _filled(t, grid, pieces, off, lengths)
         S, E, dropped_still = _segments(vv, off, lengths, seg.standstill_split_s)
         # per-drive statistics by cumulative sums over the concatenated grid
         c_v = np.cumsum(vv)  # Σ vv[:j] is c_v[j - 1] (0 for j = 0)

@@ -486,8 +486,17 @@ def _rate_hz(t: npt.NDArray[np.float64]) -> float | None:
     d = np.diff(t)
     if d.size and bool(np.all(d >= 0)):
         d = d[d > 0]
-        return float(1.0 / np.median(d)) if d.size else None
+        return float(1.0 / _median(d)) if d.size else None
     return median_rate_hz(t)
+
+
+def _median(d: npt.NDArray[np.float64]) -> float:
+    """``np.median`` (bit for bit: the middle one, or the mean of the middle two) by one partition."""
+    k = d.size // 2
+    if d.size % 2:
+        return float(np.partition(d, k)[k])
+    part = np.partition(d, (k - 1, k))
+    return float((part[k - 1] + part[k]) / 2.0)
 
 
 # --------------------------------------------------------------------------- bus logging
