@@ -32,9 +32,12 @@ if os.environ.get("CI"):
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 
-if "EQUICYCLE_TEST_PREFECT_HOME" not in os.environ:
+# one PREFECT_HOME per test process: under pytest-xdist (``make test`` runs two workers) each worker has its
+# own, so their Prefect profiles, results and servers never meet
+_HOME_KEY = "EQUICYCLE_TEST_PREFECT_HOME_" + os.environ.get("PYTEST_XDIST_WORKER", "main")
+if _HOME_KEY not in os.environ:
     _home = tempfile.mkdtemp(prefix="equicycle-prefect-home-")
-    os.environ["EQUICYCLE_TEST_PREFECT_HOME"] = _home
+    os.environ[_HOME_KEY] = _home
     os.environ["PREFECT_HOME"] = _home
     os.environ.pop("PREFECT_API_URL", None)
     os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
@@ -81,25 +84,36 @@ def cmap_tpm(shared_data):
 
 @pytest.fixture(scope="session")
 def reproduce_quick(tmp_path_factory):
-    """One ``equicycle reproduce --quick --json`` for the session (the reproduce tests and the browser
-    test read the same page): ``(out, exit code, reproduce.json, the folder its temporary files went to)``."""
+    """One ``equicycle reproduce --quick --json`` for the whole test run (the reproduce tests and the
+    browser test read the same page): ``(out, exit code, reproduce.json, the folder its temporary files
+    went to)``. Under pytest-xdist the first worker to ask runs it, under a file lock in the run's
+    shared temporary folder; the others wait for it and read its result."""
+    import fcntl
     import io
     import json
     from contextlib import redirect_stdout
 
     from equicycle.cli.app import main
 
-    out = tmp_path_factory.mktemp("reproduce")
-    tmp = out.parent / (out.name + "-tmp")
-    tmp.mkdir()
-    was, tempfile.tempdir = tempfile.tempdir, str(tmp)  # the run's temporary folders land here
-    buf = io.StringIO()
-    try:
-        with redirect_stdout(buf):
+    shared = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        shared = shared.parent  # the folder every worker's basetemp sits in
+    out, tmp, done = shared / "reproduce-quick", shared / "reproduce-quick-tmp", shared / "reproduce-quick.json"
+    with open(shared / "reproduce-quick.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.exists():
+            out.mkdir()
+            tmp.mkdir()
+            was, tempfile.tempdir = tempfile.tempdir, str(tmp)  # the run's temporary folders land here
+            buf = io.StringIO()
             try:
-                code = main(["reproduce", "--quick", "--out", str(out), "--json"])
-            except SystemExit as exc:  # tight failures exit 3, after writing everything
-                code = exc.code
-    finally:
-        tempfile.tempdir = was
+                with redirect_stdout(buf):
+                    try:
+                        code = main(["reproduce", "--quick", "--out", str(out), "--json"])
+                    except SystemExit as exc:  # tight failures exit 3, after writing everything
+                        code = exc.code
+            finally:
+                tempfile.tempdir = was
+            done.write_text(json.dumps({"code": code}))
+        code = json.loads(done.read_text())["code"]
     return out, code, json.loads((out / "reproduce.json").read_text()), tmp

@@ -406,7 +406,9 @@ def read(path: Path, profile: SourceProfile) -> RawTrace:
     if tab.num_rows == 0:
         raise ReaderError(f"{path}: the CSV has a header but no data rows", file=str(path))
     for name in dict.fromkeys(mapping.values()):  # a cell that is not UTF-8: named by file, row and column
-        _text(tab[name], path, name)
+        col = tab[name]
+        if pa.types.is_binary(col.type) or pa.types.is_large_binary(col.type):  # (pyarrow read it as bytes)
+            _text(col, path, name)
     tu = (spec.time_unit or "s").lower()
     tcol = tab[mapping[spec.time_column]]
     epoch = False
