@@ -133,7 +133,7 @@ _CSS = ("body{font-family:sans-serif;max-width:1300px;margin:2em auto;color:#222
         " td.quote{font-style:italic;max-width:22em} figure{margin:1em 0} figcaption{font-size:0.85em;color:#555}")
 # a wide table scrolls in its own box, long tokens wrap: the page never grows wider than the screen
 # (tests/test_report_browser.py checks it in Chromium at 1280 px)
-_CSS += " table{display:block;max-width:100%;overflow-x:auto} td{overflow-wrap:anywhere} img{max-width:100%;height:auto}"
+_CSS += " table{display:block;max-width:100%;overflow-x:auto} td{overflow-wrap:break-word} img{max-width:100%;height:auto}"
 
 
 def _cell(v: Any) -> str:
