@@ -60,7 +60,13 @@ def main(argv: list[str] | None = None) -> int:
     logs.install()  # expected errors log one line (EQUICYCLE_DEBUG=1 keeps the tracebacks)
     json_mode = "--json" in (argv if argv is not None else sys.argv[1:])
     try:
-        app(args=argv, standalone_mode=False)
+        rv = app(args=argv, standalone_mode=False)
+        # typer (0.29) turns a Ctrl-C into Exit(130) and, without standalone mode, returns that code
+        # instead of raising it: a returned int is the command's exit code
+        if isinstance(rv, int) and not isinstance(rv, bool) and rv:
+            if rv == 130:
+                err_console.print("aborted")
+            return rv
     except EquicycleError as exc:
         if json_mode:
             emit_json({"ok": False, **exc.to_dict()})

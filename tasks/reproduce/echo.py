@@ -42,6 +42,9 @@ _STOP = b"stop"
 
 
 def _server(conn: Any, gc_off: bool, prealloc: bool, slack: bool) -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the client's: it stops the servers
     if gc_off:
         gc.disable()
     _set_slack(slack)

@@ -79,7 +79,8 @@ class Context:
     notes: dict[str, Any] = field(default_factory=dict)
     #: a section's own HTML (its tables and figures), placed after its rows; keyed by the section's title
     section_html: dict[str, str] = field(default_factory=dict)
-    #: work already under way in a process of its own (a future), keyed by the section's title
+    #: work already under way in a process of its own (:class:`tasks.reproduce.step.Lane`: ``.get()``), keyed by
+    #: the section's title
     pending: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -721,7 +722,7 @@ def beyond_link(quick: bool, ctx: Context) -> list[Row]:
     from tasks.rig.link_study import reproduce_rows
 
     pending = ctx.pending.pop(TITLE_LINK, None)
-    return reproduce_rows(quick, ctx, TITLE_LINK, study=None if pending is None else pending.result())
+    return reproduce_rows(quick, ctx, TITLE_LINK, study=None if pending is None else pending.get())
 
 
 TITLE_RECUPERATION = "Beyond the papers — recuperation energy on electrified vehicles (outlook §1.5)"

@@ -19,7 +19,6 @@ import os
 import shutil
 import tempfile
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -64,6 +63,52 @@ def _load() -> str:
         return "load average unknown"
 
 
+def _lane_main(conn: Any, fn: Callable[..., Any], args: tuple[Any, ...]) -> None:
+    """A lane's process: ``fn(*args)``, its result (or its error, as text) back through ``conn``. Ctrl-C
+    is the parent's to handle (it stops the lane): ignored here, so a terminal's interrupt leaves no
+    second traceback."""
+    import signal
+    import traceback
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        conn.send(("ok", fn(*args)))
+    except BaseException as exc:  # the parent raises it, with this traceback
+        conn.send(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
+    finally:
+        conn.close()
+
+
+class Lane:
+    """``fn(*args)`` in a process of its own (spawned), started now; :meth:`get` waits for its result,
+    :meth:`stop` ends the process (``finished``: it has been read; else it is terminated at once)."""
+
+    def __init__(self, fn: Callable[..., Any], *args: Any) -> None:
+        ctx = mp.get_context("spawn")
+        self._conn, child = ctx.Pipe(duplex=False)
+        self.proc = ctx.Process(target=_lane_main, args=(child, fn, args), daemon=True)
+        self.proc.start()
+        child.close()
+
+    def get(self) -> Any:
+        try:
+            kind, value = self._conn.recv()
+        except EOFError:
+            raise RuntimeError(f"the reproduce lane's process died (exit code {self.proc.exitcode})") from None
+        if kind == "error":
+            raise RuntimeError(f"in the reproduce lane's process: {value}")
+        return value
+
+    def stop(self, finished: bool) -> None:
+        if not finished and self.proc.is_alive():
+            self.proc.terminate()
+        self.proc.join(10)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join()
+        self._conn.close()
+
+
 def reproduce(out_dir: str | Path, quick: bool = False,
               progress: Callable[[int, int, str], None] | None = None) -> ReproduceResult:
     """Regenerate the rows of every section into ``out_dir`` (``--quick``: smaller runs)."""
@@ -83,11 +128,12 @@ def reproduce(out_dir: str | Path, quick: bool = False,
     # two lanes on the machine's cores: the link study (hundreds of rig runs, independent of the rest) in a
     # process of its own from the start, the other sections here; the sections that time the machine itself
     # (paper B's echo) run last, alone; the page keeps the papers' order
-    lane = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"))
+    lane = Lane(reproduce_study, quick, str(out / "link"), 1)
     order = sorted(range(len(SECTIONS)), key=lambda i: SECTIONS[i][0] in QUIET_SECTIONS)
     got_by: dict[str, list[Row]] = {}
+    finished = False
     try:
-        ctx.pending[TITLE_LINK] = lane.submit(reproduce_study, quick, str(out / "link"), 1)
+        ctx.pending[TITLE_LINK] = lane
         ts = time.perf_counter()
         ctx.notes["fleet"], ctx.notes["categories"] = _fleet(tmp)
         section_seconds["the sample fleet's warehouse"] = round(time.perf_counter() - ts, 2)
@@ -99,10 +145,10 @@ def reproduce(out_dir: str | Path, quick: bool = False,
             got_by[title] = fn(quick, ctx)
             # (the link study's own time, in its lane, is in notes["link_study"]; this is the wait for it)
             section_seconds[title] = round(time.perf_counter() - ts, 2)
+        finished = True
     finally:
-        for f in ctx.pending.values():
-            f.cancel()
-        lane.shutdown(wait=True, cancel_futures=True)
+        ctx.pending.clear()
+        lane.stop(finished)
         ctx.notes.pop("fleet", None)
         ctx.notes.pop("categories", None)
         shutil.rmtree(tmp, ignore_errors=True)

@@ -11,7 +11,11 @@ transformation" (paper D), §4–5.
 
 from __future__ import annotations
 
+import signal
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -99,6 +103,28 @@ def build_solver(p: Problem) -> tuple[Any, dict[str, Any], list[tuple[str, Any]]
     return solver, bounds, blocks, n_in
 
 
+@contextmanager
+def interrupt_after() -> Iterator[None]:
+    """Hold a Ctrl-C (SIGINT) that arrives during the block and raise it as KeyboardInterrupt after it.
+
+    CasADi turns an interrupt during an IPOPT solve into the status ``NonIpopt_Exception_Thrown``, which
+    would read as a solve that did not converge; a solve takes well under a second (or its max_cpu_s), so
+    the interrupt waits for it and then stops the run as an interrupt. Only in the main thread, and only
+    over Python's own handler (a handler someone installed is left alone)."""
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield
+        return
+    hit: list[int] = []
+    signal.signal(signal.SIGINT, lambda signum, frame: hit.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if hit:
+        raise KeyboardInterrupt
+
+
 def solve_nlp(p: Problem, x0: FloatArray | None = None) -> NlpSolution:
     """Solve the problem with IPOPT from ``x0`` (default: the start trace)."""
     t0 = time.perf_counter()
@@ -108,7 +134,8 @@ def solve_nlp(p: Problem, x0: FloatArray | None = None) -> NlpSolution:
     x_init = p.x_start() if x0 is None else np.asarray(x0, dtype=float)
     if p.road is not None:
         x_init = np.concatenate([x_init, np.cumsum(p.full(x_init, NP)) * p.dt])
-    sol = solver(x0=x_init, **bounds)
+    with interrupt_after():
+        sol = solver(x0=x_init, **bounds)
     t2 = time.perf_counter()
     c2 = time.process_time()
     stats = solver.stats()
