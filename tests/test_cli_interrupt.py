@@ -18,6 +18,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.test_cli_processes import _alive, _descendants
+
 
 def test_an_interrupted_command_exits_130_and_says_aborted(monkeypatch, tmp_path, capsys):
     import tasks.reproduce.step as step
@@ -46,26 +48,6 @@ def test_an_interrupt_during_a_solve_waits_for_it_then_stops_the_run():
         pass
 
 
-def _children(pid: int) -> set[int]:
-    out = set()
-    for st in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = st.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            out.add(int(st.parent.name))
-    return out
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
-
-
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc")
 @pytest.mark.parametrize("after_s", [3.0, 9.0])  # during paper D's solves; while the link study's lane runs
@@ -76,7 +58,7 @@ def test_ctrl_c_on_reproduce_exits_130_with_no_traceback_and_leaves_no_process(t
                          cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                          start_new_session=True)
     time.sleep(after_s)
-    kids = _children(p.pid)
+    kids = _descendants(p.pid)
     os.killpg(p.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole process group
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err[-2000:]
