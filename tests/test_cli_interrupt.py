@@ -50,13 +50,19 @@ def test_an_interrupt_during_a_solve_waits_for_it_then_stops_the_run():
 
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc")
-@pytest.mark.parametrize("after_s", [3.0, 9.0])  # during paper D's solves; while the link study's lane runs
+# counted from the moment the run has begun (its output folder exists: the imports are done): during paper
+# D's solves, and later, while the link study's lane runs beside paper C
+@pytest.mark.parametrize("after_s", [2.5, 8.0])
 def test_ctrl_c_on_reproduce_exits_130_with_no_traceback_and_leaves_no_process(tmp_path, after_s):
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "COLUMNS": "200"}
     env.pop("PREFECT_API_URL", None)
     p = subprocess.Popen([sys.executable, "-m", "equicycle", "reproduce", "--quick", "--out", str(tmp_path / "r")],
                          cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                          start_new_session=True)
+    deadline = time.time() + 120
+    while not (tmp_path / "r").is_dir() and p.poll() is None and time.time() < deadline:
+        time.sleep(0.1)
+    assert p.poll() is None, p.communicate()[1][-2000:]
     time.sleep(after_s)
     kids = _descendants(p.pid)
     os.killpg(p.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole process group
