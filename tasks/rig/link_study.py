@@ -68,7 +68,7 @@ PAPER_B_DELAY_MS = 0.22
 #: the quick variant (``--quick``, ``reproduce --quick``): NEDC-1220, fewer points, one seed
 QUICK = {"cycles": ("nedc-1220",), "delays_ms": (0.0, 50.0, 100.0, 200.0), "losses_pct": (0.0, 5.0),
          "seeds": (0,)}
-#: ``equicycle reproduce``'s variant (the full run): both cycles, the delays that decide the answer, four loss
+#: ``equicycle reproduce``'s variant (the full run): both cycles, the delays that decide the answer, three loss
 #: rates, one seed, so that the whole reproduction stays within its 5 minutes; ``equicycle study link`` runs
 #: the full grid (DELAYS_MS × LOSSES_PCT × SEEDS), the README gives its answer
 REPRODUCE = {"cycles": CYCLES, "delays_ms": (0.0, 10.0, 50.0, 100.0, 200.0), "losses_pct": (0.0, 5.0, 10.0),
@@ -582,8 +582,9 @@ PAPER_B_SRC = ("paper B's link, as restated in METHOD.md §9: median round trip 
 def reproduce_study(quick: bool, out_dir: str | Path, workers: int | None = None) -> LinkStudy:
     """The study as ``equicycle reproduce`` runs it: :data:`QUICK` with ``--quick``, else :data:`REPRODUCE`
     (reproduce runs it in a process of its own beside the other sections, on one worker)."""
-    grid = QUICK if quick else REPRODUCE
-    return link_study(grid["cycles"], grid["delays_ms"], grid["losses_pct"], grid["seeds"], quick=quick,
+    if quick:  # (link_study's own quick variant)
+        return link_study(quick=True, workers=workers, out_dir=out_dir)
+    return link_study(REPRODUCE["cycles"], REPRODUCE["delays_ms"], REPRODUCE["losses_pct"], REPRODUCE["seeds"],
                       workers=workers, out_dir=out_dir)
 
 
