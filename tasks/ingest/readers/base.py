@@ -83,13 +83,30 @@ class RawTrace:
 
 
 def median_rate_hz(t_s: npt.ArrayLike) -> float | None:
-    """Median sample rate of a time vector (ignoring repeated stamps). [Hz]"""
-    t = np.sort(np.asarray(t_s, dtype=float))
+    """Median sample rate of a time vector (ignoring repeated stamps). [Hz]
+
+    The value of ``1 / np.median(np.diff(np.sort(t))[> 0])``, computed without the sort when the
+    stamps are in order (the usual case) and without ``np.median``'s generic overhead: when most
+    steps are the nominal one, the middle order statistic is found by counting; else by one
+    partition."""
+    t = np.asarray(t_s, dtype=float)
     d = np.diff(t)
+    if not (d >= 0).all():
+        d = np.diff(np.sort(t))
     d = d[d > 0]
     if d.size == 0:
         return None
-    return float(1.0 / np.median(d))
+    n, k = d.size, d.size // 2
+    m = d[k]  # the usual case: most steps are one nominal step, and the median is that step
+    below, equal = np.count_nonzero(d < m), np.count_nonzero(d == m)
+    if below <= (k if n % 2 else k - 1) and k < below + equal:  # the middle order statistic(s) == m
+        return float(1.0 / m)
+    if n % 2:  # else np.median by partition (same value)
+        med = np.partition(d, k)[k]
+    else:
+        part = np.partition(d, (k - 1, k))
+        med = np.mean(part[k - 1:k + 1])
+    return float(1.0 / med)
 
 
 def interp_onto(t_dst: npt.NDArray[np.float64], t_src: npt.NDArray[np.float64],

@@ -453,25 +453,4 @@ def read(path: Path, profile: SourceProfile) -> RawTrace:
     if epoch:
         start_time = datetime.fromtimestamp(float(np.min(t)), tz=UTC)
     return RawTrace(t_s=t, speed_mps=v, extras=extras, start_time=start_time, notes=notes,
-                    raw_rate_hz=_rate_hz(t), epoch=epoch)
-
-
-def _rate_hz(t: npt.NDArray[np.float64]) -> float | None:
-    """:func:`median_rate_hz` without its sort when the stamps are already in order (the usual case)."""
-    d = np.diff(t)
-    if not (d >= 0).all():
-        return median_rate_hz(t)
-    d = d[d > 0]
-    if d.size == 0:
-        return None
-    n, k = d.size, d.size // 2
-    m = d[k]  # the usual case: most steps are one nominal step, and the median is that step
-    below, equal = np.count_nonzero(d < m), np.count_nonzero(d == m)
-    if below <= (k if n % 2 else k - 1) and k < below + equal:  # the middle order statistic(s) == m
-        return float(1.0 / m)
-    if n % 2:  # else np.median by partition, without its generic overhead (same value)
-        med = np.partition(d, k)[k]
-    else:
-        part = np.partition(d, (k - 1, k))
-        med = np.mean(part[k - 1:k + 1])
-    return float(1.0 / med)
+                    raw_rate_hz=median_rate_hz(t), epoch=epoch)

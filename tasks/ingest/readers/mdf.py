@@ -478,25 +478,7 @@ def _trace(t_rel: npt.NDArray[np.float64], speed: npt.NDArray[np.float64], extra
         t = t_rel + t0
         start = datetime.fromtimestamp(float(np.nanmin(t)), tz=UTC) if t.size else None
     return RawTrace(t_s=t, speed_mps=speed, extras=extras, start_time=start, notes=notes,
-                    raw_rate_hz=_rate_hz(t), epoch=t0 is not None)
-
-
-def _rate_hz(t: npt.NDArray[np.float64]) -> float | None:
-    """:func:`~tasks.ingest.readers.base.median_rate_hz` without its sort when the times are in order."""
-    d = np.diff(t)
-    if d.size and bool(np.all(d >= 0)):
-        d = d[d > 0]
-        return float(1.0 / _median(d)) if d.size else None
-    return median_rate_hz(t)
-
-
-def _median(d: npt.NDArray[np.float64]) -> float:
-    """``np.median`` (bit for bit: the middle one, or the mean of the middle two) by one partition."""
-    k = d.size // 2
-    if d.size % 2:
-        return float(np.partition(d, k)[k])
-    part = np.partition(d, (k - 1, k))
-    return float((part[k - 1] + part[k]) / 2.0)
+                    raw_rate_hz=median_rate_hz(t), epoch=t0 is not None)
 
 
 # --------------------------------------------------------------------------- bus logging
