@@ -17,15 +17,24 @@ import numpy as np
 import numpy.typing as npt
 
 from equicycle.errors import InfeasibleTargetError, InputError, SolverError
+from equicycle.units import KMH_PER_MPS
 from tasks.cycles import Cycle
 from tasks.measures import measure
 from tasks.transform.check import CheckReport, achieved_measures, check_result, describe_mode_violations
 from tasks.transform.feasibility import check_feasible, fixed_mode_violations
 from tasks.transform.nlp import INFEASIBLE_STATUSES, LIMIT_STATUSES, solve_nlp
-from tasks.transform.problem import EQ_KEYS, SYMBOL, TARGET_KEYS, Problem, TransformOptions, build_problem
+from tasks.transform.problem import (
+    EQ_KEYS,
+    GUARDED,
+    SYMBOL,
+    TARGET_KEYS,
+    Problem,
+    TransformOptions,
+    build_problem,
+)
 from tasks.transform.three_step import solve_three_step
 from tasks.transform.three_step_paper import solve_three_step_paper
-from tasks.vehicle import Vehicle, a_max_mps2, load_vehicle
+from tasks.vehicle import BRAKING, Vehicle, a_max_mps2, load_vehicle
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -157,10 +166,10 @@ def transform(cycle: Cycle, targets: Mapping[str, float], vehicle: Vehicle | str
     p = build_problem(cycle, dict(targets), veh, inserts, opts)
     bad_fixed = fixed_mode_violations(p)
     check_feasible(p)
+    guards: dict[str, Any] = {}
     if method == "nlp":
-        sol = solve_nlp(p)
-        v, status, iters, solve_s, build_s = sol.v, sol.status, sol.iterations, sol.solve_s + sol.build_s, sol.build_s
-        cpu_s = sol.cpu_s
+        sol, guards, solve_s, cpu_s = _solve_guarded(p, bad_fixed)
+        v, status, iters, build_s = sol.v, sol.status, sol.iterations, sol.build_s
         n_ineq = int(sol.g_ineq.size)
     else:
         if p.road is not None:
@@ -181,7 +190,7 @@ def transform(cycle: Cycle, targets: Mapping[str, float], vehicle: Vehicle | str
                             f"({p.road[0][-1]:.0f} m); the grade there is held at the road's last value")
     if method == "nlp":
         three_info = {}
-    if method == "nlp" and not rep.ok:
+    if method == "nlp" and not rep.ok and p.options.cost != "paper-d-budget":
         _raise_for_nlp(p, sol, rep, bad_fixed)
     out = cycle.with_speed(v, f"{cycle.name}-transformed", source=f"transformed from {cycle.name} ({method})",
                            meta={"transform_targets": dict(p.targets), "method": method, "vehicle": veh.name})
@@ -193,8 +202,49 @@ def transform(cycle: Cycle, targets: Mapping[str, float], vehicle: Vehicle | str
                            extra={"cpu_s": cpu_s, "segments": p.segments, "n_ineq": n_ineq,
                                   "fixed_mode_violations": [int(i) for i in bad_fixed],
                                   "grade_by": None if cycle.grade_frac is None else cycle.grade_by,
+                                  "objective": p.options.cost if method == "nlp" else None,
+                                  **({"guards": guards} if guards else {}),
                                   **three_info,
                                   **({"warnings": warnings} if warnings else {})})
+
+
+def _guard_stages(p: Problem) -> list[tuple[bool, bool]]:
+    """(hold braking, cap the peak) per attempt: all guards first, then dropping the braking band, then the cap."""
+    o = p.options
+    if o.cost not in GUARDED:
+        return [(False, False)]
+    brk = o.braking_tol_mps is not None and bool(np.any(p.want[p.free_idx] == BRAKING))
+    stages = [(brk, o.peak_cap), (False, o.peak_cap), (False, False)]
+    return [s for i, s in enumerate(stages) if s not in stages[:i]]
+
+
+def _solve_guarded(p: Problem, bad_fixed: Any) -> tuple[Any, dict[str, Any], float, float]:
+    """Solve with the objective's guards (:meth:`Problem.guard_bounds`), dropping one guard at a time
+    when the targets cannot be met with it; what held and why a guard was dropped goes into the result."""
+    stages = _guard_stages(p)
+    o = p.options
+    info: dict[str, Any] = {}
+    if o.cost in GUARDED:
+        info = {"braking_tol_kmh": None if o.braking_tol_mps is None else o.braking_tol_mps * KMH_PER_MPS,
+                "braking": "held" if stages[0][0] else "off", "peak_cap_kmh": float(p.v_start.max() * KMH_PER_MPS),
+                "peak": "held" if stages[0][1] else "off", "attempts": 0}
+    wall = cpu = 0.0
+    for k, (brk, peak) in enumerate(stages):
+        p.bounds = p.guard_bounds(brk, peak)
+        sol = solve_nlp(p)
+        wall, cpu = wall + sol.solve_s + sol.build_s, cpu + sol.cpu_s
+        if info:
+            info["attempts"] = k + 1
+        if k == len(stages) - 1 or bad_fixed.size or check_result(p, sol.v).ok:
+            break
+        try:
+            _raise_for_nlp(p, sol, check_result(p, sol.v), bad_fixed)
+        except (InfeasibleTargetError, SolverError) as exc:
+            nxt = stages[k + 1]
+            dropped = "braking" if brk and not nxt[0] else "peak"
+            info[dropped] = f"dropped: with it, {exc}"
+    p.bounds = None
+    return sol, info, wall, cpu
 
 
 def _moved(p: Problem) -> str:

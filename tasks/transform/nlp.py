@@ -24,7 +24,7 @@ import numpy as np
 import numpy.typing as npt
 
 from tasks.grade import eval_road, road_function
-from tasks.transform.problem import CA, NP, Problem
+from tasks.transform.problem import CA, NP, PAPER_D_EVALUATIONS, Problem
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -72,7 +72,15 @@ def ipopt_options(p: Problem) -> dict[str, Any]:
         "ipopt.nlp_scaling_method": "gradient-based",
         "ipopt.bound_relax_factor": 1e-10,
         "ipopt.hessian_approximation": "exact",
+        **(paper_d_budget(p) if o.cost == "paper-d-budget" else {}),
     }
+
+
+def paper_d_budget(p: Problem) -> dict[str, Any]:
+    """IPOPT set up as paper D's fmincon run: a quasi-Newton Hessian, and as many iterations as
+    30,000 function evaluations buy with forward-difference gradients (n_free + 1 each)."""
+    return {"ipopt.hessian_approximation": "limited-memory",
+            "ipopt.max_iter": max(1, PAPER_D_EVALUATIONS // (int(p.free_idx.size) + 1))}
 
 
 def build_solver(p: Problem) -> tuple[Any, dict[str, Any], list[tuple[str, Any]], int]:
@@ -81,8 +89,7 @@ def build_solver(p: Problem) -> tuple[Any, dict[str, Any], list[tuple[str, Any]]
     # Hessian in ~0.1 s; scalar SX nodes give the same sparsity but take ~20x longer to build.
     x = ca.MX.sym("v", int(p.free_idx.size))
     v = p.full(x, CA)
-    lo = np.full(p.free_idx.size, 1e-2 + p.options.margin_mps)
-    hi = np.full(p.free_idx.size, p.options.v_max_mps)
+    lo, hi = p.bounds if p.bounds is not None else p.guard_bounds(braking=False, peak=False)
     grade, link, z = None, [], x
     if p.road is not None:
         # a grade by distance: the travelled distance X_i is a variable too (see tasks.transform.problem)

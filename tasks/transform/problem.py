@@ -50,7 +50,7 @@ import numpy as np
 import numpy.typing as npt
 
 from equicycle.errors import InputError
-from equicycle.units import KMH_PER_MPS
+from equicycle.units import KMH, KMH_PER_MPS
 from tasks.cycles import Cycle
 from tasks.grade import distance_m, grade_at_distance, grade_force_n, is_symbolic, sin_theta
 from tasks.vehicle import (
@@ -75,8 +75,31 @@ EQ_KEYS = ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j", "delta")
 #: keys of the bound targets (achieved ≤ target)
 UB_KEYS = ("p_max_w",)
 TARGET_KEYS = EQ_KEYS + UB_KEYS
-#: objective functions of the NLP (see :class:`TransformOptions`)
-COSTS = ("jerk-change", "jerk")
+#: objective functions of the NLP (see :class:`TransformOptions` and :data:`OBJECTIVES`)
+COSTS = ("smooth", "near", "change", "paper-d", "paper-d-budget")
+#: older names of two objectives (``jerk`` is paper D's ‖v̈‖², ``jerk-change`` the pre-issue-33 default)
+COST_ALIASES = {"jerk": "paper-d", "jerk-change": "change"}
+#: what each objective minimises and what it trades (the CLI's --objective help and the docs)
+OBJECTIVES = {
+    "smooth": "‖Δ²v‖² + λ Σ(v − v₀)² (λ = 3·10⁻² s⁻⁴ by default), with the braking samples held within "
+              "±braking_tol of the input and no free sample above the input's peak, each bound dropped only "
+              "when the targets cannot be met with it (said in the result): smoother than the input, near it",
+    "near": "Σ(v − v₀)², the same two bounds as smooth: the nearest equivalent trace; keeps the input's shape "
+            "but adds kinks where the change starts and stops (rougher than the input)",
+    "change": "‖Δ²(v − v₀)‖² + 10⁻³ Σ(v − v₀)² (the default before issue 33): a smooth change, no bounds; "
+              "may raise traction speeds above the input's peak",
+    "paper-d": "paper D's f(v) = ‖v̈‖² solved to optimality: its optimum is a crawl (low speeds, a few peaks), "
+               "not the paper's near-copy",
+    "paper-d-budget": "paper D's ‖v̈‖² solved as the paper did: quasi-Newton (L-BFGS) from the input, stopped "
+                      "after fmincon's 30,000 function evaluations ÷ (n_free + 1) finite-difference gradients; "
+                      "a local, unconverged iterate (residuals ~10⁻³ %), for reproducing the paper only",
+}
+#: λ of the Σ(v − v₀)² term per objective when ``deviation_weight`` is not given [1/s⁴]
+DEFAULT_DEVIATION_WEIGHT = {"smooth": 3e-2, "near": 1.0, "change": 1e-3, "paper-d": 0.0, "paper-d-budget": 0.0}
+#: objectives that hold the braking samples and the peak (see :func:`guard_bounds`)
+GUARDED = ("smooth", "near")
+#: fmincon's evaluation budget in paper D §6 ("The maximum functions evaluations was set to 30000")
+PAPER_D_EVALUATIONS = 30000
 #: symbols used in messages
 SYMBOL = {"alpha": "α′", "beta": "β′", "gamma": "γ′", "p_avg_w": "P′_avg", "e_recup_j": "E′_recup",
           "p_max_w": "P′_max", "delta": "δ′"}
@@ -147,15 +170,20 @@ class TransformOptions:
     max_cpu_s : IPOPT wall-clock limit. [s]
     print_level : IPOPT print level (0 = silent).
     three_step_iter : iteration limit of the three-step method.
-    cost : ``jerk`` — paper D's f(v) = ‖v̈‖²; ``jerk-change`` (default) — ‖(v − v_start)̈‖², the
-        jerk of the *modification*, so the original's shape (its ramps and cruises) is kept and
-        only smooth changes are added. Plain jerk is minimised by flattening the whole cycle:
-        from NEDC or FTP-75 IPOPT finds traces near standstill with a few tall peaks that meet
-        α, β, γ and keep every mode but no longer look like driving (see the report).
-    deviation_weight : weight w of an extra w·Σ(v − v_start)² term [1/s⁴]; the default 1e-3
-        makes the cost strictly convex (``jerk-change`` alone is blind to linear drifts), which
-        cuts IPOPT's iterations from 50–200 to 20–30. Set 0 with ``cost="jerk"`` for paper D's
-        objective exactly.
+    cost : the objective, one of :data:`COSTS` (described in :data:`OBJECTIVES`; ``jerk`` and
+        ``jerk-change`` are accepted as the older names of ``paper-d`` and ``change``). The
+        default ``smooth`` is paper D's jerk ‖Δ²v‖² made well posed by λ Σ(v − v₀)²: plain jerk
+        alone is minimised by flattening the whole cycle (from NEDC, IPOPT converges to a 2.45-km
+        crawl), and the paper's smooth near-copies are an early-stopped local iterate of it (the
+        ``paper-d-budget`` objective shows this); a ridge term toward the start is the well-posed
+        counterpart of stopping early from it.
+    deviation_weight : λ of the Σ(v − v_start)² term [1/s⁴]; ``None`` takes the objective's
+        default (:data:`DEFAULT_DEVIATION_WEIGHT`).
+    braking_tol_mps : ``smooth``/``near``: every braking sample stays within this of the input,
+        unless the targets cannot be met so (then it is dropped and the result says why); ``None``
+        never holds them. [m/s]
+    peak_cap : ``smooth``/``near``: no free sample above the input's peak (its inserts included),
+        unless the targets cannot be met so (then it is dropped and the result says why).
     """
 
     margin_mps: float = 1e-4
@@ -166,8 +194,10 @@ class TransformOptions:
     max_cpu_s: float = 60.0
     print_level: int = 0
     three_step_iter: int = 200
-    cost: str = "jerk-change"
-    deviation_weight: float = 1e-3
+    cost: str = "smooth"
+    deviation_weight: float | None = None
+    braking_tol_mps: float | None = 0.5 * KMH
+    peak_cap: bool = True
 
     def __post_init__(self) -> None:
         """Every number finite and in range, named in the message (a NaN must not reach IPOPT)."""
@@ -175,9 +205,10 @@ class TransformOptions:
                   ("decel_max_mps2", self.decel_max_mps2, 0.0, True), ("tol", self.tol, 0.0, True),
                   ("max_iter", self.max_iter, 1.0, False), ("max_cpu_s", self.max_cpu_s, 0.0, True),
                   ("three_step_iter", self.three_step_iter, 1.0, False),
-                  ("deviation_weight", self.deviation_weight, 0.0, False))
+                  ("deviation_weight", self.deviation_weight, 0.0, False),
+                  ("braking_tol_mps", self.braking_tol_mps, 0.0, False))
         for name, val, lo, strict in checks:
-            if val is None and name == "decel_max_mps2":
+            if val is None and name in ("decel_max_mps2", "deviation_weight", "braking_tol_mps"):
                 continue
             try:
                 f = float(val)
@@ -186,6 +217,15 @@ class TransformOptions:
             if not np.isfinite(f) or f < lo or (strict and f == lo):
                 raise InputError(f"transformation option {name}={val!r} must be a finite number "
                                  f"{'>' if strict else '≥'} {lo:g}", option=name)
+        if self.cost in COST_ALIASES:
+            object.__setattr__(self, "cost", COST_ALIASES[self.cost])
+        if self.cost not in COSTS:
+            raise InputError(f"unknown cost (objective) {self.cost!r}; use one of {list(COSTS)}", option="cost")
+
+    @property
+    def lam(self) -> float:
+        """λ of the Σ(v − v₀)² term in use. [1/s⁴]"""
+        return DEFAULT_DEVIATION_WEIGHT[self.cost] if self.deviation_weight is None else float(self.deviation_weight)
 
 
 def resistance_sym(veh: Vehicle, v: Any, ops: Any) -> Any:
@@ -232,6 +272,8 @@ class Problem:
     segments: list[tuple[int, int]] = field(default_factory=list)
     grade: FloatArray | None = None
     road: tuple[FloatArray, FloatArray] | None = None
+    #: bounds of the free samples (default: 1e-2 + margin … v_max), set by the guarded solve [m/s]
+    bounds: tuple[FloatArray, FloatArray] | None = None
 
     def __post_init__(self) -> None:
         n = self.v_start.size
@@ -306,18 +348,33 @@ class Problem:
         return tractive_power_w(self.veh, v, vp, f_res, self.dt)
 
     def cost(self, v: Any, ops: Any) -> Any:
-        """Σ (w_{i+1} − 2 w_i + w_{i−1})² with w = v (``jerk``) or w = v − v_start (``jerk-change``),
-        plus ``deviation_weight`` · Σ (v − v_start)². [(m/s)²]"""
+        """Σ (w_{i+1} − 2 w_i + w_{i−1})² with w = v (``smooth``, ``paper-d``), w = v − v_start
+        (``change``) or no such term (``near``), plus λ · Σ (v − v_start)². [(m/s)²]"""
         o = self.options
-        if o.cost not in COSTS:
-            raise InputError(f"unknown cost {o.cost!r}; use one of {list(COSTS)}")
-        w = v - self.v_start if o.cost == "jerk-change" else v
-        d2 = w[2:self.n] - 2 * w[1:self.n - 1] + w[0:self.n - 2]
-        f = ops.sum(d2 * d2)
-        if o.deviation_weight:
+        f = 0.0
+        if o.cost != "near":
+            w = v - self.v_start if o.cost == "change" else v
+            d2 = w[2:self.n] - 2 * w[1:self.n - 1] + w[0:self.n - 2]
+            f = ops.sum(d2 * d2)
+        if o.lam:
             d = v - self.v_start
-            f = f + o.deviation_weight * ops.sum(d * d)
+            f = f + o.lam * ops.sum(d * d)
         return f
+
+    def guard_bounds(self, braking: bool, peak: bool) -> tuple[FloatArray, FloatArray]:
+        """Lower and upper bounds of the free samples with the guards asked for: the braking samples
+        within ±braking_tol of the start trace, every free sample at most the start trace's peak. [m/s]"""
+        o = self.options
+        lo = np.full(self.free_idx.size, 1e-2 + o.margin_mps)
+        hi = np.full(self.free_idx.size, o.v_max_mps)
+        v0 = self.v_start[self.free_idx]
+        if peak:
+            hi = np.minimum(hi, max(float(self.v_start.max()), lo[0] + o.margin_mps))
+        if braking and o.braking_tol_mps is not None:
+            brk = self.want[self.free_idx] == BRAKING
+            lo[brk] = np.maximum(lo[brk], v0[brk] - o.braking_tol_mps)
+            hi[brk] = np.minimum(hi[brk], v0[brk] + o.braking_tol_mps)
+        return lo, np.maximum(hi, lo)
 
     def inequalities(self, v: Any, ops: Any, grade: Any = None) -> tuple[Any, list[tuple[str, npt.NDArray[np.int64]]]]:
         """All inequality constraints g(v) ≤ 0 and the (name, sample index) of each block."""
@@ -438,8 +495,6 @@ def build_problem(cycle: Cycle, targets: dict[str, float], veh: Vehicle,
     distance; default the cycle's own when its ``grade_by`` is ``distance``. A δ target needs a
     grade."""
     options = options or TransformOptions()
-    if options.cost not in COSTS:
-        raise InputError(f"unknown cost {options.cost!r}; use one of {list(COSTS)}", cost=options.cost)
     if not options.v_max_mps > IDLE_SPEED_MPS + options.margin_mps:
         raise InputError(f"v_max={options.v_max_mps!r} m/s must be above the idle speed")
     unknown = sorted(set(targets) - set(TARGET_KEYS))
