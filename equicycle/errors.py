@@ -100,6 +100,12 @@ class SolverError(EquicycleError):
     exit_code = 3
 
 
+class QualityBoundError(EquicycleError):
+    """A delivered cycle breaks one of the order's quality bounds (tasks.quality.check_bounds)."""
+
+    exit_code = 3
+
+
 class GenerationError(EquicycleError):
     """Markov generation or selection could not deliver what was asked."""
 

@@ -215,3 +215,70 @@ def quality(veh: Vehicle, v: npt.ArrayLike, dt: float = 1.0, v_input: npt.ArrayL
         if v_input is not None:
             out["input_realism"] = realism(ref, v_input, dt)
     return out
+
+
+def _fmt(x: Any, unit: str, digits: int) -> str:
+    if x is None or (isinstance(x, float) and not np.isfinite(x)):
+        return "—"
+    return f"{100 * x:.{digits}f}" if unit == "%" else f"{x:.{digits}f}"
+
+
+def quality_rows(q: dict[str, Any]) -> list[dict[str, str]]:
+    """The quality section as table rows (figure, unit, this cycle, its input, the fleet): the one
+    layout the CLI, the order report and the reproduce page print."""
+    d, d_in, d_fl = q["drivability"], q.get("input_drivability") or {}, q.get("fleet_drivability") or {}
+    rows = [{"figure": label, "unit": unit, "cycle": _fmt(d.get(k), unit, dg), "input": _fmt(d_in.get(k), unit, dg),
+             "fleet": _fmt(d_fl.get(k), unit, dg)} for k, (label, unit, dg) in DRIVABILITY.items()]
+    r, r_in = q.get("realism"), q.get("input_realism") or {}
+    if r:
+        for k, (label, unit, dg) in REALISM.items():
+            if k == "fleet_p99_speed_kmh":
+                rows.append({"figure": label, "unit": unit, "cycle": "", "input": "", "fleet": _fmt(r[k], unit, dg)})
+            else:
+                rows.append({"figure": label, "unit": unit, "cycle": _fmt(r[k], unit, dg),
+                             "input": _fmt(r_in.get(k), unit, dg), "fleet": "0.0" if unit == "%" else "0.000"})
+    return rows
+
+
+def change_summary(q: dict[str, Any]) -> str:
+    """One line on the change against the input: RMS/max, raised/lowered per mode, distance, smoothness."""
+    c = q.get("change")
+    if not c or not c.get("comparable"):
+        return ""
+    pm = c["per_mode"]
+    modes_txt = "; ".join(f"{m}: {pm[m]['raised']} raised, {pm[m]['lowered']} lowered of {pm[m]['samples']}"
+                          for m in ("traction", "coasting", "braking") if pm[m]["samples"])
+    return (f"change: RMS {c['dv_rms_kmh']:.2f} km/h, max {c['dv_max_kmh']:.2f} km/h; {modes_txt}; braking max "
+            f"{c['braking_dv_max_kmh']:.2f} km/h; distance {c['dx_tot_km']:+.3f} km; mean positive speed "
+            f"{c['dmean_pos_speed_kmh']:+.2f} km/h; ‖Δ²v‖² × {c['jerk_ratio']:.2f} of the input's")
+
+
+#: the order's quality bounds: key → (figure path in the quality section, how it reads)
+BOUNDS = {"max_unseen_transition_share": (("realism", "unseen_transition_share"),
+                                          "share of transitions the fleet never made"),
+          "max_peak_speed_kmh": (("drivability", "peak_speed_kmh"), "peak speed [km/h]"),
+          "max_jerk_ratio": (("change", "jerk_ratio"), "‖Δ²v‖² over the candidate's")}
+
+
+def check_bounds(q: dict[str, Any], bounds: dict[str, Any]) -> list[dict[str, Any]]:
+    """Each set bound against the cycle's quality section: its limit, the value, and whether it held.
+
+    ``max_peak_speed_kmh`` may be ``"fleet-p99"``: the fleet's 99th-percentile speed (needs the realism part)."""
+    out = []
+    for key, limit in bounds.items():
+        if limit is None:
+            continue
+        if key not in BOUNDS:
+            raise ValueError(f"unknown quality bound {key!r}; known: {sorted(BOUNDS)}")
+        (part, fig), what = BOUNDS[key]
+        if limit == "fleet-p99":
+            limit = (q.get("realism") or {}).get("fleet_p99_speed_kmh")
+        value = (q.get(part) or {}).get(fig)
+        if value is None or limit is None:
+            out.append({"bound": key, "what": what, "limit": limit, "value": value, "held": False,
+                        "why": f"{what}: not measured (no {'fleet' if part == 'realism' or limit is None else part})"})
+            continue
+        held = bool(value <= float(limit) * (1 + 1e-9))
+        out.append({"bound": key, "what": what, "limit": float(limit), "value": float(value), "held": held,
+                    "why": f"{what} {value:.4g} {'≤' if held else '>'} {float(limit):.4g}"})
+    return out

@@ -142,6 +142,24 @@ class Roads(_Strict):
         None, description="window [low, high] on the candidates' elevation gain [m/100 km] (RDE: below 1200)")
 
 
+class Quality(_Strict):
+    """Bounds on the delivered cycles' quality (tasks.quality); a candidate whose equivalent breaks one is
+    replaced like one whose transformation failed, and the report says which bounds held."""
+
+    max_unseen_transition_share: float | None = Field(
+        None, ge=0, le=1, description="largest share of the equivalent's state-to-state transitions that the "
+                                      "category's chain never made [-]")
+    max_peak_speed_kmh: float | Literal["fleet-p99"] | None = Field(
+        None, description="the equivalent's top speed at most this [km/h], or 'fleet-p99': the category's 99th "
+                          "percentile speed")
+    max_jerk_ratio: float | None = Field(
+        None, gt=0, description="largest ‖Δ²v‖² of the equivalent over its candidate's (< 1: smoother) [-]")
+
+    def bounds(self) -> dict[str, Any]:
+        """The bounds that are set."""
+        return {k: v for k, v in self.model_dump().items() if v is not None}
+
+
 class Outputs(_Strict):
     """What is delivered to ``out/<order_id>/``."""
 
@@ -173,6 +191,7 @@ class Order(_Strict):
     inserts: list[Insert] = Field(default_factory=list)
     rig: RigSpec = Field(default_factory=RigSpec)
     roads: Roads = Field(default_factory=Roads)
+    quality: Quality = Field(default_factory=Quality)
     outputs: Outputs = Field(default_factory=Outputs)
     notes: str = ""
 

@@ -217,7 +217,8 @@ class OrderPlan:
                 "out": str(Path(self.stage_dir) / CYCLES_DIR / name), "formats": list(o.outputs.formats),
                 "name": name, "source": f"equivalent of {candidate.name}", "kind": "equivalent",
                 "metadata": {"equicycle.candidate": candidate.name, "equicycle.targets": targets_metadata(self.targets)},
-                "inserts": o.inserts_arrays(), "method": o.transform_method, "keep_going": True}
+                "inserts": o.inserts_arrays(), "method": o.transform_method, "keep_going": True,
+                "tpm_path": self.tpm.path, "quality_bounds": o.quality.bounds() or None}
 
     def rig_run(self, outcome: CycleOutcome) -> dict[str, Any]:
         """Arguments of the rig task for a cycle's equivalent (the first rig vehicle's; :meth:`rig_runs`)."""

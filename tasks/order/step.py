@@ -76,16 +76,24 @@ def pin_dataset(warehouse: str | None, dataset_version: int | None = None) -> Pi
 
 
 def category_sa_points(warehouse: str | None, category: str, filters: dict[str, Any] | None,
-                       dataset_version: int, vehicle: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                       dataset_version: int, vehicle: Any) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray],
+                                                                   dict[str, float] | None]:
     """(v [m/s], forward acceleration [m/s²], weight 1) of every sample of the category's drives
-    at the pinned version for the order's vehicle: the category's speed–acceleration distribution, unbinned."""
+    at the pinned version for the order's vehicle: the category's speed–acceleration distribution, unbinned;
+    and the median drivability figures of those drives (:func:`tasks.quality.drivability`)."""
     from tasks.categorise import categorise
+    from tasks.quality import drivability
     from tasks.report.figures import cycles_sa_points
 
     wh = open_warehouse(warehouse)
     members = categorise(wh, filters, dataset_version, vehicle, categories=[category])[category]
-    v, a = cycles_sa_points([sp for _, sp in wh.iter_drive_speeds(dataset_version, drive_ids=members)])
-    return v, a, np.ones_like(v)
+    speeds = [sp for _, sp in wh.iter_drive_speeds(dataset_version, drive_ids=members)]
+    v, a = cycles_sa_points(speeds)
+    figs = [drivability(sp) for sp in speeds if sp.size > 2 and sp.sum() > 0]
+    med = {k: float(np.median([f[k] for f in figs])) for k in figs[0]} if figs else None
+    if med is not None:
+        med["drives"] = float(len(figs))
+    return (v, a, np.ones_like(v)), med
 
 
 def _generation_summary(method: str, candidates: Sequence[Candidate]) -> dict[str, Any]:
@@ -140,14 +148,20 @@ def write_order_report(plan: OrderPlan, outcomes: Sequence[CycleOutcome]) -> Ord
                 fixed[k0:k0 + ins.speeds_mps().size] = True
         solver = eq.to_dict()
         items.append({"name": oc.name, "candidate": c, "equivalent": e, "fixed_mask": fixed, "error": eq.error,
+                      "quality": solver.get("quality"), "guards": solver.get("guards"),
+                      "attempts": oc.attempt_records(),
                       "transform": {k: solver.get(k) for k in ("status", "iterations", "solve_s", "rel_dev",
                                                                "modes_kept", "a_max_ok", "method")},
                       "rig": relative_paths(oc.rig.to_dict(), plan.stage_dir) if oc.rig is not None else None,
                       "rigs": [relative_paths(r.to_dict(), plan.stage_dir) for r in oc.rigs]})
-    sa = category_sa_points(plan.pinned.warehouse, o.category_name(), o.filters, plan.pinned.dataset_version,
-                            plan.vehicle)
+    sa, fleet_drv = category_sa_points(plan.pinned.warehouse, o.category_name(), o.filters,
+                                       plan.pinned.dataset_version, plan.vehicle)
+    for it in items:
+        if it["quality"] is not None:
+            it["quality"]["fleet_drivability"] = fleet_drv
     meta = {"dataset_version": plan.pinned.dataset_version, "duration_s": o.duration_s, "tpm_id": plan.tpm.tpm_id,
             "seed": o.seed, "psi": o.psi.model_dump(), "reference": o.targets.reference,
+            "quality_bounds": o.quality.bounds(),
             "generation": _generation_summary(o.generation_method, [oc.candidate for oc in outcomes])}
     doc = build_report(plan.stage_dir, order_id=o.order_id, vehicle=plan.vehicle, targets=plan.targets, items=items,
                        reference=ref, category=o.category_label(), category_sa=sa, meta=meta)

@@ -217,6 +217,7 @@ def build_report(out_dir: str | Path, *, order_id: str, vehicle: Vehicle, target
         else:
             entry["checks"] = {"passed": False, "reason": it.get("error") or "no equivalent cycle"}
         entry["transform"] = it.get("transform")
+        entry["quality"], entry["guards"], entry["attempts"] = it.get("quality"), it.get("guards"), it.get("attempts")
         entry["rig"] = rig = it.get("rig")
         if it.get("rigs"):  # several rig vehicles (FASTSim orders): every run
             entry["rigs"] = it["rigs"]
@@ -449,6 +450,9 @@ def _render_html(doc: dict[str, Any], figs: dict[str, Any], files: Sequence[str]
     parts.append("<h2>6. Constraint checks (re-measured)</h2>")
     chk_cols = [c for c in CHECK_HEADERS if c != "error" or any(r.get("error") for r in chk_rows)]  # no empty column
     parts.append(_wrap(_html_table(chk_rows, chk_cols, [CHECK_HEADERS[c] for c in chk_cols], wrap_cols=("error",))))
+    from tasks.report.quality_section import quality_html
+
+    parts.append(quality_html(doc))
     parts.append(_rig_html(doc.get("rig") or {}, figs.get("rig") or []))
     if figs.get("dyno_envelope"):  # the runs' operating points on the hub-dyno envelope (issue 29)
         dyno = [(c["name"], (c.get("rig") or {}).get("dyno") or {}) for c in doc["cycles"]]

@@ -182,6 +182,7 @@ def paper_d(quick: bool, ctx: Context) -> list[Row]:
                                (1072, 1088)),
                          "Paper D Fig. 2: NEDC with a 70 → 120 km/h acceleration inserted; α, β, γ and every mode kept.")
     # P2: FTP-75 → NEDC, NEDC → FTP-75
+    p2: dict[str, tuple[Any, Any, list[str]]] = {}
     for name, s, d, fig, key in (("P2 (Fig. 3)", ftp, nedc, "D3", "p2-ftp75-to-nedc"),
                                  ("P2 (Fig. 4)", nedc, ftp, "D4", "p2-nedc-to-ftp75")):
         t0 = time.perf_counter()
@@ -192,8 +193,7 @@ def paper_d(quick: bool, ctx: Context) -> list[Row]:
                                  RESTATED_METHOD.format("§7 (paper D §6, P2: 10⁻⁵…10⁻² %)"), files))
         ctx.figures[fig] = (F.png(F.trace, s, res.cycle, f"{s.name} → equivalent to {d.name}"),
                             f"Paper D Fig. {fig[1]}: {s.name} transformed to {d.name}'s α, β, γ.")
-        if key == "p2-nedc-to-ftp75":
-            rows += _nedc_to_ftp(nedc, ftp, res, veh, ctx, solve)
+        p2[key] = (s, res, files)
     # P3: E_recup 1.597 MJ (the paper's +20 %), P_avg 4.0 kW, P_max ≤ 40 kW
     t0 = time.perf_counter()
     p3 = transform(nedc, {**abg, "e_recup_j": 1.597e6, "p_avg_w": 4000.0, "p_max_w": 40e3}, veh)
@@ -208,7 +208,8 @@ def paper_d(quick: bool, ctx: Context) -> list[Row]:
              Row("D", "P3 (Fig. 6)", "P_max [kW]", "38.81", p3src, _num(m3["p_max_w"] / 1e3), "≤ 40", "differs",
                  "the constraint is P_max ≤ 40 kW (it holds: "
                  f"{'yes' if m3['p_max_w'] <= 40e3 * (1 + 1e-7) else 'NO'}); where under it the optimum lands is "
-                 "the objective's: ours minimises the jerk of the change (+10⁻³ Σ(v − v₀)²), the paper's the jerk",
+                 "the objective's: ours (smooth) minimises ‖Δ²v‖² + 3·10⁻² Σ(v − v₀)² with the braking samples and the "
+                 "peak held, the paper's ‖v̈‖² as far as fmincon went",
                  "differs", f_p3),
              residual_row("D", "P3 (Fig. 6)", p3, (0.006, 1.6e-6, 0.05),
                           RESTATED_ISSUE.format("P3 (0.006, 1.6·10⁻⁶, 0.05) %"), f_p3)]
@@ -216,6 +217,7 @@ def paper_d(quick: bool, ctx: Context) -> list[Row]:
                          "Paper D Fig. 6: NEDC with raised recuperation energy, fixed average power, capped power.")
     # Fig. 5: a generated cycle transformed to NEDC
     rows += _fig5(quick, ctx, veh, nedc, abg, solve)
+    rows += _shapes(ctx, veh, nedc, ftp, abg, seg, p1, p2)
     rows.append(Row("D", "§6 solve times", "seconds per problem", "60–120 (fmincon)",
                     RESTATED_METHOD.format("§7 (\"1–2 minutes per problem on a 2.66 GHz quad-core\")"),
                     f"{max(solve):.2f} (max of {len(solve)})", "faster", "qualitative",
@@ -224,64 +226,47 @@ def paper_d(quick: bool, ctx: Context) -> list[Row]:
     return rows
 
 
-def _nedc_to_ftp(nedc: Any, ftp: Any, res: Any, veh: Any, ctx: Context, solve: list[float]) -> list[Row]:
-    """Why NEDC → FTP-75 raises traction speeds: the same problem with v ≤ NEDC's 120 km/h, and paper D's jerk."""
-    from tasks.cycles import Cycle
-    from tasks.transform import targets_from_cycle, transform
-    from tasks.vehicle import TRACTION, modes
+def _shapes(ctx: Context, veh: Any, nedc: Any, ftp: Any, abg: dict[str, float], seg: Any,
+            p1: Any, p2: dict[str, tuple[Any, Any, list[str]]]) -> list[Row]:
+    """Paper D's words on the shapes, re-measured (tasks.reproduce.shapes), every objective side by side."""
+    from tasks.reproduce import shapes as S
+    from tasks.transform import targets_from_cycle
 
-    t = targets_from_cycle(ftp, veh)
-    md = modes(veh, nedc.speed_mps, 1.0) == TRACTION
-    dv = res.cycle.speed_mps - nedc.speed_mps
-
-    def describe(r: Any) -> str:
-        d = r.cycle.speed_mps - nedc.speed_mps
-        return (f"{int((d[md] < -1e-9).sum())} of {int(md.sum())} traction samples lowered, {int((d[md] > 1e-9).sum())} "
-                f"raised, peak {r.cycle.speed_mps.max() * KMH_PER_MPS:.0f} km/h")
-
-    out_rows = []
-    variants = []
-    for label, opts in (("v ≤ 120 km/h (NEDC's peak)", {"v_max_mps": 120 * KMH}),
-                        ("paper D's objective ‖v̈‖² (no change terms)", {"cost": "jerk", "deviation_weight": 0.0})):
-        t0 = time.perf_counter()
-        try:
-            r = transform(nedc, t, veh, options=opts)
-            solve.append(time.perf_counter() - t0)
-            variants.append((label, r, None))
-        except Exception as exc:  # an infeasible variant is a finding, said on the page
-            variants.append((label, None, f"{type(exc).__name__}: {exc}"))
-    found = "; ".join(f"{lab}: {describe(r) + ', residual ' + format(max(abs(x) for x in r.rel_dev.values()) * 100, '.1g') + ' %' if r is not None else err[:160]}"
-                      for lab, r, err in variants)
-    capped = variants[0][1]
-    ctx.notes["nedc_to_ftp"] = found
-    extra = None
-    if capped is not None:
-        ctx.data.add("p2-nedc-to-ftp75-vmax120", Cycle("P2b-vmax120", capped.cycle.speed_mps, 1.0),
-                     "paper D P2 NEDC → FTP-75 with v ≤ 120 km/h (NLP)")
-    if variants[1][1] is not None:
-        extra = (variants[1][1].cycle, "paper D's objective ‖v̈‖²")
-    ctx.figures["D4"] = (F.png(F.trace, nedc, res.cycle, "NEDC → equivalent to FTP-75: our objective and paper D's",
-                               extra=extra),
-                         "Paper D Fig. 4: NEDC transformed to FTP-75's α, β, γ — with our default objective (red) and "
-                         "with paper D's ‖v̈‖² (green dotted).")
-    out_rows.append(Row(
-        "D", "§6.2 NEDC → FTP-75 (Fig. 4)", "traction speeds reduced", "reduced", Q_D62_FTP,
-        describe(res), "all lowered", "qualitative",
-        "ours (default objective: the jerk of the change + 10⁻³ Σ(v − v₀)²) raises some traction speeds; the "
-        "constraints (modes, a_max, α β γ, 0 ≤ v ≤ v_max) allow raising and lowering alike. Variants: " + found,
-        "holds" if bool((dv[md] <= 1e-9).all()) else "does not hold"))
-    for (label, r, err), why in zip(variants, ("the speed bound at NEDC's own 120 km/h: a bound is not the cause "
-                                               "if speeds are still raised under it",
-                                               "paper D's objective f(v) = ‖v̈‖² exactly: the objective decides the "
-                                               "direction")):
-        ok = r is not None and bool(((r.cycle.speed_mps - nedc.speed_mps)[md] <= 1e-9).all())
-        out_rows.append(Row("D", f"§6.2 NEDC → FTP-75, {label}", "traction speeds reduced", "reduced", Q_D62_FTP,
-                            describe(r) if r is not None else (err or "")[:200], "all lowered", "qualitative", why,
-                            "holds" if ok else "does not hold"))
-    if variants[1][1] is not None:
-        ctx.data.add("p2-nedc-to-ftp75-jerk", Cycle("P2b-jerk", variants[1][1].cycle.speed_mps, 1.0),
-                     "paper D P2 NEDC → FTP-75 with paper D's objective ‖v̈‖² (NLP)")
-    return out_rows
+    instances = [("P1", nedc, abg, [(seg, 1072.0)]), ("FTP-75 → NEDC", ftp, abg, []),
+                 ("NEDC → FTP-75", nedc, targets_from_cycle(ftp, veh), [])]
+    budget, p1_x = S.budget_rows(veh, instances)
+    (f_src, f_res, f_files), (n_src, n_res, n_files) = p2["p2-ftp75-to-nedc"], p2["p2-nedc-to-ftp75"]
+    out = [S.p1_row(veh, nedc.speed_mps, p1.cycle.speed_mps, p1_x),
+           S.direction_row("§6.2 FTP-75 → NEDC (Fig. 3)", S.Q_FTP_UP, veh, f_src.speed_mps, f_res.cycle.speed_mps,
+                           up=True, files=f_files),
+           S.direction_row("§6.2 NEDC → FTP-75 (Fig. 4)", S.Q_NEDC_DOWN, veh, n_src.speed_mps, n_res.cycle.speed_mps,
+                           up=False, peak_kmh=120.0, files=n_files),
+           S.smoother_row("§6.2 NEDC → FTP-75 (Fig. 4)", S.Q_NEDC_SMOOTH, veh, n_src.speed_mps, n_res.cycle.speed_mps,
+                          files=n_files)]
+    if "fig5_pair" in ctx.notes:
+        cand, eq, files = ctx.notes.pop("fig5_pair")
+        out.append(S.smoother_row("§6.2 Fig. 5", S.Q_FIG5_SMOOTH, veh, cand.speed_mps, eq.cycle.speed_mps, files))
+    table, cycles = S.objective_table(veh, instances)
+    if ("NEDC → FTP-75", "paper-d-budget") in cycles and ("NEDC → FTP-75", "paper-d") in cycles:
+        ctx.figures["D4"] = (F.png(F.trace, nedc, n_res.cycle, "NEDC → equivalent to FTP-75, by objective",
+                                   labels=("smooth (default)", "paper D's ‖v̈‖², fmincon's budget"),
+                                   also=cycles[("NEDC → FTP-75", "paper-d-budget")],
+                                   extra=(cycles[("NEDC → FTP-75", "paper-d")], "paper D's ‖v̈‖², converged")),
+                             "Paper D Fig. 4: NEDC transformed to FTP-75's α, β, γ — the default objective (red), "
+                             "paper D's ‖v̈‖² stopped after fmincon's budget (blue dashed), and solved to optimality "
+                             "(green dotted: a crawl).")
+    ctx.tables["D-objectives"] = (table, "Paper D §6, every objective of the product on the three paper instances "
+                                  "(smooth is the default; paper-d is the paper's ‖v̈‖² solved to optimality, "
+                                  "paper-d-budget the same stopped after fmincon's 30,000 evaluations)")
+    crawl = [r for r in table if r["instance"] == "NEDC → FTP-75" and r["objective"] == "paper-d"]
+    if crawl and "distance [km]" in crawl[0]:
+        c = crawl[0]
+        out.append(S._row("§6.2 NEDC → FTP-75, paper D's ‖v̈‖² to optimality", "what it delivers", "a smooth "
+                          "near-copy", S.Q_COST, f"{c['distance [km]']} km at a mean positive speed of "
+                          f"{c['mean pos. [km/h]']} km/h (NEDC: 11.03 km, 44.8 km/h)", "does not hold",
+                          "a crawl meets α, β, γ and every mode: plain ‖v̈‖² is smallest for a slow, flat trace, so "
+                          "its optimum is not the paper's shape; the paper's is the early iterate (rows below)"))
+    return [Row(**d) for d in out + budget]
 
 
 def _fig5(quick: bool, ctx: Context, veh: Any, nedc: Any, abg: dict[str, float], solve: list[float]) -> list[Row]:
@@ -307,6 +292,7 @@ def _fig5(quick: bool, ctx: Context, veh: Any, nedc: Any, abg: dict[str, float],
     f_c = ctx.data.add("fig5-generated", cand, "paper D Fig. 5: the generated cycle")
     f_e = ctx.data.add("fig5-equivalent-nlp", Cycle("Fig. 5 equivalent", eq.cycle.speed_mps, 1.0),
                        "paper D Fig. 5: its NEDC equivalent (NLP)")
+    ctx.notes["fig5_pair"] = (cand, eq, f_e)
     ctx.figures["D5"] = (F.png(F.trace, cand, eq.cycle, "Fig. 5: a generated (mixed) cycle → equivalent to NEDC"),
                          "Paper D Fig. 5: a Markov-generated cycle (ours from the sample fleet's Mixed chain) "
                          "transformed to NEDC's α, β, γ.")

@@ -39,6 +39,8 @@ from tasks.vehicle import BRAKING, Vehicle, a_max_mps2, load_vehicle
 FloatArray = npt.NDArray[np.float64]
 
 METHODS = ("nlp", "three-step", "three-step-shape")
+#: iterations a guarded attempt gets before the next guard is dropped (the last attempt gets max_iter)
+GUARD_MAX_ITER = 150
 #: a trace may end this far past its road (by distance) before the result says so [m]
 ROAD_END_SLACK_M = 10.0
 
@@ -179,7 +181,7 @@ def transform(cycle: Cycle, targets: Mapping[str, float], vehicle: Vehicle | str
         v, status, iters, solve_s, build_s = ts.v, ts.status, ts.iterations, ts.solve_s, 0.0
         cpu_s = ts.solve_s
         n_ineq = None
-        three_info = ({"epsilon": ts.epsilon, "stalls": ts.stalls, "factors": ts.factors}
+        three_info = ({"epsilon": ts.epsilon, "stalls": ts.stalls, "factors": ts.factors, "joint": ts.joint}
                       if method == "three-step" else {"levers": ts.levers})
     rep = check_result(p, v)
     warnings = []
@@ -213,7 +215,8 @@ def _guard_stages(p: Problem) -> list[tuple[bool, bool]]:
     o = p.options
     if o.cost not in GUARDED:
         return [(False, False)]
-    brk = o.braking_tol_mps is not None and bool(np.any(p.want[p.free_idx] == BRAKING))
+    brk = (o.braking_tol_mps is not None and bool(np.any(p.want[p.free_idx] == BRAKING))
+           and "e_recup_j" not in p.targets)
     stages = [(brk, o.peak_cap), (False, o.peak_cap), (False, False)]
     return [s for i, s in enumerate(stages) if s not in stages[:i]]
 
@@ -229,9 +232,16 @@ def _solve_guarded(p: Problem, bad_fixed: Any) -> tuple[Any, dict[str, Any], flo
                 "braking": "held" if stages[0][0] else "off", "peak_cap_kmh": float(p.v_start.max() * KMH_PER_MPS),
                 "peak": "held" if stages[0][1] else "off", "attempts": 0}
     wall = cpu = 0.0
+    if o.cost in GUARDED and "e_recup_j" in p.targets and o.braking_tol_mps is not None:
+        info["braking"] = "off: E′_recup is measured on the braking samples, so they must move"
     for k, (brk, peak) in enumerate(stages):
         p.bounds = p.guard_bounds(brk, peak)
+        last = k == len(stages) - 1
+        # a guarded attempt that cannot be met is let go after GUARD_MAX_ITER iterations (IPOPT may take
+        # many more to prove infeasibility); the last attempt has the full budget
+        p.options = o if last else replace(o, max_iter=min(o.max_iter, GUARD_MAX_ITER))
         sol = solve_nlp(p)
+        p.options = o
         wall, cpu = wall + sol.solve_s + sol.build_s, cpu + sol.cpu_s
         if info:
             info["attempts"] = k + 1

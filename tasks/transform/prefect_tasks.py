@@ -22,8 +22,17 @@ def transform_cycle_task(cycle: str | Path | Cycle, targets: Mapping[str, float]
                          inserts: Sequence[tuple[Sequence[float], float]] = (), method: str = "nlp",
                          options: Mapping[str, Any] | None = None, formats: Sequence[str] | None = None,
                          name: str | None = None, source: str | None = None, kind: str = "transformed",
-                         metadata: Mapping[str, Any] | None = None, keep_going: bool = False) -> TransformedCycle:
-    """Transform the cycle (library name, file or Cycle) to ``targets`` and write it to ``out``."""
+                         metadata: Mapping[str, Any] | None = None, keep_going: bool = False,
+                         tpm_path: str | None = None, quality_bounds: Mapping[str, Any] | None = None
+                         ) -> TransformedCycle:
+    """Transform the cycle (library name, file or Cycle) to ``targets`` and write it to ``out``; with
+    ``tpm_path`` the quality section measures realism against that chain, and ``quality_bounds`` are checked."""
+    ref = None
+    if tpm_path is not None:
+        from tasks.markov.quality_ref import fleet_reference
+        from tasks.markov.tpm import TransitionMatrix
+
+        ref = fleet_reference(TransitionMatrix.load(tpm_path))
     return transform_and_write(resolve_cycle(cycle), targets, vehicle, out, formats=formats, name=name, source=source,
                                kind=kind, metadata=metadata, inserts=inserts, method=method, options=options,
-                               keep_going=keep_going)
+                               keep_going=keep_going, fleet_ref=ref, quality_bounds=quality_bounds)

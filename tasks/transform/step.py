@@ -15,9 +15,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from equicycle.errors import EquicycleError
+from equicycle.errors import EquicycleError, QualityBoundError
 from equicycle.jsonable import jsonable
 from tasks.cycles import Cycle, write_cycle, write_cycle_files
+from tasks.quality import FleetReference, check_bounds, quality
 from tasks.transform.core import TransformResult, transform
 from tasks.transform.problem import TransformOptions
 from tasks.vehicle import Vehicle, load_vehicle
@@ -45,6 +46,7 @@ class TransformedCycle:
     error: str | None = None
     error_type: str | None = None
     seconds: float = 0.0
+    quality: dict[str, Any] | None = None
 
     @property
     def ok(self) -> bool:
@@ -53,7 +55,10 @@ class TransformedCycle:
 
     @property
     def status(self) -> str:
-        return self.result.status if self.result is not None else str(self.error_type)
+        """The solver's status, or the class of the error that kept the cycle from delivery."""
+        if self.error_type is not None or self.result is None:
+            return str(self.error_type)
+        return self.result.status
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: the solver summary (targets, achieved, deviations, flags) and the files."""
@@ -62,6 +67,10 @@ class TransformedCycle:
                                "solve_s": self.seconds}
         if self.result is not None:
             doc.update(self.result.to_dict())
+            doc["objective"] = self.result.extra.get("objective")
+            doc["guards"] = self.result.extra.get("guards")
+        if self.quality is not None:
+            doc["quality"] = self.quality
         doc.update({"paths": list(self.paths), "out": self.paths[0] if self.paths else None})
         return jsonable(doc)
 
@@ -71,7 +80,8 @@ def transform_and_write(cycle: Cycle, targets: Mapping[str, float], vehicle: Veh
                         kind: str = "transformed", metadata: Mapping[str, Any] | None = None,
                         inserts: Sequence[tuple[Any, float]] = (), method: str = "nlp",
                         options: TransformOptions | Mapping[str, Any] | None = None,
-                        keep_going: bool = False) -> TransformedCycle:
+                        keep_going: bool = False, fleet_ref: FleetReference | None = None,
+                        quality_bounds: Mapping[str, Any] | None = None) -> TransformedCycle:
     """Transform ``cycle`` to ``targets`` (:func:`tasks.transform.transform`) and write it.
 
     out : with ``formats`` None, the Parquet file to write; otherwise a stem, written as
@@ -82,6 +92,13 @@ def transform_and_write(cycle: Cycle, targets: Mapping[str, float], vehicle: Veh
         method is always recorded (``equicycle.method``).
     keep_going : record a typed failure (infeasible target, solver failure) in the result instead
         of raising it — an order replaces the candidate and goes on.
+    fleet_ref : the category's fleet, for the realism figures of the quality section.
+    quality_bounds : an order's bounds (:data:`tasks.quality.BOUNDS`); a cycle that breaks one is not
+        delivered: its files are removed and :class:`~equicycle.errors.QualityBoundError` is raised (or,
+        with ``keep_going``, recorded).
+
+    The result carries the cycle-quality section (:func:`tasks.quality.quality`: its drivability
+    beside the input's, the change, and with ``fleet_ref`` its realism).
     """
     veh = load_vehicle(vehicle)
     t0 = time.perf_counter()
@@ -101,7 +118,21 @@ def transform_and_write(cycle: Cycle, targets: Mapping[str, float], vehicle: Veh
         paths = [str(write_cycle(out_cycle, Path(out), metadata={k: str(v) for k, v in md.items()}))]
     else:
         paths = write_cycle_files(out_cycle, Path(out), formats, md)
-    return TransformedCycle(out_cycle.name, cycle.name, veh.name, method, paths, res, seconds=seconds)
+    q = quality(veh, out_cycle.speed_mps, out_cycle.dt_s, v_input=cycle.speed_mps, ref=fleet_ref,
+                grade=cycle.grade_frac)
+    done = TransformedCycle(out_cycle.name, cycle.name, veh.name, method, paths, res, seconds=seconds, quality=q)
+    if quality_bounds:
+        q["bounds"] = check_bounds(q, dict(quality_bounds))
+        broken = [b for b in q["bounds"] if not b["held"]]
+        if broken:
+            for f in paths:
+                Path(f).unlink(missing_ok=True)
+            done.paths = []
+            done.error = (f"{out_cycle.name}: quality bound(s) not met: " + "; ".join(b["why"] for b in broken))
+            done.error_type = "QualityBoundError"
+            if not keep_going:
+                raise QualityBoundError(done.error, bounds=[b["bound"] for b in broken])
+    return done
 
 
 def targets_metadata(targets: Mapping[str, float]) -> str:

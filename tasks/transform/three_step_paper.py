@@ -20,9 +20,16 @@ braking sample stays braking (v_{i+1} < v_coast(v_i)), and caps at v_max. A step
 cannot be bracketed within its factor's range, or whose samples sit on their bounds, *stalls*;
 the solution names the step and the clipped samples.
 
-Thresholds: ε = 10⁻⁵ relative (0.001 %) for each of α, β, γ by default, the smallest residual the
-paper prints (paper C §6: Mixed 0.06 / 0.003 / 0.001 %, Urban 0.03 / 0.002 / 0.001 %, Short 0.008 /
-0.001 / 0.001 %). A coasting sample after a moved traction sample keeps its speed but may change
+Thresholds: the paper names "ϵ_β , ϵ_γ , and ϵ_α" (paper C §5.4) without values; ours is ε = 10⁻⁶
+relative for each of α, β, γ by default, below the smallest residual the paper prints (paper C §6:
+Mixed 0.06 / 0.003 / 0.001 %, Urban 0.03 / 0.002 / 0.001 %, Short 0.008 / 0.001 / 0.001 %).
+
+The steps, taken one after the other, undo each other near the target (step 1 moves γ and α, step 2
+moves β): on Mixed they stall at (0, 0.045, 1.8) %. When the passes stall, the same three deformations
+are solved *together*: the three factors (s₁, s₂, k) from the stalled trace, by least squares on the three
+deviations (:func:`joint_step`). Still only traction speed points move. Where even that cannot meet γ, the
+γ floor (:meth:`_Method.gamma_floor`: every run's end point as low as its bounds allow) above γ′ is the
+reason, and the solution says so. A coasting sample after a moved traction sample keeps its speed but may change
 mode (its mode depends on the speed before it); the result's re-measurement reports that.
 """
 
@@ -66,6 +73,8 @@ class PaperThreeStepSolution:
     factors: dict[str, float] = field(default_factory=dict)
     #: the deviations at the start and after every step
     history: list[dict[str, Any]] = field(default_factory=list)
+    #: the joint solve of the three factors after the passes stalled (None: not needed)
+    joint: dict[str, Any] | None = None
 
 
 def _runs(trac: npt.NDArray[np.bool_]) -> list[tuple[int, int]]:
@@ -196,6 +205,28 @@ class _Method:
         return v, info
 
 
+def joint_step(meth: _Method, u: FloatArray, steps: list[str]) -> tuple[FloatArray, dict[str, Any]]:
+    """The three deformations applied in order with factors solved together (least squares on the
+    deviations, each factor within [1/SPAN, SPAN]); returns the trace and what the solve did."""
+    from scipy.optimize import least_squares
+
+    def apply(x: FloatArray) -> FloatArray:
+        y = u
+        for key, lx in zip(steps, x):
+            y = meth.deform(y, key, math.exp(lx))
+        return y
+
+    def fn(x: FloatArray) -> FloatArray:
+        d = meth.devs(apply(x))
+        return np.asarray([d[k] for k in steps])
+
+    r = least_squares(fn, np.zeros(len(steps)), bounds=(-math.log(SPAN), math.log(SPAN)), xtol=1e-15, ftol=1e-15,
+                      gtol=1e-15, diff_step=1e-7, max_nfev=200)
+    v = apply(r.x)
+    return v, {"factors": {k: float(math.exp(x)) for k, x in zip(steps, r.x)}, "evaluations": int(r.nfev),
+               "devs": meth.devs(v), "clipped_samples": int(meth.clipped.size)}
+
+
 def solve_three_step_paper(p: Problem, epsilon: float = EPSILON) -> PaperThreeStepSolution:
     """Paper C §5.4's three steps on ``p`` (targets α, β, γ only); see the module docstring."""
     extra = sorted(set(p.targets) - {"alpha", "beta", "gamma"})
@@ -225,6 +256,12 @@ def solve_three_step_paper(p: Problem, epsilon: float = EPSILON) -> PaperThreeSt
         if stale >= 4:
             status = "stalled"
             break
+    joint = None
+    if status != "converged" and steps:
+        v_joint, joint = joint_step(meth, v, steps)
+        if all(abs(x) <= epsilon for x in meth.devs(v_joint).values()):
+            v, status = v_joint, "converged"
+            trace.append({"step": "joint", **meth.devs(v)})
     d = meth.devs(v)
     stalls = {}
     for key, info in infos.items():
@@ -240,7 +277,8 @@ def solve_three_step_paper(p: Problem, epsilon: float = EPSILON) -> PaperThreeSt
     return PaperThreeStepSolution(v=v, status=status, iterations=it, solve_s=time.perf_counter() - t0,
                                   max_rel_dev=max((abs(x) for x in d.values()), default=0.0), devs=d,
                                   epsilon=epsilon, stalls=stalls,
-                                  factors={k: float(i["factor"]) for k, i in infos.items()}, history=trace)
+                                  factors={k: float(i["factor"]) for k, i in infos.items()}, history=trace,
+                                  joint=joint)
 
 
 def change_report(veh: Any, before: FloatArray, after: FloatArray, dt: float = 1.0) -> dict[str, Any]:

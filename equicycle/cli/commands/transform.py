@@ -39,10 +39,18 @@ def transform_cmd(
     method: str = typer.Option("nlp", "--method", help="nlp (CasADi + IPOPT), three-step (paper C §5.4 as written: only traction speeds move) or three-step-shape (ours, mode-keeping; both α, β, γ only)"),
     v_max_kmh: float = typer.Option(180.0, "--v-max-kmh", help="speed bound of the free samples [km/h]"),
     decel_max: Optional[float] = typer.Option(None, "--decel-max", help="optional deceleration limit [m/s²]"),
-    cost: str = typer.Option("jerk-change", "--cost",
-                             help="jerk-change (smooth change of the input, default) or jerk (paper D: ‖v̈‖²)"),
-    deviation_weight: float = typer.Option(1e-3, "--deviation-weight",
-                                           help="weight of Σ(v − v_start)² added to the cost [1/s⁴]"),
+    cost: str = typer.Option("smooth", "--objective", "--cost",
+                             help="smooth (default), near, change, paper-d or paper-d-budget: see `equicycle "
+                                  "transform --help` and the docs' quality page for what each trades"),
+    deviation_weight: Optional[float] = typer.Option(None, "--deviation-weight",
+                                                     help="λ of Σ(v − v_start)² in the objective [1/s⁴] "
+                                                          "(default: the objective's own)"),
+    braking_tol_kmh: Optional[float] = typer.Option(0.5, "--braking-tol-kmh",
+                                                    help="smooth/near: braking samples within this of the "
+                                                         "input unless the targets cannot be met so [km/h]"),
+    peak_cap: bool = typer.Option(True, "--peak-cap/--no-peak-cap",
+                                  help="smooth/near: no sample above the input's peak unless the targets "
+                                       "cannot be met so"),
     plot: Optional[Path] = typer.Option(None, "--plot", help="write original vs transformed as PNG/SVG"),
     dt: Optional[float] = DT, resample: bool = RESAMPLE, strict: bool = STRICT,
     json_out: bool = typer.Option(False, "--json", help="machine-readable output on stdout"),
@@ -76,7 +84,8 @@ def transform_cmd(
             targets[k] = float(val)
     inserts = [(read_cycle(f).speed_mps, float(t)) for f, t in zip(insert, at)]
     opts = TransformOptions(v_max_mps=v_max_kmh * KMH, decel_max_mps2=decel_max, cost=cost,
-                            deviation_weight=deviation_weight)
+                            deviation_weight=deviation_weight, peak_cap=peak_cap,
+                            braking_tol_mps=None if braking_tol_kmh is None else braking_tol_kmh * KMH)
     if out_format == "parquet":
         done = transform_and_write(c, targets, veh, out, inserts=inserts, method=method, options=opts)
     else:  # CSV: t_s,speed_mps[,grade_frac[,distance_m]] with exact repr floats (tasks.cycles.write_cycle_files)
@@ -106,6 +115,24 @@ def transform_cmd(
     console.print(table(rows, title=f"{c.name} → {res.status} ({method}, {res.iterations} it, {res.solve_s:.2f} s)",
                         fmt={"target": ".6g", "achieved": ".6g"}))
     console.print(f"modes kept: {res.modes_kept}; a_max respected: {res.a_max_ok}; wrote {p}")
+    _print_quality(done)
+
+
+def _print_quality(done: object) -> None:
+    """The cycle-quality section (tasks.quality) and what the objective's guards did."""
+    from tasks.quality import change_summary, quality_rows
+
+    q = getattr(done, "quality", None)
+    if not q:
+        return
+    console.print(table([{k: r[k] for k in ("figure", "unit", "cycle", "input")} for r in quality_rows(q)],
+                        title="cycle quality (tasks.quality): the transformed cycle beside its input"))
+    console.print(change_summary(q), soft_wrap=True)
+    g = done.result.extra.get("guards") or {}
+    for key, what in (("braking", f"braking samples within ±{g.get('braking_tol_kmh') or 0:g} km/h"),
+                      ("peak", f"no sample above the input's peak {g.get('peak_cap_kmh', 0):.1f} km/h")):
+        if key in g:
+            console.print(f"{what}: {g[key]}", soft_wrap=True)
 
 
 def register(app: typer.Typer) -> None:
