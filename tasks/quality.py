@@ -22,9 +22,9 @@ a_k = (v_k − v_{k−1})/Δt (a_0 = 0) and the jerk j_k = (v_{k+1} − 2 v_k + 
       raised / lowered         samples with ṽ − v > +0.01 km/h / < −0.01 km/h, per mode of the input
       braking_dv_max_kmh       max |ṽ − v| over the input's braking samples   [km/h]
       dx_tot_km, dmean_pos_speed_kmh, jerk_ratio (‖Δ²ṽ‖² / ‖Δ²v‖², < 1 is smoother)
-    Realism (against a category's chain, :class:`FleetReference`)
-      unseen_state_share       share of the cycle's (v, a) states (the chain's bins, forward a) the fleet never visited
-      unseen_transition_share  share of its state-to-state transitions the fleet never made
+    Realism (against a category's chain, :class:`FleetReference`; states on the chain's speed grid)
+      unseen_state_share       share of the cycle's states (speed bin, next speed bin) = (v, a) the fleet never visited
+      unseen_transition_share  share of its state-to-state transitions (speed-bin triples) the chain never made
       safd_hellinger           H(p, q) = sqrt(1 − Σ_b sqrt(p_b q_b)) of the speed–acceleration frequency
                                distributions on 5 km/h × 0.5 m/s² bins   [-, 0 = same, 1 = disjoint]
       peak_speed_kmh vs fleet_p99_speed_kmh   the cycle's top speed against the fleet's 99th percentile
@@ -127,17 +127,22 @@ def change(veh: Vehicle, v_in: npt.ArrayLike, v_out: npt.ArrayLike, dt: float = 
 
 @dataclass(frozen=True)
 class FleetReference:
-    """What a category's fleet did, in its chain's bins (built from a TPM by :func:`tasks.markov.quality_ref`).
+    """What a category's fleet did, on its chain's speed grid (built from a TPM by
+    :func:`tasks.markov.quality_ref.fleet_reference`).
+
+    A sample's *state* is its speed bin and the next sample's, (i_k, i_{k+1}) with i = ⌊v / w + ½⌋: the
+    speed and the acceleration (i_{k+1} − i_k) w / Δt on the chain's speed grid. A *transition* is two
+    consecutive states, the speed-bin triple (i_{k−1}, i_k, i_{k+1}). The fleet's states are the speed
+    pairs of the chain's observed transitions, its transitions the triples of the chain's two-step paths,
+    so a cycle played back from the chain is 100 % in support by construction.
 
     Parameters
     ----------
     name : the category (or chain) it stands for.
     speed_bin_mps : the chain's speed bin w. [m/s]
-    accel_bin_mps2 : the chain's acceleration bin b. [m/s²]
-    accel_offset : m0, the rounded acceleration of acceleration bin 0 (in bins).
-    n_speed, n_accel : the grid.
-    visited : sorted state codes with occupancy > 0.
-    transitions : sorted codes s_from · n_states + s_to of the observed transitions.
+    n_speed : speed bins of the grid.
+    pairs : sorted codes i · n_speed + i′ of the fleet's states.
+    triples : sorted codes (i · n_speed + i′) · n_speed + i″ of its transitions.
     safd : the fleet's SAFD on the coarse bins, as {(speed bin, accel bin): share}.
     p99_speed_mps : the 99th percentile of the fleet's sample speeds. [m/s]
     drivability : median drivability figures of the category's drives, when known.
@@ -145,25 +150,17 @@ class FleetReference:
 
     name: str
     speed_bin_mps: float
-    accel_bin_mps2: float
-    accel_offset: int
     n_speed: int
-    n_accel: int
-    visited: npt.NDArray[np.int64]
-    transitions: npt.NDArray[np.int64]
+    pairs: npt.NDArray[np.int64]
+    triples: npt.NDArray[np.int64]
     safd: dict[tuple[int, int], float]
     p99_speed_mps: float
     drivability: dict[str, float] | None = None
 
-    def states(self, v: npt.ArrayLike, dt: float = 1.0) -> npt.NDArray[np.int64]:
-        """State codes of a trace in the chain's bins (forward acceleration, 0 at the end); −1 off the grid."""
-        v = np.asarray(v, dtype=float)
-        a = np.zeros_like(v)
-        a[:-1] = np.diff(v) / dt
-        i = np.floor(v / self.speed_bin_mps + 0.5).astype(np.int64)
-        j = np.floor(a / self.accel_bin_mps2 + 0.5).astype(np.int64) - self.accel_offset
-        ok = (i >= 0) & (i < self.n_speed) & (j >= 0) & (j < self.n_accel)
-        return np.where(ok, i * self.n_accel + j, -1)
+    def speed_bins(self, v: npt.ArrayLike) -> npt.NDArray[np.int64]:
+        """Speed bins of a trace on the chain's grid; −1 above it."""
+        i = np.floor(np.asarray(v, dtype=float) / self.speed_bin_mps + 0.5).astype(np.int64)
+        return np.where((i >= 0) & (i < self.n_speed), i, -1)
 
 
 def safd(v_mps: FloatArray, a_mps2: FloatArray, weights: FloatArray | None = None) -> dict[tuple[int, int], float]:
@@ -184,17 +181,21 @@ def hellinger(p: dict[Any, float], q: dict[Any, float]) -> float:
 
 
 def realism(ref: FleetReference, v: npt.ArrayLike, dt: float = 1.0) -> dict[str, float]:
-    """The realism figures of one trace against a fleet (module docstring)."""
+    """The realism figures of one trace against a fleet (module docstring, :class:`FleetReference`)."""
     v = np.asarray(v, dtype=float)
-    s = ref.states(v, dt)
-    seen = np.isin(s, ref.visited) & (s >= 0)
-    n_states = ref.n_speed * ref.n_accel
-    pair = s[:-1] * n_states + s[1:]
-    pair_ok = (s[:-1] >= 0) & (s[1:] >= 0) & np.isin(pair, ref.transitions)
+    i = ref.speed_bins(v)
+    n = ref.n_speed
+    ok = i >= 0
+    pair_ok = ok[:-1] & ok[1:]
+    pairs = i[:-1] * n + i[1:]
+    seen = pair_ok & np.isin(pairs, ref.pairs)
+    tri_ok = pair_ok[:-1] & ok[2:]
+    tri = (i[:-2] * n + i[1:-1]) * n + i[2:]
+    tseen = tri_ok & np.isin(tri, ref.triples)
     a = np.zeros_like(v)
     a[:-1] = np.diff(v) / dt
-    return {"unseen_state_share": float(1.0 - seen.mean()),
-            "unseen_transition_share": float(1.0 - pair_ok.mean()) if pair.size else 0.0,
+    return {"unseen_state_share": float(1.0 - seen.mean()) if seen.size else 0.0,
+            "unseen_transition_share": float(1.0 - tseen.mean()) if tseen.size else 0.0,
             "safd_hellinger": hellinger(safd(v, a), ref.safd),
             "peak_speed_kmh": float(v.max() * KMH_PER_MPS), "fleet_p99_speed_kmh": float(ref.p99_speed_mps * KMH_PER_MPS),
             "above_fleet_p99": bool(v.max() > ref.p99_speed_mps)}

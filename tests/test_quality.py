@@ -79,11 +79,27 @@ def test_realism_of_the_fleets_own_drive_is_all_in_support_and_a_new_state_is_co
     # p = 3/13 and q = 2/12 on (0, 0), and the 10 other samples alike (c/13 against c/12)
     assert r["safd_hellinger"] == pytest.approx(math.sqrt(1 - (math.sqrt(6) + 10) / math.sqrt(156)))
     v = _drive()
-    v[6] = 5.0  # 4 → 5 → 4: states (4, +1), (5, −1) and their transitions were never seen
-    r2 = realism(ref, v)
-    assert r2["unseen_state_share"] == pytest.approx(2 / 13)
-    assert r2["unseen_transition_share"] == pytest.approx(3 / 12)
+    v[6] = 5.0  # 4 → 5 → 4: the states (speed pairs) (4, 5), (5, 4) never seen, of 12; the triples
+    r2 = realism(ref, v)  # (4, 4, 5), (4, 5, 4), (5, 4, 3) never made, of 11
+    assert r2["unseen_state_share"] == pytest.approx(2 / 12)
+    assert r2["unseen_transition_share"] == pytest.approx(3 / 11)
     assert r2["peak_speed_kmh"] == pytest.approx(18.0) and r2["above_fleet_p99"]
+
+
+def test_a_cycle_played_back_from_the_chain_is_all_in_support():
+
+    rng = np.random.default_rng(3)
+    drives = [np.clip(np.cumsum(rng.normal(0, 0.6, 300)), 0, 30) for _ in range(5)]
+    tpm = build_tpm(drives)
+    ref = fleet_reference(tpm)
+    s = [tpm.idle_state]
+    for _ in range(400):  # a walk on the chain's observed transitions
+        nxt, p = tpm.successors(int(s[-1]))
+        if nxt.size == 0:
+            break
+        s.append(int(rng.choice(nxt, p=p)))
+    r = realism(ref, tpm.trace(np.asarray(s)))
+    assert r["unseen_state_share"] == 0.0 and r["unseen_transition_share"] == 0.0
 
 
 def test_weighted_percentile():

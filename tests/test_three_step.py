@@ -98,3 +98,39 @@ def test_paper_three_step_moves_only_traction_samples():
         assert max(abs(d) for d in r.rel_dev.values()) <= r.extra["epsilon"] * 1.0001
     else:  # a stall names its step and samples
         assert r.extra["stalls"] and all("clipped_samples" in s for s in r.extra["stalls"].values())
+
+
+def test_paper_c_three_step_converges_on_the_mixed_candidate_moving_only_traction_speeds():
+    """Issue 33: the steps taken one after the other stall at (0, 0.045, 1.8) % on Mixed; solved together they
+    meet the paper's residuals (paper C §6, Mixed: "0.06%, 0.003%, and 0.001%") with no braking sample moved."""
+    from pathlib import Path
+
+    from tasks.cycles import library_cycle, read_cycle
+    from tasks.quality import change
+    from tasks.transform import targets_from_cycle, transform
+    from tasks.vehicle import load_vehicle
+
+    veh = load_vehicle("paper-d")
+    cdc = read_cycle(Path(__file__).parent / "data" / "cdc-mixed-sample-fleet.parquet")
+    r = transform(cdc, targets_from_cycle(library_cycle("nedc-1220"), veh), veh, method="three-step")
+    assert r.status == "solved" and r.extra["joint"] is not None
+    dev = [abs(r.rel_dev[k]) * 100 for k in ("alpha", "beta", "gamma")]
+    assert dev[0] <= 0.06 and dev[1] <= 0.003 and dev[2] <= 0.001
+    c = change(veh, cdc.speed_mps, r.cycle.speed_mps)
+    assert c["per_mode"]["braking"]["raised"] + c["per_mode"]["braking"]["lowered"] == 0
+    assert c["per_mode"]["coasting"]["raised"] + c["per_mode"]["coasting"]["lowered"] == 0
+
+
+def test_paper_c_three_step_on_urban_stops_at_its_gamma_floor_and_says_so():
+    from pathlib import Path
+
+    from tasks.cycles import library_cycle, read_cycle
+    from tasks.transform import targets_from_cycle, transform
+    from tasks.vehicle import load_vehicle
+
+    veh = load_vehicle("paper-d")
+    cdc = read_cycle(Path(__file__).parent / "data" / "cdc-urban-sample-fleet.parquet")
+    r = transform(cdc, targets_from_cycle(library_cycle("nedc-1220"), veh), veh, method="three-step")
+    assert r.status == "inaccurate"
+    st = next(s for s in r.extra["stalls"].values() if s["target"] == "gamma")
+    assert st["gamma_floor_deviation"] > 0.05  # the lowest γ the traction points can give is above γ′

@@ -1,9 +1,11 @@
 """A category's chain as the fleet reference of the cycle-quality figures (:mod:`tasks.quality`).
 
-The chain's counts are what the fleet did: a state is *visited* when some transition leaves or
-enters it, a transition is *seen* when its count is > 0, the SAFD is the occupancy of the states
-(samples with a successor) summed onto the coarse SAFD bins at the states' centres, and the 99th
-percentile speed is read off the same occupancy (weighted by samples, speed-bin centres).
+The chain's counts are what the fleet did. On the chain's speed grid a state of a cycle is its speed
+bin and the next one's: the fleet's states are the speed pairs (i(s), i(s′)) of the observed
+transitions s → s′, and its transitions the speed triples (i(s), i(s′), i(s″)) of the chain's two-step
+paths s → s′ → s″. The SAFD counts every observed transition at (v, a) = (speed(s), (speed(s′) −
+speed(s)) / Δt) on the coarse SAFD bins, the way a cycle's samples are counted (a forward difference),
+and the 99th percentile speed is read off the same counts.
 """
 
 from __future__ import annotations
@@ -29,11 +31,14 @@ def fleet_reference(tpm: TransitionMatrix, name: str | None = None,
     """The :class:`~tasks.quality.FleetReference` of a chain; with ``drives`` (speed traces [m/s]) also
     the median of their drivability figures."""
     rows = np.repeat(np.arange(tpm.n_states, dtype=np.int64), np.diff(tpm.indptr))
-    visited = np.union1d(np.unique(rows), np.unique(tpm.indices)).astype(np.int64)
-    transitions = np.unique(rows * tpm.n_states + tpm.indices.astype(np.int64))
-    occ = tpm.occupancy().astype(float)
-    live = np.flatnonzero(occ > 0)
-    v, a, w = tpm.speed_of(live), tpm.accel_of(live), occ[live]
+    cols = tpm.indices.astype(np.int64)
+    n = int(tpm.n_speed)
+    si, sj = tpm.speed_bin_of(rows), tpm.speed_bin_of(cols)
+    pairs = np.unique(si * n + sj)
+    triples = two_step_speed_triples(tpm, rows, cols, n)
+    # the fleet's (v, a) samples as the cycles' are measured: speed on the grid, forward difference to the next
+    v = tpm.speed_of(rows)
+    a, w = (tpm.speed_of(cols) - v) / dt_s, tpm.counts.astype(float)
     med = None
     if drives is not None:
         figs = [drivability(d, dt_s) for d in drives if np.asarray(d).size > 2 and np.asarray(d).sum() > 0]
@@ -41,6 +46,20 @@ def fleet_reference(tpm: TransitionMatrix, name: str | None = None,
             med = {k: float(np.median([f[k] for f in figs])) for k in figs[0]}
             med["drives"] = float(len(figs))
     return FleetReference(name=name or str(tpm.meta.get("category", "fleet")), speed_bin_mps=tpm.speed_bin_mps,
-                          accel_bin_mps2=tpm.accel_bin_mps2, accel_offset=tpm.accel_offset, n_speed=tpm.n_speed,
-                          n_accel=tpm.n_accel, visited=visited, transitions=transitions, safd=safd(v, a, w),
+                          n_speed=n, pairs=pairs, triples=triples, safd=safd(v, a, w),
                           p99_speed_mps=weighted_percentile(v, w, 0.99), drivability=med)
+
+
+def two_step_speed_triples(tpm: TransitionMatrix, rows: np.ndarray, cols: np.ndarray, n: int) -> np.ndarray:
+    """Sorted codes (i(s) · n + i(s′)) · n + i(s″) of every two-step path s → s′ → s″ of the chain."""
+    # per middle state s′: the distinct speed bins it is entered from and left to
+    into = np.unique(cols * n + tpm.speed_bin_of(rows))  # (s′, i(s)) pairs
+    out = np.unique(rows * n + tpm.speed_bin_of(cols))  # (s′, i(s″)) pairs
+    mid_in, i_prev = into // n, into % n
+    mid_out, i_next = out // n, out % n
+    start = np.searchsorted(mid_out, mid_in, side="left")
+    stop = np.searchsorted(mid_out, mid_in, side="right")
+    reps = stop - start
+    base = np.repeat((i_prev * n + tpm.speed_bin_of(mid_in)) * n, reps)
+    idx = np.concatenate([np.arange(a, b) for a, b in zip(start, stop)]) if reps.sum() else np.zeros(0, np.int64)
+    return np.unique(base + i_next[idx])
