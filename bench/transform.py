@@ -161,6 +161,37 @@ def max_erecup_at_4kw():
     return power_measures(VEH, vv)["e_recup_j"], e0, s.stats()["return_status"], rep.ok
 
 
+def objectives_side_by_side(quick: bool, repeats: int = 3) -> list[float]:
+    """Issue 33: the new default objective (smooth, with its guards) against the old one (change) on every
+    instance, interleaved in this process; the median of ``repeats`` solves each, and their ratio."""
+    from tasks.quality import change
+
+    hdr = (f"{'instance':40s} {'smooth s':>8s} {'change s':>8s} {'ratio':>6s} {'attempts':>8s} {'max|dev|':>9s} "
+           f"{'‖Δ²v‖² ×':>8s} {'(change)':>8s}  guards")
+    print(hdr)
+    print("-" * len(hdr))
+    ratios = []
+    for name, c, t, ins in instances(quick):
+        times: dict[str, list[float]] = {"smooth": [], "change": []}
+        res = {}
+        for _ in range(repeats):
+            for obj in ("smooth", "change"):
+                t0 = time.perf_counter()
+                res[obj] = transform(c, t, VEH, inserts=ins, options={"cost": obj})
+                times[obj].append(time.perf_counter() - t0)
+        ts, tc = float(np.median(times["smooth"])), float(np.median(times["change"]))
+        ratios.append(ts / tc)
+        g = res["smooth"].extra.get("guards") or {}
+        jr = {k: change(VEH, c.speed_mps, r.cycle.speed_mps)["jerk_ratio"] for k, r in res.items()}
+        print(f"{name:40s} {ts:8.2f} {tc:8.2f} {ts / tc:6.2f} {g.get('attempts', '-')!s:>8s} "
+              f"{res['smooth'].check.max_abs_rel_dev:9.1e} {jr['smooth']:8.2f} {jr['change']:8.2f}  "
+              f"braking {str(g.get('braking', '-')).split(':')[0]}, peak {str(g.get('peak', '-')).split(':')[0]}",
+              flush=True)
+    print(f"new default / old default solve time: median {np.median(ratios):.2f}, max {max(ratios):.2f} "
+          f"(medians of {repeats} interleaved solves per instance)")
+    return ratios
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="the small instance and P1 only")
@@ -170,7 +201,12 @@ def main(argv=None) -> int:
                     help="time budget of SLSQP on the small instance, which it can finish [s]")
     ap.add_argument("--baseline-iter", type=int, default=200, help="SLSQP iteration cap")
     ap.add_argument("--plots", type=Path, default=ROOT / "out" / "transform", help="folder for the plots")
+    ap.add_argument("--objectives-only", action="store_true",
+                    help="only the new default objective against the old one (no SLSQP baseline)")
     args = ap.parse_args(argv)
+    objectives_side_by_side(args.quick)
+    if args.objectives_only:
+        return 0
     budget = args.baseline_s
     args.plots.mkdir(parents=True, exist_ok=True)
     hdr = (f"{'instance':40s} {'n_free':>6s} {'ipopt it':>8s} {'ours s':>7s} {'cpu s':>6s} {'max|dev|':>9s} "
