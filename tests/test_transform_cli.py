@@ -65,7 +65,11 @@ def test_ipopt_infeasibility_is_a_typed_error_too(tmp_path, capsys):
     out = tmp_path / "never.parquet"
     code, doc = run_json(capsys, ["transform", "nedc-1220", "--beta", "0.9995", "--out", str(out)])
     assert code == 3 and not out.exists()
-    assert doc["error"] == "InfeasibleTargetError" and "IPOPT" in doc["message"]
+    # the default objective's last (unguarded) attempt may stop at its iteration limit rather than prove it
+    assert doc["error"] in ("InfeasibleTargetError", "SolverError") and "β′" in doc["message"]
+    code, doc = run_json(capsys, ["transform", "nedc-1220", "--beta", "0.9995", "--objective", "change",
+                                  "--out", str(out)])
+    assert code == 3 and doc["error"] == "InfeasibleTargetError" and "IPOPT" in doc["message"]
 
 
 def test_mismatched_insert_and_at_is_an_input_error(tmp_path, capsys):

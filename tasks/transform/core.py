@@ -309,7 +309,9 @@ def _raise_for_nlp(p: Problem, sol: Any, rep: CheckReport, bad_fixed: Any) -> No
                                     reason=reason, solver_status=sol.status)
     detail = []
     if not rep.targets_met:
-        detail.append(f"max |relative deviation| {rep.max_abs_rel_dev:.2e} > {p.options.tol:g}")
+        worst = max(rep.rel_dev, key=lambda k: abs(rep.rel_dev[k])) if rep.rel_dev else None
+        detail.append(f"max |relative deviation| {rep.max_abs_rel_dev:.2e} > {p.options.tol:g}"
+                      + (f" (on {SYMBOL.get(worst, worst)})" if worst else ""))
     if not rep.modes_kept:
         detail.append(f"{len(rep.mode_violations)} samples changed mode ({describe_mode_violations(p, sol.v)})")
     if not rep.a_max_ok:
