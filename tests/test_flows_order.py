@@ -441,3 +441,38 @@ def test_an_order_and_generate_for_the_same_vehicle_and_rule_on_alpha_use_the_sa
     ids_sha = load_tpm(wh, doc["tpm_id"]).meta["drive_ids_sha256"]
     assert ids_sha == _hl.sha256("\n".join(members["passat-2009"]).encode()).hexdigest()[:16]
     assert order_tpm["n_drives"] == len(members["passat-2009"])
+
+
+def test_an_order_with_a_peak_speed_bound_no_equivalent_meets_fails_and_names_the_bound(ci_run, tmp_path):
+    """Issue 33: a candidate whose equivalent breaks a quality bound is replaced like a failed transformation;
+    when none meets it, the order fails and the report says which bound and why."""
+    from equicycle.errors import OrderFailedError
+    from flows.ci_sample import CI_ORDER
+    from flows.order import cycle_order
+    from tasks.order.plan import TRANSFORM_ATTEMPTS
+
+    order = CI_ORDER | {"order_id": "too-slow", "n_cycles": 1, "rig": {"target": "none"},
+                        "quality": {"max_peak_speed_kmh": 20.0}}
+    with pytest.raises(OrderFailedError):
+        cycle_order(order, warehouse=ci_run["warehouse"], out=str(tmp_path))
+    out = tmp_path / "too-slow"
+    attempts = read_manifest(out)["cycles"][0]["attempts"]
+    assert len(attempts) == TRANSFORM_ATTEMPTS
+    assert all(a["status"] == "QualityBoundError" and "peak speed" in a["error"] for a in attempts)
+    doc = json.loads((out / "report.json").read_text())
+    assert doc["passed"] is False and doc["meta"]["quality_bounds"] == {"max_peak_speed_kmh": 20.0}
+    assert "7. Cycle quality" in (out / "report.html").read_text()
+
+
+def test_an_order_with_quality_bounds_it_meets_reports_them_held(ci_run, tmp_path):
+    from flows.ci_sample import CI_ORDER
+    from flows.order import cycle_order
+
+    order = CI_ORDER | {"order_id": "bounded", "n_cycles": 1, "rig": {"target": "none"},
+                        "quality": {"max_peak_speed_kmh": 250.0, "max_unseen_transition_share": 1.0}}
+    res = cycle_order(order, warehouse=ci_run["warehouse"], out=str(tmp_path))
+    doc = json.loads((Path(res["out_dir"]) / "report.json").read_text())
+    q = doc["cycles"][0]["quality"]
+    assert doc["passed"] and all(b["held"] for b in q["bounds"]) and len(q["bounds"]) == 2
+    assert q["realism"]["unseen_state_share"] >= 0 and q["input_realism"]["unseen_state_share"] == 0.0
+    assert q["fleet_drivability"]["drives"] > 0

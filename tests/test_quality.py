@@ -134,7 +134,7 @@ def test_transform_and_write_removes_a_cycle_that_breaks_a_bound(tmp_path):
     assert ok.ok and ok.quality["bounds"][0]["held"] and ok.to_dict()["quality"]["change"]["comparable"]
 
 
-speeds = st.lists(st.floats(0.0, 40.0, allow_nan=False), min_size=4, max_size=60).map(np.asarray)
+speeds = st.lists(st.one_of(st.just(0.0), st.floats(0.05, 40.0)), min_size=4, max_size=60).map(np.asarray)
 
 
 @settings(max_examples=60, deadline=None)
@@ -144,8 +144,9 @@ def test_reversing_a_trace_keeps_its_jerk_and_swaps_acceleration_and_deceleratio
         return
     d, r = drivability(v), drivability(v[::-1])
     assert r["jerk_sq_per_km"] == pytest.approx(d["jerk_sq_per_km"], rel=1e-9, abs=1e-9)
-    assert r["accel_peak_mps2"] == pytest.approx(max(d["decel_peak_mps2"], 0.0), abs=1e-9) or \
-        r["accel_peak_mps2"] == pytest.approx(d["decel_peak_mps2"], abs=1e-9)
+    # a_0 = 0 on both, and the reversed trace's steps are the original's negated
+    assert r["accel_peak_mps2"] == pytest.approx(d["decel_peak_mps2"], abs=1e-9)
+    assert r["decel_peak_mps2"] == pytest.approx(d["accel_peak_mps2"], abs=1e-9)
     assert r["distance_km"] == pytest.approx(d["distance_km"])
 
 

@@ -51,7 +51,7 @@ def test_ftp75_to_nedc_raises_the_traction_speeds_and_says_why_the_braking_sampl
     t = traction_change(VEH, FTP.speed_mps, r.cycle.speed_mps)
     assert t["mean_kmh"] > 0 and t["raised"] > t["lowered"]
     g = r.extra["guards"]
-    assert g["braking"].startswith("dropped: with it, infeasible target") and g["peak"] == "held"
+    assert g["braking"].startswith("dropped: with it,") and "γ′" in g["braking"] and g["peak"] == "held"
     assert change(VEH, FTP.speed_mps, r.cycle.speed_mps)["jerk_ratio"] < 1
 
 

@@ -40,7 +40,7 @@ FloatArray = npt.NDArray[np.float64]
 
 METHODS = ("nlp", "three-step", "three-step-shape")
 #: iterations a guarded attempt gets before the next guard is dropped (the last attempt gets max_iter)
-GUARD_MAX_ITER = 150
+GUARD_MAX_ITER = 80
 #: a trace may end this far past its road (by distance) before the result says so [m]
 ROAD_END_SLACK_M = 10.0
 
@@ -221,6 +221,13 @@ def _guard_stages(p: Problem) -> list[tuple[bool, bool]]:
     return [s for i, s in enumerate(stages) if s not in stages[:i]]
 
 
+def _peak_decel(p: Problem) -> float:
+    """The input's largest deceleration (v_i − v_{i+1}) / Δt over the pairs that touch a free sample. [m/s²]"""
+    pair = p.free[:-1] | p.free[1:]
+    d = (p.v_start[:-1] - p.v_start[1:])[pair] / p.dt
+    return float(d.max()) + 1e-6 if d.size else 0.0
+
+
 def _solve_guarded(p: Problem, bad_fixed: Any) -> tuple[Any, dict[str, Any], float, float]:
     """Solve with the objective's guards (:meth:`Problem.guard_bounds`), dropping one guard at a time
     when the targets cannot be met with it; what held and why a guard was dropped goes into the result."""
@@ -230,6 +237,7 @@ def _solve_guarded(p: Problem, bad_fixed: Any) -> tuple[Any, dict[str, Any], flo
     if o.cost in GUARDED:
         info = {"braking_tol_kmh": None if o.braking_tol_mps is None else o.braking_tol_mps * KMH_PER_MPS,
                 "braking": "held" if stages[0][0] else "off", "peak_cap_kmh": float(p.v_start.max() * KMH_PER_MPS),
+                "decel_cap_mps2": _peak_decel(p),
                 "peak": "held" if stages[0][1] else "off", "attempts": 0}
     wall = cpu = 0.0
     if o.cost in GUARDED and "e_recup_j" in p.targets and o.braking_tol_mps is not None:
@@ -240,6 +248,10 @@ def _solve_guarded(p: Problem, bad_fixed: Any) -> tuple[Any, dict[str, Any], flo
         # a guarded attempt that cannot be met is let go after GUARD_MAX_ITER iterations (IPOPT may take
         # many more to prove infeasibility); the last attempt has the full budget
         p.options = o if last else replace(o, max_iter=min(o.max_iter, GUARD_MAX_ITER))
+        if brk:  # braking held: no deceleration beyond the input's into it (no spike-and-brake)
+            d_in = _peak_decel(p)
+            p.options = replace(p.options, decel_max_mps2=d_in if o.decel_max_mps2 is None
+                                else min(o.decel_max_mps2, d_in))
         sol = solve_nlp(p)
         p.options = o
         wall, cpu = wall + sol.solve_s + sol.build_s, cpu + sol.cpu_s

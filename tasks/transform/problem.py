@@ -82,7 +82,8 @@ COST_ALIASES = {"jerk": "paper-d", "jerk-change": "change"}
 #: what each objective minimises and what it trades (the CLI's --objective help and the docs)
 OBJECTIVES = {
     "smooth": "‖Δ²v‖² + λ Σ(v − v₀)² (λ = 3·10⁻² s⁻⁴ by default), with the braking samples held within "
-              "±braking_tol of the input and no free sample above the input's peak, each bound dropped only "
+              "±braking_tol of the input (no deceleration beyond its hardest) and no free sample above the "
+              "input's peak, each bound dropped only "
               "when the targets cannot be met with it (said in the result): smoother than the input, near it",
     "near": "Σ(v − v₀)², the same two bounds as smooth: the nearest equivalent trace; keeps the input's shape "
             "but adds kinks where the change starts and stops (rougher than the input)",
@@ -179,11 +180,12 @@ class TransformOptions:
         counterpart of stopping early from it.
     deviation_weight : λ of the Σ(v − v_start)² term [1/s⁴]; ``None`` takes the objective's
         default (:data:`DEFAULT_DEVIATION_WEIGHT`).
-    braking_tol_mps : ``smooth``/``near``: every braking sample stays within this of the input,
-        unless the targets cannot be met so (then it is dropped and the result says why); ``None``
-        never holds them. [m/s]
-    peak_cap : ``smooth``/``near``: no free sample above the input's peak (its inserts included),
-        unless the targets cannot be met so (then it is dropped and the result says why).
+    braking_tol_mps : ``smooth``/``near``: every braking sample stays within this of the input, and no
+        step decelerates harder than the input's hardest (a traction run that must end at a held braking
+        speed may not spike and brake), unless the targets cannot be met so (then both are dropped and
+        the result says why); ``None`` never holds them. [m/s]
+    peak_cap : ``smooth``/``near``: no free sample above the input's peak (its inserts included), unless
+        the targets cannot be met so (then it is dropped and the result says why).
     """
 
     margin_mps: float = 1e-4
