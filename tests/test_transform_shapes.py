@@ -33,26 +33,37 @@ def nedc_to_ftp():
     return transform(NEDC, targets_from_cycle(FTP, VEH), VEH)
 
 
-def test_nedc_to_ftp75_lowers_every_traction_speed_keeps_the_peak_and_is_smoother(nedc_to_ftp):
+def test_nedc_to_ftp75_lowers_the_traction_speeds_keeps_the_peak_and_is_smoother(nedc_to_ftp):
     r = nedc_to_ftp
     _exact(r)
     t = traction_change(VEH, NEDC.speed_mps, r.cycle.speed_mps)
-    assert t["lowered"] == t["samples"] and t["mean_kmh"] < -10
+    assert t["lowered"] > 0.9 * t["samples"] and t["mean_kmh"] < -10
     assert r.cycle.speed_mps.max() <= NEDC.speed_mps.max() + 1e-9
     c = change(VEH, NEDC.speed_mps, r.cycle.speed_mps)
-    assert c["jerk_ratio"] < 0.8
-    assert c["braking_dv_max_kmh"] <= 0.5 + 1e-6  # the braking samples held within ±0.5 km/h
-    assert r.extra["guards"]["braking"] == "held" and r.extra["guards"]["peak"] == "held"
+    assert c["jerk_ratio"] < 0.9
+    # weighted ×10, the braking samples move far less than the traction ones
+    assert abs(c["per_mode"]["braking"]["mean_change_kmh"]) < abs(c["per_mode"]["traction"]["mean_change_kmh"]) / 2
+    assert r.extra["guards"]["braking"] == "off" and r.extra["guards"]["peak"] == "held"
 
 
-def test_ftp75_to_nedc_raises_the_traction_speeds_and_says_why_the_braking_samples_moved():
+def test_ftp75_to_nedc_raises_the_traction_speeds_under_ftp75s_peak():
     r = transform(FTP, ABG, VEH)
     _exact(r)
     t = traction_change(VEH, FTP.speed_mps, r.cycle.speed_mps)
-    assert t["mean_kmh"] > 0 and t["raised"] > t["lowered"]
-    g = r.extra["guards"]
-    assert g["braking"].startswith("dropped: with it,") and "γ′" in g["braking"] and g["peak"] == "held"
-    assert change(VEH, FTP.speed_mps, r.cycle.speed_mps)["jerk_ratio"] < 1
+    assert t["mean_kmh"] > 0 and t["raised"] > 2 * t["lowered"]
+    assert r.extra["guards"]["peak"] == "held" and r.cycle.speed_mps.max() <= FTP.speed_mps.max() + 1e-9
+
+
+def test_a_braking_band_holds_where_it_can_and_says_why_where_it_cannot():
+    band = {"braking_tol_mps": 0.5 * KMH}
+    r = transform(NEDC, targets_from_cycle(FTP, VEH), VEH, options=band)
+    _exact(r)
+    assert r.extra["guards"]["braking"] == "held"
+    assert change(VEH, NEDC.speed_mps, r.cycle.speed_mps)["braking_dv_max_kmh"] <= 0.5 + 1e-6
+    r = transform(FTP, ABG, VEH, options=band)
+    _exact(r)
+    g = r.extra["guards"]["braking"]
+    assert g.startswith("dropped: with it,") and "γ′" in g
 
 
 def test_p1_keeps_the_insert_and_is_smoother_but_its_distance_falls_with_the_default_objective():

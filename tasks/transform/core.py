@@ -237,7 +237,7 @@ def _solve_guarded(p: Problem, bad_fixed: Any) -> tuple[Any, dict[str, Any], flo
     if o.cost in GUARDED:
         info = {"braking_tol_kmh": None if o.braking_tol_mps is None else o.braking_tol_mps * KMH_PER_MPS,
                 "braking": "held" if stages[0][0] else "off", "peak_cap_kmh": float(p.v_start.max() * KMH_PER_MPS),
-                "decel_cap_mps2": _peak_decel(p),
+                "decel_cap_mps2": _peak_decel(p), "braking_weight": o.braking_weight,
                 "peak": "held" if stages[0][1] else "off", "attempts": 0}
     wall = cpu = 0.0
     if o.cost in GUARDED and "e_recup_j" in p.targets and o.braking_tol_mps is not None:

@@ -50,7 +50,7 @@ import numpy as np
 import numpy.typing as npt
 
 from equicycle.errors import InputError
-from equicycle.units import KMH, KMH_PER_MPS
+from equicycle.units import KMH_PER_MPS
 from tasks.cycles import Cycle
 from tasks.grade import distance_m, grade_at_distance, grade_force_n, is_symbolic, sin_theta
 from tasks.vehicle import (
@@ -81,11 +81,11 @@ COSTS = ("smooth", "near", "change", "paper-d", "paper-d-budget")
 COST_ALIASES = {"jerk": "paper-d", "jerk-change": "change"}
 #: what each objective minimises and what it trades (the CLI's --objective help and the docs)
 OBJECTIVES = {
-    "smooth": "‖Δ²v‖² + λ Σ(v − v₀)² (λ = 3·10⁻² s⁻⁴ by default), with the braking samples held within "
-              "±braking_tol of the input (no deceleration beyond its hardest) and no free sample above the "
-              "input's peak, each bound dropped only "
-              "when the targets cannot be met with it (said in the result): smoother than the input, near it",
-    "near": "Σ(v − v₀)², the same two bounds as smooth: the nearest equivalent trace; keeps the input's shape "
+    "smooth": "‖Δ²v‖² + λ Σ w_i (v − v₀)² (λ = 3·10⁻² s⁻⁴, w = 10 on braking samples, 1 elsewhere), no free "
+              "sample above the input's peak unless the targets cannot be met so (said in the result); "
+              "optionally braking samples held within ±braking_tol: smoother than the input, near it, the "
+              "change in the traction speeds",
+    "near": "Σ w_i (v − v₀)², the same weights and guards as smooth: the nearest equivalent trace; keeps the input's shape "
             "but adds kinks where the change starts and stops (rougher than the input)",
     "change": "‖Δ²(v − v₀)‖² + 10⁻³ Σ(v − v₀)² (the default before issue 33): a smooth change, no bounds; "
               "may raise traction speeds above the input's peak",
@@ -186,6 +186,11 @@ class TransformOptions:
         the result says why); ``None`` never holds them. [m/s]
     peak_cap : ``smooth``/``near``: no free sample above the input's peak (its inserts included), unless
         the targets cannot be met so (then it is dropped and the result says why).
+    braking_weight : ``smooth``/``near``: weight of a braking sample's (v − v₀)² against a traction
+        sample's (default 10): the change goes into the traction speeds, as paper C's method puts it, and
+        the braking samples move only as far as the targets need. (A hard band, ``braking_tol_mps``, is
+        an option, not the default: holding the braking speeds forces every traction run to end at them,
+        and on the demo's urban candidates that made traces up to 4.5 × rougher, with 73 km/h changes.)
     """
 
     margin_mps: float = 1e-4
@@ -198,8 +203,9 @@ class TransformOptions:
     three_step_iter: int = 200
     cost: str = "smooth"
     deviation_weight: float | None = None
-    braking_tol_mps: float | None = 0.5 * KMH
+    braking_tol_mps: float | None = None
     peak_cap: bool = True
+    braking_weight: float = 10.0
 
     def __post_init__(self) -> None:
         """Every number finite and in range, named in the message (a NaN must not reach IPOPT)."""
@@ -208,7 +214,8 @@ class TransformOptions:
                   ("max_iter", self.max_iter, 1.0, False), ("max_cpu_s", self.max_cpu_s, 0.0, True),
                   ("three_step_iter", self.three_step_iter, 1.0, False),
                   ("deviation_weight", self.deviation_weight, 0.0, False),
-                  ("braking_tol_mps", self.braking_tol_mps, 0.0, False))
+                  ("braking_tol_mps", self.braking_tol_mps, 0.0, False),
+                  ("braking_weight", self.braking_weight, 0.0, True))
         for name, val, lo, strict in checks:
             if val is None and name in ("decel_max_mps2", "deviation_weight", "braking_tol_mps"):
                 continue
@@ -360,8 +367,16 @@ class Problem:
             f = ops.sum(d2 * d2)
         if o.lam:
             d = v - self.v_start
-            f = f + o.lam * ops.sum(d * d)
+            w = self.deviation_weights()
+            f = f + o.lam * ops.sum((d * d) if w is None else (CA.DM(w) if ops is CA else w) * d * d)
         return f
+
+    def deviation_weights(self) -> FloatArray | None:
+        """Per-sample weights of Σ(v − v₀)²: ``braking_weight`` on the braking samples, 1 elsewhere (None: all 1)."""
+        bw = self.options.braking_weight
+        if bw == 1.0 or self.options.cost not in GUARDED:
+            return None
+        return np.where(self.want == BRAKING, bw, 1.0)
 
     def guard_bounds(self, braking: bool, peak: bool) -> tuple[FloatArray, FloatArray]:
         """Lower and upper bounds of the free samples with the guards asked for: the braking samples

@@ -45,9 +45,13 @@ def transform_cmd(
     deviation_weight: Optional[float] = typer.Option(None, "--deviation-weight",
                                                      help="λ of Σ(v − v_start)² in the objective [1/s⁴] "
                                                           "(default: the objective's own)"),
-    braking_tol_kmh: Optional[float] = typer.Option(0.5, "--braking-tol-kmh",
-                                                    help="smooth/near: braking samples within this of the "
-                                                         "input unless the targets cannot be met so [km/h]"),
+    braking_tol_kmh: Optional[float] = typer.Option(None, "--braking-tol-kmh",
+                                                    help="smooth/near: hold the braking samples within this "
+                                                         "of the input unless the targets cannot be met so "
+                                                         "[km/h] (default: not held, weighted ×10)"),
+    braking_weight: float = typer.Option(10.0, "--braking-weight",
+                                         help="smooth/near: weight of a braking sample's change against a "
+                                              "traction sample's"),
     peak_cap: bool = typer.Option(True, "--peak-cap/--no-peak-cap",
                                   help="smooth/near: no sample above the input's peak unless the targets "
                                        "cannot be met so"),
@@ -84,7 +88,7 @@ def transform_cmd(
             targets[k] = float(val)
     inserts = [(read_cycle(f).speed_mps, float(t)) for f, t in zip(insert, at)]
     opts = TransformOptions(v_max_mps=v_max_kmh * KMH, decel_max_mps2=decel_max, cost=cost,
-                            deviation_weight=deviation_weight, peak_cap=peak_cap,
+                            deviation_weight=deviation_weight, peak_cap=peak_cap, braking_weight=braking_weight,
                             braking_tol_mps=None if braking_tol_kmh is None else braking_tol_kmh * KMH)
     if out_format == "parquet":
         done = transform_and_write(c, targets, veh, out, inserts=inserts, method=method, options=opts)
@@ -131,7 +135,7 @@ def _print_quality(done: object) -> None:
     g = done.result.extra.get("guards") or {}
     for key, what in (("braking", f"braking samples within ±{g.get('braking_tol_kmh') or 0:g} km/h"),
                       ("peak", f"no sample above the input's peak {g.get('peak_cap_kmh', 0):.1f} km/h")):
-        if key in g:
+        if key in g and not (key == "braking" and g.get("braking_tol_kmh") is None):
             console.print(f"{what}: {g[key]}", soft_wrap=True)
 
 
