@@ -244,8 +244,18 @@ def _shapes(ctx: Context, veh: Any, nedc: Any, ftp: Any, abg: dict[str, float], 
            S.smoother_row("§6.2 NEDC → FTP-75 (Fig. 4)", S.Q_NEDC_SMOOTH, veh, n_src.speed_mps, n_res.cycle.speed_mps,
                           files=n_files)]
     if "fig5_pair" in ctx.notes:
-        cand, eq, files = ctx.notes.pop("fig5_pair")
+        cand, eq, files = ctx.notes["fig5_pair"]
         out.append(S.smoother_row("§6.2 Fig. 5", S.Q_FIG5_SMOOTH, veh, cand.speed_mps, eq.cycle.speed_mps, files))
+    ref = S.mixed_fleet(ctx.notes["fleet"], veh, ctx.notes["mixed_tpm"]) if "mixed_tpm" in ctx.notes else None
+    pairs = [("P1 (NEDC + insert)", nedc.speed_mps, p1.cycle.speed_mps),
+             ("P2 FTP-75 → NEDC", f_src.speed_mps, f_res.cycle.speed_mps),
+             ("P2 NEDC → FTP-75", n_src.speed_mps, n_res.cycle.speed_mps)]
+    if "fig5_pair" in ctx.notes:
+        c5, e5, _ = ctx.notes["fig5_pair"]
+        pairs.append(("Fig. 5 equivalent", c5.speed_mps, e5.cycle.speed_mps))
+    ctx.tables["D-quality"] = (S.quality_table(veh, pairs, ref), "Paper D's delivered cycles, cycle quality "
+                               "(tasks.quality; docs: quality): each figure of the cycle, its input's in "
+                               "brackets, against the sample fleet's Mixed category (its median drive first)")
     table, cycles = S.objective_table(veh, instances)
     if ("NEDC → FTP-75", "paper-d-budget") in cycles and ("NEDC → FTP-75", "paper-d") in cycles:
         ctx.figures["D4"] = (F.png(F.trace, nedc, n_res.cycle, "NEDC → equivalent to FTP-75, by objective",
@@ -266,6 +276,8 @@ def _shapes(ctx: Context, veh: Any, nedc: Any, ftp: Any, abg: dict[str, float], 
                           f"{c['mean pos. [km/h]']} km/h (NEDC: 11.03 km, 44.8 km/h)", "does not hold",
                           "a crawl meets α, β, γ and every mode: plain ‖v̈‖² is smallest for a slow, flat trace, so "
                           "its optimum is not the paper's shape; the paper's is the early iterate (rows below)"))
+    ctx.notes.pop("fig5_pair", None)
+    ctx.notes.pop("mixed_tpm", None)
     return [Row(**d) for d in out + budget]
 
 
@@ -279,6 +291,7 @@ def _fig5(quick: bool, ctx: Context, veh: Any, nedc: Any, abg: dict[str, float],
 
     wh = ctx.notes["fleet"]
     tpm = stage_tpm(wh, "mixed", vehicle=veh).tpm
+    ctx.notes["mixed_tpm"] = tpm
     want = (332.0, 0.855, 0.111)
     gen = generate_candidates(tpm, want, veh, psi=(0.02, 0.01, 0.05), duration_s=1000.0, n=1, seed=5,
                               time_budget_s=20.0, partial_ok=True)

@@ -177,3 +177,44 @@ def budget_rows(veh: Any, instances: list[tuple[str, Any, dict[str, float], list
             "solve stays a near-copy with residuals of the paper's order (10⁻⁵…10⁻² %), the converged one is a crawl",
             kind="qualitative", tol="near-copy vs crawl"))
     return out, p1_x
+
+
+def mixed_fleet(wh: Any, veh: Any, tpm: Any) -> Any:
+    """The sample fleet's Mixed category as the fleet reference: its chain, and its drives' median figures."""
+    from tasks.categorise import categorise
+    from tasks.markov.quality_ref import fleet_reference
+
+    members = categorise(wh, None, None, veh, categories=["mixed"])["mixed"]
+    speeds = [sp for _, sp in wh.iter_drive_speeds(None, drive_ids=members)]
+    return fleet_reference(tpm, "mixed (sample fleet)", drives=speeds)
+
+
+QUALITY_COLUMNS = (("jerk_sq_per_km", "‖Δ²v‖²/km [(m/s)²/km]", 2), ("jerk_rms_mps3", "RMS jerk [m/s³]", 3),
+                   ("accel_peak_mps2", "peak acc. [m/s²]", 2), ("decel_peak_mps2", "peak dec. [m/s²]", 2),
+                   ("sign_changes_per_km", "sign changes [1/km]", 2), ("rpa_mps2", "RPA [m/s²]", 3),
+                   ("peak_speed_kmh", "peak [km/h]", 1))
+
+
+def quality_table(veh: Any, pairs: list[tuple[str, Any, Any]], ref: Any | None) -> list[dict[str, Any]]:
+    """One row per cycle (and its input beside it, ``cycle (input)``), and the fleet's median drive first."""
+    from tasks.quality import quality, realism
+
+    rows = []
+    if ref is not None and ref.drivability:
+        d = ref.drivability
+        rows.append({"cycle": f"fleet: {ref.name}, median of {int(d['drives'])} drives",
+                     **{lab: f"{d[k]:.{n}f}" for k, lab, n in QUALITY_COLUMNS},
+                     "unseen states / transitions [%]": "0 / 0", "SAFD Hellinger [-]": "0"})
+    for name, src, out in pairs:
+        q = quality(veh, out, v_input=src, ref=ref)
+        d, di = q["drivability"], q["input_drivability"]
+        row = {"cycle": name, **{lab: f"{d[k]:.{n}f} ({di[k]:.{n}f})" for k, lab, n in QUALITY_COLUMNS}}
+        if ref is not None:
+            r, ri = q["realism"], realism(ref, src)
+            row["unseen states / transitions [%]"] = (f"{100 * r['unseen_state_share']:.1f} / "
+                                                      f"{100 * r['unseen_transition_share']:.1f} "
+                                                      f"({100 * ri['unseen_state_share']:.1f} / "
+                                                      f"{100 * ri['unseen_transition_share']:.1f})")
+            row["SAFD Hellinger [-]"] = f"{r['safd_hellinger']:.3f} ({ri['safd_hellinger']:.3f})"
+        rows.append(row)
+    return rows
