@@ -82,7 +82,7 @@ def main() -> None:
     print("zero impairment: trace identical to the baseline, bit for bit")
     print(f"load average after the runs: {_load()}")
     if a.study != "none":
-        from tasks.rig.link_study import link_study
+        from tasks.studies.link import link_study
 
         t0 = time.perf_counter()
         s = link_study(quick=a.study == "quick", workers=a.workers)

@@ -121,7 +121,7 @@ def bench_udp(direct: dict) -> None:
 
 
 def bench_study(n: int, duration_s: float, seed: int) -> None:
-    from tasks.rig.fuel_study import fuel_study, generate_study_cycles
+    from tasks.studies.fuel_mtf import fuel_study, generate_study_cycles
 
     t0 = time.perf_counter()
     cycles, src = generate_study_cycles(n, seed=seed, duration_s=duration_s)
@@ -143,7 +143,7 @@ def bench_fastsim(study_points: int = 7) -> None:
     """FASTSim's validated 2012 Ford Fusion beside the simulated rig's car (paper-d, our hand-written
     engine map) on NEDC, FTP-75 and WLTC, in l/100 km; then the recuperation study's wall time."""
     from tasks.rig.fastsim_backend import run_fastsim
-    from tasks.rig.recuperation_study import recuperation_study
+    from tasks.studies.recuperation import recuperation_study
 
     run_fastsim(library_cycle("nedc"), "2012 Ford Fusion")  # warm-up: FASTSim's import and the mapping's probe
     for name in ("nedc", "ftp75", "wltc-3b"):

@@ -1,4 +1,4 @@
-"""`equicycle study recuperation` (tasks/rig/recuperation_study.py): P3 sweep of E_recup at the
+"""`equicycle study recuperation` (tasks/studies/recuperation.py): P3 sweep of E_recup at the
 reference's α, β, γ, each point driven on a BEV, an HEV and a conventional car by FASTSim."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ pytest.importorskip("fastsim")
 from equicycle.cli.app import main  # noqa: E402
 from tasks.cycles import read_cycle, resolve_cycle  # noqa: E402
 from tasks.measures import measure  # noqa: E402
-from tasks.rig.recuperation_study import recuperation_section_html, recuperation_study, sweep_fractions  # noqa: E402
+from tasks.studies.recuperation import recuperation_section_html, recuperation_study, sweep_fractions  # noqa: E402
 from tasks.vehicle import load_vehicle  # noqa: E402
 
 

@@ -249,7 +249,7 @@ def _tiny(tmp_path):
 
 
 def test_the_study_table_is_the_same_for_the_same_seed_on_any_number_of_workers(tmp_path):
-    from tasks.rig.link_study import link_study
+    from tasks.studies.link import link_study
 
     kw = dict(cycles=_tiny(tmp_path), delays_ms=(0.0, 20.0), losses_pct=(0.0, 5.0), seeds=(0, 1),
               drivers=("none", "smith"))

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from equicycle.errors import InputError
-from tasks.rig.fuel_study import fuel_study, generate_study_cycles, regress
 from tasks.rig.params import RigParams
+from tasks.studies.fuel_mtf import fuel_study, generate_study_cycles, regress
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 CMAP = SHARED / "data" / "real_world" / "cmap_subset"

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +29,15 @@ import numpy as np
 
 from equicycle.units import KMH, KMH_PER_MPS
 from tasks.reproduce import figures as F
-from tasks.reproduce.data import Delivery
+from tasks.reproduce.row import (  # noqa: F401  (re-exported: `from tasks.reproduce.rows import Row` keeps working)
+    RESTATED_ISSUE,
+    RESTATED_METHOD,
+    TITLE_B,
+    TITLE_LINK,
+    TITLE_RECUPERATION,
+    Context,
+    Row,
+)
 
 PAPER_D_VEHICLE = "paper-d"
 
@@ -46,48 +53,6 @@ Q_C54 = ('step 1: "the speed points within the traction regions are altered iter
 Q_C_LONGER = '"the distance is somewhat higher in EqDC_mixed"'
 Q_D_FIG5 = '"(332.0, 0.855, 0.111)"'
 Q_D_P1_INEQ = '"1220 … additional 1220", then 2400'
-RESTATED_METHOD = "number as restated in METHOD.md {}"
-RESTATED_ISSUE = "number as restated in issue 21 ({})"
-
-
-@dataclass
-class Row:
-    """One reproduced quantity beside the paper's."""
-
-    paper: str
-    item: str  # the place: section, table or figure
-    quantity: str
-    paper_value: Any
-    quote: str  # the paper's wording verbatim, or where the number is restated
-    ours: Any
-    tolerance: str
-    kind: str  # tight | differs | qualitative | measured
-    why: str
-    verdict: str  # pass | fails | differs | holds | does not hold | measured
-    files: list[str] = field(default_factory=list)
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-
-@dataclass
-class Context:
-    out: Path
-    figures: dict[str, tuple[bytes, str]] = field(default_factory=dict)
-    tables: dict[str, tuple[list[dict[str, Any]], str]] = field(default_factory=dict)
-    data: Delivery | None = None
-    notes: dict[str, Any] = field(default_factory=dict)
-    #: a section's own HTML (its tables and figures), placed after its rows; keyed by the section's title
-    section_html: dict[str, str] = field(default_factory=dict)
-    #: work already under way in a process of its own (:class:`tasks.reproduce.step.Lane`: ``.get()``), keyed by
-    #: the section's title
-    pending: dict[str, Any] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        if self.data is None:
-            self.data = Delivery(self.out)
-
-
 def half_unit(printed: str) -> float:
     """Half a unit of the last printed digit of ``printed`` ("41.8" → 0.05, "333" → 0.5)."""
     s = printed.strip()
@@ -576,7 +541,7 @@ def paper_c(quick: bool, ctx: Context) -> list[Row]:
 def _fuel(quick: bool, ctx: Context, veh: Any) -> list[Row]:
     """Paper C §4's fuel study on the simulated rig, with a look at why the total MTF predicts here."""
     from tasks.categorise.step import stage_tpm
-    from tasks.rig.fuel_study import fuel_study, markov_study_cycles
+    from tasks.studies.fuel_mtf import fuel_study, markov_study_cycles
 
     wh = ctx.notes["fleet"]
     n = 16 if quick else 100  # as in the paper: cycles of the Short category's chain
@@ -710,24 +675,21 @@ def beyond_recuperation(quick: bool, ctx: Context) -> list[Row]:
 
 
 def paper_a(quick: bool, ctx: Context) -> list[Row]:
-    """Papers A and B: the laboratory's hub-dyno envelope (issue 29; tasks.rig.envelope_reproduce)."""
-    from tasks.rig.envelope_reproduce import paper_dyno_rows
+    """Papers A and B: the laboratory's hub-dyno envelope (issue 29; tasks.reproduce.dyno)."""
+    from tasks.reproduce.dyno import paper_dyno_rows
 
     return paper_dyno_rows(quick, ctx)
 
 
 def beyond_link(quick: bool, ctx: Context) -> list[Row]:
     """Beyond the papers: the outlook's delay and packet-loss study on the rig link (issue 26;
-    tasks.rig.link_study)."""
-    from tasks.rig.link_study import reproduce_rows
+    tasks.reproduce.beyond)."""
+    from tasks.reproduce.beyond import link as reproduce_rows
 
     pending = ctx.pending.pop(TITLE_LINK, None)
     return reproduce_rows(quick, ctx, TITLE_LINK, study=None if pending is None else pending.get())
 
 
-TITLE_RECUPERATION = "Beyond the papers — recuperation energy on electrified vehicles (outlook §1.5)"
-TITLE_LINK = "Beyond the papers — what delay can a rig link take? (outlook §1.5)"
-TITLE_B = "Paper B — the rig link"
 #: sections that measure time on the machine itself: run last, when no other section's work is running
 QUIET_SECTIONS = (TITLE_B,)
 SECTIONS: tuple[tuple[str, Callable[[bool, Context], list[Row]]], ...] = (

@@ -25,7 +25,7 @@ from typing import Any
 
 from equicycle.jsonable import jsonable
 from tasks.reproduce.rows import QUIET_SECTIONS, SECTIONS, TITLE_LINK, Context, Row, _fleet
-from tasks.rig.link_study import reproduce_study
+from tasks.studies.link import reproduce_study
 
 
 @dataclass

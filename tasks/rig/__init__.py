@@ -1,4 +1,4 @@
-"""The lab-rig stage: simulated chassis dyno / HIL rig, UDP rig link, drive quality, fuel study.
+"""The lab-rig stage: simulated chassis dyno / HIL rig, UDP rig link, drive quality.
 
 The stage's step is :func:`~tasks.rig.step.drive_and_record` (drive one cycle on a rig and record
 the run); its result type is :class:`~tasks.rig.step.RigResult`. The CLI (``equicycle rig run``),
@@ -12,10 +12,10 @@ Public API (METHOD §8–9)::
     make_rig(rig) -> Rig            # SimulatedRig, or UdpRig for a udp:// address
     UdpRig, RigServer               # the UDP link's client and server (docs/rig_protocol.md)
     store_run(run, warehouse=None)  # versioned Delta tables rig_runs / rig_traces (tasks.rig.store)
-    fuel_study(cycles, vehicle)     # paper C §4: fuel ~ MTF components vs total MTF (tasks.rig.fuel_study)
 
-``store_run`` and ``fuel_study`` stay in their modules (they pull in the warehouse and the
-plotting stack); the names above are exported here.
+``store_run`` stays in its module (it pulls in the warehouse); the names above are exported here.
+The studies that drive the rig (fuel against MTF, recuperation, the link study, the dyno envelope
+against paper B) are a layer above the stages: :mod:`tasks.studies`.
 """
 
 from tasks.rig.base import RigRun, cycle_sha256, drive

@@ -1,14 +1,16 @@
-"""``equicycle reproduce``'s rows and figure for the laboratory's hub-dyno envelope (papers A and B).
+"""The laboratory's hub-dyno envelope against paper B (papers A and B): the study behind reproduce's rows.
 
-:func:`paper_dyno_rows` is called by :func:`tasks.reproduce.rows.paper_a` (a small hook): the
-envelope in the default rig file against paper B's quoted values, paper B's vehicle (the
-``passat-2009`` preset) against METHOD §1's table, and paper B's figure — the envelope with the
-road load of a typical car and operating points (here: the road-load demand of NEDC, FTP-75 and
-WLTC 3b for ``passat-2009``; in the full run also NEDC driven on the simulated rig).
+:func:`run` compares the envelope in the default rig file with paper B's quoted values and paper B's
+vehicle (the ``passat-2009`` preset) with METHOD §1's table, checks the road-load demand of NEDC,
+FTP-75 and WLTC 3b for ``passat-2009`` against the envelope, and draws paper B's figure — the
+envelope with the road load of a typical car and operating points (in the full run also NEDC driven
+on the simulated rig). :func:`tasks.reproduce.dyno.paper_dyno_rows` turns its :class:`EnvelopeStudy`
+into the reproduce page's rows.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from typing import Any
 
 #: paper B's envelope per axle, as quoted (0–1000 rpm torque, 1000–2100 rpm power; 4WD 248 kW)
@@ -25,10 +27,27 @@ QUOTE = ("In the speed range 0-1000 rpm the dynamometer can deliver 1180 Nm of c
          "power is 124 kW and up to 230 kW momentarily can be exerted per axle.")
 
 
-def paper_dyno_rows(quick: bool, ctx: Any) -> list[Any]:
-    """The rows; the figure goes into ``ctx.figures["B-envelope"]``."""
+@dataclass
+class EnvelopeStudy:
+    """What :func:`run` found: the rig file's envelope and vehicle beside paper B's, the cycles' checks, the figure."""
+
+    ours: dict[str, float]               #: the default rig file's envelope, keys of :data:`PAPER_B`
+    momentary_max_s: float               #: how long the momentary band may last in a row [s] (an assumption)
+    continuous_total_4wd_kw: float       #: the continuous power of both axles on hub dynos [kW]
+    vehicle: dict[str, float]            #: the ``passat-2009`` preset, keys of :data:`PAPER_B_VEHICLE`
+    checks: list[Any]                    #: :class:`tasks.rig.envelope.EnvelopeCheck` of NEDC, FTP-75, WLTC 3b
+    png: bytes                           #: paper B's envelope figure
+    rig_runs: list[Any] = field(default_factory=list)  #: NEDC driven on the simulated rig (full run only)
+
+    @property
+    def fits_continuous(self) -> bool:
+        return all(c.fits_continuous for c in self.checks)
+
+
+def run(quick: bool) -> EnvelopeStudy:
+    """The study's step: the envelope and vehicle against paper B, the three cycles' road-load checks and the
+    figure (``quick``: without NEDC driven on the simulated rig)."""
     from tasks.cycles import library_cycle
-    from tasks.reproduce.rows import RESTATED_METHOD, Row
     from tasks.rig.envelope import Envelope, check_cycle
     from tasks.rig.envelope_plot import envelope_png
     from tasks.rig.params import load_rig_params
@@ -37,36 +56,11 @@ def paper_dyno_rows(quick: bool, ctx: Any) -> list[Any]:
     params = load_rig_params()  # data/rigs/default.yaml
     d = params.dyno
     ours = {k: getattr(d, k) for k in PAPER_B}
-    rows = [Row("B", "§ the laboratory's dynamometers", "per axle: T cont / mom [N m] to base rpm; P cont / mom [kW] "
-                "to max rpm; base / max rpm", " / ".join(f"{PAPER_B[k]:g}" for k in PAPER_B), QUOTE,
-                " / ".join(f"{ours[k]:g}" for k in PAPER_B), "= (exact)", "tight",
-                "the default rig file's dyno section; the simulated rig clips the axle torque at it; momentary may "
-                f"last {d.momentary_max_s:g} s in a row (an assumption: paper B gives no duration)",
-                "pass" if ours == PAPER_B else "fails"),
-            Row("B", "§ the laboratory's dynamometers", "4WD continuous power [kW]", "248", RESTATED_METHOD.format("§9")
-                + " and issue 29 (248 kW continuous for four-wheel drive)",
-                f"{Envelope(params.with_(dyno={'driven_axles': 2}).dyno).describe()['continuous_total_kw']:g}",
-                "= (exact)", "tight", "dyno.driven_axles: 2 (both axles on hub dynos)",
-                "pass" if Envelope(params.with_(dyno={"driven_axles": 2}).dyno).describe()["continuous_total_kw"] == 248
-                else "fails")]
+    total_4wd_kw = Envelope(params.with_(dyno={"driven_axles": 2}).dyno).describe()["continuous_total_kw"]
     veh = load_vehicle("passat-2009")
     got = {k: getattr(veh, k) for k in PAPER_B_VEHICLE}
-    rows.append(Row("B", "Table 1 (passat-2009)", "m, c_d, A_f, c_r, ρ_a, g, r_w",
-                    ", ".join(f"{v:g}" for v in PAPER_B_VEHICLE.values()), RESTATED_METHOD.format("§1"),
-                    ", ".join(f"{v:g}" for v in got.values()), "= (exact)", "tight",
-                    "the passat-2009 preset (VW Passat Ecofuel DSG, 110 kW)", "pass" if got == PAPER_B_VEHICLE else "fails"))
     cycles = [library_cycle(c) for c in ("nedc", "ftp75", "wltc-3b")]
     checks = [check_cycle(c, veh, params) for c in cycles]
-    fits = all(c.fits_continuous for c in checks)
-    rows.append(Row("B", "the envelope figure", "NEDC / FTP-75 / WLTC 3b with passat-2009: peak axle torque [N m] / "
-                    "power [kW] (road load)", "inside the continuous envelope",
-                    "the figure draws the envelope with the road-load power of a typical car and the operating points "
-                    "of three drivers (issue 29's summary of paper B's figure)",
-                    "; ".join(f"{c.cycle} {c.peaks['peak_axle_torque_nm']:.0f} / {c.peaks['peak_axle_power_kw']:.1f}"
-                              for c in checks), "inside the continuous envelope", "qualitative",
-                    "paper B draws three drivers' operating points; here the three cycles' road-load demand"
-                    + ("" if quick else " and NEDC driven on the simulated rig"),
-                    "holds" if fits else "does not hold"))
     runs = []
     if not quick:
         from tasks.rig.runner import run_on_rig
@@ -74,11 +68,7 @@ def paper_dyno_rows(quick: bool, ctx: Any) -> list[Any]:
         runs.append(run_on_rig(cycles[0], veh, rig_params=params))
     png = envelope_png(veh, params, runs=runs, cycles=cycles,
                        title="hub-dyno envelope per axle with passat-2009 (paper B's figure)")
-    ctx.figures["B-envelope"] = (png, "Paper B's envelope figure: the hub dyno's continuous and momentary envelope "
-                                      "per axle, the steady road load of passat-2009, the road-load demand of NEDC, "
-                                      "FTP-75 and WLTC 3b" + ("" if quick else " and NEDC's operating points on the "
-                                                                              "simulated rig") + ".")
-    return rows
+    return EnvelopeStudy(ours, d.momentary_max_s, total_4wd_kw, got, checks, png, runs)
 
 
-__all__ = ["PAPER_B", "PAPER_B_VEHICLE", "QUOTE", "paper_dyno_rows"]
+__all__ = ["PAPER_B", "PAPER_B_VEHICLE", "QUOTE", "EnvelopeStudy", "run"]

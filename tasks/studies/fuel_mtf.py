@@ -348,3 +348,7 @@ def plot_study(reg: dict[str, Any], path: str | Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+#: the study's step, by the name every study's step has: :func:`fuel_study` → :class:`FuelStudyResult`
+run = fuel_study

@@ -567,16 +567,8 @@ def link_section_html(study: LinkStudy | dict[str, Any], heading: str = "Beyond 
 
 __all__ = ["CYCLES", "DELAYS_MS", "DRIVERS", "LOSSES_PCT", "LinkStudy", "PAPER_B_DELAY_MS", "QUICK", "SEEDS",
            "REPRODUCE", "acceptable", "fig_link", "limits", "link_section_html", "link_study", "plan",
-           "reproduce_study", "run_point",
+           "reproduce_study", "run", "run_point",
            "summary_sentences"]
-
-
-#: the outlook's question, verbatim (dissertation §1.5, as quoted in issue 26)
-OUTLOOK_QUOTE = ('"an interesting continuation would be to conduct studies for examining the effect of delays and lost '
-                 'packages on the driving experience. For example, what is an acceptable delay, both for the driver '
-                 'and the system, in such a setup can be a research question."')
-PAPER_B_SRC = ("paper B's link, as restated in METHOD.md §9: median round trip 0.22 ms, 99.9 % under 0.27 ms, "
-               "no drops, no reordering")
 
 
 def reproduce_study(quick: bool, out_dir: str | Path, workers: int | None = None) -> LinkStudy:
@@ -588,60 +580,5 @@ def reproduce_study(quick: bool, out_dir: str | Path, workers: int | None = None
                       workers=workers, out_dir=out_dir)
 
 
-def reproduce_rows(quick: bool, ctx: Any, title: str, study: LinkStudy | None = None) -> list[Any]:
-    """``equicycle reproduce``'s "beyond the papers" section: paper B's regime row, the acceptable delays
-    per driver, what compensation buys; the tables and the figure go on the page as the section's own HTML
-    (``ctx.section_html[title]``), the study's files beside the page under ``link/``. ``study``: the study
-    already run into ``ctx.out / "link"`` (:func:`reproduce_study`); else it runs here."""
-    from tasks.reproduce.rows import Row
-
-    out = ctx.out / "link"
-    if study is None:
-        study = reproduce_study(quick, out)
-    d = study.to_dict()
-    files = [str((out / "link.csv").relative_to(ctx.out)), str((out / "link.json").relative_to(ctx.out))]
-    rows = []
-    for r in d["paper_b"]:
-        diffs = ", ".join(f"{k} {r[k]:.4g} vs {r[f'{k}_unimpaired']:.4g}" for k in ("rmsse_kmh", "iwr", "er",
-                                                                                  "fuel_l_per_100km"))
-        rows.append(Row("outlook", f"paper B's regime on {r['cycle']} ({'PI' if r['driver'] == 'none' else 'Smith'})",
-                        "0.22 ms one way, no loss, against the unimpaired link: RMSSE [km/h], IWR, ER [%], fuel "
-                        "[l/100 km]", "no problem (0.22 ms, no drops)", PAPER_B_SRC, diffs,
-                        "equal within noise: RMSSE ±0.01 km/h, J2951 ratings ±0.05 pp, fuel ±0.01 l/100 km, the same "
-                        "band violations", "qualitative", "a 0.44 ms round trip against a 10 ms control step: the "
-                        "command acts 0.44 ms late within its step (time-weighted pedals)",
-                        "holds" if r["equal_within_noise"] else "does not hold"))
-    summ = d["summary"]
-    lim = d["limits"]
-    lim_txt = (f"completed, {lim['trace_band']['label']} ({lim['trace_band']['source']}); {lim['iwr_pct']['source']}; "
-               f"RMSSE < {lim['rmsse_kmh']['high']:g} km/h (same source)")
-    names = {"none": "PI driver as tuned", "smith": "Smith predictor + look-ahead"}
-    for drv, per_loss in summ.items():
-        txt = "; ".join(f"{lo} %: " + ("none" if v["acceptable_delay_ms"] is None else f"{v['acceptable_delay_ms']:g}")
-                        + (f" (fails at {v['first_failing_delay_ms']:g})" if v["first_failing_delay_ms"] is not None
-                           else " (every swept delay passes)") for lo, v in per_loss.items())
-        rows.append(Row("outlook", "§1.5 the outlook's question", f"largest acceptable one-way delay [ms] by loss rate, "
-                        f"{names.get(drv, drv)} (worst of {', '.join(d['settings']['cycles'])})", "— (an open question)",
-                        OUTLOOK_QUOTE, txt, lim_txt, "measured", "simulated rig behind a seeded impairment on the "
-                        "simulated clock (tasks/rig/impair.py), the same delay and Bernoulli loss both ways; swept "
-                        f"delays {', '.join(f'{x:g}' for x in d['settings']['delays_ms'])} ms × loss "
-                        f"{', '.join(f'{x:g}' for x in d['settings']['losses_pct'])} %, seeds "
-                        f"{', '.join(str(x) for x in d['settings']['seeds'])} ({d['settings']['runs']} runs); a point "
-                        "passes when every seed does. This page's grid is smaller than the study's own: `equicycle "
-                        "study link` runs delays 0–200 ms (9 values) × loss 0–10 % (5) × 3 seeds", "measured"))
-    if "none" in summ and "smith" in summ:
-        bits = []
-        for lo in summ["none"]:
-            a, b = summ["none"][lo]["acceptable_delay_ms"], summ["smith"][lo]["acceptable_delay_ms"]
-            bits.append(f"{lo} %: {'none' if a is None else f'{a:g}'} → {'none' if b is None else f'{b:g}'} ms")
-        rows.append(Row("outlook", "§1.5 the outlook's question", "what delay compensation buys (acceptable delay, PI → "
-                        "Smith)", "—", OUTLOOK_QUOTE, "; ".join(bits), lim_txt, "measured",
-                        "the Smith predictor steers the speed it predicts for when its command acts (its own model of "
-                        "the car over the measured loop delay) and feeds forward the reference that far ahead",
-                        "measured"))
-    ctx.section_html[title] = link_section_html(study, heading="")
-    for r in rows:
-        r.files = files
-    ctx.notes["link_study"] = {"summary": summ, "wall_s": study.wall_s, "cpu_s": study.cpu_s, "runs": len(study.rows),
-                               "workers": study.workers, "quick": quick}
-    return rows
+#: the study's step, by the name every study's step has
+run = link_study

@@ -285,5 +285,8 @@ def recuperation_section_html(study: RecuperationStudy | dict[str, Any], heading
             f"<img alt='recuperation study' src='data:image/png;base64,{img}'>")
 
 
+#: the study's step, by the name every study's step has: :func:`recuperation_study` → :class:`RecuperationStudy`
+run = recuperation_study
+
 __all__ = ["DEFAULT_BEV", "DEFAULT_CONVENTIONAL", "DEFAULT_HEV", "RecuperationStudy", "fig_recuperation",
-           "recuperation_section_html", "recuperation_study", "sweep_fractions", "table_rows"]
+           "recuperation_section_html", "recuperation_study", "run", "sweep_fractions", "table_rows"]

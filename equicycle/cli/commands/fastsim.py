@@ -131,7 +131,7 @@ def study_recuperation(cycle: str = typer.Argument("nedc-1220", help="reference:
     """The outlook's recuperation study: P3 moves CYCLE's E_recup at its own α, β, γ; each point is
     driven on a BEV, an HEV and a conventional car (FASTSim 3). Table and plot against E_recup."""
     from equicycle.errors import InputError
-    from tasks.rig.recuperation_study import recuperation_study, table_rows
+    from tasks.studies.recuperation import recuperation_study, table_rows
     from tasks.vehicle_fastsim import is_fastsim_spec
 
     for opt, spec in (("--bev", bev), ("--hev", hev), ("--conventional", conventional)):

@@ -1,4 +1,4 @@
-"""``equicycle study link``: the outlook's delay and packet-loss study on the rig link (tasks/rig/link_study.py)."""
+"""``equicycle study link``: the outlook's delay and packet-loss study on the rig link (tasks/studies/link.py)."""
 
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ def study_link(cycles: Optional[str] = typer.Option(None, "--cycles", help="comm
     acceptable delay per loss rate against the trace band and the WLTP drive-trace limits."""
     from equicycle.cli.output import progress_callback
     from equicycle.errors import InputError
-    from tasks.rig.link_study import CYCLES, DELAYS_MS, LOSSES_PCT, SEEDS, link_study, summary_sentences
+    from tasks.studies.link import CYCLES, DELAYS_MS, LOSSES_PCT, SEEDS, link_study, summary_sentences
 
     cyc = [c.strip() for c in cycles.split(",") if c.strip()] if cycles else list(CYCLES)
     dl = _floats(delays, "--delays", "ms") or list(DELAYS_MS)

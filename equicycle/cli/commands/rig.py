@@ -281,7 +281,7 @@ def study_fuel_mtf(cycles: Optional[Path] = typer.Option(None, "--cycles", help=
                    json_out: bool = JSON) -> None:
     """Paper C §4: regress fuel per distance on the MTF components and on the total MTF."""
     from equicycle.errors import InputError
-    from tasks.rig.fuel_study import fuel_study, generate_study_cycles, read_cycles_dir
+    from tasks.studies.fuel_mtf import fuel_study, generate_study_cycles, read_cycles_dir
 
     if (cycles is None) == (generate is None):
         raise InputError("give exactly one of --cycles DIR or --generate N")
