@@ -21,6 +21,8 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
+	$(PY) tools/import_graph.py            # fails on any import circle (lazy imports included)
+	$(VENV)/bin/lint-imports               # the layer contracts in pyproject.toml ([tool.importlinter])
 
 demo: $(STAMP)
 	$(VENV)/bin/equicycle demo --out $(OUT)

@@ -31,6 +31,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import asdict, dataclass, field, replace
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -177,7 +178,7 @@ def load_vehicle(spec: str | Path | dict | Vehicle | None = None) -> Vehicle:
     """A preset name, a YAML/JSON file, a mapping or a Vehicle → Vehicle (default ``paper-d``).
 
     A FASTSim vehicle (a shipped one by name, ``"2022 Tesla Model 3 RWD"``, or a FASTSim vehicle
-    file) is mapped onto a Vehicle by :func:`tasks.vehicle_fastsim.vehicle_from_fastsim`.
+    file) is mapped onto a Vehicle by :func:`vehicle_from_fastsim`.
     """
     if spec is None:
         return PRESETS["paper-d"]
@@ -190,7 +191,7 @@ def load_vehicle(spec: str | Path | dict | Vehicle | None = None) -> Vehicle:
         return PRESETS[s]
     p = Path(s)
     if not p.is_file():
-        from tasks.vehicle_fastsim import fastsim_resource, vehicle_from_fastsim  # FASTSim's shipped vehicles
+        from tasks.vehicle_fastsim import fastsim_resource  # FASTSim's shipped vehicles
 
         if fastsim_resource(s) is not None:
             return vehicle_from_fastsim(s)
@@ -209,10 +210,25 @@ def load_vehicle(spec: str | Path | dict | Vehicle | None = None) -> Vehicle:
     if isinstance(data, dict) and "vehicle" in data and isinstance(data["vehicle"], dict):
         data = data["vehicle"]
     if isinstance(data, dict) and "pt_type" in data and "chassis" in data:  # a FASTSim vehicle file
-        from tasks.vehicle_fastsim import vehicle_from_fastsim
-
         return vehicle_from_fastsim(p)
     return vehicle_from_dict(data, name=p.stem)
+
+
+def vehicle_from_fastsim(spec: str | Path | Any, name: str | None = None) -> Vehicle:
+    """Our Vehicle for a FASTSim vehicle (resource name, file or fastsim.Vehicle), mapped by
+    :func:`tasks.vehicle_fastsim.vehicle_fields` (one Vehicle per name or file, built once)."""
+    from tasks.vehicle_fastsim import vehicle_fields, vehicle_key
+
+    if isinstance(spec, (str, Path)):
+        return _fastsim_mapped(vehicle_key(spec), name)
+    return Vehicle(**vehicle_fields(spec, name))
+
+
+@lru_cache(maxsize=32)
+def _fastsim_mapped(key: str, name: str | None) -> Vehicle:
+    from tasks.vehicle_fastsim import vehicle_fields
+
+    return Vehicle(**vehicle_fields(key, name))
 
 
 # ---------------------------------------------------------------------------------------

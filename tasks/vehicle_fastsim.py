@@ -10,7 +10,7 @@ field (``"2016 Toyota Prius Two FWD"``), or by a FASTSim vehicle file (YAML/JSON
 and ``chassis``). Where a model exists with and without a thermal model (the Pacifica), the bare
 name is the one without; add ``thrml`` for the other.
 
-**The mapping** (:func:`vehicle_from_fastsim`). MTF targets, operating modes and the P3 power
+**The mapping** (:func:`vehicle_fields`; :func:`tasks.vehicle.vehicle_from_fastsim` builds the Vehicle). MTF targets, operating modes and the P3 power
 constraints need m, c_d, A_f, c_r, ρ_a, g. FASTSim's road load at speed v (``pwr_drag``,
 ``pwr_rr``, ``pwr_accel``, ``pwr_whl_inertia`` of its vehicle history) is::
 
@@ -197,28 +197,27 @@ def fastsim_mass_kg(fs_vehicle: Any) -> float:
     return float(m)
 
 
-def vehicle_from_fastsim(spec: str | Path | Any, name: str | None = None) -> Any:
-    """Our :class:`~tasks.vehicle.Vehicle` for a FASTSim vehicle (resource name, file or fastsim.Vehicle).
+def vehicle_key(spec: str | Path) -> str:
+    """The cache key of a FASTSim vehicle given by name or file: the file's path, else the shipped resource."""
+    key = str(spec)
+    return key if Path(key).is_file() else (fastsim_resource(key) or key)
+
+
+def vehicle_fields(spec: str | Path | Any, name: str | None = None) -> dict[str, Any]:
+    """The fields of our :class:`~tasks.vehicle.Vehicle` for a FASTSim vehicle (resource name, file or
+    fastsim.Vehicle); :func:`tasks.vehicle.vehicle_from_fastsim` builds the Vehicle from them.
 
     The mapping is the module docstring's: rotating wheel inertia folded into the mass, c_r
     scaled so m g c_r stays FASTSim's, FASTSim's own ρ and g. ``extra["fastsim"]`` records the
     resource or file, the powertrain, FASTSim's m [kg], c_rr [-], m_rot [kg] and the battery.
     """
-
     if isinstance(spec, (str, Path)):
-        key = str(spec)
-        return _mapped(key if Path(key).is_file() else (fastsim_resource(key) or key), name)
+        key = vehicle_key(spec)
+        return _map(load_fastsim_vehicle(key), key, name)
     return _map(spec, None, name)
 
 
-@lru_cache(maxsize=32)
-def _mapped(key: str, name: str | None) -> Any:
-    return _map(load_fastsim_vehicle(key), key, name)
-
-
-def _map(fsv: Any, source: str | None, name: str | None) -> Any:
-    from tasks.vehicle import Vehicle
-
+def _map(fsv: Any, source: str | None, name: str | None) -> dict[str, Any]:
     d = fsv.to_dict()
     ch = d["chassis"]
     m = fastsim_mass_kg(fsv)
@@ -229,9 +228,9 @@ def _map(fsv: Any, source: str | None, name: str | None) -> Any:
     extra = {"fastsim": {"source": source, "name": d.get("name"), "powertrain": powertrain(fsv), "mass_kg": m,
                          "wheel_rr_coef": float(ch["wheel_rr_coef"]), "rotating_mass_kg": m_rot,
                          "battery": battery_of(fsv)}}
-    return Vehicle(name or str(d.get("name") or source or "fastsim"), mass_kg=m_eff, cd=float(ch["drag_coef"]),
-                   frontal_area_m2=float(ch["frontal_area_square_meters"]), cr=float(ch["wheel_rr_coef"]) * m / m_eff,
-                   rho_air_kgpm3=c["rho_air_kgpm3"], g_mps2=c["g_mps2"], wheel_radius_m=r_w, extra=extra)
+    return {"name": name or str(d.get("name") or source or "fastsim"), "mass_kg": m_eff, "cd": float(ch["drag_coef"]),
+            "frontal_area_m2": float(ch["frontal_area_square_meters"]), "cr": float(ch["wheel_rr_coef"]) * m / m_eff,
+            "rho_air_kgpm3": c["rho_air_kgpm3"], "g_mps2": c["g_mps2"], "wheel_radius_m": r_w, "extra": extra}
 
 
 def vehicles_table() -> list[dict[str, Any]]:
@@ -252,5 +251,5 @@ def vehicles_table() -> list[dict[str, Any]]:
 
 
 __all__ = ["battery_of", "fastsim_constants", "fastsim_mass_kg", "fastsim_resource", "is_fastsim_file",
-           "is_fastsim_spec", "load_fastsim_vehicle", "powertrain", "resource_files", "vehicle_from_fastsim",
-           "vehicle_names", "vehicles_table"]
+           "is_fastsim_spec", "load_fastsim_vehicle", "powertrain", "resource_files", "vehicle_fields",
+           "vehicle_key", "vehicle_names", "vehicles_table"]

@@ -15,8 +15,14 @@ from equicycle.cli.app import main  # noqa: E402
 from tasks.cycles import cycle_from_arrays, resolve_cycle  # noqa: E402
 from tasks.measures import mtf  # noqa: E402
 from tasks.rig.fastsim_backend import charge_correction, history, run_fastsim, simulate, simulate_balanced  # noqa: E402
-from tasks.vehicle import TRACTION, load_vehicle, modes, resistance_n  # noqa: E402
-from tasks.vehicle_fastsim import fastsim_resource, load_fastsim_vehicle, vehicle_from_fastsim, vehicle_names  # noqa: E402
+from tasks.vehicle import (  # noqa: E402
+    TRACTION,
+    load_vehicle,
+    modes,
+    resistance_n,
+    vehicle_from_fastsim,  # noqa: E402
+)
+from tasks.vehicle_fastsim import fastsim_resource, load_fastsim_vehicle, vehicle_names  # noqa: E402
 
 TESLA, PRIUS, FUSION = "2022 Tesla Model 3 RWD", "2016 Toyota Prius Two", "2012 Ford Fusion"
 

@@ -35,8 +35,11 @@ app = typer.Typer(name="equicycle", help="Design equivalent driving cycles from 
 
 
 def _register_all() -> None:
-    for mod in sorted(pkgutil.iter_modules(_commands.__path__), key=lambda m: m.name):
-        module = importlib.import_module(f"{_commands.__name__}.{mod.name}")
+    # every module first (their decorated commands join their groups), then every ``register`` (which may add
+    # commands to another module's group after that module's own), both in the modules' name order
+    modules = [importlib.import_module(f"{_commands.__name__}.{mod.name}")
+               for mod in sorted(pkgutil.iter_modules(_commands.__path__), key=lambda m: m.name)]
+    for module in modules:
         register = getattr(module, "register", None)
         if register is not None:
             register(app)

@@ -18,9 +18,8 @@ plots        heat map of a TPM's state occupancy
 from tasks.categorise.categories import categorise, categorise_and_store, category_hashes
 from tasks.categorise.rules import BUILTIN, SCHEMES, definitions, load_rules
 from tasks.categorise.stats import compute_drive_stats, drive_stats_table
-from tasks.categorise.step import StagedTPM, stage_tpm
+from tasks.categorise.step import StagedTPM, category_speed_accel_histogram, stage_tpm
 from tasks.categorise.tpm_store import (
-                                        category_speed_accel_histogram,
                                         cycle_histogram,
                                         get_or_build_tpm,
                                         load_tpm,

@@ -98,4 +98,24 @@ def stage_tpm(warehouse: str | Warehouse | None, category: str, version: int | N
     return StagedTPM(tpm, path, veh.name, chain, chain_path)
 
 
-__all__ = ["GRADE_CHAIN_FILE", "StagedTPM", "TPM_FILE", "stage_tpm"]
+def category_speed_accel_histogram(wh: Any, category: str, version: int | None = None, rules: Rules = None,
+                                   speed_bin_kmh: float = 1.0, accel_bin_mps2: float = 0.2,
+                                   vehicle: str | Vehicle = "paper-d") -> dict[str, Any]:
+    """Speed–acceleration frequency distribution of a category (from its TPM, built if needed).
+
+    Returns ``{"tpm_id", "category", "dataset_version", "counts" (n_speed × n_accel int),
+    "freq" (same, sums to 1), "speed_edges_mps", "accel_edges_mps2", "tpm"}``; compare a cycle
+    with :func:`tasks.categorise.tpm_store.cycle_histogram` on the same grid.
+    """
+    from tasks.categorise.tpm_store import grid_edges, occupancy_grid
+
+    tpm = stage_tpm(wh, category, version, rules, vehicle, speed_bin_kmh=speed_bin_kmh,
+                    accel_bin_mps2=accel_bin_mps2).tpm
+    counts = occupancy_grid(tpm)
+    se, ae = grid_edges(tpm)
+    return {"tpm_id": tpm.meta["tpm_id"], "category": category, "dataset_version": tpm.meta["dataset_version"],
+            "counts": counts, "freq": counts / counts.sum(), "speed_edges_mps": se, "accel_edges_mps2": ae,
+            "tpm": tpm}
+
+
+__all__ = ["GRADE_CHAIN_FILE", "StagedTPM", "TPM_FILE", "category_speed_accel_histogram", "stage_tpm"]

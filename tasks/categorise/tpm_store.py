@@ -193,26 +193,6 @@ def cycle_histogram(tpm: TransitionMatrix, v: npt.ArrayLike, dt_s: float = 1.0) 
     return (h / h.sum()).reshape(tpm.n_speed, tpm.n_accel)
 
 
-def category_speed_accel_histogram(wh: Any, category: str, version: int | None = None, rules: Rules = None,
-                                   speed_bin_kmh: float = 1.0, accel_bin_mps2: float = 0.2,
-                                   vehicle: str | Vehicle = "paper-d") -> dict[str, Any]:
-    """Speed–acceleration frequency distribution of a category (from its TPM, built if needed).
-
-    Returns ``{"tpm_id", "category", "dataset_version", "counts" (n_speed × n_accel int),
-    "freq" (same, sums to 1), "speed_edges_mps", "accel_edges_mps2", "tpm"}``; compare a cycle
-    with :func:`cycle_histogram` on the same grid.
-    """
-    from tasks.categorise.step import stage_tpm
-
-    tpm = stage_tpm(wh, category, version, rules, vehicle, speed_bin_kmh=speed_bin_kmh,
-                    accel_bin_mps2=accel_bin_mps2).tpm
-    counts = occupancy_grid(tpm)
-    se, ae = grid_edges(tpm)
-    return {"tpm_id": tpm.meta["tpm_id"], "category": category, "dataset_version": tpm.meta["dataset_version"],
-            "counts": counts, "freq": counts / counts.sum(), "speed_edges_mps": se, "accel_edges_mps2": ae,
-            "tpm": tpm}
-
-
 def summary(tpm: TransitionMatrix) -> dict[str, Any]:
     """Small JSON-able summary of a TPM (CLI / Prefect result)."""
     m = tpm.meta

@@ -69,8 +69,8 @@ from tasks.cycles import Cycle
 from tasks.rig.base import RigRun, cycle_sha256
 from tasks.rig.j2951 import j2951, tolerance_violations
 from tasks.rig.road import road_statistics
-from tasks.vehicle import Vehicle
-from tasks.vehicle_fastsim import battery_of, load_fastsim_vehicle, powertrain, vehicle_from_fastsim
+from tasks.vehicle import Vehicle, vehicle_from_fastsim
+from tasks.vehicle_fastsim import battery_of, load_fastsim_vehicle, powertrain
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -516,8 +516,8 @@ def drive_and_record_fastsim(cycle: Cycle, vehicle: Any, *, trace: str | Path,
                              relative_to: str | Path | None = None, soc_initial: float | None = None,
                              on_progress: Callable[[float], Any] | None = None) -> Any:
     """The FASTSim twin of :func:`tasks.rig.step.drive_and_record`: run, write the trace (and the
-    metrics JSON), store in the warehouse; a :class:`~tasks.rig.step.RigResult`."""
-    from tasks.rig.step import RigResult
+    metrics JSON), store in the warehouse; a :class:`~tasks.rig.result.RigResult`."""
+    from tasks.rig.result import RigResult
 
     t0 = time.perf_counter()
     run, metrics = run_fastsim(cycle, vehicle, soc_initial=soc_initial)

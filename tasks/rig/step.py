@@ -11,60 +11,16 @@ import dataclasses
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from equicycle.jsonable import jsonable
 from tasks.cycles import Cycle
-from tasks.rig.base import Rig, RigRun
+from tasks.rig.base import Rig
 from tasks.rig.params import RigParams
+from tasks.rig.result import RigResult, rig_failure  # noqa: F401  (re-exported: the stage's result type)
 from tasks.rig.runner import rig_metrics, run_on_rig
 from tasks.vehicle import Vehicle, load_vehicle
-
-
-@dataclass
-class RigResult:
-    """What :func:`drive_and_record` made.
-
-    run : the :class:`~tasks.rig.base.RigRun` (complete or not; never serialised).
-    metrics : :func:`~tasks.rig.runner.rig_metrics` of the run (fuel, J2951, violations).
-    trace : the Parquet trace written.
-    metrics_path : the metrics JSON written (when asked for).
-    stored : the ``rig_runs`` version the run was stored as (when stored).
-    wall_s : wall time of the run and its metrics. [s]
-    """
-
-    run: RigRun
-    metrics: dict[str, Any]
-    trace: str
-    metrics_path: str | None = None
-    stored: dict[str, Any] | None = None
-    wall_s: float = 0.0
-
-    @property
-    def completed(self) -> bool:
-        return bool(self.run.completed)
-
-    @property
-    def failure(self) -> str | None:
-        """Why the run does not count (None: it does); see :func:`rig_failure`."""
-        return rig_failure(self.metrics)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready: completion and its reason, fuel, J2951, violations, link statistics, files."""
-        return jsonable({"name": self.run.cycle_name, "path": self.metrics_path, **self.metrics,
-                         "wall_s": self.wall_s, "trace": self.trace, "stored": self.stored})
-
-
-def rig_failure(metrics: dict[str, Any]) -> str | None:
-    """Why a run's metrics do not count as a driven cycle: it did not complete (the reason), or it
-    completed without valid metrics (too short to measure). None when it counts."""
-    if not metrics.get("completed"):
-        return f"the rig run did not complete: {metrics.get('reason') or 'no reason given'}"
-    if not metrics.get("valid", True):
-        return "the rig run completed but gave no valid metrics (fewer than 10 samples driven)"
-    return None
 
 
 def drive_and_record(cycle: Cycle, vehicle: Vehicle | str | None, rig: str | Rig = "simulated",

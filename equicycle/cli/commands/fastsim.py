@@ -1,8 +1,9 @@
 """``equicycle rig run --rig fastsim``, ``equicycle rig vehicles`` and ``equicycle study recuperation``.
 
 The FASTSim back-end's commands live here so that the rig CLI (:mod:`equicycle.cli.commands.rig`)
-only dispatches to :func:`fastsim_rig_run`; ``vehicles`` and ``recuperation`` are added to its
-``rig`` and ``study`` groups.
+only dispatches to :func:`fastsim_rig_run`; ``vehicles`` and ``recuperation`` are added to the
+``rig`` and ``study`` groups (:mod:`equicycle.cli.commands.groups`), so this module does not import
+the rig CLI.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from typing import Any, Optional
 import typer
 from rich.markup import escape
 
-from equicycle.cli.commands.rig import rig_app, study_app
+from equicycle.cli.commands.groups import rig_app, study_app
 from equicycle.cli.output import console, emit_json, err_console, progress, table
 
 JSON = typer.Option(False, "--json", help="machine-readable output on stdout")
@@ -92,7 +93,6 @@ def fastsim_rig_run(cycle: Any, vehicle: str, *, store: bool, warehouse: Optiona
         raise SystemExit(4)
 
 
-@rig_app.command("vehicles")
 def rig_vehicles(json_out: bool = JSON) -> None:
     """List what can be driven: the simulated rig's presets and FASTSim's shipped vehicles (--rig fastsim)."""
     from tasks.vehicle import PRESETS
@@ -110,11 +110,13 @@ def rig_vehicles(json_out: bool = JSON) -> None:
                         title="FASTSim 3 (--rig fastsim --vehicle NAME; or a FASTSim vehicle file)"))
 
 
-def register(app: typer.Typer) -> None:  # the commands are on the rig and study groups already
-    return None
+def register(app: typer.Typer) -> None:
+    """Add ``rig vehicles`` and ``study recuperation`` to their groups (after the rig module's own commands:
+    the CLI imports every command module before it registers any)."""
+    rig_app.command("vehicles")(rig_vehicles)
+    study_app.command("recuperation")(study_recuperation)
 
 
-@study_app.command("recuperation")
 def study_recuperation(cycle: str = typer.Argument("nedc-1220", help="reference: library name or cycle file "
                                                    "(e.g. an order's delivered equivalent)"),
                        vehicle: str = typer.Option("paper-d", "--vehicle", help="vehicle of the measures and of P3 "

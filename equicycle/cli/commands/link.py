@@ -8,7 +8,8 @@ from typing import Optional
 import typer
 from rich.markup import escape
 
-from equicycle.cli.commands.rig import JSON, study_app
+from equicycle.cli.commands.groups import study_app
+from equicycle.cli.commands.rig import JSON
 from equicycle.cli.output import console, emit_json, table
 
 
@@ -26,7 +27,6 @@ def _floats(text: str | None, opt: str, unit: str) -> list[float] | None:
     return vals
 
 
-@study_app.command("link")
 def study_link(cycles: Optional[str] = typer.Option(None, "--cycles", help="comma-separated cycles (library names or "
                                                     "files); default nedc-1220,nedc-1220-urban-eq"),
                delays: Optional[str] = typer.Option(None, "--delays", help="one-way delays [ms], comma-separated "
@@ -83,5 +83,5 @@ def study_link(cycles: Optional[str] = typer.Option(None, "--cycles", help="comm
                          f"worker(s); plot: {res.plot}; table: {res.table_csv}; page: {Path(res.plot or '').with_suffix('.html')}"))
 
 
-def register(app: typer.Typer) -> None:  # the command is on the study group already
-    return None
+def register(app: typer.Typer) -> None:  # on the study group, after fuel-mtf and recuperation
+    study_app.command("link")(study_link)

@@ -8,6 +8,7 @@ from typing import Optional
 import typer
 from rich.markup import escape
 
+from equicycle.cli.commands.groups import rig_app, study_app
 from equicycle.cli.options import DT, RESAMPLE, STRICT, read_cycle_arg
 from equicycle.cli.output import console, emit_json, err_console, progress, table
 
@@ -15,8 +16,6 @@ JSON = typer.Option(False, "--json", help="machine-readable output on stdout")
 VEHICLE = typer.Option("paper-d", "--vehicle", help="preset name (paper-d, passat-2009) or a YAML/JSON file")
 RIG_FILE = typer.Option(None, "--rig-file", help="rig parameter YAML (default data/rigs/default.yaml)")
 
-rig_app = typer.Typer(help="Run cycles on the (simulated or UDP) lab rig.", no_args_is_help=True, rich_markup_mode=None)
-study_app = typer.Typer(help="Studies on rig runs.", no_args_is_help=True, rich_markup_mode=None)
 
 
 @rig_app.command("run")
