@@ -387,16 +387,11 @@ def generate_candidates(tpm: TransitionMatrix, targets: Any, vehicle: Any = None
     n_min, cap = trace_lengths(duration_s, chain.dt_s, cap_factor)
     crit, grid = _on_the_grid(tpm, criteria)
     deadline = None if time_budget_s is None else time.monotonic() + float(time_budget_s)
-    n = int(n)
-    max_tries = int(max_tries)
-    probe = None
+    n, max_tries = int(n), int(max_tries)
+    probe = probed = None
     if method == "conditioned":
-        t_probe = time.perf_counter()
-        probed = _probe(chain, veh, tg, ps, crit, grid, int(seed), n_min, cap, int(batch), deadline, time_budget_s)
-        acc, judged = len(probed.accepted), int(np.count_nonzero(probed.codes >= 0))
-        probe = {"chains": judged, "accepted": acc, "acceptance": acc / max(1, judged),
-                 "seconds": time.perf_counter() - t_probe, "threshold": PROBE_ACCEPT,
-                 "path": "rejection" if acc >= PROBE_ACCEPT and (max_share is None or max_share >= 1.0) else "pool"}
+        probed, probe = _run_probe(chain, veh, tg, ps, crit, grid, int(seed), n_min, cap, int(batch), deadline,
+                                   time_budget_s, max_share)
         if probe["path"] == "pool":
             return _generate_conditioned(tpm, chain, veh, tg, ps, crit, grid, n_min, cap, int(seed), n,
                                          int(seed if pool_seed is None else pool_seed), max_share, max_tries,
@@ -405,17 +400,8 @@ def generate_candidates(tpm: TransitionMatrix, targets: Any, vehicle: Any = None
     elif method != "rejection":
         raise InputError(f"method={method!r}: use 'conditioned' or 'rejection'", where="method")
     job = _Job(chain, veh, tg, ps, crit, int(seed), n_min, cap, int(batch), grid)
-    if probe is not None and max_tries > PROBE_CHAINS:
-        # the probe judged k = 0 … PROBE_CHAINS − 1 exactly as rejection does: go on from there
-        rest = n - len(probed.accepted)
-        chunks, timed_out = ([probed], False) if rest <= 0 else _run_rejection(
-            job, rest, max_tries, int(workers), int(chunk or max(256, int(batch))), deadline, progress,
-            k_start=PROBE_CHAINS)
-        if rest > 0:
-            chunks = [probed] + chunks
-    else:
-        chunks, timed_out = _run_rejection(job, n, max_tries, int(workers), int(chunk or max(256, int(batch))),
-                                           deadline, progress)
+    chunks, timed_out = _rejection_chunks(job, probed, n, max_tries, int(workers), int(chunk or max(256, int(batch))),
+                                          deadline, progress)
     codes, accepted, best, states = _merge(chunks, max_tries)
     elapsed = time.perf_counter() - t0
     why = (f"the time budget of {time_budget_s:g} s ran out" if timed_out
@@ -424,16 +410,11 @@ def generate_candidates(tpm: TransitionMatrix, targets: Any, vehicle: Any = None
                                 _tpm_label(tpm, "?"))
     cands = [_candidate(tpm, chain, veh, tg, accepted[k][0], k, int(seed), accepted[k][1],
                         source=f"markov {_tpm_label(tpm)} seed {int(seed)} k {k}") for k in sel]
-    capped = int((codes[:tried] == CAPPED).sum())
-    meta = {"method": method, "tpm_id": tpm.meta.get("tpm_id"), "category": tpm.meta.get("category"),
-            "dataset_version": tpm.meta.get("dataset_version"), "vehicle": veh.name, "n_min_samples": n_min,
-            "cap_samples": cap, "workers": int(workers), "batch": int(batch), "chain": chain.info,
-            "criteria": crit.describe() if crit is not None else {}}
+    meta = {"method": method, **_request_meta(tpm, chain, veh, n_min, cap, workers, crit, batch=int(batch))}
     if probe is not None:   # a conditioned request that the probe sent down the plain-rejection path
-        meta["sampler"] = SamplerStats(runs=tried, seconds=elapsed, path="rejection", probe=probe,
-                                       workers=int(workers))
-    return GenerationResult(cands, tried, len(cands), capped, elapsed, states, tg, ps, int(seed), float(duration_s),
-                            meta)
+        meta["sampler"] = SamplerStats(runs=tried, seconds=elapsed, path="rejection", probe=probe, workers=int(workers))
+    return GenerationResult(cands, tried, len(cands), int((codes[:tried] == CAPPED).sum()), elapsed, states, tg, ps,
+                            int(seed), float(duration_s), meta)
 
 
 #: chains of the probe that decides the path of a conditioned request (the first k of the seed)
@@ -452,6 +433,43 @@ def _probe(chain: Chain, veh: Vehicle, tg: Targets, ps: tuple[float, float, floa
                               f"picks the conditioned request's path ({int(np.count_nonzero(r.codes >= 0))} of {PROBE_CHAINS} judged); "
                               "raise the time budget", where="generate", method="conditioned")
     return r
+
+
+def _run_probe(chain: Chain, veh: Vehicle, tg: Targets, ps: tuple[float, float, float], crit: Criteria | None,
+               grid: Any, seed: int, n_min: int, cap: int, batch: int, deadline: float | None,
+               budget_s: float | None, max_share: float | None) -> tuple[_ChunkResult, dict[str, Any]]:
+    """The probe's chains judged, and what it decided: its chains, accepted, acceptance, seconds and ``path``
+    (``"rejection"`` when at least :data:`PROBE_ACCEPT` landed inside and ``max_share`` is off, else ``"pool"``)."""
+    t_probe = time.perf_counter()
+    probed = _probe(chain, veh, tg, ps, crit, grid, seed, n_min, cap, batch, deadline, budget_s)
+    acc, judged = len(probed.accepted), int(np.count_nonzero(probed.codes >= 0))
+    return probed, {"chains": judged, "accepted": acc, "acceptance": acc / max(1, judged),
+                    "seconds": time.perf_counter() - t_probe, "threshold": PROBE_ACCEPT,
+                    "path": "rejection" if acc >= PROBE_ACCEPT and (max_share is None or max_share >= 1.0) else "pool"}
+
+
+def _rejection_chunks(job: _Job, probed: _ChunkResult | None, n: int, max_tries: int, workers: int, chunk: int,
+                      deadline: float | None, progress: Callable[[int, int], None] | None,
+                      ) -> tuple[list[_ChunkResult], bool]:
+    """The rejection path's judged chunks, after the probe's (``probed``: it judged k = 0 … PROBE_CHAINS − 1
+    exactly as rejection does, so the request goes on from there), and whether time ran out."""
+    if probed is not None and max_tries > PROBE_CHAINS:
+        rest = n - len(probed.accepted)
+        chunks, timed_out = ([probed], False) if rest <= 0 else _run_rejection(
+            job, rest, max_tries, workers, chunk, deadline, progress, k_start=PROBE_CHAINS)
+        if rest > 0:
+            chunks = [probed] + chunks
+        return chunks, timed_out
+    return _run_rejection(job, n, max_tries, workers, chunk, deadline, progress)
+
+
+def _request_meta(tpm: TransitionMatrix, chain: Chain, veh: Vehicle, n_min: int, cap: int, workers: int,
+                  crit: Criteria | None, batch: int | None = None) -> dict[str, Any]:
+    """The part of a result's ``meta`` both methods share (in this key order; ``batch`` after ``workers``)."""
+    return {"tpm_id": tpm.meta.get("tpm_id"), "category": tpm.meta.get("category"),
+            "dataset_version": tpm.meta.get("dataset_version"), "vehicle": veh.name, "n_min_samples": n_min,
+            "cap_samples": cap, "workers": int(workers), **({} if batch is None else {"batch": batch}),
+            "chain": chain.info, "criteria": crit.describe() if crit is not None else {}}
 
 
 def _run_rejection(job: _Job, n: int, max_tries: int, workers: int, chunk: int, deadline: float | None,
@@ -580,11 +598,8 @@ def _generate_conditioned(tpm: TransitionMatrix, chain: Chain, veh: Vehicle, tg:
     for c in cands:
         c.pool_seed = pool_seed
     tried = (sel[-1].sample.k + 1) if len(sel) == n else stats["runs"]
-    meta = {"method": "conditioned", "tpm_id": tpm.meta.get("tpm_id"), "category": tpm.meta.get("category"),
-            "dataset_version": tpm.meta.get("dataset_version"), "vehicle": veh.name, "n_min_samples": n_min,
-            "cap_samples": cap, "workers": int(workers), "chain": chain.info,
-            "criteria": crit.describe() if crit is not None else {}, "pool_seed": pool_seed,
-            "sampler": SamplerStats.from_stats(stats)}
+    meta = {"method": "conditioned", **_request_meta(tpm, chain, veh, n_min, cap, workers, crit),
+            "pool_seed": pool_seed, "sampler": SamplerStats.from_stats(stats)}
     return GenerationResult(cands, tried, len(cands), int(stats.get("capped_trials", 0)), time.perf_counter() - t0,
                             int(stats["pool_samples"]),
                             tg, ps, seed, duration_s, meta)

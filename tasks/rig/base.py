@@ -215,94 +215,120 @@ def drive(rig: Rig, cycle: Cycle, vehicle: Vehicle, params: RigParams | dict | s
     # the grade force at the reference's position, for the driver's feed-forward (None: flat road)
     fg = None if road.mode == "flat" else feed_forward_grade_n(params, vehicle.mass_kg, vehicle.g_mps2, ref_a, h)
     driver = make_driver(vehicle, params)
-    compensating = isinstance(driver, SmithDriver)
     imp = params.link.impairment
     link_shim = ImpairedLink(rig, imp, params.link.silent_s) if imp is not None else None
-    if compensating:  # the look-ahead reads past the end: the reference held at its last value
+    if isinstance(driver, SmithDriver):  # the look-ahead reads past the end: the reference held at its last value
         ref = ref + [ref[-1]] * (SmithDriver.HISTORY // 2 + 2)
-    abort_err = params.driver.abort_error_kmh / KMH_PER_MPS
-    abort_steps = int(round(params.driver.abort_after_s * step_hz))
 
     rows: list[tuple] = []
     t0 = time.perf_counter()
-    completed, reason = True, None
+    status: dict[str, Any] = {"completed": True, "reason": None, "envelope_reason": None}
     link: dict | None = None
-    state = None
-    envelope_reason = None
     guard = None
     try:
         state = rig.open(vehicle, params) if link_shim is None else link_shim.open(vehicle, params, n_steps)
-        seen = state
-        src = rig if link_shim is None else link_shim  # the grade and dyno zone of the step just recorded
         # the dyno envelope: the rig's own guard (the simulated rig clips), else observed from its states
         guard = getattr(rig, "dyno_guard", None)
         own_guard = guard is None
         if own_guard:
             guard = DynoGuard(Envelope(params.dyno), h)
-        axles = params.dyno.driven_axles
-        rw = vehicle.wheel_radius_m
         rows.append((ref[0], 0.0, 0.0) + tuple(state) + (getattr(rig, "last_grade", 0.0),
-                                                          state[2] / axles, state[1] / rw * RPM_PER_RADPS, 0))
-        zmax = 0
-        bad = 0
-        progress_every = int(step_hz)
-        for k in range(n_steps):
-            if compensating:  # the Smith predictor: the state in hand, its age, the measured loop delay
-                age, m = (link_shim.state_age, link_shim.loop_delay_steps) if link_shim is not None else (0, 0)
-                accel, brake = driver.command_at(k, ref, seen[1], age, m, seen[8],
-                                                 0.0 if fg is None else fg[min(k + m, len(fg) - 1)])
-            elif fg is None:
-                accel, brake = driver.command(ref[k], ref[k + 1], seen[1], seen[8])
-            else:
-                accel, brake = driver.command(ref[k], ref[k + 1], seen[1], seen[8], fg[k])
-            if link_shim is None:
-                state = seen = rig.step(accel, brake)
-            else:  # the driver gets what the link delivered; the trace records what the rig did
-                seen = link_shim.step(accel, brake)
-                state = link_shim.rig_state
-                accel, brake = link_shim.applied
-            if own_guard:
-                t_axle, rpm = state[2] / axles, state[1] / rw * RPM_PER_RADPS  # as the simulated rig
-                zone = guard.observe(t_axle, rpm)
-            else:
-                t_axle, rpm, zone = (rig if link_shim is None else link_shim).last_dyno
-            if zone > zmax:
-                zmax = zone
-                if zone == 2 and envelope_reason is None and params.dyno.enabled and guard.first_beyond is not None:
-                    envelope_reason = f"the dyno left its momentary envelope: {guard.first_beyond.sentence()}"
-            err = ref[k + 1] - state[1]
-            if err > abort_err or err < -abort_err:
-                bad += 1
-                if bad >= abort_steps:
-                    completed = False
-                    where = (f" at x={state[7]:.0f} m on a grade of {getattr(src, 'last_grade', 0.0) * 100:+.1f} %"
-                             if road.mode != "flat" else "")
-                    reason = (f"the vehicle cannot follow the reference: speed error {err * KMH_PER_MPS:+.1f} km/h for "
-                              f"{params.driver.abort_after_s:g} s at t={state[0]:.1f} s{where} (engine or brake limit)")
-                    break
-            else:
-                bad = 0
-            if (k + 1) % every == 0:
-                rows.append((ref[k + 1], accel, brake) + tuple(state) + (getattr(src, "last_grade", 0.0),
-                                                                          t_axle, rpm, zmax))
-                zmax = 0
-            if on_progress is not None and (k + 1) % progress_every == 0:
-                on_progress((k + 1) / n_steps)
+                                                          state[2] / params.dyno.driven_axles,
+                                                          state[1] / vehicle.wheel_radius_m * RPM_PER_RADPS, 0))
+        _follow(rig, link_shim, driver, vehicle, params, road, ref, fg, guard, own_guard, state, n_steps, every,
+                rows, on_progress, status)
     except RigError as exc:
-        completed = False
-        reason = str(exc)
+        status["completed"] = False
+        status["reason"] = str(exc)
     finally:
         try:
-            link = rig.close(completed) if link_shim is None else link_shim.close(completed)
+            link = rig.close(status["completed"]) if link_shim is None else link_shim.close(status["completed"])
         except RigError as exc:  # closing a dead link must not hide the run
             link = {"close_error": str(exc)}
+    completed, reason = status["completed"], status["reason"]
     if link is not None and link.get("fault") and completed:
         completed, reason = False, link["fault"]
+    envelope_reason = status["envelope_reason"]
     if envelope_reason is not None:  # the first thing that went wrong leads; a later stop follows
         reason = envelope_reason if completed else f"{envelope_reason}; then {reason}"
         completed = False
     dyno = None if guard is None else {"enabled": params.dyno.enabled, "driven_axles": params.dyno.driven_axles,
                                        "observed": own_guard, **guard.summary()}
+    t_s, trace = _trace_arrays(rows)
+    packets = ((lambda: link_shim.packets) if link_shim is not None and getattr(link_shim, "k", None) is not None
+               else None)
+    return RigRun(cycle_name=cycle.name, cycle_sha256=cycle_sha256(cycle), vehicle=vehicle.name, rig=rig.name,
+                  dt_s=every * h, t_s=t_s, trace=trace, completed=completed, reason=reason, link=link,
+                  params=params.model_dump(mode="json"), vehicle_params=vehicle.to_dict(),
+                  wall_time_s=time.perf_counter() - t0, cycle_duration_s=t_end, road=road.to_dict(), dyno=dyno,
+                  packets=packets)
+
+
+def _follow(rig: Rig, link_shim: Any, driver: Any, vehicle: Vehicle, params: RigParams, road: Any, ref: list[float],
+            fg: Any, guard: Any, own_guard: bool, state: Any, n_steps: int, every: int, rows: list[tuple],
+            on_progress: Any, status: dict[str, Any]) -> None:
+    """:func:`drive`'s control loop: the driver's command each step, the rig's (or the link's) answer, the dyno
+    zone, the abort rule; a stored sample every ``every`` steps into ``rows``. ``status`` gets ``completed``,
+    ``reason`` and ``envelope_reason`` (also when a :class:`RigError` ends the loop)."""
+    step_hz = params.rig.step_hz
+    compensating = isinstance(driver, SmithDriver)
+    abort_err = params.driver.abort_error_kmh / KMH_PER_MPS
+    abort_steps = int(round(params.driver.abort_after_s * step_hz))
+    seen = state
+    src = rig if link_shim is None else link_shim  # the grade and dyno zone of the step just recorded
+    axles = params.dyno.driven_axles
+    rw = vehicle.wheel_radius_m
+    zmax = 0
+    bad = 0
+    progress_every = int(step_hz)
+    for k in range(n_steps):
+        if compensating:  # the Smith predictor: the state in hand, its age, the measured loop delay
+            age, m = (link_shim.state_age, link_shim.loop_delay_steps) if link_shim is not None else (0, 0)
+            accel, brake = driver.command_at(k, ref, seen[1], age, m, seen[8],
+                                             0.0 if fg is None else fg[min(k + m, len(fg) - 1)])
+        elif fg is None:
+            accel, brake = driver.command(ref[k], ref[k + 1], seen[1], seen[8])
+        else:
+            accel, brake = driver.command(ref[k], ref[k + 1], seen[1], seen[8], fg[k])
+        if link_shim is None:
+            state = seen = rig.step(accel, brake)
+        else:  # the driver gets what the link delivered; the trace records what the rig did
+            seen = link_shim.step(accel, brake)
+            state = link_shim.rig_state
+            accel, brake = link_shim.applied
+        if own_guard:
+            t_axle, rpm = state[2] / axles, state[1] / rw * RPM_PER_RADPS  # as the simulated rig
+            zone = guard.observe(t_axle, rpm)
+        else:
+            t_axle, rpm, zone = (rig if link_shim is None else link_shim).last_dyno
+        if zone > zmax:
+            zmax = zone
+            if (zone == 2 and status["envelope_reason"] is None and params.dyno.enabled
+                    and guard.first_beyond is not None):
+                status["envelope_reason"] = f"the dyno left its momentary envelope: {guard.first_beyond.sentence()}"
+        err = ref[k + 1] - state[1]
+        if err > abort_err or err < -abort_err:
+            bad += 1
+            if bad >= abort_steps:
+                status["completed"] = False
+                where = (f" at x={state[7]:.0f} m on a grade of {getattr(src, 'last_grade', 0.0) * 100:+.1f} %"
+                         if road.mode != "flat" else "")
+                status["reason"] = (f"the vehicle cannot follow the reference: speed error {err * KMH_PER_MPS:+.1f} "
+                                    f"km/h for {params.driver.abort_after_s:g} s at t={state[0]:.1f} s{where} "
+                                    "(engine or brake limit)")
+                return
+        else:
+            bad = 0
+        if (k + 1) % every == 0:
+            rows.append((ref[k + 1], accel, brake) + tuple(state) + (getattr(src, "last_grade", 0.0),
+                                                                      t_axle, rpm, zmax))
+            zmax = 0
+        if on_progress is not None and (k + 1) % progress_every == 0:
+            on_progress((k + 1) / n_steps)
+
+
+def _trace_arrays(rows: list[tuple]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The stored samples as the trace's columns (typed as :data:`TRACE_COLUMNS`), with the elevation."""
     n = len(rows)
     names = ("ref_speed_mps", "accel_pedal", "brake_pedal") + STATE_FIELDS + ("grade_frac",) + DYNO_COLUMNS
     arr = list(zip(*rows)) if rows else [[] for _ in names]
@@ -313,10 +339,4 @@ def drive(rig: Rig, cycle: Cycle, vehicle: Vehicle, params: RigParams | dict | s
             continue
         trace[name] = np.asarray(arr[i], dtype=TRACE_COLUMNS[name]) if n else np.zeros(0, TRACE_COLUMNS[name])
     trace["elevation_m"] = elevation_from_trace(trace["distance_m"], trace["grade_frac"])
-    packets = ((lambda: link_shim.packets) if link_shim is not None and getattr(link_shim, "k", None) is not None
-               else None)
-    return RigRun(cycle_name=cycle.name, cycle_sha256=cycle_sha256(cycle), vehicle=vehicle.name, rig=rig.name,
-                  dt_s=every * h, t_s=t_s, trace=trace, completed=completed, reason=reason, link=link,
-                  params=params.model_dump(mode="json"), vehicle_params=vehicle.to_dict(),
-                  wall_time_s=time.perf_counter() - t0, cycle_duration_s=t_end, road=road.to_dict(), dyno=dyno,
-                  packets=packets)
+    return t_s, trace
