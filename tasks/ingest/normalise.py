@@ -415,6 +415,29 @@ def _filled(t: FloatArray, grid: FloatArray, pieces: list[slice], off: npt.NDArr
     return ~present
 
 
+def _drive_counts(vv: FloatArray, S: np.ndarray, E: np.ndarray, neg_idx: np.ndarray, filled: Any, t: FloatArray,
+                  grid: FloatArray, implausible_accel_mps2: float) -> tuple[Any, list[int], Any, Any, Any, Any, Any]:
+    """Per drive [S, E) of the concatenated 1-Hz grid ``vv``: implausible accelerations, negative samples (a list),
+    the largest |Δv|, filled samples, filled runs, and the first and past-the-last raw sample of ``t`` it covers."""
+    nd = max(vv.size - 1, 0)
+    a_pad = np.zeros(nd + 2)  # |Δv| per step, padded with two zeros for reduceat
+    a_abs = a_pad[:nd]
+    np.subtract(vv[1:], vv[:-1], out=a_abs)
+    np.abs(a_abs, out=a_abs)
+    n_bad = _count_in(_nz(a_abs > implausible_accel_mps2), S, np.maximum(E - 1, S))
+    n_neg_l = _count_in(neg_idx, S, E).tolist()
+    inter_a = np.empty(2 * S.size, dtype=np.int64)
+    inter_a[0::2], inter_a[1::2] = S, np.maximum(E - 1, S + 1)
+    amax = np.where(E - S >= 2, np.maximum.reduceat(a_pad, inter_a)[0::2], 0.0)
+    f_idx = _nz(filled)  # filled grid points are few: count them by index
+    fs_idx = f_idx[np.concatenate(([True], (f_idx[1:] - f_idx[:-1]) > 1))] if f_idx.size else f_idx  # run starts
+    n_filled = _count_in(f_idx, S, E)
+    n_runs = _count_in(fs_idx, np.minimum(S + 1, E), E) + filled[S]
+    raw_lo = t.searchsorted(grid[S] - 0.5)
+    raw_hi = t.searchsorted(grid[E - 1] + 0.5, side="right")
+    return n_bad, n_neg_l, amax, n_filled, n_runs, raw_lo, raw_hi
+
+
 def _normalise_one(trace: RawTrace, seg: Segmentation, lim: Limits) -> Normalised:
     """:func:`normalise` of a trace without clock resets.
 
@@ -450,22 +473,8 @@ def _normalise_one(trace: RawTrace, seg: Segmentation, lim: Limits) -> Normalise
         dropped_short = int((~keep).sum())
         S, E, dist = S[keep], E[keep], dist[keep]
         if S.size:
-            nd = max(vv.size - 1, 0)
-            a_pad = np.zeros(nd + 2)  # |Δv| per step, padded with two zeros for reduceat
-            a_abs = a_pad[:nd]
-            np.subtract(vv[1:], vv[:-1], out=a_abs)
-            np.abs(a_abs, out=a_abs)
-            n_bad = _count_in(_nz(a_abs > seg.implausible_accel_mps2), S, np.maximum(E - 1, S))
-            n_neg_l = _count_in(neg_idx, S, E).tolist()
-            inter_a = np.empty(2 * S.size, dtype=np.int64)
-            inter_a[0::2], inter_a[1::2] = S, np.maximum(E - 1, S + 1)
-            amax = np.where(E - S >= 2, np.maximum.reduceat(a_pad, inter_a)[0::2], 0.0)
-            f_idx = _nz(filled)  # filled grid points are few: count them by index
-            fs_idx = f_idx[np.concatenate(([True], (f_idx[1:] - f_idx[:-1]) > 1))] if f_idx.size else f_idx  # run starts
-            n_filled = _count_in(f_idx, S, E)
-            n_runs = _count_in(fs_idx, np.minimum(S + 1, E), E) + filled[S]
-            raw_lo = t.searchsorted(grid[S] - 0.5)
-            raw_hi = t.searchsorted(grid[E - 1] + 0.5, side="right")
+            n_bad, n_neg_l, amax, n_filled, n_runs, raw_lo, raw_hi = _drive_counts(vv, S, E, neg_idx, filled, t, grid,
+                                                                                  seg.implausible_accel_mps2)
             rate_q = None if rate is None else round(float(rate), 4)
             n_raw_l = (raw_hi - raw_lo).tolist()
             n_runs_l, n_filled_l, n_bad_l, amax_l = n_runs.tolist(), n_filled.tolist(), n_bad.tolist(), amax.tolist()

@@ -354,6 +354,35 @@ def _fastsim_source(vehicle: Any) -> tuple[Any, Vehicle, str]:
     return fsv, vehicle_from_fastsim(vehicle), str(vehicle)
 
 
+def _fastsim_trace(h: dict[str, Any], veh: Any) -> tuple[np.ndarray, dict[str, Any]]:
+    """A FASTSim history as the rig trace's columns (what FASTSim does not model is None): (t_s, trace)."""
+    t_s = h["t_s"]
+    dt = np.concatenate([[0.0], np.diff(t_s)])
+    v = h["speed_mps"]
+    omega = v / veh.wheel_radius_m
+    trace = {"ref_speed_mps": h["ref_speed_mps"], "speed_mps": v,
+             "wheel_torque_nm": np.where(omega > 1e-6, h["tractive_power_w"] / np.maximum(omega, 1e-6), 0.0),
+             "distance_m": h["distance_m"], "grade_frac": h["grade_frac"], "elevation_m": h["elev_m"] - h["elev_m"][0],
+             "tractive_power_w": h["tractive_power_w"]}
+    for name in NOT_MODELLED:
+        trace[name] = None
+    if "fuel_power_w" in h:
+        trace["fuel_j"] = h["fuel_j_fastsim"]
+        trace["fuel_rate_gps"] = h["fuel_power_w"] / FUEL_J_PER_L * FUEL_G_PER_L
+        trace["fuel_g"] = h["fuel_j_fastsim"] / FUEL_J_PER_L * FUEL_G_PER_L
+    else:
+        trace["fuel_rate_gps"] = np.zeros_like(v)
+        trace["fuel_g"] = np.zeros_like(v)
+    if "chem_power_w" in h:
+        p = h["chem_power_w"]
+        trace["soc"] = h["soc"]
+        trace["battery_energy_out_j"] = _cum(np.maximum(p, 0.0), dt)
+        trace["battery_energy_in_j"] = _cum(np.maximum(-p, 0.0), dt)
+    if "em_elec_power_w" in h:
+        trace["regen_power_w"] = regen_power_w(h)
+    return t_s, trace
+
+
 def run_fastsim(cycle: Cycle, vehicle: Any, *, soc_initial: float | None = None,
                 correct_charge: bool = True) -> tuple[FastsimRun, dict[str, Any]]:
     """Drive ``cycle`` on a FASTSim vehicle: the run (stored at the cycle's samples) and its metrics.
@@ -381,33 +410,7 @@ def run_fastsim(cycle: Cycle, vehicle: Any, *, soc_initial: float | None = None,
         road = {"mode": "profile", "source": "cycle", "points": len(cycle), "grade_by": cycle.grade_by}
     params = {"backend": "fastsim", "fastsim_vehicle": source, "powertrain": pt, "soc_initial": soc_initial,
               "sim_params": json.loads(sim_params().to_json()), "fastsim_version": _fs().__version__}
-    trace: dict[str, Any] = {}
-    t_s = np.zeros(0)
-    if h is not None:
-        t_s = h["t_s"]
-        dt = np.concatenate([[0.0], np.diff(t_s)])
-        v = h["speed_mps"]
-        omega = v / veh.wheel_radius_m
-        trace = {"ref_speed_mps": h["ref_speed_mps"], "speed_mps": v,
-                 "wheel_torque_nm": np.where(omega > 1e-6, h["tractive_power_w"] / np.maximum(omega, 1e-6), 0.0),
-                 "distance_m": h["distance_m"], "grade_frac": h["grade_frac"], "elevation_m": h["elev_m"] - h["elev_m"][0],
-                 "tractive_power_w": h["tractive_power_w"]}
-        for name in NOT_MODELLED:
-            trace[name] = None
-        if "fuel_power_w" in h:
-            trace["fuel_j"] = h["fuel_j_fastsim"]
-            trace["fuel_rate_gps"] = h["fuel_power_w"] / FUEL_J_PER_L * FUEL_G_PER_L
-            trace["fuel_g"] = h["fuel_j_fastsim"] / FUEL_J_PER_L * FUEL_G_PER_L
-        else:
-            trace["fuel_rate_gps"] = np.zeros_like(v)
-            trace["fuel_g"] = np.zeros_like(v)
-        if "chem_power_w" in h:
-            p = h["chem_power_w"]
-            trace["soc"] = h["soc"]
-            trace["battery_energy_out_j"] = _cum(np.maximum(p, 0.0), dt)
-            trace["battery_energy_in_j"] = _cum(np.maximum(-p, 0.0), dt)
-        if "em_elec_power_w" in h:
-            trace["regen_power_w"] = regen_power_w(h)
+    t_s, trace = (np.zeros(0), {}) if h is None else _fastsim_trace(h, veh)
     run = FastsimRun(cycle_name=cycle.name, cycle_sha256=cycle_sha256(cycle), vehicle=veh.name, rig=RIG_NAME,
                      dt_s=float(cycle.dt_s), t_s=t_s, trace=trace, completed=completed, reason=reason, params=params,
                      vehicle_params=veh.to_dict(), cycle_duration_s=float((len(cycle) - 1) * cycle.dt_s), road=road)

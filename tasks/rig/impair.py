@@ -412,11 +412,17 @@ class ImpairedLink:
         self.down_send = (ks + 1) * h  # state j = k + 1 at the rig's step boundary t_j
         self.up = Schedule(imp.up, self.up_send, h, np.random.default_rng(seeds[0]))
         self.down = Schedule(imp.down, self.down_send, h, np.random.default_rng(seeds[1]))
+        ack_of_state = self._plan_uplink(h, n, dd)
+        self._plan_downlink(h, n, dd, ack_of_state)
+
+    def _plan_uplink(self, h: int, n: int, dd: int) -> np.ndarray:
+        """The commands: which copy is applied, stale, a duplicate or late; the pedal segments of every rig step;
+        when the rig falls silent. Returns the command each state echoes (state j → command seq, −1: none)."""
         # uplink: which copy is applied, stale, a duplicate or dropped as too late
         up = self.up_c = _Copies(self.up, self.up_send, seq0=0)
         late = np.zeros(up.seq.size, dtype=bool)
-        if imp.late_command == "drop" and imp.max_command_age_s is not None:
-            late = (up.arrival - up.send) > int(round(imp.max_command_age_s * NS))
+        if self.imp.late_command == "drop" and self.imp.max_command_age_s is not None:
+            late = (up.arrival - up.send) > int(round(self.imp.max_command_age_s * NS))
         valid = ~late
         m_prev = _exclusive_cummax(np.where(valid, up.seq, -1), -1)
         self.up_applied = valid & (up.seq > m_prev)
@@ -451,10 +457,15 @@ class ImpairedLink:
         t1 = t_steps + h
         li = np.searchsorted(arr_all, t1, side="left") - 1
         # (its silence clock starts when the first command is due: the client's first tick plus the up delay)
-        due = dd + int(round(imp.up.delay_s * NS))
+        due = dd + int(round(self.imp.up.delay_s * NS))
         last = np.where(li >= 0, np.maximum(arr_all[np.maximum(li, 0)], due), due)
         bad = np.flatnonzero(t1 - last >= self.silent_ns)
         self.rig_abort_step = int(bad[0]) if bad.size else -1
+        return ack_of_state
+
+    def _plan_downlink(self, h: int, n: int, dd: int, ack_of_state: np.ndarray) -> None:
+        """The states: which copy the driver holds at each tick, its age, when the client falls silent; then the
+        round trip the echoes measure."""
         # downlink: the state the driver holds at each tick
         dn = self.down_c = _Copies(self.down, self.down_send, seq0=1)
         m_prev = _exclusive_cummax(dn.seq, 0)
@@ -474,8 +485,12 @@ class ImpairedLink:
         badc = np.flatnonzero((c - lastd >= self.silent_ns) & (ticks > 0))
         self.client_abort_tick = int(badc[0]) if badc.size else -1
         self.held = np.concatenate([[False], seen[1:] == seen[:-1]])
+        self._plan_rtt(h, n, c, ticks, ack_of_state[seen])
+
+    def _plan_rtt(self, h: int, n: int, c: np.ndarray, ticks: np.ndarray, acks: np.ndarray) -> None:
+        """The measured round trip (``acks``: the command each tick's state echoes) and the loop delay in steps the
+        Smith driver reads at each tick."""
         # the measured round trip: a new echo at a tick, c_k − the echoed command's send time
-        acks = ack_of_state[seen]
         prev_max = _exclusive_cummax(acks, -1)
         new = np.flatnonzero((acks > prev_max) & (acks >= 0))
         rtt = c[new] - self.up_send[acks[new]]

@@ -38,6 +38,16 @@ def _a_max(text: Optional[str]):
         raise InputError(f"--a-max {text!r}: use 'paper', 'none' or a constant in m/s²", where="a_max") from None
 
 
+#: --method and --max-share (their help is long)
+METHOD = typer.Option("conditioned", "--method", help="conditioned (default: a probe of plain chains picks plain "
+                                                      "rejection where it is fast, else runs on fresh excursions; "
+                                                      "--json 'path' says which) or rejection (step whole chains, "
+                                                      "keep those inside)")
+MAX_SHARE = typer.Option(None, "--max-share", help="conditioned: largest share of samples two candidates may have in "
+                                                   "identical ≥ 60 s moving runs (default 1 = off: the law's own "
+                                                   "diversity)")
+
+
 def generate_cmd(
     category: Optional[str] = typer.Option(None, "--category", help="category name (urban, mixed, highway, short, "
                                                                      "medium, long, or one of --rules)"),
@@ -78,16 +88,10 @@ def generate_cmd(
                                                          "within this total-variation distance of the category's"),
     partial: bool = typer.Option(False, "--partial", help="write what was found instead of failing when fewer "
                                                           "than N candidates are found"),
-    method: str = typer.Option("conditioned", "--method", help="conditioned (default: a probe of plain chains picks "
-                                                               "plain rejection where it is fast, else runs on fresh "
-                                                               "excursions; --json 'path' says which) or rejection "
-                                                               "(step whole chains, keep those inside)"),
+    method: str = METHOD,
     pool_seed: Optional[int] = typer.Option(None, "--pool-seed", help="conditioned: seed of the runs' excursion "
                                                                        "lanes (default: --seed)"),
-    max_share: Optional[float] = typer.Option(None, "--max-share", help="conditioned: largest share of samples two "
-                                                                        "candidates may have in identical ≥ 60 s "
-                                                                        "moving runs (default 1 = off: the law's "
-                                                                        "own diversity)"),
+    max_share: Optional[float] = MAX_SHARE,
     roads: bool = typer.Option(False, "--roads", help="with --category: put the candidates on roads generated from "
                                                        "the category's grade chain (its drives with a grade)"),
     delta: Optional[str] = typer.Option(None, "--delta", help="with --roads: accept grade components δ LO,HI "

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional
 
 import typer
 
@@ -19,6 +19,22 @@ _SHOWN = {"alpha": ("α", "m²/s²", 1.0), "beta": ("β", "-", 1.0), "gamma": ("
           "p_max_w": ("P_max", "kW", 1e-3)}
 #: targets that are upper bounds
 _BOUNDS = ("p_max_w",)
+
+
+def _target_rows(res: Any) -> list[dict[str, Any]]:
+    """The table of targets against what the transformed cycle achieved (a bound as "≤ 40 kW: holds")."""
+    rows = []
+    for k in res.target:
+        name, unit, f = _SHOWN.get(k, (k, "", 1.0))
+        t, a = res.target[k] * f, res.achieved[k] * f
+        if k in _BOUNDS:  # a bound holds or not: "≤ 40 kW: holds", never a negative "rel_dev" that reads as a miss
+            ok = res.achieved[k] <= res.target[k] * (1 + 1e-6)
+            check = f"≤ {t:.6g} {unit}: {'holds' if ok else 'VIOLATED'}"
+            t_shown: object = f"≤ {t:.6g}"
+        else:
+            check, t_shown = f"rel. dev. {res.rel_dev[k]:+.2e}", t
+        rows.append({"measure": f"{name} [{unit}]" if unit else name, "target": t_shown, "achieved": a, "check": check})
+    return rows
 
 
 def transform_cmd(
@@ -92,18 +108,7 @@ def transform_cmd(
     if json_out:
         emit_json(doc)
         return
-    rows = []
-    for k in res.target:
-        name, unit, f = _SHOWN.get(k, (k, "", 1.0))
-        t, a = res.target[k] * f, res.achieved[k] * f
-        if k in _BOUNDS:  # a bound holds or not: "≤ 40 kW: holds", never a negative "rel_dev" that reads as a miss
-            ok = res.achieved[k] <= res.target[k] * (1 + 1e-6)
-            check = f"≤ {t:.6g} {unit}: {'holds' if ok else 'VIOLATED'}"
-            t_shown: object = f"≤ {t:.6g}"
-        else:
-            check, t_shown = f"rel. dev. {res.rel_dev[k]:+.2e}", t
-        rows.append({"measure": f"{name} [{unit}]" if unit else name, "target": t_shown, "achieved": a, "check": check})
-    console.print(table(rows, title=f"{c.name} → {res.status} ({method}, {res.iterations} it, {res.solve_s:.2f} s)",
+    console.print(table(_target_rows(res), title=f"{c.name} → {res.status} ({method}, {res.iterations} it, {res.solve_s:.2f} s)",
                         fmt={"target": ".6g", "achieved": ".6g"}))
     console.print(f"modes kept: {res.modes_kept}; a_max respected: {res.a_max_ok}; wrote {p}")
 

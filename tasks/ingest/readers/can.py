@@ -116,6 +116,18 @@ def read(path: Path, profile: SourceProfile) -> RawTrace:
     )
 
 
+def _check_scan(p: Path, fmt: str, scan: FrameScan, msg: DbcMessage) -> None:
+    """A :class:`ReaderError` when the log has no data frame, or none of the speed message ``msg``."""
+    if scan.n_frames == 0:
+        raise ReaderError(f"{p}: no CAN data frames in this {fmt} file (it is empty or holds only "
+                          f"error/status records)", file=str(p), format=fmt)
+    if not scan.t_s.get(msg.frame_id):
+        common = ", ".join(f"0x{i:X}" for i, _ in scan.ids.most_common(12))
+        raise ReaderError(f"{p}: no frame of message {msg.name} (id 0x{msg.frame_id:X}) among its "
+                          f"{scan.n_frames} frames; ids present include {common} — check speed.message and the "
+                          f"DBC for this vehicle", file=str(p), can_message=msg.name, frame_id=msg.frame_id)
+
+
 def decode_log(path: str | Path, dbc: str | Path, message: MessageRef, signal: str, *,
                unit: str | None = None, scale: float | None = None,
                extras: Mapping[str, SignalSpec] | None = None, dbc_resolver=None,
@@ -157,14 +169,7 @@ def decode_log(path: str | Path, dbc: str | Path, message: MessageRef, signal: s
 
     scan = scan_frames(p, wanted.keys(), can_format=fmt, allow_truncated=allow_truncated)
     notes.extend(scan.notes)
-    if scan.n_frames == 0:
-        raise ReaderError(f"{p}: no CAN data frames in this {fmt} file (it is empty or holds only "
-                          f"error/status records)", file=str(p), format=fmt)
-    if not scan.t_s.get(msg.frame_id):
-        common = ", ".join(f"0x{i:X}" for i, _ in scan.ids.most_common(12))
-        raise ReaderError(f"{p}: no frame of message {msg.name} (id 0x{msg.frame_id:X}) among its "
-                          f"{scan.n_frames} frames; ids present include {common} — check speed.message and the "
-                          f"DBC for this vehicle", file=str(p), can_message=msg.name, frame_id=msg.frame_id)
+    _check_scan(p, fmt, scan, msg)
 
     decoded = {fid: _decode_frames(scan, fid, [(k, m, s) for k, m, s, _ in targets], p)
                for fid, targets in wanted.items()}

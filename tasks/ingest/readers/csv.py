@@ -237,18 +237,16 @@ def _constant_offset_us(local_us: npt.NDArray[np.int64], us: pa.ChunkedArray | N
     return o if int(window.min()) == o == int(window.max()) else None
 
 
-def read_table(path: Path, spec: SignalSpec, columns: list[str | int], notes: list[str] | None = None
-               ) -> tuple[pa.Table, dict[str | int, str]]:
-    """Read the named columns of a CSV as an Arrow table; returns it and the column-name mapping.
-
-    Rows with the wrong number of fields are skipped and counted in ``notes`` (a file cut in the
-    middle of its last line shows up here).
-    """
-    source: str | pa.BufferReader = str(path)  # what pyarrow.csv parses
+def _open_head(path: Path) -> tuple[str | pa.BufferReader, bytes, pa.Buffer | None, bool]:
+    """(what pyarrow.csv parses, the first 64 KiB decompressed, the whole decompressed buffer or None, whether the
+    file is read whole): a file up to :data:`_IN_MEMORY_MAX` is decompressed once, the head and the table from the
+    same buffer; .csv.gz/.bz2/.zst are decompressed."""
+    source: str | pa.BufferReader = str(path)
     whole = _file_size(path) <= _IN_MEMORY_MAX
+    data = None
     try:
-        with pa.input_stream(str(path), compression="detect") as fh:  # .csv.gz/.bz2/.zst are decompressed
-            if whole:  # decompress once: the head and the table come from the same buffer
+        with pa.input_stream(str(path), compression="detect") as fh:
+            if whole:
                 data = fh.read_buffer()
                 head = data[:65536].to_pybytes()
                 source = pa.BufferReader(data)
@@ -261,6 +259,17 @@ def read_table(path: Path, spec: SignalSpec, columns: list[str | int], notes: li
         except (OSError, pa.ArrowException):
             raise ReaderError(f"{path}: cannot open or decompress: {_short(e)}", file=str(path)) from None
         raise ReaderError(f"{path}: cannot read ({_short(e)}); the file may be truncated", file=str(path)) from None
+    return source, head, data, whole
+
+
+def read_table(path: Path, spec: SignalSpec, columns: list[str | int], notes: list[str] | None = None
+               ) -> tuple[pa.Table, dict[str | int, str]]:
+    """Read the named columns of a CSV as an Arrow table; returns it and the column-name mapping.
+
+    Rows with the wrong number of fields are skipped and counted in ``notes`` (a file cut in the
+    middle of its last line shows up here).
+    """
+    source, head, data, whole = _open_head(path)
     if not head.strip():
         raise ReaderError(f"{path}: the file is empty", file=str(path))
     if b"\x00" in head:

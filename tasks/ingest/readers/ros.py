@@ -221,6 +221,40 @@ def _db3_distro(p: Path) -> str | None:
         return None
 
 
+def _typestores(p: Path, reader: Any, conns: list[Any], ros1: bool, bare_db3: bool, notes: list[str]
+                ) -> tuple[Any, Any]:
+    """The typestores of the wanted connections: the bag's own definitions (cached across files), and for
+    connections without one the rosbags ROS 2 typestore of the bag's distro (with a note); None where unused."""
+    from rosbags.interfaces import MessageDefinitionFormat as Fmt
+
+    with_defs = [c for c in conns if c.msgdef.format != Fmt.NONE]
+    distro = None if ros1 else (getattr(reader, "ros_distro", None) or (_db3_distro(p) if bare_db3 else None))
+    if with_defs:
+        key = tuple(sorted({(c.msgtype, c.msgdef.format.value, c.msgdef.data, c.digest or "")
+                            for c in with_defs}))
+        try:
+            store = _store_for(key, ros1)
+        except ReaderError as e:
+            raise ReaderError(f"{p}: {e.message}", file=str(p), **e.context) from None
+    else:
+        store = None
+    default = None
+    if len(with_defs) < len(conns):
+        default = _ros2_typestore(distro)
+        for c in conns:
+            if c.msgdef.format == Fmt.NONE and c.msgtype not in default.fielddefs:
+                raise ReaderError(f"{p}: topic {c.topic} has type {c.msgtype}, which the bag does not "
+                                  f"define and the rosbags ROS 2 {distro or DEFAULT_ROS2_DISTRO} "
+                                  f"typestore does not know; record the bag with type definitions",
+                                  file=str(p), topic=c.topic)
+        notes.append(("bare .db3 without metadata.yaml: read with rosbags (sqlite3 storage), types "
+                      "from the db3 topics table" if bare_db3 else
+                      "the bag stores no message definitions for " +
+                      ", ".join(sorted({c.topic for c in conns if c.msgdef.format == Fmt.NONE}))) +
+                     f"; definitions from the rosbags ROS 2 {distro or DEFAULT_ROS2_DISTRO} typestore")
+    return store, default
+
+
 def _collect_rosbags(p: Path, fmt: str, wanted: set[str]
                      ) -> tuple[dict[str, TopicMessages], dict[str, str], list[str]]:
     """Collect raw messages of ``wanted`` topics with rosbags' rosbag1 / rosbag2 readers.
@@ -248,31 +282,7 @@ def _collect_rosbags(p: Path, fmt: str, wanted: set[str]
             available = {c.topic: c.msgtype for c in conns_all}
             conns = [c for c in conns_all if c.topic in wanted]
             _check_types(p, conns)
-            with_defs = [c for c in conns if c.msgdef.format != Fmt.NONE]
-            distro = None if ros1 else (getattr(reader, "ros_distro", None) or (_db3_distro(p) if bare_db3 else None))
-            if with_defs:
-                key = tuple(sorted({(c.msgtype, c.msgdef.format.value, c.msgdef.data, c.digest or "")
-                                    for c in with_defs}))
-                try:
-                    store = _store_for(key, ros1)
-                except ReaderError as e:
-                    raise ReaderError(f"{p}: {e.message}", file=str(p), **e.context) from None
-            else:
-                store = None
-            default = None
-            if len(with_defs) < len(conns):
-                default = _ros2_typestore(distro)
-                for c in conns:
-                    if c.msgdef.format == Fmt.NONE and c.msgtype not in default.fielddefs:
-                        raise ReaderError(f"{p}: topic {c.topic} has type {c.msgtype}, which the bag does not "
-                                          f"define and the rosbags ROS 2 {distro or DEFAULT_ROS2_DISTRO} "
-                                          f"typestore does not know; record the bag with type definitions",
-                                          file=str(p), topic=c.topic)
-                notes.append(("bare .db3 without metadata.yaml: read with rosbags (sqlite3 storage), types "
-                              "from the db3 topics table" if bare_db3 else
-                              "the bag stores no message definitions for " +
-                              ", ".join(sorted({c.topic for c in conns if c.msgdef.format == Fmt.NONE}))) +
-                             f"; definitions from the rosbags ROS 2 {distro or DEFAULT_ROS2_DISTRO} typestore")
+            store, default = _typestores(p, reader, conns, ros1, bare_db3, notes)
             enc = "ros1" if ros1 else "cdr"
             data: dict[str, TopicMessages] = {}
             for c in conns:
