@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 OUT ?= out
 
-.PHONY: setup test lint demo bench reproduce clean
+.PHONY: setup test lint demo bench reproduce docs graph clean
 
 setup: $(STAMP)
 
@@ -24,6 +24,20 @@ lint: $(STAMP)
 	$(PY) tools/import_graph.py            # fails on any import circle (lazy imports included)
 	$(VENV)/bin/lint-imports               # the layer contracts in pyproject.toml ([tool.importlinter])
 
+# the documentation site into site/: the CLI reference and the benchmarks page generated first (from the typer
+# app and bench/results/*.json), then `mkdocs build --strict` (no broken link, no missing page); `mkdocs serve`
+# browses it. The docs extra is installed on first use.
+docs: $(STAMP)
+	@$(PY) -c "import mkdocs, material, mkdocstrings" 2>/dev/null || $(PY) -m pip install --quiet -e '.[docs]'
+	$(PY) tools/cli_reference.py docs/cli.md
+	$(PY) tools/bench_page.py docs/benchmarks.md
+	$(VENV)/bin/mkdocs build --strict
+
+# the layers' import graph for docs/architecture.md, drawn from the code (Graphviz's `dot`: apt-get install graphviz)
+graph: $(STAMP)
+	$(PY) tools/import_graph.py --dot docs/img/layers.dot
+	dot -Tsvg docs/img/layers.dot -o docs/img/layers.svg
+
 demo: $(STAMP)
 	$(VENV)/bin/equicycle demo --out $(OUT)
 
@@ -34,4 +48,4 @@ bench: $(STAMP)
 	@for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
 clean:
-	rm -rf $(VENV) $(OUT) .pytest_cache
+	rm -rf $(VENV) $(OUT) .pytest_cache site

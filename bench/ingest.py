@@ -375,4 +375,7 @@ def mdf_memory(mb: float, folder: Path | None, keep: bool) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from _record import recorded  # noqa: E402  (bench/results/<bench>.json)
+
+    with recorded(__file__):
+        main()

@@ -54,4 +54,7 @@ def main(n: int = 2000) -> None:
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 2000)
+    from _record import recorded  # noqa: E402  (bench/results/<bench>.json)
+
+    with recorded(__file__):
+        main(int(sys.argv[1]) if len(sys.argv) > 1 else 2000)

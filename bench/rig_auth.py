@@ -100,4 +100,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from _record import recorded  # noqa: E402  (bench/results/<bench>.json)
+
+    with recorded(__file__):
+        main()

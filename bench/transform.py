@@ -210,4 +210,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from _record import recorded  # noqa: E402  (bench/results/<bench>.json)
+
+    with recorded(__file__):
+        sys.exit(main())

@@ -1,5 +1,5 @@
-"""The README's walk-through runs as pasted on a fresh clone and a fresh warehouse (the commands are
-read from README.md by :mod:`walkthrough`, never copied here), in order, writing only under ``out/``;
+"""The tutorial's walk-through (docs/tutorial.md, linked from the README) runs as pasted on a fresh clone and
+a fresh warehouse (the commands are read from the page by :mod:`walkthrough`, never copied here), in order, writing only under ``out/``;
 ``rig serve`` is started in the background by the block itself (``&``) and stopped by its ``kill $!``."""
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ def test_the_walkthrough_block_is_found_and_has_every_stage():
 
 
 @pytest.mark.slow
-def test_the_readme_walkthrough_runs_as_pasted_and_writes_only_under_out(tmp_path_factory):
+def test_the_tutorial_walkthrough_runs_as_pasted_and_writes_only_under_out(tmp_path_factory):
     w = shared_walkthrough(tmp_path_factory)
     assert w.returncode == 0, f"the walk-through failed (exit {w.returncode}):\n{w.stdout[-4000:]}\n{w.stderr[-4000:]}"
     # nothing in the clone's root but its data and out/ (no eq.parquet, tpm.png, … beside the README)

@@ -1,5 +1,5 @@
-"""Run the README's walk-through as a user pastes it: the ```bash block under "A walk through the
-pipeline", read from README.md (never a copy of it), in a fresh folder that looks like a fresh clone
+"""Run the tutorial's walk-through as a user pastes it: the ```bash block under "A walk through the
+pipeline", read from the docs' tutorial page docs/tutorial.md (never a copy of it), in a fresh folder that looks like a fresh clone
 (``data/`` without a warehouse) and a fresh warehouse. Shared by the walk-through test and the
 browser test (which renders the order's report it delivers), so CI runs the walk-through once.
 """
@@ -14,19 +14,19 @@ from dataclasses import dataclass
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-README = REPO / "README.md"
+TUTORIAL = REPO / "docs" / "tutorial.md"
 SECTION = "## A walk through the pipeline"
 
 
-def walkthrough_block(readme: Path = README) -> str:
-    """The first ```bash block of the README's walk-through section."""
-    text = readme.read_text()
+def walkthrough_block(page: Path = TUTORIAL) -> str:
+    """The first ```bash block of the tutorial's walk-through section."""
+    text = page.read_text()
     if SECTION not in text:
-        raise AssertionError(f"{readme}: no section {SECTION!r}")
+        raise AssertionError(f"{page}: no section {SECTION!r}")
     rest = text[text.index(SECTION):]
     m = re.search(r"```bash\n(.*?)```", rest, flags=re.S)
     if m is None:
-        raise AssertionError(f"{readme}: the section {SECTION!r} has no ```bash block")
+        raise AssertionError(f"{page}: the section {SECTION!r} has no ```bash block")
     return m.group(1)
 
 
@@ -68,7 +68,7 @@ _RUNS: dict[str, Walkthrough] = {}
 
 
 def shared_walkthrough(tmp_path_factory) -> Walkthrough:
-    """The walk-through, run once per test session (the README test and the browser test share it)."""
+    """The walk-through, run once per test session (the walk-through test and the browser test share it)."""
     if "run" not in _RUNS:
         _RUNS["run"] = run_walkthrough(tmp_path_factory.mktemp("readme-walkthrough"))
     return _RUNS["run"]
