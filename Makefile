@@ -35,8 +35,9 @@ docs: $(STAMP)
 
 # the layers' import graph for docs/architecture.md, drawn from the code (Graphviz's `dot`: apt-get install graphviz)
 graph: $(STAMP)
-	$(PY) tools/import_graph.py --dot docs/img/layers.dot
+	$(PY) tools/import_graph.py --dot docs/img/layers.dot --stages-dot docs/img/stages.dot
 	dot -Tsvg docs/img/layers.dot -o docs/img/layers.svg
+	dot -Tsvg docs/img/stages.dot -o docs/img/stages.svg
 
 demo: $(STAMP)
 	$(VENV)/bin/equicycle demo --out $(OUT)

@@ -23,6 +23,8 @@ plugins:
         python:
           paths: [.]
           options:
+            extensions:
+              - tools/griffe_sphinx_roles.py:SphinxRoles
             docstring_style: sphinx
             show_source: false
             show_root_heading: true

@@ -8,7 +8,8 @@ step`` → ``tasks.rig.step``; ``from tasks.rig import drive`` → ``tasks.rig``
 
 ``python tools/import_graph.py`` prints the import circles (strongly connected components of more
 than one module) and exits 1 when there is one; ``make lint`` runs it. ``--dot FILE`` writes the
-graph of the layers (``LAYERS``) as Graphviz DOT, each edge labelled with its number of imports.
+graph of the layers (``LAYERS``, the stages as one node) as Graphviz DOT, each edge labelled with its number
+of imports; ``--stages-dot FILE`` the imports between the stages.
 """
 
 from __future__ import annotations
@@ -33,8 +34,6 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("order", ("tasks.order",)), ("refresh", ("tasks.refresh",)),
     ("core", ("tasks", "equicycle")),
 )
-#: which layer each stage is drawn in
-RANKS = {"CLI": 0, "flows": 1, "reproduce": 1, "studies": 2, "core": 4}
 
 
 def modules(root: Path = ROOT) -> dict[str, Path]:
@@ -145,20 +144,35 @@ def layer_of(module: str) -> str:
     raise ValueError(f"{module}: in no layer")
 
 
-def layer_dot(g: dict[str, Counter[str]]) -> str:
-    """The layers' import graph as Graphviz DOT: an edge A → B labelled with the imports of B's modules in A's."""
+STAGES = ("ingest", "categorise", "markov", "transform", "rig", "report", "order", "refresh")
+
+
+def layer_dot(g: dict[str, Counter[str]], stages: str = "merged") -> str:
+    """Graphviz DOT of the layers' imports: an edge A → B labelled with the imports of B's modules in A's.
+
+    ``stages="merged"``: the stages as one node (the layer picture); ``"only"``: the stages alone, each its own
+    node, with the imports between them (the stages' picture).
+    """
+    def group(layer: str) -> str:
+        return "stages" if stages == "merged" and layer in STAGES else layer
+
     edges: Counter[tuple[str, str]] = Counter()
     for mod, deps in g.items():
         for dep, n in deps.items():
-            a, b = layer_of(mod), layer_of(dep)
-            if a != b:
+            a, b = group(layer_of(mod)), group(layer_of(dep))
+            if a != b and (stages != "only" or (a in STAGES and b in STAGES)):
                 edges[a, b] += n
-    names = [name for name, _ in LAYERS]
-    lines = ["digraph layers {", '  rankdir=TB; node [shape=box, style="rounded,filled", fillcolor="#eef3fb", '
-             'fontname="Helvetica"]; edge [color="#5a6b85", fontname="Helvetica", fontsize=10];']
-    for rank in sorted(set(RANKS.values()) | {3}):
-        same = [n for n in names if RANKS.get(n, 3) == rank]
-        lines.append("  { rank=same; " + " ".join(f'"{n}";' for n in same) + " }")
+    if stages == "merged":
+        ranks = [["CLI"], ["flows", "reproduce"], ["studies"], ["stages"], ["core"]]
+    else:
+        ranks = [[n for n in STAGES]]
+    lines = ["digraph layers {", '  rankdir=TB; nodesep=0.4; ranksep=0.5; node [shape=box, style="rounded,filled", '
+             'fillcolor="#eef3fb", fontname="Helvetica"]; edge [color="#5a6b85", fontname="Helvetica", fontsize=10];']
+    if stages == "only":
+        lines[1] = lines[1].replace("rankdir=TB", "rankdir=LR")
+    for same in ranks:
+        lines.append("  { rank=same; " + " ".join(f'"{n}";' for n in same) + " }" if stages == "merged"
+                     else "  " + " ".join(f'"{n}";' for n in same))
     for (a, b), n in sorted(edges.items()):
         lines.append(f'  "{a}" -> "{b}" [label="{n}"];')
     lines.append("}")
@@ -167,11 +181,14 @@ def layer_dot(g: dict[str, Counter[str]]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--dot", type=Path, help="write the layers' graph as DOT to this file")
+    ap.add_argument("--dot", type=Path, help="write the layers' graph (the stages as one node) as DOT to this file")
+    ap.add_argument("--stages-dot", type=Path, help="write the imports between the stages as DOT to this file")
     args = ap.parse_args(argv)
     g = graph()
     if args.dot:
         args.dot.write_text(layer_dot(g))
+    if args.stages_dot:
+        args.stages_dot.write_text(layer_dot(g, stages="only"))
     found = circles(g)
     for c in found:
         print("import circle: " + " <-> ".join(c), file=sys.stderr)
