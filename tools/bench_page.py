@@ -49,8 +49,8 @@ def recorded_section(path: Path) -> str:
     out = [f"## Recorded before the benches wrote JSON (README at {commit.group(1) if commit else '?'})\n",
            "Measured on 2026-12-22 and before on this 2-core machine, by hand and with the `bench/` scripts, as each "
            "row says (its load, its command); copied from the README's \"What we measured\" table when the README "
-           "became this site, unchanged. A row here is replaced by its bench's JSON above when the bench is run "
-           "again.\n"]
+           "became this site, unchanged but for the paths of moved modules. A row here is replaced by its bench's JSON "
+           "above when the bench is run again.\n"]
     for line in text.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
         if len(cells) < 2 or cells[0] in ("stage", "---", "") or set(cells[0]) <= {"-"}:
