@@ -1,4 +1,4 @@
-"""``equicycle study link``: the outlook's delay and packet-loss study on the rig link (tasks/rig/link_study.py)."""
+"""``equicycle study link``: the outlook's delay and packet-loss study on the rig link (tasks/studies/link.py)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ from typing import Optional
 import typer
 from rich.markup import escape
 
-from equicycle.cli.commands.rig import JSON, study_app
+from equicycle.cli.commands.groups import study_app
+from equicycle.cli.commands.rig import JSON
 from equicycle.cli.output import console, emit_json, table
 
 
@@ -26,7 +27,6 @@ def _floats(text: str | None, opt: str, unit: str) -> list[float] | None:
     return vals
 
 
-@study_app.command("link")
 def study_link(cycles: Optional[str] = typer.Option(None, "--cycles", help="comma-separated cycles (library names or "
                                                     "files); default nedc-1220,nedc-1220-urban-eq"),
                delays: Optional[str] = typer.Option(None, "--delays", help="one-way delays [ms], comma-separated "
@@ -50,7 +50,7 @@ def study_link(cycles: Optional[str] = typer.Option(None, "--cycles", help="comm
     acceptable delay per loss rate against the trace band and the WLTP drive-trace limits."""
     from equicycle.cli.output import progress_callback
     from equicycle.errors import InputError
-    from tasks.rig.link_study import CYCLES, DELAYS_MS, LOSSES_PCT, SEEDS, link_study, summary_sentences
+    from tasks.studies.link import CYCLES, DELAYS_MS, LOSSES_PCT, SEEDS, link_study, summary_sentences
 
     cyc = [c.strip() for c in cycles.split(",") if c.strip()] if cycles else list(CYCLES)
     dl = _floats(delays, "--delays", "ms") or list(DELAYS_MS)
@@ -83,5 +83,5 @@ def study_link(cycles: Optional[str] = typer.Option(None, "--cycles", help="comm
                          f"worker(s); plot: {res.plot}; table: {res.table_csv}; page: {Path(res.plot or '').with_suffix('.html')}"))
 
 
-def register(app: typer.Typer) -> None:  # the command is on the study group already
-    return None
+def register(app: typer.Typer) -> None:  # on the study group, after fuel-mtf and recuperation
+    study_app.command("link")(study_link)
