@@ -59,6 +59,7 @@ nav:
       - Road grade: road-grade.md
       - Electrified vehicles: electrified.md
   - Explanation:
+      - "Cycle quality: equivalent and good": quality.md
       - Studies: studies.md
       - Reproducing the dissertation: dissertation.md
       - Method and conventions: method.md
