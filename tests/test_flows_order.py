@@ -461,7 +461,7 @@ def test_an_order_with_a_peak_speed_bound_no_equivalent_meets_fails_and_names_th
     assert all(a["status"] == "QualityBoundError" and "peak speed" in a["error"] for a in attempts)
     doc = json.loads((out / "report.json").read_text())
     assert doc["passed"] is False and doc["meta"]["quality_bounds"] == {"max_peak_speed_kmh": 20.0}
-    assert "7. Cycle quality" in (out / "report.html").read_text()
+    assert "6a. Cycle quality" in (out / "report.html").read_text()
 
 
 def test_an_order_with_quality_bounds_it_meets_reports_them_held(ci_run, tmp_path):

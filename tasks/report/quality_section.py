@@ -51,6 +51,15 @@ def _replaced(attempts: list[dict[str, Any]] | None) -> str:
         "; ".join(f"seed {a.get('seed')}: {a.get('error')}" for a in failed)) + ".</p>")
 
 
+def _above_fleet(q: dict[str, Any]) -> str:
+    r = q.get("realism") or {}
+    if not r.get("above_fleet_p99"):
+        return ""
+    return (f"<p class='bad'>Peak speed {r['peak_speed_kmh']:.1f} km/h is above the category's 99th-percentile speed "
+            f"{r['fleet_p99_speed_kmh']:.1f} km/h: the equivalent drives faster than 99 % of the fleet's samples "
+            "(set <code>quality.max_peak_speed_kmh: fleet-p99</code> in the order to replace such cycles).</p>")
+
+
 def quality_html(doc: dict[str, Any]) -> str:
     """The section's HTML; empty when no cycle carries a quality section."""
     cycles = [c for c in doc.get("cycles") or [] if c.get("quality")]
@@ -62,10 +71,10 @@ def quality_html(doc: dict[str, Any]) -> str:
             f"{n_rep} candidate(s) replaced in all (a transformation that failed, or an equivalent that broke a "
             "bound).</p>" if bounds else f"<p>The order sets no quality bounds; {n_rep} candidate(s) replaced after "
             "a failed transformation.</p>")
-    parts = ["<h2>7. Cycle quality: drivability, change and realism</h2>", f"<p>{INTRO}</p>", head]
+    parts = ["<h2>6a. Cycle quality: drivability, change and realism</h2>", f"<p>{INTRO}</p>", head]
     for c in cycles:
         q = c["quality"]
         parts += [f"<h3>{html.escape(c['name'])}</h3>", _table(quality_rows(q)),
-                  f"<p>{html.escape(change_summary(q))}</p>", _guards(c.get("guards")), _bounds(q),
+                  f"<p>{html.escape(change_summary(q))}</p>", _above_fleet(q), _guards(c.get("guards")), _bounds(q),
                   _replaced(c.get("attempts"))]
     return "".join(parts)
