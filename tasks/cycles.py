@@ -17,6 +17,13 @@ p = tan θ under every sample. With a ``distance_m`` column as well the grade be
 (by distance, ``grade_by="distance"``): a transformed trace meets the grade of the place it has
 reached. Without one it belongs to the samples (``grade_by="time"``). A cycle without a grade
 column is flat (``grade_frac is None``) and says so.
+
+Phases (:func:`cycle_phases`): a cycle may carry named phases — WLTC's Low / Medium / High /
+Extra-high, FTP-75's bags, NEDC's ECE-15 and EUDC — as ``meta["phases"]``, a list of
+``{"name", "start_s", "end_s"}`` half-open time intervals [start, end) that tile the cycle in
+order. A library cycle takes them from its catalogue entry; a file with a ``phase`` column (one
+label per sample) gets them from the runs of equal labels. Every sample belongs to one phase, so
+per-phase sums (distance Σ v Δt, fuel) add up to the cycle's exactly.
 """
 
 from __future__ import annotations
@@ -142,6 +149,73 @@ class Cycle:
 
     def __len__(self) -> int:
         return int(self.speed_mps.size)
+
+    @property
+    def phases(self) -> list[dict[str, Any]]:
+        """The cycle's named phases (:func:`cycle_phases`); [] when it has none."""
+        return cycle_phases(self)
+
+
+# ---------------------------------------------------------------------------------------
+# phases
+# ---------------------------------------------------------------------------------------
+def phase_bounds(phases: Sequence[dict[str, Any]], n: int, dt_s: float, t0_s: float = 0.0,
+                 where: str = "cycle") -> list[tuple[str, int, int]]:
+    """(name, first sample, end sample exclusive) of every phase of an ``n``-sample trace at ``dt_s``.
+
+    The phases must tile the trace in order: the first starts at ``t0_s``, each starts where the
+    previous ends, the last ends at t0 + n Δt; anything else is a CycleError naming the phase."""
+    out: list[tuple[str, int, int]] = []
+    k_prev = 0
+    for i, ph in enumerate(phases):
+        try:
+            name, a, b = str(ph["name"]), float(ph["start_s"]), float(ph["end_s"])
+        except (KeyError, TypeError, ValueError):
+            raise CycleError(f"{where}: phase {i} is not {{name, start_s, end_s}}: {ph!r}") from None
+        ka, kb = round((a - t0_s) / dt_s), round((b - t0_s) / dt_s)
+        if ka != k_prev or kb <= ka or kb > n:
+            raise CycleError(f"{where}: phase {name!r} [{a:g}, {b:g}) s does not follow on the previous phase "
+                             f"(which ends at {t0_s + k_prev * dt_s:g} s) within the cycle's {n * dt_s:g} s",
+                             phase=name)
+        out.append((name, ka, kb))
+        k_prev = kb
+    if out and k_prev != n:
+        raise CycleError(f"{where}: the phases end at {t0_s + k_prev * dt_s:g} s, the cycle at {t0_s + n * dt_s:g} s")
+    return out
+
+
+def cycle_phases(cycle: Cycle) -> list[dict[str, Any]]:
+    """The cycle's phases as ``{name, start_s, end_s, first, end}`` (sample indices, end exclusive), checked
+    to tile the cycle; [] for a cycle without phases."""
+    ph = cycle.meta.get("phases") or []
+    bounds = phase_bounds(ph, len(cycle), cycle.dt_s, cycle.t0_s, cycle.name)
+    return [{"name": n, "start_s": cycle.t0_s + a * cycle.dt_s, "end_s": cycle.t0_s + b * cycle.dt_s,
+             "first": a, "end": b} for n, a, b in bounds]
+
+
+def phases_from_labels(labels: Sequence[Any], t_s: npt.ArrayLike) -> list[dict[str, Any]]:
+    """Phases from one label per sample (a ``phase`` column): one phase per run of equal labels."""
+    t = np.asarray(t_s, dtype=float)
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+    out: list[dict[str, Any]] = []
+    for k, lab in enumerate(labels):
+        name = "" if lab is None else str(lab)
+        if out and out[-1]["name"] == name:
+            continue
+        if out:
+            out[-1]["end_s"] = float(t[k])
+        out.append({"name": name, "start_s": float(t[k]), "end_s": None})
+    if out:
+        out[-1]["end_s"] = float(t[-1] + dt)
+    return out
+
+
+def phase_labels(cycle: Cycle) -> list[str]:
+    """One phase name per sample ("" everywhere for a cycle without phases)."""
+    labels = [""] * len(cycle)
+    for ph in cycle_phases(cycle):
+        labels[ph["first"]:ph["end"]] = [ph["name"]] * (ph["end"] - ph["first"])
+    return labels
 
 
 # ---------------------------------------------------------------------------------------
@@ -349,7 +423,11 @@ def read_cycle(path: str | Path, name: str | None = None, speed_unit: str | None
     if by == "distance":
         _check_distance_column(_float_column(tab, "distance_m", p), v, t, p)
     try:
-        return cycle_from_arrays(name, t, v, source=str(p), resample=resample, grade_frac=grade, grade_by=by)
+        c = cycle_from_arrays(name, t, v, source=str(p), resample=resample, grade_frac=grade, grade_by=by)
+        if "phase" in cols and not c.meta.get("resampled"):
+            c.meta["phases"] = phases_from_labels(tab.column("phase").to_pylist(), t)
+            cycle_phases(c)
+        return c
     except CycleError as exc:
         raise CycleError(exc.message if exc.message.startswith(str(p)) else f"{p}: {exc.message}",
                          **exc.context) from None

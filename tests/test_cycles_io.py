@@ -11,7 +11,7 @@ from numpy.testing import assert_allclose
 from equicycle.errors import CycleError, UnitError, UnknownCycleError
 from tasks.cycles import Cycle, catalog, library_cycle, read_cycle, resolve_cycle, write_cycle
 
-EXPECTED_NAMES = ["nedc", "nedc-1220", "ftp75", "udds", "hwfet", "us06", "wltc-3a", "wltc-3b",
+EXPECTED_NAMES = ["nedc", "nedc-1220", "ftp75", "udds", "hwfet", "us06", "wltc-1", "wltc-2", "wltc-3a", "wltc-3b",
                   "cadc-urban", "cadc-rural", "cadc-motorway-130", "nedc-1220-urban-eq"]
 
 

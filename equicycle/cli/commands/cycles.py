@@ -22,17 +22,21 @@ cycles_app = typer.Typer(help="The standard cycle library.", no_args_is_help=Tru
 
 @cycles_app.command("list")
 def cycles_list(json_out: bool = JSON) -> None:
-    """List the library cycles with duration, distance and source."""
+    """List the library cycles with duration, distance, phases and source."""
+    from tasks.regulation import phase_summary
+
     rows = []
     for name, entry in catalog().items():
         c = library_cycle(name)
         rows.append({"name": name, "duration_s": c.duration_s, "samples": len(c), "distance_m": c.distance_m,
                      "max_speed_kmh": float(c.speed_mps.max() * KMH_PER_MPS), "source": entry["source"],
-                     "licence": entry["licence"]})
+                     "licence": entry["licence"], "wltc_class": entry.get("wltc_class"), "phases": phase_summary(c)})
     if json_out:
         emit_json(rows)
     else:
-        console.print(table(rows, ["name", "duration_s", "distance_m", "max_speed_kmh", "licence"],
+        shown = [{**r, "phases": " / ".join(f"{p['name']} {p['distance_m'] / 1000:.3f} km" for p in r["phases"])}
+                 for r in rows]
+        console.print(table(shown, ["name", "duration_s", "distance_m", "max_speed_kmh", "phases", "licence"],
                             title="cycle library", fmt={"distance_m": ".0f", "max_speed_kmh": ".1f"}))
 
 
