@@ -148,6 +148,18 @@ PRESETS: dict[str, Vehicle] = {
 
 _FIELDS = {"mass_kg", "cd", "frontal_area_m2", "cr", "rho_air_kgpm3", "g_mps2", "wheel_radius_m",
            "headwind_mps", "road_load_n", "name"}
+#: a vehicle file's rated power [kW], its source, and v_max [km/h] (GTR 15's class and downscaling,
+#: :mod:`tasks.regulation`); kept in ``extra["rated"]``, outside the road-load parameters Ω
+RATED_FIELDS = ("rated_power_kw", "rated_power_source", "max_speed_kmh")
+
+
+def _pop_rated(d: dict[str, Any], name: str) -> dict[str, Any]:
+    rated = {k: d.pop(k) for k in RATED_FIELDS if k in d}
+    for k in ("rated_power_kw", "max_speed_kmh"):
+        x = rated.get(k)
+        if x is not None and (isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or x <= 0):
+            raise VehicleError(f"vehicle {name!r}: {k}={x!r} must be a positive finite number")
+    return rated
 
 
 def vehicle_from_dict(d: dict[str, Any], name: str = "custom") -> Vehicle:
@@ -158,9 +170,12 @@ def vehicle_from_dict(d: dict[str, Any], name: str = "custom") -> Vehicle:
     base = d.pop("base", None)
     if isinstance(d.get("road_load_n"), list):      # JSON has no tuples
         d["road_load_n"] = tuple(d["road_load_n"])
+    rated = _pop_rated(d, name)
     unknown = sorted(set(d) - _FIELDS)
     if unknown:
-        raise VehicleError(f"vehicle {name!r}: unknown parameter(s) {unknown}; known: {sorted(_FIELDS)}")
+        raise VehicleError(f"vehicle {name!r}: unknown parameter(s) {unknown}; known: {sorted(_FIELDS | set(RATED_FIELDS))}")
+    if rated:
+        d["extra"] = {"rated": rated}
     if base is not None:
         if base not in PRESETS:
             raise VehicleError(f"vehicle {name!r}: unknown base preset {base!r}; presets: {sorted(PRESETS)}")

@@ -58,6 +58,64 @@ def cycles_plot(cycle: str = typer.Argument(..., help="library name or CSV/Parqu
         console.print(f"wrote {p}")
 
 
+@cycles_app.command("export")
+def cycles_export(cycle: str = typer.Argument(..., help="library name or CSV/Parquet file"),
+                  out: Path = typer.Option(..., "--out", help="output file"),
+                  fmt: str = typer.Option("csv-kmh", "--format", help="csv-kmh, csv-mph or mdf4"),
+                  rate: float = typer.Option(10.0, "--rate", help="samples per second of the file [Hz]"),
+                  dt: Optional[float] = DT, resample: bool = RESAMPLE, strict: bool = STRICT,
+                  json_out: bool = JSON) -> None:
+    """Write a cycle for a test bench: km/h or mph CSV or MDF4, at --rate Hz, with a phase column where it has phases."""
+    from tasks.cycle_export import export_cycle
+
+    c = read_cycle_arg(cycle, dt, resample, strict)
+    p = export_cycle(c, out, fmt, rate)
+    doc = {"cycle": c.name, "format": fmt, "rate_hz": rate, "out": str(p), "phases": [q["name"] for q in c.phases]}
+    if json_out:
+        emit_json(doc)
+    else:
+        console.print(f"wrote {p} ({fmt}, {rate:g} Hz{', phases ' + ' / '.join(doc['phases']) if doc['phases'] else ''})")
+
+
+@cycles_app.command("downscale")
+def cycles_downscale(cycle: str = typer.Argument("wltc", help="'wltc' (the vehicle's class) or wltc-1/2/3a/3b"),
+                     vehicle: str = VEHICLE,
+                     rated_power_kw: Optional[float] = typer.Option(None, "--rated-power-kw",
+                                                                    help="rated power [kW] (else the vehicle's)"),
+                     max_speed_kmh: Optional[float] = typer.Option(None, "--max-speed-kmh",
+                                                                   help="v_max [km/h] (else the vehicle's or estimated)"),
+                     no_cap: bool = typer.Option(False, "--no-cap", help="leave out the capped-speed rule (GTR 15 §9)"),
+                     out: Optional[Path] = typer.Option(None, "--out", help="write the downscaled cycle (.csv/.parquet)"),
+                     json_out: bool = JSON) -> None:
+    """GTR 15 §8 downscaling (and §9's capped speed) of the WLTC for a vehicle: class, factor, phases."""
+    from tasks.cycles import write_cycle_files
+    from tasks.regulation import downscale_wltc, rated_power, wltc_class
+
+    veh = load_vehicle(vehicle)
+    rated = rated_power(veh, rated_power_kw, max_speed_kmh)
+    res = downscale_wltc(veh, rated, cycle, cap=not no_cap)
+    doc = {"vehicle": veh.name, "mass_kg": veh.mass_kg, "class": wltc_class(veh, rated), **res.as_dict()}
+    if out is not None:
+        fmt = "parquet" if out.suffix == ".parquet" else "csv"
+        doc["out"] = write_cycle_files(res.cycle, out.with_suffix(""), [fmt], {"f_dsc": res.f_dsc})
+    if json_out:
+        emit_json(doc)
+        return
+    k = doc["class"]
+    console.print(f"{veh.name}: {rated.power_w / 1e3:.1f} kW ({rated.source}), {veh.mass_kg:.0f} kg → PMR "
+                  f"{k['pmr_w_per_kg']:.1f} W/kg, v_max {doc['v_max_kmh']:.0f} km/h ({rated.v_max_source}) → class "
+                  f"{k['class']} ({k['reason']})")
+    console.print(f"{res.wltc_class and 'wltc-' + res.wltc_class}: P_req {doc['p_req_kw']:.2f} kW, r_max "
+                  f"{res.r_max:.4f}, f_dsc = {res.f_dsc_raw:.4f} → {res.f_dsc:.3f}"
+                  + ("" if res.f_dsc else " (no downscaling)")
+                  + (f"; capped at {res.capped['v_cap_kmh']:.1f} km/h, +{sum(res.capped['added_s'].values())} s"
+                     if res.capped else ""))
+    for n in res.notes:
+        console.print(f"note: {n}")
+    console.print(table(doc["phases"], ["name", "start_s", "end_s", "distance_m", "max_speed_kmh"],
+                        title=res.cycle.name, fmt={"distance_m": ".1f", "max_speed_kmh": ".1f"}))
+
+
 def measures_cmd(cycle: str = typer.Argument(..., help="library name or CSV/Parquet file"),
                  vehicle: str = VEHICLE,
                  speed_unit: Optional[str] = typer.Option(None, "--speed-unit",
