@@ -82,7 +82,7 @@ def _write_mdf4(cycle: Cycle, p: Path, t: np.ndarray, v: np.ndarray, labels: lis
     sigs = [Signal(v / KMH, t, name=MDF_SPEED_CHANNEL, unit="km/h", comment="reference speed")]
     if labels:
         width = max(1, max(len(s.encode()) for s in labels))
-        sigs.append(Signal(np.array([s.encode() for s in labels], dtype=f"S{width}"), t, name="Phase",
+        sigs.append(Signal(np.array([s.encode() for s in labels], dtype=f"S{width}"), t, name="Phase", encoding="utf-8",
                            comment="cycle phase"))
     m.append(sigs, comment=f"cycle {cycle.name}")
     m.save(p, overwrite=True)
