@@ -263,3 +263,30 @@ def downscale_wltc(veh: Vehicle, rated: RatedPower, cycle_name: str | None = Non
     if cap and rated.v_max_mps < float(c.speed_mps.max()) - 1e-9:
         c, capped = cap_speed(c, rated.v_max_mps)
     return Downscaled(c, cls, raw, f, r_max, p_req, rated, capped, notes)
+
+
+# ---------------------------------------------------------------------------------------
+# CO₂ from fuel, BEV wall energy, FTP-75 bag weighting
+# ---------------------------------------------------------------------------------------
+#: CO₂ per litre of fuel burnt [g/l]: US EPA, "Greenhouse Gas Emissions from a Typical Passenger Vehicle"
+#: (EPA-420-F-18-008, 2018): 8,887 g CO₂ per gallon of gasoline, 10,180 g per gallon of diesel; 3.785411784 l/gal
+CO2_G_PER_L = {"gasoline": 8887.0 / 3.785411784, "diesel": 10180.0 / 3.785411784}
+#: AC (wall) to battery efficiency of the charger [-]: an assumed, stated value (FASTSim 3's vehicles carry none);
+#: the wall energy is the battery's net energy over the cycle divided by it
+CHARGER_EFFICIENCY = 0.90
+#: EPA FTP-75 weights of the cold-start (bags 1 + 2) and hot-start (bags 3 + 2) parts: 40 CFR 86.144-94(a)
+FTP_WEIGHTS = (0.43, 0.57)
+
+
+def ftp_weighted(ct: tuple[float, float], s: tuple[float, float], ht: tuple[float, float]) -> float | None:
+    """The EPA bag-weighted figure per distance of (amount, distance) of bags 1, 2 and 3 (40 CFR 86.144-94(a))::
+
+        Y_wm = 0.43 (Y_ct + Y_s) / (D_ct + D_s) + 0.57 (Y_ht + Y_s) / (D_ht + D_s)
+
+    None when an amount is missing or a distance sum is zero. (On a rig driving the 1875 s trace
+    straight through, bag 3 follows bag 2 without the regulation's 10-minute hot soak.)"""
+    (y1, d1), (y2, d2), (y3, d3) = ct, s, ht
+    if None in (y1, y2, y3) or d1 + d2 <= 0 or d3 + d2 <= 0:
+        return None
+    w_c, w_h = FTP_WEIGHTS
+    return w_c * (y1 + y2) / (d1 + d2) + w_h * (y3 + y2) / (d3 + d2)

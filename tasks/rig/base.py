@@ -122,6 +122,8 @@ class RigRun:
     dyno: dict[str, Any] | None = None
     #: every packet of an impaired link, made when asked (:meth:`packet_table`); None without an impairment
     packets: Any = None
+    #: the driven cycle's phases (``meta["phases"]``: name, start_s, end_s), None without; per-phase results
+    phases: list[dict[str, Any]] | None = None
 
     def packet_table(self) -> pa.Table | None:
         """Every packet of an impaired link (direction 0 up / 1 down, seq, copy, send and arrival time [s] on
@@ -319,4 +321,4 @@ def drive(rig: Rig, cycle: Cycle, vehicle: Vehicle, params: RigParams | dict | s
                   dt_s=every * h, t_s=t_s, trace=trace, completed=completed, reason=reason, link=link,
                   params=params.model_dump(mode="json"), vehicle_params=vehicle.to_dict(),
                   wall_time_s=time.perf_counter() - t0, cycle_duration_s=t_end, road=road.to_dict(), dyno=dyno,
-                  packets=packets)
+                  packets=packets, phases=cycle.meta.get("phases") or None)

@@ -68,6 +68,7 @@ from schemas.rig import RIG_TRACE_SCHEMA
 from tasks.cycles import Cycle
 from tasks.rig.base import RigRun, cycle_sha256
 from tasks.rig.j2951 import j2951, tolerance_violations
+from tasks.rig.phases import phase_metrics
 from tasks.rig.road import road_statistics
 from tasks.vehicle import Vehicle
 from tasks.vehicle_fastsim import battery_of, load_fastsim_vehicle, powertrain, vehicle_from_fastsim
@@ -439,6 +440,8 @@ def run_fastsim(cycle: Cycle, vehicle: Any, *, soc_initial: float | None = None,
                             "j2951_parts": {k: v for k, v in jj.items() if k not in J2951_KEYS},
                             "tolerance_violations": len(viol), "violations": viol})
             tm["band_violations"] = len(viol)
+            metrics["phases"] = phase_metrics(t_s, trace, cycle.meta.get("phases"), veh, viol,  # tasks/rig/phases.py
+                                              FUEL_G_PER_L / 1e3, bev=pt == "BEV")
     run.wall_time_s = time.perf_counter() - t0
     metrics["wall_time_s"] = run.wall_time_s
     return run, jsonable(metrics)

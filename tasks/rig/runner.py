@@ -12,6 +12,7 @@ from tasks.rig.base import Rig, RigRun, drive
 from tasks.rig.envelope import peaks, zone_counts
 from tasks.rig.j2951 import J2951_UNITS, j2951, tolerance_violations
 from tasks.rig.params import RigParams, load_rig_params
+from tasks.rig.phases import phase_metrics
 from tasks.rig.road import road_statistics
 from tasks.rig.simulated import SimulatedRig
 from tasks.vehicle import Vehicle, load_vehicle, vehicle_from_dict
@@ -114,4 +115,5 @@ def rig_metrics(run: RigRun, vehicle: Vehicle | None = None) -> dict[str, Any]:
                 "j2951": {k: jj[k] for k in J2951_KEYS}, "j2951_units": {k: J2951_UNITS[k] for k in J2951_KEYS},
                 "j2951_parts": {k: v for k, v in jj.items() if k not in J2951_KEYS},
                 "tolerance_violations": len(viol), "violations": viol})
+    out["phases"] = phase_metrics(run.t_s, run.trace, run.phases, veh, viol, density)  # tasks/rig/phases.py
     return out

@@ -16,6 +16,7 @@ from rich.markup import escape
 
 from equicycle.cli.commands.rig import rig_app, study_app
 from equicycle.cli.output import console, emit_json, err_console, progress, table
+from equicycle.cli.phases import print_phase_table
 
 JSON = typer.Option(False, "--json", help="machine-readable output on stdout")
 
@@ -78,6 +79,7 @@ def fastsim_rig_run(cycle: Any, vehicle: str, *, store: bool, warehouse: Optiona
                        for k, v in (m["j2951"] or {}).items()),
                      {"metric": "tolerance violations (±2 mph/±1 s)", "value": m["tolerance_violations"]}]
             console.print(table(rows, title="FASTSim run"))
+            print_phase_table(m)  # equicycle/cli/phases.py
             if m.get("soc_balance_note"):
                 err_console.print(escape(f"note: {m['soc_balance_note']}"), style="yellow", soft_wrap=True)
             if tm["flagged"]:

@@ -10,6 +10,7 @@ from rich.markup import escape
 
 from equicycle.cli.options import DT, RESAMPLE, STRICT, read_cycle_arg
 from equicycle.cli.output import console, emit_json, err_console, progress, table
+from equicycle.cli.phases import print_phase_table
 
 JSON = typer.Option(False, "--json", help="machine-readable output on stdout")
 VEHICLE = typer.Option("paper-d", "--vehicle", help="preset name (paper-d, passat-2009) or a YAML/JSON file")
@@ -160,6 +161,7 @@ def rig_run(cycle: str = typer.Argument(..., help="library name or CSV/Parquet c
                       for k, v in m["j2951"].items()),
                     {"metric": "tolerance violations", "value": m["tolerance_violations"]}]
             console.print(table(rows, title="rig run"))
+            print_phase_table(m)  # equicycle/cli/phases.py
         if run.link and run.link.get("packets") is not None:
             console.print(table([{k: v for k, v in run.link.items() if k.startswith("rtt") or k in
                                   ("packets", "drops", "reordered", "duplicates", "late")}], title="link"))
