@@ -294,6 +294,9 @@ def build_report(out_dir: str | Path, *, order_id: str, vehicle: Vehicle, target
         "table4": rows, "cycles": cycles_out, "sa_hellinger_to_category": distances,
         "rig": rig, "delivered_files": files, "meta": meta,
     })
+    from tasks.report.phases import reference_phase_table  # per phase (issue 37)
+
+    doc["reference_phases"] = jsonable(reference_phase_table(reference, vehicle))
     (out_dir / REPORT_JSON).write_text(json.dumps(doc, indent=2) + "\n")
     from tasks.report.energy import energy_section_html  # FASTSim runs: energy table, SOC and energy figures
 
@@ -450,6 +453,9 @@ def _render_html(doc: dict[str, Any], figs: dict[str, Any], files: Sequence[str]
     chk_cols = [c for c in CHECK_HEADERS if c != "error" or any(r.get("error") for r in chk_rows)]  # no empty column
     parts.append(_wrap(_html_table(chk_rows, chk_cols, [CHECK_HEADERS[c] for c in chk_cols], wrap_cols=("error",))))
     parts.append(_rig_html(doc.get("rig") or {}, figs.get("rig") or []))
+    from tasks.report.phases import phases_html  # per phase (issue 37)
+
+    parts.append(phases_html(doc))
     if figs.get("dyno_envelope"):  # the runs' operating points on the hub-dyno envelope (issue 29)
         dyno = [(c["name"], (c.get("rig") or {}).get("dyno") or {}) for c in doc["cycles"]]
         notes = "; ".join(f"{html.escape(n)}: {d.get('outside_continuous_samples', 0)} samples outside the continuous "

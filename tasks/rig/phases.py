@@ -97,3 +97,19 @@ def phase_metrics(t_s: Any, trace: dict[str, Any], phases: list[dict] | None, ve
                                for k in ("fuel_g_per_km", "co2_g_per_km")}
         out["ftp_weighted"]["fuel_l_per_100km"] = out["ftp_weighted"]["fuel_g_per_km"] / density_kg_per_l / 10
     return out
+
+
+def phase_rows(ph: dict[str, Any]) -> list[dict[str, Any]]:
+    """One flat row per phase (distance, fuel, CO₂, wall energy, EER, RMSSE, violations) and the FTP weighting."""
+    rows = []
+    for r in ph["rows"]:
+        j = r.get("j2951") or {}
+        rows.append({"phase": r["name"], "km": r["distance_m"] / 1e3, "l/100 km": r.get("fuel_l_per_100km"),
+                     "CO2 g/km": r.get("co2_g_per_km"), "wall kWh/100 km": r.get("wall_kwh_per_100km"),
+                     "EER %": j.get("eer"), "RMSSE km/h": j.get("rmsse_kmh"), "violations": r["violations"]})
+    w = ph.get("ftp_weighted")
+    if w:
+        rows.append({"phase": "FTP-75 weighted (0.43/0.57)", "km": None, "l/100 km": w["fuel_l_per_100km"],
+                     "CO2 g/km": w["co2_g_per_km"], "wall kWh/100 km": None, "EER %": None, "RMSSE km/h": None,
+                     "violations": None})
+    return rows
