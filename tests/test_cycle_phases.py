@@ -102,3 +102,19 @@ def test_a_phase_column_round_trips_through_a_csv(tmp_path):
                                                    enumerate(zip(c.speed_mps, phase_labels(c)))))
     back = read_cycle(p)
     assert [(q["name"], q["first"], q["end"]) for q in back.phases] == [("up", 0, 3), ("down", 3, 6)]
+
+
+def test_cycles_list_shows_the_wltc_classes_with_phases():
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    r = subprocess.run([sys.executable, "-m", "equicycle", "cycles", "list", "--json"], capture_output=True, text=True,
+                       cwd=Path(__file__).resolve().parents[1], timeout=120)
+    assert r.returncode == 0, r.stderr
+    rows = {x["name"]: x for x in json.loads(r.stdout)}
+    for n, cls in (("wltc-1", "1"), ("wltc-2", "2"), ("wltc-3a", "3a"), ("wltc-3b", "3b")):
+        assert rows[n]["wltc_class"] == cls and len(rows[n]["phases"]) in (3, 4)
+        assert sum(p["distance_m"] for p in rows[n]["phases"]) == pytest.approx(rows[n]["distance_m"])
+    assert [p["name"] for p in rows["ftp75"]["phases"]][0] == "bag 1 (cold transient)"

@@ -37,7 +37,7 @@ def test_the_report_shows_the_reference_and_the_rig_runs_per_phase(tmp_path):
     rp = doc["reference_phases"]
     assert [r["phase"] for r in rp] == ["idle", "ECE-15 #1", "ECE-15 #2", "ECE-15 #3", "ECE-15 #4", "EUDC"]
     assert sum(r["km"] for r in rp) == pytest.approx(ref.distance_m / 1e3, rel=1e-12)
-    assert rp[0]["alpha"] is None and rp[5]["v_max km/h"] == pytest.approx(120.0, abs=1e-4)
+    assert rp[0]["α [m²/s²]"] is None and rp[5]["v_max km/h"] == pytest.approx(120.0, abs=1e-4)
     html = (tmp_path / "report.html").read_text()
     assert "The reference nedc-1220 per phase" in html and "Per phase (rig runs of cycles with phases)" in html
     assert "FTP-75 weighted (0.43/0.57)" in html and "40 CFR 86.144-94(a)" in html

@@ -60,11 +60,13 @@ def reference_phase_table(reference: Any, vehicle: Any) -> list[dict[str, Any]] 
     rows = []
     for p, s in zip(reference.phases, phase_summary(reference)):
         v = reference.speed_mps[p["first"]:p["end"]]
-        row = {"phase": s["name"], "start_s": s["start_s"], "duration_s": s["duration_s"], "km": s["distance_m"] / 1e3,
-               "v_max km/h": s["max_speed_kmh"], "alpha": None, "beta": None, "gamma": None, "P_max kW": None}
+        row = {"phase": s["name"], "start [s]": s["start_s"], "duration [s]": s["duration_s"],
+               "km": s["distance_m"] / 1e3, "v_max km/h": s["max_speed_kmh"], "α [m²/s²]": None, "β [-]": None,
+               "γ [m/s²]": None, "P_max kW": None}
         if v.sum() > 0:
             m = measure(vehicle, v, reference.dt_s, where=f"{reference.name} {s['name']}")
-            row.update({"alpha": m["alpha"], "beta": m["beta"], "gamma": m["gamma"], "P_max kW": m["p_max_w"] / 1e3})
+            row.update({"α [m²/s²]": m["alpha"], "β [-]": m["beta"], "γ [m/s²]": m["gamma"],
+                        "P_max kW": m["p_max_w"] / 1e3})
         rows.append(row)
     return rows
 
@@ -77,6 +79,6 @@ def reference_phases_html(doc: dict[str, Any]) -> str:
         return ""
     ref = (doc.get("meta") or {}).get("reference")
     total = sum(r["km"] for r in rows)
-    return (f"<h3>The reference {html.escape(str(ref))} per phase</h3><p>α [m²/s²], β [-], γ [m/s²] and P_max with "
+    return (f"<h3>The reference {html.escape(str(ref))} per phase</h3><p>α, β, γ and P_max with "
             f"the order's vehicle; the phases' distances add up to {total:.3f} km. The equivalent cycles match the "
             f"whole reference, not its phases.</p>" + _wrap(_html_table(rows, list(rows[0]))))

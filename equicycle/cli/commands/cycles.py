@@ -34,8 +34,7 @@ def cycles_list(json_out: bool = JSON) -> None:
     if json_out:
         emit_json(rows)
     else:
-        shown = [{**r, "phases": " / ".join(f"{p['name']} {p['distance_m'] / 1000:.3f} km" for p in r["phases"])}
-                 for r in rows]
+        shown = [{**r, "phases": ", ".join(p["name"] for p in r["phases"])} for r in rows]
         console.print(table(shown, ["name", "duration_s", "distance_m", "max_speed_kmh", "phases", "licence"],
                             title="cycle library", fmt={"distance_m": ".0f", "max_speed_kmh": ".1f"}))
 
