@@ -128,7 +128,38 @@ def fastsim_cycle(cycle: Cycle) -> Any:
                          "speed_meters_per_second": np.asarray(cycle.speed_mps, dtype=float).tolist()}
     if cycle.grade_frac is not None:
         d["grade"] = np.asarray(cycle.grade_frac, dtype=float).tolist()
+    if cycle.meta.get("ambient_c") is not None:  # the test cell's air (run_fastsim's ambient_c)
+        d["temp_amb_air_kelvin"] = [float(cycle.meta["ambient_c"]) + KELVIN_0C] * len(cycle)
     return _fs().Cycle.from_dict(d)
+
+
+#: 0 °C in K
+KELVIN_0C = 273.15
+
+
+def soaked(fsv: Any, ambient_c: float) -> tuple[Any, int]:
+    """A copy of the vehicle with every thermal state (cabin, battery, engine: each ``state.temperature_kelvin``)
+    at the ambient temperature, as after a soak in the test cell; and how many thermal states it has (0: the
+    vehicle has no thermal model, so the ambient changes nothing)."""
+    d = fsv.to_dict()
+    n = 0
+
+    def walk(x: Any) -> None:
+        nonlocal n
+        if isinstance(x, dict):
+            st = x.get("state")
+            if isinstance(st, dict) and "temperature_kelvin" in st:
+                st["temperature_kelvin"] = st["temp_prev_kelvin"] = float(ambient_c) + KELVIN_0C
+                n += 1
+            for k, v in x.items():
+                if k != "history":
+                    walk(v)
+        elif isinstance(x, list):
+            for v in x:
+                walk(v)
+
+    walk(d)
+    return _fs().Vehicle.from_dict(d), n
 
 
 def with_initial_soc(fsv: Any, soc: float) -> Any:
@@ -356,14 +387,22 @@ def _fastsim_source(vehicle: Any) -> tuple[Any, Vehicle, str]:
 
 
 def run_fastsim(cycle: Cycle, vehicle: Any, *, soc_initial: float | None = None,
-                correct_charge: bool = True) -> tuple[FastsimRun, dict[str, Any]]:
+                correct_charge: bool = True, ambient_c: float | None = None) -> tuple[FastsimRun, dict[str, Any]]:
     """Drive ``cycle`` on a FASTSim vehicle: the run (stored at the cycle's samples) and its metrics.
 
     ``vehicle``: a shipped vehicle's name, a FASTSim vehicle file, or a Vehicle mapped from one.
     ``soc_initial``: start one pass from this SOC instead of FASTSim's own ``run()``.
+    ``ambient_c``: the test cell's air temperature [°C] (FASTSim's ``temp_amb_air_kelvin`` at every
+    sample) with the vehicle soaked at it (:func:`soaked`); None: FASTSim's defaults (22 °C).
     A FASTSim failure other than a trace miss gives an incomplete run with FASTSim's reason.
     """
     fsv, veh, source = _fastsim_source(vehicle)
+    thermal_states = None
+    if ambient_c is not None:
+        if not (np.isfinite(ambient_c) and -50.0 <= ambient_c <= 60.0):
+            raise InputError(f"--ambient-c {ambient_c!r}: give a test-cell temperature from -50 to 60 °C")
+        fsv, thermal_states = soaked(fsv, ambient_c)
+        cycle = cycle.with_speed(cycle.speed_mps, meta={**cycle.meta, "ambient_c": float(ambient_c)})
     pt = powertrain(fsv)
     t0 = time.perf_counter()
     completed, reason, h, note = True, None, None, None
@@ -381,6 +420,7 @@ def run_fastsim(cycle: Cycle, vehicle: Any, *, soc_initial: float | None = None,
     if cycle.grade_frac is not None:
         road = {"mode": "profile", "source": "cycle", "points": len(cycle), "grade_by": cycle.grade_by}
     params = {"backend": "fastsim", "fastsim_vehicle": source, "powertrain": pt, "soc_initial": soc_initial,
+              "ambient_c": ambient_c, "thermal_states": thermal_states,
               "sim_params": json.loads(sim_params().to_json()), "fastsim_version": _fs().__version__}
     trace: dict[str, Any] = {}
     t_s = np.zeros(0)
@@ -420,6 +460,10 @@ def run_fastsim(cycle: Cycle, vehicle: Any, *, soc_initial: float | None = None,
                                "link": None, "soc_balance_note": note, "road": {**road, **road_statistics(trace.get("distance_m", ()),
                                                                                 trace.get("grade_frac", ()))}}
     metrics["elevation_gain_m"] = metrics["road"]["elevation_gain_m"]
+    metrics["ambient_c"] = ambient_c
+    if ambient_c is not None and not thermal_states:
+        metrics["ambient_note"] = (f"{veh.name} has no thermal model in FASTSim: the ambient {ambient_c:g} °C changes "
+                                   "nothing (the vehicles with 'thrml' in their file name have one)")
     if completed and h is not None:
         e = energy(h, bat["energy_capacity_j"] if bat else None)
         tm = trace_miss(h)
@@ -517,13 +561,13 @@ def store_fastsim_run(run: FastsimRun, metrics: dict[str, Any], warehouse: Any =
 def drive_and_record_fastsim(cycle: Cycle, vehicle: Any, *, trace: str | Path,
                              metrics_json: str | Path | None = None, store: bool = False, warehouse: Any = None,
                              relative_to: str | Path | None = None, soc_initial: float | None = None,
-                             on_progress: Callable[[float], Any] | None = None) -> Any:
+                             on_progress: Callable[[float], Any] | None = None, ambient_c: float | None = None) -> Any:
     """The FASTSim twin of :func:`tasks.rig.step.drive_and_record`: run, write the trace (and the
     metrics JSON), store in the warehouse; a :class:`~tasks.rig.step.RigResult`."""
     from tasks.rig.step import RigResult
 
     t0 = time.perf_counter()
-    run, metrics = run_fastsim(cycle, vehicle, soc_initial=soc_initial)
+    run, metrics = run_fastsim(cycle, vehicle, soc_initial=soc_initial, ambient_c=ambient_c)
     if on_progress is not None:
         on_progress(1.0)
     wall_s = time.perf_counter() - t0

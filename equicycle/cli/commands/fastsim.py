@@ -26,7 +26,8 @@ def _fmt(x: Any, scale: float = 1.0, nd: int = 3) -> Any:
 
 
 def fastsim_rig_run(cycle: Any, vehicle: str, *, store: bool, warehouse: Optional[str], out: Path,
-                    cycle_grade: bool, json_out: bool, soc_initial: Optional[float] = None) -> None:
+                    cycle_grade: bool, json_out: bool, soc_initial: Optional[float] = None,
+                    ambient_c: Optional[float] = None) -> None:
     """``rig run CYCLE --rig fastsim --vehicle NAME``: the FASTSim run, printed (or as JSON); exit 4 if incomplete."""
     from equicycle.errors import InputError
     from tasks.rig.fastsim_backend import drive_and_record_fastsim
@@ -40,7 +41,7 @@ def fastsim_rig_run(cycle: Any, vehicle: str, *, store: bool, warehouse: Optiona
     with progress(enabled=not json_out) as p:
         task = p.add_task(f"{cycle.name} on FASTSim ({vehicle})", total=1.0)
         done = drive_and_record_fastsim(cycle, vehicle, trace=Path(out) / f"{cycle.name}_{{run_id}}.parquet",
-                                        store=store, warehouse=warehouse, soc_initial=soc_initial,
+                                        store=store, warehouse=warehouse, soc_initial=soc_initial, ambient_c=ambient_c,
                                         on_progress=lambda f: p.update(task, completed=f))
     res = done.to_dict()
     m = done.metrics
@@ -80,6 +81,10 @@ def fastsim_rig_run(cycle: Any, vehicle: str, *, store: bool, warehouse: Optiona
                      {"metric": "tolerance violations (±2 mph/±1 s)", "value": m["tolerance_violations"]}]
             console.print(table(rows, title="FASTSim run"))
             print_phase_table(m)  # equicycle/cli/phases.py
+            if m.get("ambient_c") is not None:
+                console.print(escape(f"ambient {m['ambient_c']:g} °C, the vehicle soaked at it"))
+            if m.get("ambient_note"):
+                err_console.print(escape(f"note: {m['ambient_note']}"), style="yellow", soft_wrap=True)
             if m.get("soc_balance_note"):
                 err_console.print(escape(f"note: {m['soc_balance_note']}"), style="yellow", soft_wrap=True)
             if tm["flagged"]:

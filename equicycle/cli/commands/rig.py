@@ -41,6 +41,8 @@ def rig_run(cycle: str = typer.Argument(..., help="library name or CSV/Parquet c
                                             "with another session (default: refused at once) [s]"),
             soc_initial: Optional[float] = typer.Option(None, "--soc-initial", help="FASTSim: one pass from this "
                                                         "initial SOC [0..1] instead of FASTSim's own run (HEV SOC balanced)"),
+            ambient_c: Optional[float] = typer.Option(None, "--ambient-c", help="FASTSim: the test cell's air "
+                                                      "temperature [°C], the vehicle soaked at it (default 22 °C)"),
             link_delay: Optional[str] = typer.Option(None, "--link-delay", help="link impairment (simulated clock, "
                                                      "tasks/rig/impair.py): one-way delay, e.g. 20ms, or "
                                                      "up=20ms,down=5ms per direction"),
@@ -93,12 +95,16 @@ def rig_run(cycle: str = typer.Argument(..., help="library name or CSV/Parquet c
 
         raise InputError("--link-* and --delay-compensation: FASTSim runs have no rig link; use --rig simulated or "
                          "udp://HOST:PORT", where="--rig")
+    if ambient_c is not None and rig != "fastsim":
+        from equicycle.errors import InputError
+
+        raise InputError("--ambient-c: only FASTSim's thermal vehicles model the ambient; use --rig fastsim", where="--rig")
     c = read_cycle_arg(cycle, dt, resample, strict)
     if rig == "fastsim":  # FASTSim 3 powertrains (equicycle/cli/commands/fastsim.py)
         from equicycle.cli.commands.fastsim import fastsim_rig_run
 
         return fastsim_rig_run(c, vehicle, store=store, warehouse=warehouse, out=out, cycle_grade=cycle_grade,
-                               json_out=json_out, soc_initial=soc_initial)
+                               json_out=json_out, soc_initial=soc_initial, ambient_c=ambient_c)
     veh = load_vehicle(vehicle)
     if rig != "simulated":  # a bad --rig (scheme, port, key file, host name) is an error before any work
         from tasks.rig.wire import check_rig_target
