@@ -46,3 +46,20 @@ def test_a_bev_on_a_phased_cycle_gets_wall_energy_per_phase():
     assert sum(r["battery_net_j"] for r in rows) == pytest.approx(m["energy"]["battery"]["net_j"], rel=1e-9)
     assert rows[0]["wall_kwh"] == pytest.approx(rows[0]["battery_net_j"] / 0.90 / 3.6e6)
     assert m["phases"]["distance_sum_m"] == pytest.approx(m["distance_m"], rel=1e-9)
+
+
+def test_orders_carry_the_ambient_to_fastsim_only(tmp_path):
+    import json
+
+    from equicycle.errors import OrderError
+    from tasks.order.model import validate_order
+    from tasks.rig.step import drive_and_record
+
+    base = json.loads(open("data/orders/example-urban-nedc.json").read())
+    with pytest.raises(OrderError, match="rig.ambient_c: only FASTSim"):
+        validate_order({**base, "rig": {"target": "simulated", "ambient_c": 5}})
+    assert validate_order({**base, "vehicle": TESLA, "rig": {"backend": "fastsim", "ambient_c": -7}}).rig.ambient_c == -7
+    with pytest.raises(InputError, match="only FASTSim"):
+        drive_and_record(library_cycle("udds"), "paper-d", "simulated", trace=tmp_path / "t.parquet", ambient_c=5.0)
+    res = drive_and_record(library_cycle("udds"), TESLA, "fastsim", trace=tmp_path / "f.parquet", ambient_c=-7.0)
+    assert res.metrics["ambient_c"] == -7.0 and res.run.params["ambient_c"] == -7.0

@@ -103,6 +103,9 @@ class RigSpec(_Strict):
                           "vehicles`, or FASTSim vehicle files); several fan out like cycles; default: the order's "
                           "vehicle")
 
+    ambient_c: float | None = Field(
+        None, ge=-50, le=60, description="backend fastsim: the test cell's air temperature [°C], the vehicle soaked "
+                                         "at it (FASTSim's thermal vehicles; default 22 °C)")
     impairment: LinkImpairment | None = Field(
         None, description="a seeded link impairment on the simulated clock (tasks/rig/impair.py): per direction "
                           "(up: commands, down: states) delay_s, jitter_s, jitter_dist, loss, burst (Gilbert–Elliott "
@@ -348,6 +351,8 @@ def _rig_and_method_problems(data: dict[str, Any]) -> list[str]:
         if isinstance(rig.get("params"), dict) and isinstance(rig["params"].get("link"), dict) and \
                 rig["params"]["link"].get("impairment") is not None:
             problems.append("rig.impairment and rig.params.link.impairment: give the impairment once")
+    if isinstance(rig, dict) and rig.get("backend") != "fastsim" and rig.get("ambient_c") is not None:
+        problems.append("rig.ambient_c: only FASTSim's thermal vehicles model the ambient; set rig.backend to fastsim")
     if isinstance(rig, dict) and rig.get("backend") != "fastsim" and rig.get("vehicle") is not None:
         problems.append("rig.vehicle: names FASTSim vehicles; set rig.backend to fastsim (the simulated rig drives "
                         "the order's vehicle)")

@@ -236,6 +236,8 @@ class OrderPlan:
                         "rig": self.rig_of(self.names.index(outcome.name)),
                         "rig_params": self.order.rig.rig_params() or None, "trace": str(with_ext(stem, ".parquet")),
                         "metrics_json": str(with_ext(stem, ".json")), "relative_to": self.stage_dir})
+            if self.order.rig.ambient_c is not None:  # FASTSim's test cell (issue 37)
+                out[-1]["ambient_c"] = self.order.rig.ambient_c
         return out
 
 

@@ -21,7 +21,9 @@ from tasks.rig.step import RigResult, drive_and_record
       retry_condition_fn=retry_if_transient)
 def rig_run_task(cycle: str | Path | Cycle, vehicle: Any = None, rig: str = "simulated", rig_params: Any = None,
                  trace: str = "out/rig/trace.parquet", metrics_json: str | None = None, store: bool = False,
-                 warehouse: str | None = None, relative_to: str | None = None, cycle_grade: bool = True) -> RigResult:
+                 warehouse: str | None = None, relative_to: str | None = None, cycle_grade: bool = True,
+                 ambient_c: float | None = None) -> RigResult:
     """Drive one cycle (library name, file or Cycle) on the rig: :func:`tasks.rig.step.drive_and_record`."""
     return drive_and_record(resolve_cycle(cycle), vehicle, rig, rig_params, trace=trace, metrics_json=metrics_json,
-                            store=store, warehouse=warehouse, relative_to=relative_to, cycle_grade=cycle_grade)
+                            store=store, warehouse=warehouse, relative_to=relative_to, cycle_grade=cycle_grade,
+                            ambient_c=ambient_c)

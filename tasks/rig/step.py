@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from equicycle.errors import InputError
 from equicycle.jsonable import jsonable
 from tasks.cycles import Cycle
 from tasks.rig.base import Rig, RigRun
@@ -71,7 +72,8 @@ def drive_and_record(cycle: Cycle, vehicle: Vehicle | str | None, rig: str | Rig
                      rig_params: RigParams | dict | str | None = None, *, trace: str | Path,
                      metrics_json: str | Path | None = None, store: bool = False, warehouse: str | None = None,
                      on_progress: Callable[[float], Any] | None = None,
-                     relative_to: str | Path | None = None, cycle_grade: bool = True) -> RigResult:
+                     relative_to: str | Path | None = None, cycle_grade: bool = True,
+                     ambient_c: float | None = None) -> RigResult:
     """Drive ``cycle`` on ``rig`` (:func:`~tasks.rig.runner.run_on_rig`) and record the run.
 
     trace : the Parquet file of the run's trace; ``{run_id}`` in it becomes the run id's first 12 characters.
@@ -84,14 +86,18 @@ def drive_and_record(cycle: Cycle, vehicle: Vehicle | str | None, rig: str | Rig
         cycle's is an :class:`~equicycle.errors.InputError` (:func:`tasks.rig.road.resolve_road`).
         The metrics carry ``road`` (mode, source, elevation gain/loss, grade range) and
         ``elevation_gain_m``; the trace ``grade_frac`` and ``elevation_m`` per sample.
+    ambient_c : FASTSim only: the test cell's air temperature [°C] (:func:`tasks.rig.fastsim_backend.run_fastsim`).
     A link fault does not raise: the result has ``completed`` False and the metrics carry ``reason``.
     """
+    if ambient_c is not None and rig != "fastsim":
+        raise InputError("ambient_c: only FASTSim's thermal vehicles model the ambient; drive on rig 'fastsim'")
     if rig == "fastsim":  # FASTSim 3 powertrains: tasks/rig/fastsim_backend.py
         from tasks.rig.fastsim_backend import drive_and_record_fastsim
 
         c = cycle if cycle_grade or cycle.grade_frac is None else dataclasses.replace(cycle, grade_frac=None)
         return drive_and_record_fastsim(c, vehicle, trace=trace, metrics_json=metrics_json, store=store,
-                                        warehouse=warehouse, relative_to=relative_to, on_progress=on_progress)
+                                        warehouse=warehouse, relative_to=relative_to, on_progress=on_progress,
+                                        ambient_c=ambient_c)
     veh = load_vehicle(vehicle)
     t0 = time.perf_counter()
     run = run_on_rig(cycle, veh, rig=rig, rig_params=rig_params or None, on_progress=on_progress,
