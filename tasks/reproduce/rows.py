@@ -725,6 +725,13 @@ def beyond_link(quick: bool, ctx: Context) -> list[Row]:
     return reproduce_rows(quick, ctx, TITLE_LINK, study=None if pending is None else pending.get())
 
 
+def beyond_downscaling(quick: bool, ctx: Context) -> list[Row]:
+    """Beyond the papers: GTR 15's downscaling beside P3 (issue 37; tasks/reproduce/downscaling.py)."""
+    from tasks.reproduce.downscaling import downscaling_rows
+
+    return downscaling_rows(quick, ctx)
+
+
 TITLE_RECUPERATION = "Beyond the papers — recuperation energy on electrified vehicles (outlook §1.5)"
 TITLE_LINK = "Beyond the papers — what delay can a rig link take? (outlook §1.5)"
 TITLE_B = "Paper B — the rig link"
@@ -733,4 +740,5 @@ QUIET_SECTIONS = (TITLE_B,)
 SECTIONS: tuple[tuple[str, Callable[[bool, Context], list[Row]]], ...] = (
     ("Paper D — measures and transformation", paper_d), ("Paper C — cycles, three-step method, fuel", paper_c),
     (TITLE_B, paper_b), ("Papers A and B — the hub dyno's envelope", paper_a),
-    (TITLE_RECUPERATION, beyond_recuperation), (TITLE_LINK, beyond_link))
+    (TITLE_RECUPERATION, beyond_recuperation), (TITLE_LINK, beyond_link),
+    ("Beyond the papers — WLTP downscaling beside P3 (GTR 15 Annex 1 §8)", beyond_downscaling))
