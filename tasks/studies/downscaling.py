@@ -91,17 +91,18 @@ def _conclusion(rows: dict[str, dict[str, Any]], dsc: Downscaled) -> str:
     def dev(r: dict[str, Any], k: str) -> float:
         return (r[k] / o[k] - 1.0) * 100.0
 
-    worst_d = max(("alpha", "beta", "gamma"), key=lambda k: abs(dev(d, k)))
-    worst_p = max(("alpha", "beta", "gamma"), key=lambda k: abs(dev(p, k)))
+    sym = {"alpha": "α", "beta": "β", "gamma": "γ"}
+    worst_d = max(sym, key=lambda k: abs(dev(d, k)))
+    worst_p = max(sym, key=lambda k: abs(dev(p, k)))
     fuel = ""
     if all(r.get("fuel_l_per_100km") is not None for r in (o, d, p)):
         fuel = (f" Fuel on the rig: original {o['fuel_l_per_100km']:.2f}, downscaled {d['fuel_l_per_100km']:.2f}, "
                 f"P3 {p['fuel_l_per_100km']:.2f} l/100 km.")
     return (f"At the same P_max ({d['p_max_w']:.1f} kW, the original's {o['p_max_w']:.1f} kW), GTR 15's downscaling "
-            f"(f_dsc = {dsc.f_dsc:.3f}) moves the excitation: {worst_d} by {dev(d, worst_d):+.2f} % (α "
+            f"(f_dsc = {dsc.f_dsc:.3f}) moves the excitation: {sym[worst_d]} by {dev(d, worst_d):+.2f} % (α "
             f"{dev(d, 'alpha'):+.2f} %, β {dev(d, 'beta'):+.2f} %, γ {dev(d, 'gamma'):+.2f} %), and shortens the "
             f"cycle by {(o['distance_km'] - d['distance_km']) * 1e3:.0f} m. P3 keeps α, β, γ (largest deviation "
-            f"{worst_p} {dev(p, worst_p):+.1e} %) at the same length and power limit; its cost is a reshaped "
+            f"{sym[worst_p]} {dev(p, worst_p):+.1e} %) at the same length and power limit; its cost is a reshaped "
             f"trace: P_avg {dev(p, 'p_avg_w'):+.2f} % (downscaled {dev(d, 'p_avg_w'):+.2f} %), E_recup "
             f"{dev(p, 'e_recup_j'):+.2f} % (downscaled {dev(d, 'e_recup_j'):+.2f} %), RMS jerk "
             f"{p['jerk_rms_mps3']:.3f} against {o['jerk_rms_mps3']:.3f} m/s³ (downscaled {d['jerk_rms_mps3']:.3f}); "
