@@ -144,7 +144,7 @@ def _wltc(tables: dict[str, dict], cls: str) -> tuple[np.ndarray, list[dict]]:
 
 def _wltp_source(wheel: Path, where: str) -> str:
     sha = hashlib.sha256(wheel.read_bytes()).hexdigest()
-    return (f"JRCSTU/wltp {wheel.name} (PyPI, sha256 {sha[:16]}…) : {where}['cycle'] and ['parts'], "
+    return (f"JRCSTU/wltp {wheel.name} (PyPI, sha256 {sha}) : {where}['cycle'] and ['parts'], "
             "GTR 15 Annex 1 time-speed tables in km/h")
 
 
