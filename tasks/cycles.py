@@ -466,9 +466,15 @@ def with_ext(stem: str | Path, ext: str) -> Path:
     return stem.parent / f"{stem.name}{ext}"
 
 
+#: bench formats a delivery may add (:mod:`tasks.cycle_export`, at :data:`BENCH_RATE_HZ`) and their file suffixes
+BENCH_SUFFIXES = {"csv-kmh": ".kmh.csv", "csv-mph": ".mph.csv", "mdf4": ".mf4"}
+BENCH_RATE_HZ = 10.0
+
+
 def write_cycle_files(cycle: Cycle, stem: Path, formats: Sequence[str], metadata: dict[str, Any]) -> list[str]:
     """Write ``stem.parquet`` and/or ``stem.csv`` (``t_s,speed_mps`` [, ``grade_frac`` [, ``distance_m``]],
-    exact ``repr`` floats)."""
+    exact ``repr`` floats), then any bench format of :data:`BENCH_SUFFIXES` (10 Hz, after the SI files, so
+    the first path is always one the product reads back)."""
     paths = []
     stem.parent.mkdir(parents=True, exist_ok=True)
     if "parquet" in formats:
@@ -480,4 +486,9 @@ def write_cycle_files(cycle: Cycle, stem: Path, formats: Sequence[str], metadata
                                     for row in zip(*(np.asarray(c).tolist() for c in cols.values()))]
         p.write_text("\n".join(lines) + "\n")
         paths.append(str(p))
+    bench = [f for f in formats if f in BENCH_SUFFIXES]
+    if bench:
+        from tasks.cycle_export import export_cycle
+
+        paths += [str(export_cycle(cycle, with_ext(stem, BENCH_SUFFIXES[f]), f, BENCH_RATE_HZ)) for f in bench]
     return paths

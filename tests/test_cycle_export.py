@@ -78,3 +78,25 @@ def test_cli_export(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "equicycle", "cycles", "export", "wltc-1", "--format", "xls",
                           "--out", str(out)], capture_output=True, text=True, cwd=REPO, timeout=120)
     assert bad.returncode != 0 and "csv-kmh" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_deliveries_add_bench_formats_after_the_si_files(tmp_path):
+    from tasks.cycles import write_cycle_files
+
+    c = library_cycle("nedc")
+    paths = write_cycle_files(c, tmp_path / "o-01", ["mdf4", "parquet", "csv-kmh"], {"x": 1})
+    assert [Path(p).name for p in paths] == ["o-01.parquet", "o-01.mf4", "o-01.kmh.csv"]
+    back = read_cycle(paths[2])
+    assert len(back) == 10 * (len(c) - 1) + 1 and [p["name"] for p in back.phases][-1] == "EUDC"
+
+
+def test_an_order_with_only_bench_formats_is_refused():
+    import json as _json
+
+    from equicycle.errors import OrderError
+    from tasks.order.model import validate_order
+
+    base = _json.loads((REPO / "data" / "orders" / "example-urban-nedc.json").read_text())
+    with pytest.raises(OrderError, match="bench formats"):
+        validate_order({**base, "outputs": {"formats": ["mdf4"]}})
+    assert validate_order({**base, "outputs": {"formats": ["parquet", "mdf4", "csv-mph"]}}).outputs.formats[1] == "mdf4"

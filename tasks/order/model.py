@@ -148,7 +148,10 @@ class Roads(_Strict):
 class Outputs(_Strict):
     """What is delivered to ``out/<order_id>/``."""
 
-    formats: list[Literal["parquet", "csv"]] = Field(default_factory=lambda: ["parquet"], min_length=1)
+    formats: list[Literal["parquet", "csv", "csv-kmh", "csv-mph", "mdf4"]] = Field(
+        default_factory=lambda: ["parquet"], min_length=1,
+        description="parquet / csv (SI: t_s, speed_mps); with one of them, the bench formats csv-kmh, csv-mph, mdf4 "
+                    "(10 Hz, a phase column where the cycle has phases; tasks/cycle_export.py)")
     report: bool = Field(True, description="write the validation report (HTML + report.json)")
     candidates: bool = Field(True, description="also deliver the untransformed candidates")
 
@@ -351,6 +354,10 @@ def _rig_and_method_problems(data: dict[str, Any]) -> list[str]:
         if isinstance(rig.get("params"), dict) and isinstance(rig["params"].get("link"), dict) and \
                 rig["params"]["link"].get("impairment") is not None:
             problems.append("rig.impairment and rig.params.link.impairment: give the impairment once")
+    fmts = (data.get("outputs") or {}).get("formats") if isinstance(data.get("outputs"), dict) else None
+    if isinstance(fmts, list) and fmts and not {"parquet", "csv"} & set(fmts):
+        problems.append(f"outputs.formats {fmts}: the bench formats (csv-kmh, csv-mph, mdf4) come beside parquet or "
+                        "csv, which the order's later stages read back; add one of them")
     if isinstance(rig, dict) and rig.get("backend") != "fastsim" and rig.get("ambient_c") is not None:
         problems.append("rig.ambient_c: only FASTSim's thermal vehicles model the ambient; set rig.backend to fastsim")
     if isinstance(rig, dict) and rig.get("backend") != "fastsim" and rig.get("vehicle") is not None:
