@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from equicycle.errors import VehicleError
 from tasks.cycles import Cycle, library_cycle
@@ -120,3 +122,19 @@ def test_cli_downscale_json():
     doc = json.loads(r.stdout)
     assert doc["class"]["class"] == "1" and doc["f_dsc"] == 0.05 and doc["cycle"] == "wltc-1-dsc0.050"
     assert sum(p["distance_m"] for p in doc["phases"]) == pytest.approx(doc["distance_m"])
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(0, 130), min_size=12, max_size=40), st.floats(0.011, 0.6), st.integers(1, 8))
+def test_downscaling_keeps_the_ends_and_never_raises_the_hill(speeds, f, mid_off):
+    v = np.round(np.asarray(speeds), 1)
+    t0, t2 = 1, len(v) - 2
+    t1 = min(t0 + mid_off, t2 - 1)
+    if v[t1] == v[t2]:  # f_corr is undefined when the hill's top equals its end (never so in the WLTC)
+        return
+    out = downscale_trace_kmh(v, f, (t0, t1, t2))
+    assert out[t0] == v[t0] and abs(out[t2] - v[t2]) <= 0.05 + 1e-9
+    assert np.array_equal(out[:t0], v[:t0]) and np.array_equal(out[t2 + 1:], v[t2 + 1:])
+    # the acceleration part is v(t0) + (1 − f)(v − v(t0)): closer to v(t0) than the original, within rounding
+    up = slice(t0, t1 + 1)
+    assert np.all(np.abs(out[up] - v[t0]) <= np.abs(v[up] - v[t0]) + 0.05 + 1e-9)
