@@ -441,3 +441,26 @@ def test_an_order_and_generate_for_the_same_vehicle_and_rule_on_alpha_use_the_sa
     ids_sha = load_tpm(wh, doc["tpm_id"]).meta["drive_ids_sha256"]
     assert ids_sha == _hl.sha256("\n".join(members["passat-2009"]).encode()).hexdigest()[:16]
     assert order_tpm["n_drives"] == len(members["passat-2009"])
+
+
+def test_an_order_delivers_the_bench_formats_it_names(ci_run, tmp_path):
+    """outputs.formats with mdf4 and csv-kmh: the delivery holds them beside the Parquet, the manifest hashes
+    them, and the MDF4 ingests back to the delivered cycle's speeds (issue 37)."""
+    import numpy as np
+
+    from flows.ci_sample import CI_ORDER
+    from flows.order import cycle_order
+    from tasks.cycle_export import MDF_SPEED_CHANNEL, resample
+    from tasks.ingest.profile import profile_from_dict
+    from tasks.ingest.readers import read_source
+
+    res = cycle_order(CI_ORDER | {"dataset_version": 0, "outputs": {"formats": ["parquet", "mdf4", "csv-kmh"],
+                                                                     "report": False, "candidates": False}},
+                      warehouse=ci_run["warehouse"], out=str(tmp_path))
+    out = Path(res["out_dir"])
+    mf4 = sorted((out / "cycles").glob("*.mf4"))
+    assert mf4 and len(mf4) == len(sorted((out / "cycles").glob("*.parquet"))) == len(list((out / "cycles").glob("*.kmh.csv")))
+    assert verify_files(out) == []
+    c = read_cycle(mf4[0].with_suffix(".parquet"))
+    _, tr = read_source(mf4[0], profile_from_dict({"format": "mdf", "speed": {"mdf": {"channel": MDF_SPEED_CHANNEL}}}))
+    assert np.max(np.abs(np.asarray(tr.speed_mps) - resample(c, 10.0)[1])) * 3.6 <= 0.01
