@@ -31,6 +31,8 @@ from tasks.regulation import CHARGER_EFFICIENCY, CO2_G_PER_L, ftp_weighted
 from tasks.rig.j2951 import j2951
 from tasks.vehicle import Vehicle
 
+#: joules in a kilowatt-hour
+J_PER_KWH = 3.6e6
 #: the J2951 ratings reported per phase (as :data:`tasks.rig.runner.J2951_KEYS`)
 J2951_KEYS = ("er", "dr", "eer", "ascr", "iwr", "rmsse_kmh")
 #: the rigs' engines burn gasoline (paper C's 2.0 l turbo gasoline; FASTSim's conventional cars)
@@ -83,7 +85,7 @@ def phase_metrics(t_s: Any, trace: dict[str, Any], phases: list[dict] | None, ve
             net = float(e_out[sl].sum() - e_in[sl].sum())
             row["battery_net_j"] = net
             if bev:
-                wall = net / CHARGER_EFFICIENCY / 3.6e6
+                wall = net / CHARGER_EFFICIENCY / J_PER_KWH
                 row.update({"wall_kwh": wall, "wall_kwh_per_100km": wall / km * 100 if km > 0 else None})
         ts = t[sl]
         row["j2951"] = _j2951_or_none(veh, ts, np.asarray(trace["ref_speed_mps"])[sl], np.asarray(trace["speed_mps"])[sl])

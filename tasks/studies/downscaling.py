@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from equicycle.units import KMH, KMH_PER_MPS
 from tasks.cycles import Cycle, library_cycle, write_cycle
 from tasks.measures import measure
 from tasks.regulation import Downscaled, downscale_wltc, rated_power
@@ -67,7 +68,7 @@ def _cycle_row(kind: str, c: Cycle, veh: Vehicle, base: Cycle) -> dict[str, Any]
                            "jerk_rms_mps3": float(np.sqrt(np.mean(jerk ** 2)))}
     if len(c) == len(base):  # how far the trace moved from the original's (none when capped: other length)
         dv = np.abs(c.speed_mps - base.speed_mps)
-        row.update({"max_dv_kmh": float(dv.max() * 3.6), "moved_samples": int(np.count_nonzero(dv > 0.05 / 3.6))})
+        row.update({"max_dv_kmh": float(dv.max() * KMH_PER_MPS), "moved_samples": int(np.count_nonzero(dv > 0.05 * KMH))})
     row.update({k: float(m[k]) * s for k, _, s in MEASURES})
     return row
 
