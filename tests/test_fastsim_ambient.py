@@ -63,3 +63,14 @@ def test_orders_carry_the_ambient_to_fastsim_only(tmp_path):
         drive_and_record(library_cycle("udds"), "paper-d", "simulated", trace=tmp_path / "t.parquet", ambient_c=5.0)
     res = drive_and_record(library_cycle("udds"), TESLA, "fastsim", trace=tmp_path / "f.parquet", ambient_c=-7.0)
     assert res.metrics["ambient_c"] == -7.0 and res.run.params["ambient_c"] == -7.0
+
+
+def test_the_reports_energy_table_names_the_ambient(tmp_path):
+    from tasks.report.energy import energy_rows, energy_section_html
+
+    m = run_fastsim(library_cycle("udds"), TESLA, ambient_c=-7.0)[1]
+    doc = {"cycles": [{"name": "udds", "rig": m}]}
+    assert energy_rows(doc["cycles"])[0]["ambient_c"] == -7.0
+    assert "ambient [°C], soaked" in energy_section_html(doc, tmp_path)
+    plain = {"cycles": [{"name": "udds", "rig": run_fastsim(library_cycle("udds"), TESLA)[1]}]}
+    assert "ambient" not in energy_section_html(plain, tmp_path)

@@ -47,7 +47,7 @@ def energy_rows(cycles: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             b = e.get("battery") or {}
             tm = r.get("trace_miss") or {}
             rows.append({"cycle": c.get("name"), "vehicle": r.get("vehicle"), "powertrain": r.get("powertrain"),
-                         "fuel_mj": e.get("fuel_mj"), "fuel_l_per_100km": e.get("fuel_l_per_100km"),
+                         "ambient_c": r.get("ambient_c"), "fuel_mj": e.get("fuel_mj"), "fuel_l_per_100km": e.get("fuel_l_per_100km"),
                          "fuel_corrected_mj": e.get("fuel_corrected_mj"),
                          "battery_kwh_per_100km": b.get("kwh_per_100km"), "delta_soc_pct": _pct(b.get("delta_soc")),
                          "soc_swing_pct": _pct(b.get("soc_swing")),
@@ -111,6 +111,9 @@ def energy_section_html(doc: dict[str, Any], out_dir: str | Path, heading: str =
             "delta_soc_pct", "soc_swing_pct", "throughput_mj", "regen_mj", "trace_miss"]
     head = ["cycle", "vehicle", "powertrain", "fuel [MJ]", "fuel [l/100 km]", "HEV fuel, charge-corrected [MJ]",
             "battery [kWh/100 km]", "ΔSOC [%]", "SOC swing [%]", "battery throughput [MJ]", "regen [MJ]", "trace miss"]
+    if any(r.get("ambient_c") is not None for r in rows):  # a test cell at --ambient-c / rig.ambient_c (issue 37)
+        cols.insert(3, "ambient_c")
+        head.insert(3, "ambient [°C], soaked")
     trs = []
     for r in rows:
         tds = []
