@@ -14,7 +14,7 @@ QUESTION = ("\"for a low-power vehicle, the downscaled WLTC next to a P3 transfo
 
 
 def downscaling_rows(quick: bool, ctx: Context) -> list[Row]:
-    """The study (``quick``: without the rig runs) as measured rows and the section's HTML."""
+    """The study (``quick``: without the rig runs, so without fuel) as measured rows and the section's HTML."""
     from tasks.studies.downscaling import run, section_html
 
     out = ctx.out / "downscaling"
@@ -31,8 +31,7 @@ def downscaling_rows(quick: bool, ctx: Context) -> list[Row]:
                         f"{(d[k] / o[k] - 1) * 100:+.2f} / {(p[k] / o[k] - 1) * 100:+.2e}", "", "measured",
                         f"both at P_max {d['p_max_w']:.2f} kW (the original's {o['p_max_w']:.2f} kW)", "measured",
                         files))
-    rows[-1].why += "; " + study.conclusion
-    return rows
+    return rows  # the conclusion follows the section's table (section_html)
 
 
 __all__ = ["TITLE_DOWNSCALING", "downscaling_rows"]
