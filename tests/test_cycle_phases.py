@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
 from equicycle.errors import CycleError
@@ -118,3 +120,18 @@ def test_cycles_list_shows_the_wltc_classes_with_phases():
         assert rows[n]["wltc_class"] == cls and len(rows[n]["phases"]) in (3, 4)
         assert sum(p["distance_m"] for p in rows[n]["phases"]) == pytest.approx(rows[n]["distance_m"])
     assert [p["name"] for p in rows["ftp75"]["phases"]][0] == "bag 1 (cold transient)"
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.floats(0, 40), min_size=2, max_size=60), st.lists(st.integers(1, 15), min_size=1, max_size=6),
+       st.sampled_from([0.1, 0.5, 1.0, 2.0]))
+def test_any_tiling_splits_the_distance_exactly(speeds, widths, dt):
+    n = len(speeds)
+    cuts = np.minimum(np.cumsum(widths), n)
+    cuts = sorted(set(int(k) for k in cuts if k < n)) + [n]
+    starts = [0] + cuts[:-1]
+    ph = [{"name": f"p{i}", "start_s": a * dt, "end_s": b * dt} for i, (a, b) in enumerate(zip(starts, cuts))]
+    c = Cycle("x", np.asarray(speeds), dt_s=dt, meta={"phases": ph})
+    parts = [float(c.speed_mps[p["first"]:p["end"]].sum() * dt) for p in c.phases]
+    assert sum(parts) == pytest.approx(c.distance_m, rel=1e-12, abs=1e-12)
+    assert phase_labels(c) == [p["name"] for p in c.phases for _ in range(p["end"] - p["first"])]
