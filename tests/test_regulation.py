@@ -138,3 +138,16 @@ def test_downscaling_keeps_the_ends_and_never_raises_the_hill(speeds, f, mid_off
     # the acceleration part is v(t0) + (1 − f)(v − v(t0)): closer to v(t0) than the original, within rounding
     up = slice(t0, t1 + 1)
     assert np.all(np.abs(out[up] - v[t0]) <= np.abs(v[up] - v[t0]) + 0.05 + 1e-9)
+
+
+def test_rig_vehicles_lists_rated_power_and_class():
+    r = subprocess.run([sys.executable, "-m", "equicycle", "rig", "vehicles", "--json"], capture_output=True, text=True,
+                       cwd=REPO, timeout=300)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    pre = {x["name"]: x for x in d["presets"]}
+    assert pre["passat-2009"]["rated_power_kw"] == 110.0 and pre["passat-2009"]["wltc_class"] == "3b"
+    fs = {x["name"]: x for x in d["fastsim"]}
+    assert fs["2022 Tesla Model 3 RWD"]["rated_power_kw"] == 239.0 and "em.pwr_out_max_watts" in fs[
+        "2022 Tesla Model 3 RWD"]["rated_power_source"]
+    assert fs["2012 Ford Fusion"]["rated_power_kw"] == 130.5

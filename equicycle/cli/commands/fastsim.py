@@ -102,18 +102,25 @@ def fastsim_rig_run(cycle: Any, vehicle: str, *, store: bool, warehouse: Optiona
 @rig_app.command("vehicles")
 def rig_vehicles(json_out: bool = JSON) -> None:
     """List what can be driven: the simulated rig's presets and FASTSim's shipped vehicles (--rig fastsim)."""
-    from tasks.vehicle import PRESETS
+    from tasks.regulation import rated_power, wltc_class
+    from tasks.vehicle import PRESETS, load_vehicle
     from tasks.vehicle_fastsim import vehicles_table
 
+    def gtr15(spec: str) -> dict:  # rated power, its source and the WLTC class (GTR 15 Annex 1 §2; issue 37)
+        veh = load_vehicle(spec)
+        r = rated_power(veh)
+        return {"rated_power_kw": r.power_w / 1e3, "rated_power_source": r.source, "wltc_class": wltc_class(veh, r)["class"]}
+
     presets = [{"name": k, "rig": "simulated, udp", "powertrain": "conventional (our engine map)", "mass_kg": v.mass_kg,
-                "cd": v.cd, "frontal_area_m2": v.frontal_area_m2, "cr": v.cr} for k, v in PRESETS.items()]
-    fsv = [{**r, "rig": "fastsim"} for r in vehicles_table()]
+                "cd": v.cd, "frontal_area_m2": v.frontal_area_m2, "cr": v.cr, **gtr15(k)} for k, v in PRESETS.items()]
+    fsv = [{**r, "rig": "fastsim", **gtr15(r["resource"])} for r in vehicles_table()]
     if json_out:
         emit_json({"presets": presets, "fastsim": fsv})
         return
-    console.print(table(presets, ["name", "rig", "powertrain", "mass_kg", "cd", "frontal_area_m2", "cr"],
-                        title="simulated rig (--rig simulated | udp://HOST:PORT)"))
-    console.print(table(fsv, ["name", "powertrain", "mass_kg", "cd", "frontal_area_m2", "cr", "battery_kwh"],
+    console.print(table(presets, ["name", "rig", "powertrain", "mass_kg", "cd", "frontal_area_m2", "cr", "rated_power_kw",
+                                  "wltc_class"], title="simulated rig (--rig simulated | udp://HOST:PORT)"))
+    console.print(table(fsv, ["name", "powertrain", "mass_kg", "cd", "frontal_area_m2", "cr", "battery_kwh",
+                              "rated_power_kw", "wltc_class"],
                         title="FASTSim 3 (--rig fastsim --vehicle NAME; or a FASTSim vehicle file)"))
 
 
