@@ -43,11 +43,12 @@ def _shade(ax, t, mask, color, label):
 
 def plot_cycle(t_s: np.ndarray, speed_mps: np.ndarray, veh: Vehicle, out: str | Path, title: str = "",
                dt_s: float = 1.0, overlays: Sequence[tuple[str, np.ndarray, np.ndarray]] = (),
-               grade: np.ndarray | None = None) -> Path:
+               grade: np.ndarray | None = None, phases: Sequence[dict] = ()) -> Path:
     """Speed [km/h] over time with traction (and braking) regions shaded, as in paper D's figures.
 
     ``overlays`` are extra (label, t_s, speed_mps) traces drawn on top (e.g. original vs
-    transformed).
+    transformed); ``phases`` (a cycle's ``{name, start_s, end_s}``) are marked by dotted lines
+    at their boundaries and named at the top.
     """
     out = check_image_path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -62,6 +63,11 @@ def plot_cycle(t_s: np.ndarray, speed_mps: np.ndarray, veh: Vehicle, out: str | 
     ax.set_ylabel("speed [km/h]")
     ax.set_xlim(t_s[0], t_s[-1])
     ax.set_ylim(bottom=0)
+    for k, ph in enumerate(phases):
+        if k:
+            ax.axvline(float(ph["start_s"]), color="0.4", ls=":", lw=0.9)
+        ax.text(0.5 * (float(ph["start_s"]) + float(ph["end_s"])), 0.98, str(ph["name"]), ha="center", va="top",
+                fontsize=7, color="0.3", transform=ax.get_xaxis_transform())
     if title:
         ax.set_title(title)
     # outside the axes, to the right: a legend over the trace hides data

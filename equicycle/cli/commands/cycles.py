@@ -50,7 +50,7 @@ def cycles_plot(cycle: str = typer.Argument(..., help="library name or CSV/Parqu
     check_image_path(out)  # an image suffix (.png, .svg, …) or a refusal with the list, before any work
     c = read_cycle_arg(cycle, dt, resample, strict)
     veh = load_vehicle(vehicle)
-    p = plot_cycle(c.t_s, c.speed_mps, veh, out, title=c.name, dt_s=c.dt_s, grade=c.grade_frac)
+    p = plot_cycle(c.t_s, c.speed_mps, veh, out, title=c.name, dt_s=c.dt_s, grade=c.grade_frac, phases=c.phases)
     if json_out:
         emit_json({"cycle": c.name, "out": str(p)})
     else:
