@@ -35,7 +35,7 @@ def _library_demo(out: Path, vehicle: str, json_out: bool) -> None:
     for name in catalog():
         c = library_cycle(name)
         m = measure(veh, c.speed_mps, c.dt_s, where=name)
-        plot_cycle(c.t_s, c.speed_mps, veh, out / f"{name}.png", title=name, dt_s=c.dt_s)
+        plot_cycle(c.t_s, c.speed_mps, veh, out / f"{name}.png", title=name, dt_s=c.dt_s, phases=c.phases)
         rows.append({"cycle": name, **m})
     if json_out:
         emit_json({"out_dir": str(out), "measures": rows})
