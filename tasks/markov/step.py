@@ -39,7 +39,8 @@ import numpy.typing as npt
 from equicycle.errors import GenerationError, InputError
 from equicycle.jsonable import jsonable
 from equicycle.units import KMH_PER_MPS
-from tasks.cycles import Cycle, write_cycle_files
+from tasks.cycle_export import write_cycle_files
+from tasks.cycles import Cycle
 from tasks.markov.chain import Chain, compile_chain, resolve_a_max
 from tasks.markov.select import (
     Criteria,

@@ -51,6 +51,7 @@ from tasks.report.figures import (
     hellinger,
     sa_histogram,
 )
+from tasks.report.html_table import _fmt, _html_table, _wrap
 from tasks.vehicle import IDLE, TRACTION, Vehicle, a_max_mps2, modes
 
 #: equality targets are met when |achieved/target − 1| ≤ this
@@ -125,33 +126,9 @@ def check_equivalent(veh: Vehicle, cand: Cycle | None, eq: Cycle, targets: dict[
     return out
 
 
+
 def _img(png: bytes, alt: str) -> str:
     return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{base64.b64encode(png).decode()}"/>'
-
-
-def _fmt(v: Any) -> str:
-    if isinstance(v, bool):
-        return "✔" if v else "✘"
-    if isinstance(v, float):
-        if not np.isfinite(v):
-            return "–"
-        if v != 0 and (abs(v) < 1e-3 or abs(v) >= 1e5):
-            return f"{v:.3e}"
-        return f"{v:.4g}"
-    return html.escape("" if v is None else str(v))
-
-
-def _html_table(rows: Sequence[dict[str, Any]], cols: Sequence[str], headers: Sequence[str] | None = None,
-                cls_key: str | None = None, wrap_cols: Sequence[str] = ()) -> str:
-    headers = headers or cols
-    wide = " class='wide'" if len(cols) > 14 else ""
-    out = [f"<table{wide}><thead><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in headers) + "</tr></thead><tbody>"]
-    for r in rows:
-        cls = f' class="{html.escape(str(r.get(cls_key)))}"' if cls_key and r.get(cls_key) is not None else ""
-        out.append(f"<tr{cls}>" + "".join(f"<td class='wrap'>{_fmt(r.get(c))}</td>" if c in wrap_cols
-                                          else f"<td>{_fmt(r.get(c))}</td>" for c in cols) + "</tr>")
-    out.append("</tbody></table>")
-    return "".join(out)
 
 
 _CSS = """
@@ -295,6 +272,9 @@ def build_report(out_dir: str | Path, *, order_id: str, vehicle: Vehicle, target
         "table4": rows, "cycles": cycles_out, "sa_hellinger_to_category": distances,
         "rig": rig, "delivered_files": files, "meta": meta,
     })
+    from tasks.report.phases import reference_phase_table  # per phase (issue 37)
+
+    doc["reference_phases"] = jsonable(reference_phase_table(reference, vehicle))
     (out_dir / REPORT_JSON).write_text(json.dumps(doc, indent=2) + "\n")
     from tasks.report.energy import energy_section_html  # FASTSim runs: energy table, SOC and energy figures
 
@@ -318,11 +298,6 @@ def _target_text(k: str, v: Any) -> str:
     val = _fmt(float(v) * f) if isinstance(v, (int, float)) else _fmt(v)
     rel = "≤" if k in BOUND_KEYS else "="
     return f"{html.escape(sym)} {rel} {val}{'' if unit in ('', '–') else ' ' + html.escape(unit)}"
-
-
-def _wrap(table_html: str) -> str:
-    """A table in its own horizontally scrolling box (the page never grows wider than the screen)."""
-    return f'<div class="tw">{table_html}</div>'
 
 
 def _delivered_files(out_dir: Path) -> list[str]:
@@ -454,6 +429,9 @@ def _render_html(doc: dict[str, Any], figs: dict[str, Any], files: Sequence[str]
 
     parts.append(quality_html(doc))
     parts.append(_rig_html(doc.get("rig") or {}, figs.get("rig") or []))
+    from tasks.report.phases import phases_html  # per phase (issue 37)
+
+    parts.append(phases_html(doc))
     if figs.get("dyno_envelope"):  # the runs' operating points on the hub-dyno envelope (issue 29)
         dyno = [(c["name"], (c.get("rig") or {}).get("dyno") or {}) for c in doc["cycles"]]
         notes = "; ".join(f"{html.escape(n)}: {d.get('outside_continuous_samples', 0)} samples outside the continuous "

@@ -12,7 +12,9 @@ turns a study's typed result into its rows). Each study has one step, ``run(...)
 - :mod:`tasks.studies.link` — outlook §1.5, the delay and loss a rig link can take:
   ``run`` = :func:`~tasks.studies.link.link_study` → :class:`~tasks.studies.link.LinkStudy`;
 - :mod:`tasks.studies.envelope` — papers A and B, the hub dyno's envelope against paper B:
-  :func:`~tasks.studies.envelope.run` → :class:`~tasks.studies.envelope.EnvelopeStudy`.
+  :func:`~tasks.studies.envelope.run` → :class:`~tasks.studies.envelope.EnvelopeStudy`;
+- :mod:`tasks.studies.downscaling` — issue 37, GTR 15's downscaling of the WLTC beside paper D's P3 at the same
+  P_max: :func:`~tasks.studies.downscaling.run`.
 
 The modules are imported on use (each pulls in the stages it composes).
 """

@@ -17,7 +17,8 @@ from typing import Any
 
 from equicycle.errors import EquicycleError, QualityBoundError
 from equicycle.jsonable import jsonable
-from tasks.cycles import Cycle, write_cycle, write_cycle_files
+from tasks.cycle_export import write_cycle_files
+from tasks.cycles import Cycle, write_cycle
 from tasks.quality import FleetReference, check_bounds, quality
 from tasks.transform.core import TransformResult, transform
 from tasks.transform.problem import TransformOptions

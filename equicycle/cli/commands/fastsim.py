@@ -17,6 +17,7 @@ from rich.markup import escape
 
 from equicycle.cli.commands.groups import rig_app, study_app
 from equicycle.cli.output import console, emit_json, err_console, progress, table
+from equicycle.cli.phases import print_phase_table
 
 JSON = typer.Option(False, "--json", help="machine-readable output on stdout")
 
@@ -26,7 +27,8 @@ def _fmt(x: Any, scale: float = 1.0, nd: int = 3) -> Any:
 
 
 def fastsim_rig_run(cycle: Any, vehicle: str, *, store: bool, warehouse: Optional[str], out: Path,
-                    cycle_grade: bool, json_out: bool, soc_initial: Optional[float] = None) -> None:
+                    cycle_grade: bool, json_out: bool, soc_initial: Optional[float] = None,
+                    ambient_c: Optional[float] = None) -> None:
     """``rig run CYCLE --rig fastsim --vehicle NAME``: the FASTSim run, printed (or as JSON); exit 4 if incomplete."""
     from equicycle.errors import InputError
     from tasks.rig.fastsim_backend import drive_and_record_fastsim
@@ -40,7 +42,7 @@ def fastsim_rig_run(cycle: Any, vehicle: str, *, store: bool, warehouse: Optiona
     with progress(enabled=not json_out) as p:
         task = p.add_task(f"{cycle.name} on FASTSim ({vehicle})", total=1.0)
         done = drive_and_record_fastsim(cycle, vehicle, trace=Path(out) / f"{cycle.name}_{{run_id}}.parquet",
-                                        store=store, warehouse=warehouse, soc_initial=soc_initial,
+                                        store=store, warehouse=warehouse, soc_initial=soc_initial, ambient_c=ambient_c,
                                         on_progress=lambda f: p.update(task, completed=f))
     res = done.to_dict()
     m = done.metrics
@@ -79,6 +81,11 @@ def fastsim_rig_run(cycle: Any, vehicle: str, *, store: bool, warehouse: Optiona
                        for k, v in (m["j2951"] or {}).items()),
                      {"metric": "tolerance violations (±2 mph/±1 s)", "value": m["tolerance_violations"]}]
             console.print(table(rows, title="FASTSim run"))
+            print_phase_table(m)  # equicycle/cli/phases.py
+            if m.get("ambient_c") is not None:
+                console.print(escape(f"ambient {m['ambient_c']:g} °C, the vehicle soaked at it"))
+            if m.get("ambient_note"):
+                err_console.print(escape(f"note: {m['ambient_note']}"), style="yellow", soft_wrap=True)
             if m.get("soc_balance_note"):
                 err_console.print(escape(f"note: {m['soc_balance_note']}"), style="yellow", soft_wrap=True)
             if tm["flagged"]:
@@ -95,18 +102,25 @@ def fastsim_rig_run(cycle: Any, vehicle: str, *, store: bool, warehouse: Optiona
 
 def rig_vehicles(json_out: bool = JSON) -> None:
     """List what can be driven: the simulated rig's presets and FASTSim's shipped vehicles (--rig fastsim)."""
-    from tasks.vehicle import PRESETS
+    from tasks.regulation import rated_power, wltc_class
+    from tasks.vehicle import PRESETS, load_vehicle
     from tasks.vehicle_fastsim import vehicles_table
 
+    def gtr15(spec: str) -> dict:  # rated power, its source and the WLTC class (GTR 15 Annex 1 §2; issue 37)
+        veh = load_vehicle(spec)
+        r = rated_power(veh)
+        return {"rated_power_kw": r.power_w / 1e3, "rated_power_source": r.source, "wltc_class": wltc_class(veh, r)["class"]}
+
     presets = [{"name": k, "rig": "simulated, udp", "powertrain": "conventional (our engine map)", "mass_kg": v.mass_kg,
-                "cd": v.cd, "frontal_area_m2": v.frontal_area_m2, "cr": v.cr} for k, v in PRESETS.items()]
-    fsv = [{**r, "rig": "fastsim"} for r in vehicles_table()]
+                "cd": v.cd, "frontal_area_m2": v.frontal_area_m2, "cr": v.cr, **gtr15(k)} for k, v in PRESETS.items()]
+    fsv = [{**r, "rig": "fastsim", **gtr15(r["resource"])} for r in vehicles_table()]
     if json_out:
         emit_json({"presets": presets, "fastsim": fsv})
         return
-    console.print(table(presets, ["name", "rig", "powertrain", "mass_kg", "cd", "frontal_area_m2", "cr"],
-                        title="simulated rig (--rig simulated | udp://HOST:PORT)"))
-    console.print(table(fsv, ["name", "powertrain", "mass_kg", "cd", "frontal_area_m2", "cr", "battery_kwh"],
+    console.print(table(presets, ["name", "rig", "powertrain", "mass_kg", "cd", "frontal_area_m2", "cr", "rated_power_kw",
+                                  "wltc_class"], title="simulated rig (--rig simulated | udp://HOST:PORT)"))
+    console.print(table(fsv, ["name", "powertrain", "mass_kg", "cd", "frontal_area_m2", "cr", "battery_kwh",
+                              "rated_power_kw", "wltc_class"],
                         title="FASTSim 3 (--rig fastsim --vehicle NAME; or a FASTSim vehicle file)"))
 
 
