@@ -58,6 +58,7 @@ nav:
       - Scale-out: scale-out.md
       - Road grade: road-grade.md
       - Electrified vehicles: electrified.md
+      - "Regulation-grade cycles: WLTC, phases, downscaling, bench exports": regulation.md
   - Explanation:
       - "Cycle quality: equivalent and good": quality.md
       - Studies: studies.md
