@@ -81,7 +81,7 @@ def test_cli_export(tmp_path):
 
 
 def test_deliveries_add_bench_formats_after_the_si_files(tmp_path):
-    from tasks.cycles import write_cycle_files
+    from tasks.cycle_export import write_cycle_files
 
     c = library_cycle("nedc")
     paths = write_cycle_files(c, tmp_path / "o-01", ["mdf4", "parquet", "csv-kmh"], {"x": 1})
@@ -100,3 +100,11 @@ def test_an_order_with_only_bench_formats_is_refused():
     with pytest.raises(OrderError, match="bench formats"):
         validate_order({**base, "outputs": {"formats": ["mdf4"]}})
     assert validate_order({**base, "outputs": {"formats": ["parquet", "mdf4", "csv-mph"]}}).outputs.formats[1] == "mdf4"
+
+
+def test_the_si_writer_refuses_bench_formats_instead_of_dropping_them(tmp_path):
+    from equicycle.errors import InputError
+    from tasks.cycles import write_cycle_files
+
+    with pytest.raises(InputError, match="bench format"):
+        write_cycle_files(library_cycle("nedc"), tmp_path / "o", ["parquet", "mdf4"], {})
