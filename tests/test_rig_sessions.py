@@ -48,8 +48,10 @@ def test_a_second_hello_while_a_test_runs_is_refused_busy_and_the_first_test_goe
         with pytest.raises(RigError) as ei:
             b.open(VEH, ROBUST)
         msg = str(ei.value)
-        assert "rig busy: session 1 from 127.0.0.1:" in msg and "since" in msg and "UTC" in msg, msg
-        assert f"pid {os.getpid()}" in msg and "50 steps so far" in msg
+        # an unkeyed rig says "busy" and nothing else: no peer address, port, pid or step count
+        assert "rig busy: another test is running on this rig" in msg, msg
+        assert "127.0.0.1:" not in msg.split("refused the run:")[1] and str(a.sock.getsockname()[1]) not in msg
+        assert "steps" not in msg and "pid" not in msg and "session 1" not in msg
         state = a.step(0.3, 0.0)  # the first test is untouched: step 51, same session
         assert state[0] == pytest.approx(0.51) and srv.session.id == 1 and srv.session.applied == 51
         stats = a.close()
@@ -97,7 +99,7 @@ def test_commands_are_taken_only_from_the_sessions_own_address_and_id():
             # another host with the right session id and the next command number: refused, not stepped
             other.send(pack(COMMAND, 2, 0, 0, COMMAND_PAYLOAD.pack(1.0, 0.0, -1), session=1))
             p = parse(other.recv(4096))
-            assert p.type == ERROR and b"rig busy: session 1" in p.payload
+            assert p.type == ERROR and p.payload.endswith(b"rig busy") and b"127.0.0.1" not in p.payload
         # the session's own address with another session id: dropped and counted
         a.sock.send(pack(COMMAND, 2, 0, 0, COMMAND_PAYLOAD.pack(1.0, 0.0, -1), session=7))
         state = a.step(0.3, 0.0)
@@ -124,6 +126,21 @@ def test_with_a_key_a_client_without_it_or_with_another_is_refused(tmp_path):
     with RigServer() as plain:  # a keyed client never trusts a rig that answers without the key
         with pytest.raises(RigError, match="no valid tag"):
             UdpRig(plain.host, plain.port, key=KEY).open(VEH, ROBUST.with_(link={"silent_s": 0.5}))
+
+
+def test_a_keyed_rig_names_its_session_only_to_a_client_holding_the_key():
+    with RigServer(key=KEY) as srv:
+        a, b = UdpRig(srv.host, srv.port, key=KEY), UdpRig(srv.host, srv.port, key=KEY)
+        a.open(VEH, ROBUST)
+        for _ in range(50):
+            a.step(0.3, 0.0)
+        with pytest.raises(RigError) as ei:
+            b.open(VEH, ROBUST)
+        msg = str(ei.value)
+        assert "rig busy: session 1 from 127.0.0.1:" in msg and "since" in msg and "UTC" in msg, msg
+        assert f"pid {os.getpid()}" in msg and "50 steps so far" in msg
+        a.close()
+        b.close()
 
 
 def _forgeries(n: int, session: int, seed: int = 0) -> list[bytes]:
@@ -292,7 +309,7 @@ def test_four_concurrent_rig_run_clients_each_complete_or_are_refused_busy_at_he
             assert doc["completed"] and doc["link"]["packets"] == 11900 and doc["link"]["stop_acknowledged"]
             completed += 1
         else:
-            assert code == 4 and "rig busy: session" in doc.get("reason", ""), (code, doc, err[-2000:])
+            assert code == 4 and "rig busy: another test" in doc.get("reason", ""), (code, doc, err[-2000:])
             assert doc["link"]["packets"] == 0  # refused at HELLO, not cut off mid-run
     assert completed >= 2, results  # the two that wait always get their turn (a third if it came first)
     assert log.count("ended by STOP after 11900 steps") == completed and "silent for" not in log, log

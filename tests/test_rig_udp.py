@@ -85,8 +85,9 @@ def _wait_for(progress: list[float], fraction: float, timeout: float = 60.0) -> 
 
 
 def test_lossy_link_is_detected_and_the_run_stops():
+    # retransmit_s = reply_timeout_s: a lost reply is replaced only after the timeout, so it is a loss
     with RigServer(faults=Faults(drop_every=400)) as srv:
-        run = run_on_rig(_ece(), rig=srv.url, rig_params=ROBUST)
+        run = run_on_rig(_ece(), rig=srv.url, rig_params=ROBUST.with_(link={"retransmit_s": 0.25}))
     assert not run.completed and "packet loss" in run.reason
     assert run.link["drops"] == 1 and run.link["fault"] == run.reason
     assert 3.5 < run.t_s[-1] <= 4.0  # stopped at the 400th command
@@ -94,7 +95,7 @@ def test_lossy_link_is_detected_and_the_run_stops():
 
 
 def test_tolerated_losses_are_retransmitted_and_counted():
-    params = ROBUST.with_(link={"max_drops": 100, "reply_timeout_s": 0.05})
+    params = ROBUST.with_(link={"max_drops": 100, "reply_timeout_s": 0.05, "retransmit_s": 0.05})
     with RigServer(faults=Faults(drop_every=500)) as srv:
         run = run_on_rig(_ece(), rig=srv.url, rig_params=params)
     direct = run_on_rig(_ece())
@@ -102,6 +103,16 @@ def test_tolerated_losses_are_retransmitted_and_counted():
     assert run.link["drops"] == pytest.approx(19400 // 500, abs=2)
     # retransmission is idempotent: the rig never steps twice for one command
     assert rig_metrics(run)["fuel_g"] == pytest.approx(rig_metrics(direct)["fuel_g"], rel=1e-12)
+
+
+def test_a_reply_lost_and_replaced_within_the_reply_timeout_is_late_not_lost():
+    """The default retransmission (every reply_timeout_s / 4) replaces a lost datagram before the
+    timeout: the run completes with max_drops 0; each replaced reply is counted late."""
+    params = ROBUST.with_(link={"reply_timeout_s": 0.2})
+    with RigServer(faults=Faults(drop_every=500)) as srv:
+        run = run_on_rig(_ece(), rig=srv.url, rig_params=params)
+    assert run.completed, run.reason
+    assert run.link["drops"] == 0 and run.link["late"] == pytest.approx(19400 // 500, abs=2)
 
 
 def test_reordered_packets_are_detected():
@@ -184,21 +195,28 @@ def test_prefect_task_runs_and_stores(tmp_path):
     assert on_disk["fuel_g"] == out["fuel_g"] and on_disk["trace"] == out["trace"]
 
 
-def test_a_retransmitted_hello_gets_the_same_ready_and_no_new_session():
+def test_a_retransmitted_hello_gets_the_same_challenge_then_the_same_ready_and_no_new_session():
     import json
 
-    from tasks.rig.udp import HELLO, READY, pack, unpack
+    from tasks.rig.udp import HELLO, HELLO_ACK, READY, pack, parse
+    from tasks.rig.wire import FLAG_CHALLENGE
     from tasks.vehicle import PRESETS
 
-    body = json.dumps({"vehicle": PRESETS["paper-d"].to_dict(), "params": RigParams().model_dump(mode="json"),
-                       "client": {"nonce": "00" * 16}}).encode()
+    nonce = bytes(range(16))
+    body = json.dumps({"vehicle": PRESETS["paper-d"].to_dict(), "params": RigParams().model_dump(mode="json")}).encode()
     with RigServer() as srv:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.settimeout(5.0)
         s.connect((srv.host, srv.port))
-        s.send(pack(HELLO, 0, 0, 0, body))
-        s.send(pack(HELLO, 0, 0, 0, body))
-        r1, r2 = unpack(s.recv(4096)), unpack(s.recv(4096))
+        s.send(pack(HELLO, 0, 0, 0, nonce + body))
+        s.send(pack(HELLO, 0, 0, 0, nonce + body))
+        c1, c2 = parse(s.recv(4096)), parse(s.recv(4096))
+        assert c1.type == c2.type == HELLO_ACK and c1.flags & FLAG_CHALLENGE and c1.payload == c2.payload
+        assert c1.payload[:16] == nonce and srv.sessions == 0  # nothing opens before the echo
+        echo = pack(HELLO, 0, 0, 0, c1.payload, flags=FLAG_CHALLENGE)
+        s.send(echo)
+        s.send(echo)
+        r1, r2 = parse(s.recv(4096)), parse(s.recv(4096))
         s.close()
-        assert r1[0] == r2[0] == READY and r1[1] == r2[1]
+        assert r1.type == r2.type == READY and r1.seq == r2.seq and r1.payload[-16:] == c1.payload[16:]
         assert srv.sessions == 1

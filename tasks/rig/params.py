@@ -133,7 +133,11 @@ class RoadParams(_Model):
 
 
 class LinkParams(_Model):
-    reply_timeout_s: float = Field(0.05, gt=0, description="a reply later than this counts as lost [s]")
+    reply_timeout_s: float = Field(0.05, gt=0, description="a command not answered within this counts as lost [s]")
+    retransmit_s: float | None = Field(None, gt=0, description="a command not yet answered is sent again this "
+                                       "often, so that a datagram lost to a flood is replaced within "
+                                       "reply_timeout_s (null: reply_timeout_s / 4; reply_timeout_s: the first "
+                                       "loss counts) [s]")
     silent_s: float = Field(0.5, gt=0, description="no reply at all for this long: the rig is silent [s]")
     max_rtt_s: float = Field(0.1, gt=0, description="a round trip longer than this is excessive delay [s]")
     max_drops: int = Field(0, ge=0, description="lost replies tolerated (retransmitted) before the run stops")

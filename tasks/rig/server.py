@@ -23,7 +23,9 @@ from __future__ import annotations
 
 import collections
 import datetime as _dt
+import hmac
 import json
+import select
 import socket
 import threading
 import time
@@ -40,10 +42,15 @@ from tasks.rig.wire import (
     COMMAND_PAYLOAD,
     ERROR,
     FLAG_AUTH,
+    FLAG_CHALLENGE,
     FRAGMENT,
+    HEADER_V3,
+    HEADERS,
     HELLO,
     HELLO_ACK,
+    MAGIC,
     MAX_DATAGRAM,
+    NONCE_BYTES,
     READY,
     STATE,
     STOP,
@@ -51,6 +58,7 @@ from tasks.rig.wire import (
     STOPPED_TAIL,
     VERSIONS,
     Packet,
+    keyed_header_ok,
     new_nonce,
     pack,
     pack_state,
@@ -68,6 +76,52 @@ MAX_ASSEMBLIES = 8
 NONCE_MEMORY = 4096
 #: refusals (ERROR / BUSY) sent to one address at most this often [s]
 REFUSAL_INTERVAL_S = 0.05
+#: a source (other than the session's client) may send this many packets that fail the header
+#: check or the HMAC in a burst, then FAIL_RATE_HZ; beyond that its packets are dropped unread
+FAIL_BURST = 32
+FAIL_RATE_HZ = 20.0
+#: sources tracked by the rate limit (the least recently failing is forgotten first)
+FAIL_SOURCES = 4096
+#: datagrams read from the socket at once; the session's own are handled first
+BATCH = 256
+#: the receive buffer asked of the kernel (capped by net.core.rmem_max) [bytes]
+RCVBUF_BYTES = 4 * 1024 * 1024
+
+
+class FailLimiter:
+    """A token bucket per source address of the packets that failed a check: ``FAIL_BURST`` at
+    once, then ``FAIL_RATE_HZ``. :meth:`blocked` costs one dict look-up (no hashing of the packet)."""
+
+    def __init__(self, burst: int = FAIL_BURST, rate_hz: float = FAIL_RATE_HZ, sources: int = FAIL_SOURCES) -> None:
+        self.burst, self.rate_hz, self.sources = float(burst), float(rate_hz), sources
+        self._tokens: collections.OrderedDict[tuple, tuple[float, float]] = collections.OrderedDict()
+
+    def _level(self, addr: tuple, now: float) -> float:
+        tokens, t = self._tokens.get(addr, (self.burst, now))
+        return min(self.burst, tokens + (now - t) * self.rate_hz)
+
+    def blocked(self, addr: tuple) -> bool:
+        """Whether ``addr`` has used up its failures (its packets are then dropped unread)."""
+        if addr not in self._tokens:
+            return False
+        return self._level(addr, time.monotonic()) < 1.0
+
+    def fail(self, addr: tuple) -> None:
+        now = time.monotonic()
+        self._tokens[addr] = (self._level(addr, now) - 1.0, now)
+        self._tokens.move_to_end(addr)
+        while len(self._tokens) > self.sources:
+            self._tokens.popitem(last=False)
+
+
+@dataclass(frozen=True)
+class _Hello:
+    """A HELLO being answered: the packet, its source, its nonce (version 3), whether its tag was valid."""
+
+    p: Packet
+    addr: tuple
+    nonce: bytes
+    authenticated: bool
 
 
 @dataclass
@@ -130,6 +184,7 @@ class Session:
     nonce: bytes = b""
     key: bytes | None = None  # the session key (with a pre-shared key)
     client: dict[str, Any] = field(default_factory=dict)
+    rig_nonce: bytes = b""
     started_wall: float = field(default_factory=time.time)
     last_seen: float = field(default_factory=time.monotonic)
     applied: int = 0
@@ -224,6 +279,10 @@ class RigServer:
             self.sock.close()
             raise RigError(f"rig server: cannot listen on udp://{host}:{port}: {exc}") from None
         self.host, self.port = self.sock.getsockname()[:2]
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)  # a flood queues, not drops
+        except OSError:
+            pass
         self.faults = faults or Faults()
         self.client_timeout_s = float(client_timeout_s)
         self.key = key
@@ -233,6 +292,11 @@ class RigServer:
         self.session: Session | None = None
         self._ended: Session | None = None  # the last session, for its repeated STOPs
         self._assemblies: collections.OrderedDict[tuple, Assembly] = collections.OrderedDict()
+        #: version 3: challenges sent, (address, client nonce) → (rig nonce, document, when)
+        self._pending: collections.OrderedDict[tuple, tuple[bytes, bytes, float]] = collections.OrderedDict()
+        self._limiter = FailLimiter()
+        #: packets dropped unread because their source was over its rate of failed packets
+        self.rate_limited = 0
         self._nonces: collections.OrderedDict[bytes, None] = collections.OrderedDict()
         self._refused_at: dict[tuple, float] = {}
         self.sessions = self.commands = self.replies = 0
@@ -273,7 +337,7 @@ class RigServer:
 
     # -- the loop ---------------------------------------------------------------------
     def serve_forever(self) -> None:
-        self.sock.settimeout(0.1)
+        self.sock.setblocking(False)
         while not self._stop.is_set():
             if not self.serve_once():
                 break
@@ -282,16 +346,33 @@ class RigServer:
         self.log("rig server stopped")
 
     def serve_once(self) -> bool:
-        """Handle one datagram (or a silence check after 0.1 s without one); False once the socket is closed."""
+        """Handle the datagrams waiting (up to BATCH, the session's own first), or make a silence
+        check after 0.1 s without one; False once the socket is closed."""
+        if self.sock.gettimeout() != 0.0:
+            self.sock.setblocking(False)
         try:
-            data, addr = self.sock.recvfrom(MAX_DATAGRAM)
-        except TimeoutError:
+            ready = select.select([self.sock], [], [], 0.1)[0]
+        except (OSError, ValueError):
+            return False
+        if not ready:
             self.check_silence()
             return True
-        except OSError:
-            return False
-        if not self.dead:
-            self.handle(data, addr)
+        batch: list[tuple[bytes, tuple]] = []
+        for _ in range(BATCH):
+            try:
+                batch.append(self.sock.recvfrom(MAX_DATAGRAM))
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                if not batch:
+                    return False
+                break
+        if len(batch) > 1 and self.session is not None:
+            mine = self.session.addr
+            batch.sort(key=lambda d: d[1] != mine)  # stable: the session's own first, each in arrival order
+        for data, addr in batch:
+            if not self.dead:
+                self.handle(data, addr)
         self.check_silence()
         return True
 
@@ -302,13 +383,23 @@ class RigServer:
             self._end("silence", f"silent for {self.client_timeout_s:g} s: safe stop (pedals released)")
 
     def handle(self, data: bytes, addr: tuple) -> None:
-        """One datagram from ``addr``: a HELLO opens a session (or is refused), anything else goes to its session."""
+        """One datagram from ``addr``. Cheap checks first: a source over its rate of failed packets
+        is dropped unread; a keyed rig drops (unanswered) what fails the fixed-size header check;
+        only then the HMAC. A HELLO opens a session (or is refused), anything else goes to its session."""
+        own = self._own(addr)
+        if not own and self._limiter.blocked(addr):
+            self._count_invalid()
+            self.rate_limited += 1
+            return
+        if self.key is not None and not keyed_header_ok(data):
+            self._failed(addr, own)
+            if data[:4] == MAGIC and len(data) >= HEADER_V3.size and data[5] == HELLO and data[4] in VERSIONS:
+                self._refuse_unauthenticated(data, addr)
+            return
         try:
             p = parse(data)
         except RigError as exc:
-            self.invalid += 1
-            if self.session is not None:
-                self.session.invalid += 1
+            self._failed(addr, own)
             self._refuse(addr, ERROR, str(exc), min(VERSIONS))
             return
         if p.type == HELLO:
@@ -323,6 +414,15 @@ class RigServer:
         elif p.type == COMMAND and s.ended is None:
             self.on_command(s, p)
 
+    def _own(self, addr: tuple) -> bool:
+        """``addr`` is the running (or last) session's client: never rate-limited, served first."""
+        return any(s is not None and s.addr == addr for s in (self.session, self._ended))
+
+    def _failed(self, addr: tuple, own: bool) -> None:
+        self._count_invalid()
+        if not own:
+            self._limiter.fail(addr)
+
     def _session_of(self, p: Packet, data: bytes, addr: tuple) -> Session | None:
         """The session a non-HELLO packet belongs to, authenticated; None (dropped and counted, or refused)."""
         for s in (self.session, self._ended):
@@ -335,12 +435,11 @@ class RigServer:
             return s
         else:
             if self.key is None and (self.session is None or self.session.addr != addr):
-                # no key: a plain refusal tells a stray client what is going on
-                text = (f"rig busy: {self.session.describe()}; this packet is not of that session"
-                        if self.session is not None else "no session: send HELLO first")
+                # no key: a plain refusal, which names nothing an injection could use
+                text = "rig busy" if self.session is not None else "no session: send HELLO first"
                 self._refuse(addr, ERROR, text, p.version, ack=p.seq, t_echo=p.t_send_ns)
                 return None
-        self._count_invalid()
+        self._failed(addr, self._own(addr))
         return None
 
     def _count_invalid(self) -> None:
@@ -350,91 +449,152 @@ class RigServer:
 
     # -- HELLO ------------------------------------------------------------------------
     def on_hello(self, p: Packet, data: bytes, addr: tuple) -> None:
-        """A HELLO (or one of its fragments): authenticated, refused while busy, reassembled, then a new session."""
+        """A HELLO (a fragment, or the echo of a challenge): authenticated, refused while busy,
+        reassembled, challenged (version 3), then a new session."""
         if self.key is not None and not self._hello_authentic(p, data, addr):
             return
-        s = self.session
-        if s is not None and s.addr != addr:
-            self.refused_busy += 1
-            self._refuse(addr, BUSY, self._busy_text(s), p.version, ack=p.seq, t_echo=p.t_send_ns)
+        nonce, payload = (p.payload[:NONCE_BYTES], p.payload[NONCE_BYTES:]) if p.version >= 3 else (b"", p.payload)
+        if p.version >= 3 and len(nonce) < NONCE_BYTES:
+            self._refuse(addr, ERROR, "bad HELLO: version 3 starts the payload with the client's 16-byte nonce",
+                         p.version, ack=p.seq, t_echo=p.t_send_ns)
             return
-        body = self._reassemble(p, addr)
+        hello = _Hello(p, addr, nonce, self.key is not None)
+        if p.version >= 3 and p.flags & FLAG_CHALLENGE:
+            self._on_echo(hello, payload)
+            return
+        s = self.session
+        if s is not None and (s.addr != addr or (p.version >= 3 and nonce != s.nonce)):
+            self.refused_busy += 1
+            self._refuse_busy(hello, s)
+            return
+        body = self._reassemble(hello, payload)
         if body is None:
             return
-        if s is not None:  # the session's own address
-            if s.applied == 0 and body == s.hello:  # a retransmitted HELLO: the same READY, no new session
+        if s is not None:  # the session's own client
+            if s.applied == 0 and body == s.hello and p.version < 3:  # a retransmitted HELLO: the same READY
                 self.sock.sendto(s.last_reply, addr)
             elif body != s.hello:  # another document from the session's own address: no takeover either
                 self.refused_busy += 1
-                self._refuse(addr, BUSY, self._busy_text(s), p.version, ack=p.seq, t_echo=p.t_send_ns)
+                self._refuse_busy(hello, s)
             return
-        self._open(p, body, addr)
+        if p.version < 3:
+            self._open(hello, body)
+        elif nonce in self._nonces:  # a replayed HELLO (its nonce opened a session before): no work, no answer
+            self._count_invalid()
+        else:
+            self._challenge(hello, body)
 
     def _hello_authentic(self, p: Packet, data: bytes, addr: tuple) -> bool:
         if p.version < 3 or not p.flags & FLAG_AUTH:
-            self._count_invalid()
-            self._refuse(addr, ERROR, "this rig needs a key: start the client with the rig's key file "
-                         "(--rig 'udp://HOST:PORT?key-file=F', protocol version 3)", p.version,
-                         ack=p.seq, t_echo=p.t_send_ns)
+            self._failed(addr, self._own(addr))
+            self._refuse_unauthenticated(data, addr)
             return False
         if not verify(data, self.key):  # type: ignore[arg-type]
-            self._count_invalid()
-            self._refuse(addr, ERROR, "the HELLO's tag is not valid for this rig's key: is the client's key "
-                         "file the rig's?", p.version, ack=p.seq, t_echo=p.t_send_ns)
+            self._failed(addr, self._own(addr))
+            self._refuse_unauthenticated(data, addr, "the HELLO's tag is not valid for this rig's key: is the "
+                                         "client's key file the rig's?")
             return False
         return True
 
-    def _reassemble(self, p: Packet, addr: tuple) -> bytes | None:
+    def _refuse_unauthenticated(self, data: bytes, addr: tuple, text: str | None = None) -> None:
+        """The refusal of a HELLO without a valid tag: never tagged (the key signs nothing an
+        unauthenticated request asked for), bound to the nonce the HELLO claims (version 3)."""
+        version = data[4] if data[4] in VERSIONS else min(VERSIONS)
+        head = HEADERS[version]
+        if len(data) < head.size:
+            return
+        nonce = data[head.size:head.size + NONCE_BYTES] if version >= 3 else b""
+        t_send = head.unpack_from(data)[6]
+        text = text or ("this rig needs a key: start the client with the rig's key file "
+                        "(--rig 'udp://HOST:PORT?key-file=F', protocol version 3)")
+        self._refuse(addr, ERROR, text, version, t_echo=t_send, nonce=nonce.ljust(NONCE_BYTES, b"\0"), signed=False)
+
+    def _refuse_busy(self, h: _Hello, s: Session) -> None:
+        # a keyed rig tells a client holding the key who has it; an unkeyed one says "busy" and nothing else
+        text = self._busy_text(s) if h.authenticated else "rig busy: another test is running on this rig"
+        self._refuse(h.addr, BUSY, text, h.p.version, ack=h.p.seq, t_echo=h.p.t_send_ns, nonce=h.nonce,
+                     signed=h.authenticated)
+
+    def _reassemble(self, h: _Hello, payload: bytes) -> bytes | None:
         """The whole HELLO document, or None (a fragment acknowledged, or refused)."""
+        p, addr = h.p, h.addr
         if not p.fragment:
-            return p.payload
-        if p.version < 2 or len(p.payload) < FRAGMENT.size:
-            self._refuse(addr, ERROR, "bad HELLO: a fragment needs protocol version 2 and its fragment header",
-                         p.version, ack=p.seq, t_echo=p.t_send_ns)
+            return payload
+        if p.version < 2 or len(payload) < FRAGMENT.size:
+            self._refuse_hello(h, "bad HELLO: a fragment needs protocol version 2 and its fragment header")
             return None
-        i, n = FRAGMENT.unpack_from(p.payload)
-        piece = p.payload[FRAGMENT.size:]
+        i, n = FRAGMENT.unpack_from(payload)
+        piece = payload[FRAGMENT.size:]
         if n > MAX_FRAGMENTS:
-            self._refuse(addr, ERROR, f"bad HELLO: {n} fragments, at most {MAX_FRAGMENTS}", p.version)
+            self._refuse_hello(h, f"bad HELLO: {n} fragments, at most {MAX_FRAGMENTS}")
             return None
-        asm = self._assemblies.get(addr)
+        key = (addr, h.nonce)
+        asm = self._assemblies.get(key)
         status = asm.add(i, n, piece) if asm is not None else "bad"
         if i == 0 and not (status in ("more", "done") and asm is not None and len(asm.parts) < n):
-            asm = self._assemblies[addr] = Assembly(n, piece)  # a new document
-            self._assemblies.move_to_end(addr)
+            asm = self._assemblies[key] = Assembly(n, piece)  # a new document
+            self._assemblies.move_to_end(key)
             while len(self._assemblies) > MAX_ASSEMBLIES:
                 self._assemblies.popitem(last=False)
             status = "done" if n == 1 else "more"
         if status == "bad":
-            self._refuse(addr, ERROR, f"bad HELLO: fragment {i + 1} of {n} out of order", p.version,
-                         ack=p.seq, t_echo=p.t_send_ns)
+            self._refuse_hello(h, f"bad HELLO: fragment {i + 1} of {n} out of order")
             return None
         if status == "more":  # more to come (or a retransmitted fragment): acknowledge it
-            self.sock.sendto(pack(HELLO_ACK, 0, p.seq, p.t_send_ns, FRAGMENT.pack(i, n), version=p.version,
+            self.sock.sendto(pack(HELLO_ACK, 0, p.seq, p.t_send_ns, h.nonce + FRAGMENT.pack(i, n), version=p.version,
                                   key=self.key), addr)
             return None
         return asm.document()  # type: ignore[union-attr]
 
-    def _open(self, p: Packet, body: bytes, addr: tuple) -> None:
+    def _challenge(self, h: _Hello, body: bytes) -> None:
+        """Version 3: the whole document is here; answer the rig's fresh nonce, which the client
+        must echo before anything opens (the same challenge again to a repeated HELLO)."""
+        key = (h.addr, h.nonce)
+        pend = self._pending.get(key)
+        if pend is None or pend[1] != body:
+            pend = self._pending[key] = (new_nonce(), body, time.monotonic())
+            while len(self._pending) > MAX_ASSEMBLIES:
+                self._pending.popitem(last=False)
+        self.sock.sendto(pack(HELLO_ACK, 0, h.p.seq, h.p.t_send_ns, h.nonce + pend[0], flags=FLAG_CHALLENGE,
+                              version=h.p.version, key=self.key), h.addr)
+
+    def _on_echo(self, h: _Hello, rig_nonce: bytes) -> None:
+        """The client's echo of a challenge: the session opens (or its READY is sent again)."""
+        s = self.session
+        if s is not None and s.addr == h.addr and s.nonce == h.nonce and s.rig_nonce == rig_nonce:
+            if s.applied == 0:
+                self.sock.sendto(s.last_reply, h.addr)  # READY lost: the same READY again
+            return
+        pend = self._pending.get((h.addr, h.nonce))
+        if (pend is None or len(rig_nonce) != NONCE_BYTES or not hmac.compare_digest(pend[0], rig_nonce)
+                or time.monotonic() - pend[2] > max(self.client_timeout_s, 10.0)):
+            self._count_invalid()  # an echo of no challenge of ours (a replay): dropped, no answer
+            return
+        if s is not None:
+            self.refused_busy += 1
+            self._refuse_busy(h, s)
+            return
+        del self._pending[(h.addr, h.nonce)]
+        self._open(h, pend[1], rig_nonce)
+
+    def _refuse_hello(self, h: _Hello, text: str, force: bool = False) -> None:
+        self._refuse(h.addr, ERROR, text, h.p.version, ack=h.p.seq, t_echo=h.p.t_send_ns, nonce=h.nonce,
+                     signed=h.authenticated, force=force)
+
+    def _open(self, h: _Hello, body: bytes, rig_nonce: bytes = b"") -> None:
+        p, addr, nonce = h.p, h.addr, h.nonce
         try:
             cfg = json.loads(body.decode())
             client = dict(cfg.get("client") or {}) if p.version >= 3 else {}
-            nonce = bytes.fromhex(str(client.get("nonce", ""))) if p.version >= 3 else b""
-            if p.version >= 3 and len(nonce) != 16:
-                raise ValueError("client.nonce must be 16 bytes in hex (protocol version 3)")
             vehicle = vehicle_of_hello(cfg["vehicle"])
             rig = SimulatedRig()
             rig.open(vehicle, load_rig_params(cfg["params"]))
         except Exception as exc:  # noqa: BLE001 - any bad HELLO is refused with the reason
-            self._refuse(addr, ERROR, f"bad HELLO: {exc}", p.version, ack=p.seq, t_echo=p.t_send_ns, force=True)
-            return
-        if nonce and nonce in self._nonces:  # a replayed HELLO (its nonce opened a session before)
-            self._count_invalid()
+            self._refuse_hello(h, f"bad HELLO: {exc}", force=True)
             return
         self.sessions += 1
-        rig_nonce = new_nonce() if p.version >= 3 else b""
         key = session_key(self.key, nonce, rig_nonce, self.sessions) if self.key is not None else None
-        s = Session(self.sessions, addr, p.version, rig, vehicle.name, body, nonce, key, client)
+        s = Session(self.sessions, addr, p.version, rig, vehicle.name, body, nonce, key, client, rig_nonce=rig_nonce)
         if nonce:
             self._nonces[nonce] = None
             while len(self._nonces) > NONCE_MEMORY:
@@ -449,8 +609,10 @@ class RigServer:
                 f"a session ends on STOP or after {self.client_timeout_s:g} s of silence")
 
     def _refuse(self, addr: tuple, mtype: int, text: str, version: int, ack: int = 0, t_echo: int = 0,
-                force: bool = False) -> None:
-        """An ERROR (or BUSY) to ``addr``, at most every REFUSAL_INTERVAL_S per address (a flood gets few)."""
+                force: bool = False, nonce: bytes = b"", signed: bool = False) -> None:
+        """An ERROR (or BUSY) to ``addr``, at most every REFUSAL_INTERVAL_S per address (a flood gets
+        few). Version 3: the payload is the request's nonce (zeros when it had none) and the text;
+        tagged with the key only when ``signed`` (the request was authenticated)."""
         now = time.monotonic()
         if not force and now - self._refused_at.get(addr, -1e9) < REFUSAL_INTERVAL_S:
             return
@@ -459,8 +621,11 @@ class RigServer:
         self._refused_at[addr] = now
         if mtype == BUSY and version < 3:
             mtype = ERROR  # versions 1 and 2 know no BUSY
-        key = self.key if version >= 3 else None
-        self.sock.sendto(pack(mtype, 0, ack, t_echo, text.encode(), version=version, key=key), addr)
+        body = text.encode()
+        if version >= 3:
+            body = nonce.ljust(NONCE_BYTES, b"\0")[:NONCE_BYTES] + body
+        key = self.key if version >= 3 and signed else None
+        self.sock.sendto(pack(mtype, 0, ack, t_echo, body, version=version, key=key), addr)
 
     # -- a session's commands -----------------------------------------------------------
     def on_command(self, s: Session, p: Packet) -> None:

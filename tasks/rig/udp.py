@@ -37,6 +37,7 @@ import os
 import socket
 import time
 from array import array
+from collections.abc import Callable
 
 from equicycle.errors import InputError, RigError
 from tasks.rig.params import RigParams, load_rig_params
@@ -45,6 +46,7 @@ from tasks.rig.wire import (
     COMMAND,
     COMMAND_PAYLOAD,
     ERROR,
+    FLAG_CHALLENGE,
     FLAG_FRAGMENT,
     FRAGMENT,
     GEAR_AUTO,
@@ -139,12 +141,13 @@ class UdpRig:
         if self.ver == 1 and (road.grade_profile is not None or road.grade != 0.0):
             raise InputError(f"rig {self.name}: a run with a road grade needs protocol version 2 or later "
                              f"(link.protocol_version is 1)")
-        self._connect()
         self.nonce = new_nonce()
+        self._rig_nonce = b""
+        self._connect()
         doc = {"vehicle": vehicle.to_dict() | {"extra": {}}, "params": params.model_dump(mode="json")}
         if self.ver >= 3:
-            doc["client"] = {"nonce": self.nonce.hex(), "host": socket.gethostname(), "pid": os.getpid()}
-        ready = self._handshake(hello_datagrams(json.dumps(doc).encode(), self.ver))
+            doc["client"] = {"host": socket.gethostname(), "pid": os.getpid()}
+        ready = self._handshake(hello_datagrams(json.dumps(doc).encode(), self.ver, self.nonce))
         self.peer_seq = ready.seq
         self.started = True
         self.t_start = time.perf_counter()
@@ -160,7 +163,12 @@ class UdpRig:
             self.sock.connect((ip, self.port))
         except OSError as exc:
             raise RigError(f"rig {self.name}: cannot open the UDP socket: {exc}") from None
-        self.sock.settimeout(self.lp.reply_timeout_s)
+        self.sock.settimeout(self._retransmit_s())
+
+    def _retransmit_s(self) -> float:
+        """How often an unanswered command (or HELLO) is sent again [s]."""
+        lp = self.lp
+        return min(lp.retransmit_s or lp.reply_timeout_s / 4, lp.reply_timeout_s)
 
     def _handshake(self, datagrams: list[tuple[bytes, int]]) -> Packet:
         """Send the HELLO (each fragment until answered) and return READY; a busy rig is waited
@@ -179,39 +187,85 @@ class UdpRig:
     def _send_hello(self, datagrams: list[tuple[bytes, int]]) -> Packet:
         n = len(datagrams)
         for i, (payload, flags) in enumerate(datagrams):
-            deadline = time.monotonic() + self.lp.silent_s
-            untrusted = ""
-            while True:
-                self._send(HELLO, 0, payload, flags)
-                try:
-                    p = self._hello_reply(i, n)
-                except TimeoutError:
-                    if time.monotonic() > deadline:
-                        part = f" (fragment {i + 1} of {n})" if n > 1 else ""
-                        self._fail(f"rig {self.name} is silent: no valid answer to HELLO{part} within "
-                                   f"{self.lp.silent_s:g} s" + (untrusted or f" (is `equicycle rig serve --port "
-                                                                           f"{self.port}` running?)"))
-                    continue
-                if isinstance(p, str):  # a reply without a valid tag: never acted on, kept for the message
-                    untrusted = p
+            last = i == n - 1
+            p = self._exchange(HELLO, payload, flags, f" (fragment {i + 1} of {n})" if n > 1 else "",
+                               lambda p, i=i, last=last: self._answers_fragment(p, i, n, last))
+        if self.ver < 3:
+            return p
+        rig_nonce = p.payload[NONCE_BYTES:]  # the challenge: echoed, then READY
+        self._rig_nonce = rig_nonce
+        return self._exchange(HELLO, self.nonce + rig_nonce, FLAG_CHALLENGE, " (the echo of the rig's challenge)",
+                              self._answers_echo)
+
+    def _answers_fragment(self, p: Packet, i: int, n: int, last: bool) -> bool:
+        if not last:
+            return p.type == HELLO_ACK and not p.flags & FLAG_CHALLENGE and p.payload == self._bound(FRAGMENT.pack(i, n))
+        if self.ver >= 3:
+            return (p.type == HELLO_ACK and bool(p.flags & FLAG_CHALLENGE)
+                    and len(p.payload) == 2 * NONCE_BYTES and p.payload[:NONCE_BYTES] == self.nonce)
+        return p.type == READY and p.ack == 0
+
+    def _answers_echo(self, p: Packet) -> bool:
+        return (p.type == READY and p.ack == 0 and len(p.payload) == STATE_PAYLOAD.size + NONCE_BYTES
+                and p.payload[-NONCE_BYTES:] == self._rig_nonce)
+
+    def _bound(self, payload: bytes) -> bytes:
+        """A handshake reply's payload as this client expects it: its nonce first (version 3)."""
+        return self.nonce + payload if self.ver >= 3 else payload
+
+    def _exchange(self, mtype: int, payload: bytes, flags: int, what: str, answers: Callable[[Packet], bool]) -> Packet:
+        """Send one handshake datagram until a valid answer (``answers``) comes; sent again every
+        retransmission interval, for up to ``link.silent_s``. A refusal bound to this request ends it."""
+        deadline = time.monotonic() + self.lp.silent_s
+        untrusted = ""
+        resend_at = 0.0
+        while True:
+            now = time.monotonic()
+            if now > deadline:
+                self._fail(f"rig {self.name} is silent: no valid answer to HELLO{what} within "
+                           f"{self.lp.silent_s:g} s" + (untrusted or f" (is `equicycle rig serve --port "
+                                                                   f"{self.port}` running?)"))
+            if now >= resend_at:
+                self._send(mtype, 0, payload, flags)
+                resend_at = now + self._retransmit_s()
+            try:
+                p = self._hello_reply()
+            except TimeoutError:
+                continue
+            if isinstance(p, str):  # a reply without a valid tag or of another request: never acted on
+                untrusted = p
+                continue
+            if p.type in (BUSY, ERROR):
+                text = self._refusal_text(p)
+                if text is None:  # not bound to this HELLO (a replay): ignored
+                    self.invalid += 1
                     continue
                 if p.type == BUSY:
-                    raise _Busy(p.payload.decode(errors="replace"))
-                if p.type == ERROR:
-                    self._refused(p.payload.decode(errors="replace"))
-                if i < n - 1 and p.type == HELLO_ACK and p.payload == FRAGMENT.pack(i, n):
-                    break
-                if i == n - 1 and p.type == READY and p.ack == 0:
-                    return p
-        raise AssertionError("unreachable")  # pragma: no cover
+                    raise _Busy(text)
+                self._refused(text)
+            if answers(p):
+                return p
 
-    def _hello_reply(self, i: int, n: int) -> Packet | str:
+    def _refusal_text(self, p: Packet) -> str | None:
+        """The text of a refusal that answers this client's HELLO; None when it is bound to another nonce."""
+        if p.version < 3:
+            return p.payload.decode(errors="replace")
+        if p.payload[:NONCE_BYTES] != self.nonce:
+            return None
+        return p.payload[NONCE_BYTES:].decode(errors="replace")
+
+    def _hello_reply(self) -> Packet | str:
         """The next answer to a HELLO (fragment), verified; a string saying why when its tag is not valid."""
         data = self._recv_raw()
-        p = parse(data, self.key)
+        try:
+            p = parse(data, self.key)
+        except RigError as exc:
+            self.invalid += 1
+            return f"; the only answers were not rig datagrams ({exc})"
         if p.type == READY and self.ver >= 3:
             if len(p.payload) != STATE_PAYLOAD.size + NONCE_BYTES:
-                self._fail(f"rig {self.name} answered HELLO with a READY of {len(p.payload)} bytes")
+                self.invalid += 1
+                return f"; the rig answered with a READY of {len(p.payload)} bytes"
             if self.key is not None:
                 skey = session_key(self.key, self.nonce, p.payload[-NONCE_BYTES:], p.session)
                 p = parse(data, skey)
@@ -220,18 +274,22 @@ class UdpRig:
             self.session = p.session
         if self.key is not None and not p.tag_ok:
             self.invalid += 1
-            text = p.payload.decode(errors="replace") if p.type in (ERROR, BUSY) else TYPE_NAMES.get(p.type, "?")
+            text = p.payload[NONCE_BYTES if p.version >= 3 else 0:].decode(errors="replace") if p.type in (
+                ERROR, BUSY) else TYPE_NAMES.get(p.type, "?")
             return (f"; the only answers had no valid tag for this client's key (the last: {text!r}): "
                     f"was the rig started with the same --key-file?")
+        if self.key is None and p.type in (ERROR, BUSY) and self._refusal_text(p) is None:
+            self.invalid += 1
+            return f"; the only answers were refusals of another request (the last: {p.payload[NONCE_BYTES:]!r})"
         return p
 
     def _refused(self, text: str) -> None:
         hint = ""
-        if "version" in text and self.ver >= 2:
+        if "key" in text and self.key is None:
+            hint = " (give the key: --rig 'udp://HOST:PORT?key-file=F', or key_file in the order's rig block)"
+        elif "version" in text and self.ver >= 2:
             hint = (" (is the rig older? link.protocol_version: 2 talks to a version-2 rig, 1 to a version-1 rig "
                     "for a run without grade)")
-        elif "key" in text and self.key is None:
-            hint = " (give the key: --rig 'udp://HOST:PORT?key-file=F', or key_file in the order's rig block)"
         self._fail(f"rig {self.name} refused the run: {text}{hint}")
 
     def step(self, accel: float, brake: float) -> tuple:
@@ -269,39 +327,47 @@ class UdpRig:
             return state
 
     def _next_state(self, seq: int, payload: bytes) -> Packet | None:
-        """The next valid STATE of this session (not yet taken, not out of order); None after a
-        timeout (the command is retransmitted: the rig answers a repeated seq without a second step)."""
-        lp = self.lp
+        """The next valid STATE of this session (not yet taken, not out of order); None when the
+        retransmission interval passed without one (the command is sent again: the rig answers a
+        repeated seq without a second step). Datagrams that are not it do not hold the clock back."""
+        resend_at = time.monotonic() + self._retransmit_s()
         while True:
             try:
                 data = self.sock.recv(2048)  # type: ignore[union-attr]
             except TimeoutError:
-                silent_for = time.monotonic() - self.last_reply
-                if silent_for >= lp.silent_s:
+                data = None
+            except OSError as exc:  # e.g. ICMP port unreachable: nobody listens any more
+                self._fail(f"rig {self.name} is unreachable at command {seq} (t={seq * self.h:.2f} s): {exc}")
+            p = self._accept(data) if data is not None else None
+            if p is not None and self._is_next_state(p, seq):
+                return p
+            now = time.monotonic()
+            if now >= resend_at:
+                silent_for = now - self.last_reply
+                if silent_for >= self.lp.silent_s:
                     self._fail(f"rig {self.name} went silent: no reply for {silent_for:.2f} s "
                                f"(at command {seq}, t={seq * self.h:.2f} s)")
                 self._send(COMMAND, seq, payload)
                 return None
-            except OSError as exc:  # e.g. ICMP port unreachable: nobody listens any more
-                self._fail(f"rig {self.name} is unreachable at command {seq} (t={seq * self.h:.2f} s): {exc}")
-            p = self._accept(data)
-            if p is None:
-                continue
-            if p.type == ERROR:
-                self._fail(f"rig {self.name} reported an error at command {seq}: {p.payload.decode(errors='replace')}")
-            if p.type != STATE:
-                continue
-            if p.seq == self.peer_seq:  # a second copy of a state already taken (after a retransmission)
-                self.duplicates += 1
-                continue
-            if p.seq < self.peer_seq:
-                self.reordered += 1
-                if self.reordered > lp.max_reordered:
-                    self._fail(f"reordering on the rig link: state {p.seq} arrived after state {self.peer_seq} "
-                               f"(command {seq}, t={seq * self.h:.2f} s; {self.reordered} out of order, "
-                               f"{lp.max_reordered} tolerated)")
-                continue
-            return p
+
+    def _is_next_state(self, p: Packet, seq: int) -> bool:
+        """Whether an accepted datagram is a new STATE (an ERROR ends the run; copies, old states are counted)."""
+        lp = self.lp
+        if p.type == ERROR:
+            self._fail(f"rig {self.name} reported an error at command {seq}: {p.payload.decode(errors='replace')}")
+        if p.type != STATE:
+            return False
+        if p.seq == self.peer_seq:  # a second copy of a state already taken (after a retransmission)
+            self.duplicates += 1
+            return False
+        if p.seq < self.peer_seq:
+            self.reordered += 1
+            if self.reordered > lp.max_reordered:
+                self._fail(f"reordering on the rig link: state {p.seq} arrived after state {self.peer_seq} "
+                           f"(command {seq}, t={seq * self.h:.2f} s; {self.reordered} out of order, "
+                           f"{lp.max_reordered} tolerated)")
+            return False
+        return True
 
     def _accept(self, data: bytes) -> Packet | None:
         """A datagram of this session with a valid tag (when keyed); None (counted) otherwise."""
@@ -316,10 +382,13 @@ class UdpRig:
         return p
 
     def _check_round_trip(self, seq: int, p: Packet, first_ns: int, retransmits: int) -> None:
+        """The command's round trip (first send to its STATE): a loss when it is above
+        ``reply_timeout_s`` (whichever copy was answered), excessive above ``max_rtt_s``; answered
+        only after a retransmission within the timeout, it is ``late``."""
         lp = self.lp
-        rtt = _now_ns() - p.t_echo_ns
+        rtt = _now_ns() - first_ns
         self.rtt.append(rtt)
-        if p.t_echo_ns != first_ns:  # only a retransmission was answered: the command or its reply was lost
+        if rtt > lp.reply_timeout_s * 1e9 and p.t_echo_ns != first_ns:  # only a later copy was answered
             self.drops += 1
             if self.drops > lp.max_drops:
                 self._fail(f"packet loss on the rig link: no reply to command {seq} within "

@@ -9,10 +9,16 @@ protocol is documented in ``docs/rig_protocol.md``. Little-endian, ``struct`` no
 * header, version 3 (36 bytes, ``<4sBBHIIqqI``): the same and the **session id** (0 in a HELLO
   and in a refusal; the id the rig gave in READY in every later packet of the session);
 * flag ``AUTH`` (version 3): a 32-byte HMAC-SHA256 tag follows the payload. It covers every byte
-  before it (header and payload). HELLO, HELLO_ACK and refusals are tagged with the pre-shared
-  key; READY and every later packet with the session key
+  before it (header and payload). HELLO, HELLO_ACK and refusals of an authenticated HELLO are
+  tagged with the pre-shared key (a reply to a request without a valid tag is never tagged); READY
+  and every later packet with the session key
   ``HMAC-SHA256(key, "EQRG3 session" | client nonce | rig nonce | session id)`` (:func:`session_key`),
-  so a packet of one session is worthless in another.
+  so a packet of one session is worthless in another;
+* version 3: every HELLO payload starts with the client's 16-byte nonce, and so does every
+  answer to it (HELLO_ACK, ERROR, BUSY): a reply is bound to the request it answers. After the
+  whole document the rig answers a **challenge** (HELLO_ACK, flag ``CHALLENGE``: client nonce |
+  rig nonce), which the client echoes (HELLO, flag ``CHALLENGE``, the same 32 bytes) before READY:
+  a recorded HELLO cannot open a session, not even after the rig restarts.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ import hashlib
 import hmac
 import os
 import socket
+import stat
 import struct
 import time
 from dataclasses import dataclass
@@ -57,6 +64,9 @@ STOPPED_TAIL = struct.Struct("<I")
 FLAG_FRAGMENT = 0x0001
 #: header flag (version 3): a 32-byte HMAC-SHA256 tag follows the payload
 FLAG_AUTH = 0x0002
+#: header flag (version 3) of HELLO_ACK (the rig's challenge) and of HELLO (the client's echo):
+#: the payload is client nonce | rig nonce
+FLAG_CHALLENGE = 0x0004
 TAG_BYTES = 32
 FRAGMENT = struct.Struct("<HH")  # fragment index (0-based), fragment count
 #: the JSON document's bytes per HELLO fragment
@@ -65,6 +75,10 @@ GEAR_AUTO = -1
 MAX_DATAGRAM = 65507
 #: a key file must hold at least this many bytes (after stripping white space)
 MIN_KEY_BYTES = 16
+#: ... and at most this many (a key file is a small regular file; /dev/urandom is not one)
+MAX_KEY_FILE_BYTES = 4096
+#: the message types a version-3 datagram may carry
+_TYPES = frozenset(TYPE_NAMES)
 
 _now_ns = time.perf_counter_ns
 
@@ -153,10 +167,14 @@ def new_nonce() -> bytes:
 
 
 def read_key_file(path: str | Path, where: str = "rig key") -> bytes:
-    """The pre-shared key in a file (its bytes, surrounding white space stripped; ≥ 16 bytes)."""
+    """The pre-shared key in a file (its bytes, surrounding white space stripped; ≥ 16 bytes).
+
+    Only a regular file of at most :data:`MAX_KEY_FILE_BYTES` is read: a FIFO, a device
+    (``/dev/urandom``) or a huge file is refused before a byte is read, and the open does not
+    block (``O_NONBLOCK``)."""
     p = Path(path)
     try:
-        key = p.read_bytes().strip()
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except FileNotFoundError:
         raise InputError(f"{where}: the key file {p} does not exist; create one, e.g. "
                          f"`head -c 32 /dev/urandom | base64 > {p}`", where=str(p)) from None
@@ -165,10 +183,32 @@ def read_key_file(path: str | Path, where: str = "rig key") -> bytes:
                          where=str(p)) from None
     except OSError as exc:
         raise InputError(f"{where}: cannot read the key file {p}: {exc.strerror or exc}", where=str(p)) from None
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise InputError(f"{where}: the key file {p} is a folder; give the file that holds the key", where=str(p))
+        if not stat.S_ISREG(st.st_mode):
+            raise InputError(f"{where}: the key file {p} is not a regular file (a FIFO, socket or device); "
+                             f"give a file of at most {MAX_KEY_FILE_BYTES} bytes that holds the key", where=str(p))
+        if st.st_size > MAX_KEY_FILE_BYTES:
+            raise InputError(f"{where}: the key file {p} holds {st.st_size} bytes, more than a key file's "
+                             f"{MAX_KEY_FILE_BYTES}; give the file that holds the key", where=str(p))
+        key = os.read(fd, MAX_KEY_FILE_BYTES + 1).strip()
+    except OSError as exc:
+        raise InputError(f"{where}: cannot read the key file {p}: {exc.strerror or exc}", where=str(p)) from None
+    finally:
+        os.close(fd)
     if len(key) < MIN_KEY_BYTES:
         raise InputError(f"{where}: the key file {p} holds {len(key)} bytes; a key needs at least {MIN_KEY_BYTES} "
                          f"(e.g. `head -c 32 /dev/urandom | base64 > {p}`)", where=str(p))
     return key
+
+
+def keyed_header_ok(data: bytes) -> bool:
+    """The cheap check a rig with a key makes before any HMAC: long enough for a version-3 header
+    and a tag, magic, version 3, flag AUTH, a known message type. No allocation, no hashing."""
+    return (len(data) >= HEADER_V3.size + TAG_BYTES and data[:4] == MAGIC and data[4] == 3 and data[5] in _TYPES
+            and bool(data[6] & FLAG_AUTH))
 
 
 def pack_state(state: tuple, grade: float = 0.0, version: int = VERSION) -> bytes:
@@ -186,17 +226,19 @@ def unpack_state(body: bytes, version: int = VERSION) -> tuple[tuple, float]:
     return (vals[:9], vals[9]) if version >= 2 else (vals, 0.0)
 
 
-def hello_datagrams(document: bytes, version: int = VERSION) -> list[tuple[bytes, int]]:
+def hello_datagrams(document: bytes, version: int = VERSION, nonce: bytes = b"") -> list[tuple[bytes, int]]:
     """The HELLO payloads (and header flags) of a JSON document: one datagram if it fits, else
-    fragments of :data:`HELLO_FRAGMENT_BYTES` (version 2 and later)."""
-    if len(document) + HEADER.size + TAG_BYTES <= MAX_DATAGRAM:
-        return [(document, 0)]
+    fragments of :data:`HELLO_FRAGMENT_BYTES` (version 2 and later). Version 3: each payload
+    starts with the client's ``nonce``."""
+    prefix = nonce if version >= 3 else b""
+    if len(prefix) + len(document) + HEADER.size + TAG_BYTES <= MAX_DATAGRAM:
+        return [(prefix + document, 0)]
     if version < 2:
         raise InputError("rig link: the HELLO does not fit one datagram, and protocol version 1 has no fragments")
     pieces = [document[i:i + HELLO_FRAGMENT_BYTES] for i in range(0, len(document), HELLO_FRAGMENT_BYTES)]
     if len(pieces) > 0xFFFF:
         raise InputError(f"rig link: the HELLO ({len(document)} bytes) needs more than 65535 fragments")
-    return [(FRAGMENT.pack(i, len(pieces)) + p, FLAG_FRAGMENT) for i, p in enumerate(pieces)]
+    return [(prefix + FRAGMENT.pack(i, len(pieces)) + p, FLAG_FRAGMENT) for i, p in enumerate(pieces)]
 
 
 def round_trip_stats(rtt_ns: Any, drops: int = 0, reordered: int = 0, duplicates: int = 0,
