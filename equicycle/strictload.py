@@ -9,6 +9,9 @@ YAML, its line) instead.
 from __future__ import annotations
 
 import json
+import os
+import stat
+from pathlib import Path
 from typing import Any
 
 import yaml
@@ -59,4 +62,32 @@ def load_yaml(text: str) -> Any:
     return yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
 
 
-__all__ = ["DuplicateKeyError", "load_yaml", "loads_json"]
+#: a configuration file (profile, rig file, order, rules) is at most this big [bytes]
+MAX_CONFIG_BYTES = 64 * 1024 * 1024
+
+
+class ConfigFileError(ValueError):
+    """A configuration file that is not a regular file of bounded size (a FIFO, a device, a huge file)."""
+
+
+def read_config_text(path: str | Path, max_bytes: int = MAX_CONFIG_BYTES) -> str:
+    """The text of a configuration file: a regular file (a FIFO or ``/dev/zero`` is refused before a
+    byte is read; the open does not block) of at most ``max_bytes``. OSError as ``open`` raises it."""
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise ConfigFileError(f"{path} is not a regular file (a FIFO, socket or device); give a file")
+        if st.st_size > max_bytes:
+            raise ConfigFileError(f"{path} holds {st.st_size} bytes, more than a configuration file's "
+                                  f"{max_bytes}")
+        with os.fdopen(fd, "rb", closefd=False) as f:
+            data = f.read(max_bytes + 1)
+    finally:
+        os.close(fd)
+    if len(data) > max_bytes:
+        raise ConfigFileError(f"{path} grew beyond {max_bytes} bytes while it was read")
+    return data.decode("utf-8")
+
+
+__all__ = ["ConfigFileError", "DuplicateKeyError", "MAX_CONFIG_BYTES", "load_yaml", "loads_json", "read_config_text"]

@@ -102,12 +102,21 @@ def load_rules(rules: str | Path | Mapping[str, Any] | None) -> dict[str, dict[s
         if not p.is_file():
             raise InputError(f"rules file {p} does not exist; pass a YAML file following "
                              "schemas/category_rules.json", where=where)
+        from equicycle.strictload import ConfigFileError, DuplicateKeyError, load_yaml, read_config_text
+
         try:
-            data = yaml.safe_load(p.read_text())
+            data = load_yaml(read_config_text(p))
+        except (DuplicateKeyError, ConfigFileError, UnicodeDecodeError) as e:
+            raise InputError(f"rules file {p}: {e}", where=where) from None
+        except OSError as e:
+            raise InputError(f"rules file {p}: cannot read it: {e.strerror or e}", where=where) from None
         except yaml.YAMLError as e:
             raise InputError(f"rules file {p} is not valid YAML: {e}", where=where) from None
     else:
         data = dict(rules)
+    from equicycle.numbers import reject_nonfinite
+
+    reject_nonfinite(data, where)
     validator = jsonschema.Draft202012Validator(load_json_schema("category_rules"))
     errors = sorted(validator.iter_errors(data), key=lambda e: list(e.absolute_path))
     if errors:

@@ -22,13 +22,14 @@ from typing import Any, Literal
 
 import jsonschema
 import yaml
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import ConfigDict, Field
 
 from equicycle.errors import ProfileError
+from equicycle.numbers import StrictNumbers
 from schemas import load_json_schema
 
 
-class MdfChannel(BaseModel):
+class MdfChannel(StrictNumbers):
     """MDF decoded-signal channel: a name, or names of which the first found wins; optional group."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -37,7 +38,7 @@ class MdfChannel(BaseModel):
     group: int | str | None = None  # 0-based data group index, or its acquisition / source name
 
 
-class SignalSpec(BaseModel):
+class SignalSpec(StrictNumbers):
     """Where one signal is; only the keys of the profile's format are used (see the JSON Schema)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -75,7 +76,7 @@ class SignalSpec(BaseModel):
     scale: float | None = None
 
 
-class Segmentation(BaseModel):
+class Segmentation(StrictNumbers):
     """How a trace is split into drives and flagged (all SI)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -88,7 +89,7 @@ class Segmentation(BaseModel):
     standstill_mps: float = 0.01              # [m/s] |v| below this is snapped to 0
 
 
-class Limits(BaseModel):
+class Limits(StrictNumbers):
     """What a decoded trace must respect to be stored as is (all SI; ``limits`` in the profile).
 
     File-level: a median sample period outside ``sample_period_s`` (a time column in ms read as
@@ -115,7 +116,7 @@ class Limits(BaseModel):
     on_violation: Literal["quarantine", "flag"] = "quarantine"
 
 
-class SourceProfile(BaseModel):
+class SourceProfile(StrictNumbers):
     """A validated source profile (see ``schemas/source_profile.json``)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)

@@ -24,9 +24,10 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import ConfigDict, Field, ValidationError, model_validator
 
 from equicycle.errors import EquicycleError, OrderError
+from equicycle.numbers import StrictNumbers
 from equicycle.units import KMH
 from tasks.rig.impair import LinkImpairment
 
@@ -38,7 +39,7 @@ EQUALITY_TARGETS = ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j", "delta")
 _ID_RE = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
 
 
-class _Strict(BaseModel):
+class _Strict(StrictNumbers):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
@@ -163,8 +164,9 @@ class Order(_Strict):
     n_cycles: int = Field(3, ge=1, le=1000)
     duration_s: float = Field(1220.0, gt=0, le=86400, description="target duration of the generated cycles [s]")
     seed: int = Field(0, ge=0, le=2**63 - 1)
-    max_tries: int = Field(200_000, ge=1, description="rejection: generated cycles allowed; conditioned: sampler "
-                                                      "runs allowed")
+    max_tries: int = Field(200_000, ge=1, le=100_000_000, description="rejection: generated cycles allowed; "
+                           "conditioned: sampler runs allowed (at most 10^8: a bound a run reaches in hours, "
+                           "not years)")
     generation_method: Literal["conditioned", "rejection"] = Field(
         "conditioned", description="conditioned: the category's chain conditioned on the psi window, sampled by "
                                    "excursions (exact rejection, MCMC where that is rare); rejection: step whole "

@@ -75,14 +75,15 @@ import re
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import ConfigDict, Field, model_validator
 
 from equicycle.errors import InputError, RigError
+from equicycle.numbers import StrictNumbers
 
 NS = 1_000_000_000
 
 
-class _Model(BaseModel):
+class _Model(StrictNumbers):
     model_config = ConfigDict(extra="forbid")
 
 

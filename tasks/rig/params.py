@@ -22,9 +22,10 @@ import math
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import ConfigDict, Field, ValidationError, model_validator
 
 from equicycle.errors import InputError
+from equicycle.numbers import StrictNumbers
 from equicycle.paths import DATA_DIR
 from tasks.rig.impair import LinkImpairment
 
@@ -32,7 +33,7 @@ RIGS_DIR = DATA_DIR / "rigs"
 DEFAULT_RIG_FILE = RIGS_DIR / "default.yaml"
 
 
-class _Model(BaseModel):
+class _Model(StrictNumbers):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
@@ -256,8 +257,16 @@ def load_rig_params(spec: str | Path | dict | RigParams | None = None) -> RigPar
                          where=str(path))
     import yaml
 
+    from equicycle.strictload import ConfigFileError, DuplicateKeyError, load_yaml, read_config_text
+
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        data = load_yaml(read_config_text(path)) or {}
+    except DuplicateKeyError as exc:
+        raise InputError(f"rig file {path}: {exc}", where=str(path)) from None
+    except (ConfigFileError, UnicodeDecodeError) as exc:
+        raise InputError(f"rig file {path}: {exc}", where=str(path)) from None
+    except OSError as exc:
+        raise InputError(f"rig file {path}: cannot read it: {exc.strerror or exc}", where=str(path)) from None
     except yaml.YAMLError as exc:
         raise InputError(f"rig file {path}: cannot parse YAML: {exc}", where=str(path)) from None
     return rig_params_from_dict(data, where=f"rig file {path}")
