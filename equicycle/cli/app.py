@@ -84,6 +84,16 @@ def main(argv: list[str] | None = None) -> int:
         else:
             exc.show()
         return exc.exit_code
+    except RuntimeError as exc:  # pathlib's resolve() of a symbolic link loop (a --out, a warehouse)
+        if not str(exc).startswith("Symlink loop"):
+            raise
+        where = str(exc).removeprefix("Symlink loop from ").strip("'")
+        msg = f"{where}: a loop of symbolic links (it leads back to itself); give a real folder"
+        if json_mode:
+            emit_json({"ok": False, "error": "SymlinkLoop", "message": msg, "file": where})
+        else:
+            err_console.print(f"[bold red]error[/]: {escape(msg)}", soft_wrap=True)
+        return 2
     except OSError as exc:  # a file that cannot be read or written: one line, not a traceback
         msg = f"{exc.filename}: {exc.strerror}" if exc.filename and exc.strerror else str(exc)
         msg += " (check the path and its permissions)"

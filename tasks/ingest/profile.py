@@ -186,15 +186,18 @@ def load_profile(path: str | Path | dict[str, Any] | SourceProfile) -> SourcePro
         raise ProfileError(f"source profile {p} is a folder, not a profile file{hint}; pass --profile with one "
                            f"YAML or JSON file (examples: data/sample/profiles/cmap.yaml)", file=str(p))
     if not p.is_file():
-        raise ProfileError(f"source profile {p} does not exist; pass --profile with a YAML or JSON file "
+        what = "is not a regular file (a FIFO, socket or device)" if p.exists() else "does not exist"
+        raise ProfileError(f"source profile {p} {what}; pass --profile with a YAML or JSON file "
                            f"(examples: data/sample/profiles/)", file=str(p))
-    from equicycle.strictload import DuplicateKeyError, load_yaml, loads_json
+    from equicycle.strictload import ConfigFileError, DuplicateKeyError, load_yaml, loads_json, read_config_text
 
     try:
-        text = p.read_text(encoding="utf-8")
+        text = read_config_text(p)
         data = loads_json(text) if p.suffix.lower() == ".json" else load_yaml(text)
     except DuplicateKeyError as e:
         raise ProfileError(f"source profile {p}: {e}", file=str(p), key=e.key) from None
+    except ConfigFileError as e:
+        raise ProfileError(f"source profile {e}", file=str(p)) from None
     except (OSError, UnicodeDecodeError, yaml.YAMLError, json.JSONDecodeError) as e:
         raise ProfileError(f"source profile {p} cannot be parsed: {e}", file=str(p)) from None
     if not isinstance(data, dict):

@@ -146,12 +146,16 @@ def _suffixes_of(fmt: str) -> set[str]:
     return {s for s, f in SUFFIXES.items() if f == fmt}
 
 
-def expand_paths(paths: Iterable[str | Path], profile: SourceProfile) -> list[Path]:
+def expand_paths(paths: Iterable[str | Path], profile: SourceProfile,
+                 refused: dict[Path, str] | None = None) -> list[Path]:
     """Files to ingest: files as given; folders searched recursively for the profile's formats.
 
     A folder holding ``metadata.yaml`` is one ROS 2 bag. In folders, ``profile.include`` globs
     (default: the format's suffixes) select files and ``profile.exclude`` globs drop them.
-    Paths that do not exist are kept (and later quarantined as missing).
+    Paths that do not exist are kept (and later quarantined as missing). A symbolic link in a
+    folder is followed only when its target is inside that folder: one out of it (``/``,
+    ``/dev/zero``, another user's files) or a loop is kept with its reason in ``refused``
+    (quarantined), never read.
     """
     out: list[Path] = []
     suffixes = _suffixes_of(profile.format)
@@ -164,6 +168,13 @@ def expand_paths(paths: Iterable[str | Path], profile: SourceProfile) -> list[Pa
         for f in sorted(p.rglob("*")):
             if any(b == f or b in f.parents for b in bag_dirs):
                 continue
+            if f.is_symlink():
+                why = _link_outside(f, p)
+                if why is not None:
+                    if refused is not None:
+                        refused[f] = why
+                        out.append(f)
+                    continue
             if not f.is_file():
                 continue
             name = f.name
@@ -187,6 +198,19 @@ def expand_paths(paths: Iterable[str | Path], profile: SourceProfile) -> list[Pa
     return uniq
 
 
+def _link_outside(f: Path, root: Path) -> str | None:
+    """Why the symbolic link ``f`` in the folder ``root`` is not followed (None: its target is inside)."""
+    try:
+        target = f.resolve(strict=True)
+        inside = target.is_relative_to(root.resolve(strict=True))
+    except (OSError, RuntimeError):  # a loop, or a link to nothing
+        return f"{f}: a symbolic link that leads nowhere (a loop or a missing target); not read"
+    if inside:
+        return None
+    return (f"{f}: a symbolic link to {target}, outside the folder {root}; ingest follows no link out of the "
+            f"folder it was given (copy the file in, or give it by name)")
+
+
 def _reason(e: BaseException) -> str:
     if isinstance(e, EquicycleError):
         return e.message
@@ -194,7 +218,14 @@ def _reason(e: BaseException) -> str:
     return f"{type(e).__name__}: {msg}"[:500] if msg else type(e).__name__
 
 
-def _check_file(p: Path) -> None:
+def _check_file(p: Path, refused: str | None = None) -> None:
+    if refused is not None:
+        raise IngestError(refused, file=str(p))
+    if p.is_symlink() and not p.exists():
+        raise IngestError(f"{p}: a symbolic link that leads nowhere (a loop or a missing target)", file=str(p))
+    if p.exists() and not (p.is_file() or p.is_dir()):
+        raise IngestError(f"{p}: not a regular file (a FIFO, socket or device such as /dev/zero); ingest reads "
+                          f"regular files and folders only", file=str(p))
     if not p.exists():
         raise IngestError(f"{p}: no such file or folder", file=str(p))
     if p.is_file() and p.stat().st_size == 0:
@@ -235,15 +266,16 @@ def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfi
     """
     prof = load_profile(profile)
     wh = warehouse if isinstance(warehouse, Warehouse) else Warehouse(warehouse)
-    files = expand_paths(paths, prof)
+    refused: dict[Path, str] = {}
+    files = expand_paths(paths, prof, refused)
     ingest_id = uuid.uuid4().hex[:16]
     with wh.running(ingest_id):  # a repair by another process leaves the samples this run stages alone
-        return _ingest(files, prof, wh, ingest_id, progress, on_file)
+        return _ingest(files, prof, wh, ingest_id, progress, on_file, refused)
 
 
 def _ingest(files: list[Path], prof: SourceProfile, wh: Warehouse, ingest_id: str,
-            progress: Callable[[int, int], None] | bool | None, on_file: Callable[[Path], None] | None
-            ) -> IngestResult:
+            progress: Callable[[int, int], None] | bool | None, on_file: Callable[[Path], None] | None,
+            refused: dict[Path, str] | None = None) -> IngestResult:
     run = _Run(wh, prof, ingest_id)
     report = progress if callable(progress) else None
     if report is not None:
@@ -256,7 +288,7 @@ def _ingest(files: list[Path], prof: SourceProfile, wh: Warehouse, ingest_id: st
         sha: str | None = None
         fmt: str | None = None
         try:
-            _check_file(p)
+            _check_file(p, (refused or {}).get(p))
             sha = sha256_of(p)
             if run.seen_before(p, sha):
                 continue

@@ -508,9 +508,14 @@ def load_order_data(order: Order | dict[str, Any] | str | Path) -> dict[str, Any
     else:
         p = Path(s)
         if not p.is_file():
-            raise OrderError(f"order file {s} does not exist", problems=[f"order: file {s} does not exist"])
+            what = "is not a regular file (a FIFO, socket or device)" if p.exists() else "does not exist"
+            raise OrderError(f"order file {s} {what}", problems=[f"order: file {s} {what}"])
+        from equicycle.strictload import ConfigFileError, read_config_text
+
         try:
-            text, where = p.read_text(encoding="utf-8"), str(p)
+            text, where = read_config_text(p), str(p)
+        except (ConfigFileError, OSError) as exc:
+            raise OrderError(f"order file {exc}", problems=[f"order: {exc}"]) from None
         except UnicodeDecodeError as exc:
             raise OrderError(f"order file {s} is not UTF-8 text ({exc.reason} at byte {exc.start}); save it as "
                              "UTF-8 JSON", problems=[f"order: file {s} is not UTF-8 text"]) from None

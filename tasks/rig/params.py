@@ -253,8 +253,8 @@ def load_rig_params(spec: str | Path | dict | RigParams | None = None) -> RigPar
     if spec is None and not path.is_file():
         return RigParams()
     if not path.is_file():
-        raise InputError(f"rig file {path} does not exist; give a YAML file like data/rigs/default.yaml",
-                         where=str(path))
+        what = "is not a regular file (a FIFO, socket or device)" if path.exists() else "does not exist"
+        raise InputError(f"rig file {path} {what}; give a YAML file like data/rigs/default.yaml", where=str(path))
     import yaml
 
     from equicycle.strictload import ConfigFileError, DuplicateKeyError, load_yaml, read_config_text
