@@ -607,6 +607,19 @@ def _violations(d: Drive, lim: Limits) -> list[str]:
     return out
 
 
+def _nonfinite_speed_note(v: np.ndarray) -> str | None:
+    """A note on speed samples that are NaN or ±inf (they are dropped); IngestError when no sample is finite."""
+    v = np.asarray(v, dtype=float)
+    n_nan, n_inf = int(np.isnan(v).sum()), int(np.isinf(v).sum())
+    if not n_nan and not n_inf:
+        return None
+    if n_nan + n_inf == v.size:
+        raise IngestError(f"none of the {v.size} speed samples is a finite number ({n_nan} NaN, {n_inf} ±inf): "
+                          f"the channel holds no speed (a sensor fault, or the wrong channel)")
+    return (f"dropped {n_nan + n_inf} of {v.size} speed samples that are not finite numbers ({n_nan} NaN, "
+            f"{n_inf} ±inf: a sensor fault or a logger's overflow)")
+
+
 def normalise(trace: RawTrace, seg: Segmentation | None = None, limits: Limits | None = None) -> Normalised:
     """Cut a raw trace into clean 1 Hz drives with quality flags (see the module docstring).
 
@@ -618,7 +631,9 @@ def normalise(trace: RawTrace, seg: Segmentation | None = None, limits: Limits |
     """
     seg = seg or Segmentation()
     lim = limits or Limits()
+    bad_speed = _nonfinite_speed_note(trace.speed_mps)
     trace, notes = _check_times(trace, lim)
+    notes = ([bad_speed] if bad_speed else []) + notes
     if _newest_first(trace.t_s):
         trace = replace(trace, t_s=trace.t_s[::-1].copy(), speed_mps=trace.speed_mps[::-1].copy(),
                         extras={k: x[::-1].copy() for k, x in trace.extras.items()})

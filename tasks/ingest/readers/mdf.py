@@ -65,6 +65,7 @@ import numpy.typing as npt
 from equicycle.units import CHANNEL_UNITS
 from tasks.ingest.dbc import find_signal, load_dbc, parse_message_ref, speed_unit_factor
 from tasks.ingest.readers.base import EXTRA_KEYS, RawTrace, ReaderError, interp_onto, median_rate_hz
+from tasks.ingest.readers.mdf_guard import check_block_graph
 
 if TYPE_CHECKING:
     from asammdf import MDF
@@ -111,6 +112,7 @@ def read(path: Path, profile: SourceProfile) -> RawTrace:
     spec = profile.speed
     notes: list[str] = []
     unfinalised = _check_file(p, notes)
+    check_block_graph(p)  # loops, links outside the file, impossible record counts: before asammdf follows them
     mdf, fh = _open(p, unfinalised)
     try:
         names = _channel_names(spec)
