@@ -861,11 +861,172 @@ def _mdf() -> list[Case]:
     return out
 
 
+# --------------------------------------------------------------------------- issue 39
+#: issue 39's items: every case of :func:`_issue39` names the one it checks in ``tags["issue39"]``
+ISSUE39_ITEMS = {"key-file-device", "key-file-fifo", "ingest-device", "ingest-fifo", "ingest-link-out",
+                 "mdf-dg-loop", "symlink-loop-out", "symlink-loop-warehouse", "nan-grade", "nan-headwind",
+                 "inf-timeout", "speed-bin-tiny", "n-cycles-bool", "max-tries-huge", "gap-nan", "dyno-twice",
+                 "mdf-all-nan", "mdf-inf", "mdf-cycle-count", "mdf-time-back"}
+
+
+def _mdf_patch_u64(f: Path, where: Callable[[bytes], int], value: Callable[[bytes, int], int]) -> None:
+    b = bytearray(f.read_bytes())
+    at = where(bytes(b))
+    b[at:at + 8] = int(value(bytes(b), at)).to_bytes(8, "little")
+    f.write_bytes(bytes(b))
+
+
+def _dg_first(b: bytes) -> int:
+    return int.from_bytes(b[64 + 24:64 + 32], "little")  # HD's first link: the first data group
+
+
+def _mdf_dg_loop(f: Path) -> None:
+    """The sample's first data group's "next" link pointed at itself."""
+    f.write_bytes((MDF_SAMPLE / f"{MDF_STEM}_signals.mf4").read_bytes())
+    _mdf_patch_u64(f, lambda b: _dg_first(b) + 24, lambda b, at: _dg_first(b))
+
+
+def _mdf_cycle_count(f: Path) -> None:
+    """The first channel group's cycle count set to 2⁴⁰."""
+    f.write_bytes((MDF_SAMPLE / f"{MDF_STEM}_signals.mf4").read_bytes())
+    b = f.read_bytes()
+    dg = _dg_first(b)
+    cg = int.from_bytes(b[dg + 32:dg + 40], "little")
+    n_links = int.from_bytes(b[cg + 16:cg + 24], "little")
+    _mdf_patch_u64(f, lambda _b: cg + 24 + 8 * n_links + 8, lambda _b, _at: 2 ** 40)
+
+
+def _mdf_speed(v: Callable[[np.ndarray], np.ndarray], t: Callable[[np.ndarray], np.ndarray] = lambda t: t
+               ) -> Callable[[Path], None]:
+    def write(f: Path) -> None:
+        from asammdf import MDF, Signal
+
+        tt = np.arange(0.0, 300.0, 0.1)
+        vv = np.interp(tt, np.arange(300.0), trip_kmh())
+        mdf = MDF(version="4.11")
+        mdf.append(Signal(v(vv), t(tt), name="VehicleSpeed", unit="km/h"))
+        mdf.save(f, overwrite=True)
+        mdf.close()
+    return write
+
+
+def _loop(folder: Path) -> Path:
+    a, b = folder / "loop_a", folder / "loop_b"
+    a.symlink_to(b)
+    b.symlink_to(a)
+    return a
+
+
+def _fifo(folder: Path, name: str) -> Path:
+    import os
+
+    p = folder / name
+    os.mkfifo(p)
+    return p
+
+
+def _rig_file(text: str) -> Callable[[Path], list[str]]:
+    def make(folder: Path) -> list[str]:
+        (folder / "rig.yaml").write_text(text)
+        return ["rig", "run", "nedc", "--rig-file", str(folder / "rig.yaml"), "--no-store", "--out", str(folder / "o")]
+    return make
+
+
+def _order(body: dict[str, Any]) -> Callable[[Path], list[str]]:
+    def make(folder: Path) -> list[str]:
+        (folder / "order.json").write_text(json.dumps(body))
+        return ["order", str(folder / "order.json"), "--out", str(folder / "out"), "--warehouse", WH]
+    return make
+
+
+def _ingest_landing_with_link_out(folder: Path) -> list[str]:
+    land = folder / "landing"
+    land.mkdir()
+    write_csv(land / "trip.csv", np.arange(300.0), trip_kmh(peak=41.0))
+    (land / "root").symlink_to("/")
+    (land / "passwd.csv").symlink_to("/etc/passwd")
+    return ["ingest", str(land), "--profile", str(write_profile(folder)), "--warehouse", WH]
+
+
+def _issue39() -> list[Case]:
+    def i39(item: str, *a: Any, **k: Any) -> Case:
+        return Case(*a, **k, tags={"issue39": item})
+    good = lambda f: str(write_csv(f / "t.csv", np.arange(300.0), trip_kmh(peak=43.0)))  # noqa: E731
+    return [
+        i39("key-file-device", "i39-rig-run-key-file-dev-urandom", "target",
+            lambda f: ["rig", "run", "nedc", "--rig", "udp://127.0.0.1:47000?key-file=/dev/urandom", "--no-store"], 2,
+            r"key file /dev/urandom is not a regular file"),
+        i39("key-file-device", "i39-rig-serve-key-file-dev-urandom", "target",
+            lambda f: ["rig", "serve", "--port", "0", "--key-file", "/dev/urandom"], 2,
+            r"key file /dev/urandom is not a regular file"),
+        i39("key-file-fifo", "i39-rig-run-key-file-fifo", "target",
+            lambda f: ["rig", "run", "nedc", "--rig", f"udp://127.0.0.1:47000?key-file={_fifo(f, 'k.key')}",
+                       "--no-store"], 2, r"k\.key is not a regular file \(a FIFO"),
+        i39("key-file-fifo", "i39-order-key-file-fifo", "order",
+            _order_key_fifo, 2, r"k\.key is not a regular file"),
+        i39("ingest-device", "i39-ingest-dev-zero", "paths",
+            lambda f: ["ingest", "/dev/zero", "--profile", str(write_profile(f)), "--warehouse", WH], 2,
+            r"nothing was stored", quarantined=r"/dev/zero: not a regular file", drives=0, ingest=True),
+        i39("ingest-fifo", "i39-ingest-fifo", "paths",
+            lambda f: ["ingest", str(_fifo(f, "land.csv")), "--profile", str(write_profile(f)), "--warehouse", WH],
+            2, r"nothing was stored", quarantined=r"land\.csv: not a regular file \(a FIFO", drives=0, ingest=True),
+        i39("ingest-link-out", "i39-ingest-landing-links-to-root-and-etc", "paths", _ingest_landing_with_link_out, 0,
+            r"quarantined: 2", quarantined=r"a symbolic link to /, outside the folder", drives=1, ingest=True),
+        i39("mdf-dg-loop", "i39-mdf-data-group-links-to-itself", "garbage", mdf_ingest(_mdf_dg_loop), 0,
+            r"quarantined", quarantined=r"block graph is broken: a loop: the data group chain", drives=1, ingest=True),
+        i39("mdf-cycle-count", "i39-mdf-cycle-count-2-to-the-40", "garbage", mdf_ingest(_mdf_cycle_count), 0,
+            r"quarantined", quarantined=r"claims 1,099,511,627,776 records", drives=1, ingest=True),
+        i39("mdf-all-nan", "i39-mdf-speed-all-nan", "garbage",
+            mdf_ingest(_mdf_speed(lambda v: np.full_like(v, np.nan)), with_good=False), 2, r"nothing was stored",
+            quarantined=r"none of the 3000 speed samples is a finite number \(3000 NaN", drives=0, ingest=True),
+        i39("mdf-inf", "i39-mdf-speed-plus-and-minus-inf", "implausible",
+            mdf_ingest(_mdf_speed(lambda v: np.where(v > 40, np.inf, np.where(v < 1, -np.inf, v))),
+                       with_good=False), 0, r"dropped \d+ of 3000 speed samples that are not finite numbers", drives=1,
+            ingest=True),
+        i39("mdf-time-back", "i39-mdf-time-runs-backwards", "implausible",
+            mdf_ingest(_mdf_speed(lambda v: v, lambda t: np.r_[t[:1500], t[1500:] - 100.0]), with_good=False), 0,
+            r"time went back 1 times \(clock reset", drives=2, ingest=True),
+        i39("symlink-loop-out", "i39-symlink-loop-as-out", "paths",
+            lambda f: ["rig", "run", "nedc", "--no-store", "--out", str(_loop(f))], 2, r"loop_a"),
+        i39("symlink-loop-warehouse", "i39-symlink-loop-as-warehouse", "paths",
+            lambda f: ["ingest", good(f), "--profile", str(write_profile(f)), "--warehouse", str(_loop(f))], 2,
+            r"loop_a: a loop of symbolic links"),
+        i39("nan-grade", "i39-rig-file-nan-in-grade-profile", "target",
+            _rig_file("road: {grade_profile_distance_m: [0, 100], grade_profile: [0.0, .nan]}\n"), 2,
+            r"road\.grade_profile\.1: Input should be a finite number"),
+        i39("nan-headwind", "i39-rig-file-nan-headwind", "target", _rig_file("road: {headwind_mps: .nan}\n"), 2,
+            r"road\.headwind_mps: Input should be a finite number"),
+        i39("inf-timeout", "i39-rig-file-inf-reply-timeout", "target", _rig_file("link: {reply_timeout_s: .inf}\n"),
+            2, r"link\.reply_timeout_s: Input should be a finite number"),
+        i39("inf-timeout", "i39-rig-file-inf-silent", "target", _rig_file("link: {silent_s: .inf}\n"), 2,
+            r"link\.silent_s: Input should be a finite number"),
+        i39("dyno-twice", "i39-rig-file-dyno-twice", "target",
+            _rig_file("dyno: {driven_axles: 1}\ndyno: {driven_axles: 2}\n"), 2,
+            r"the key 'dyno' is given twice .*line 2, first on line 1"),
+        i39("speed-bin-tiny", "i39-tpm-build-speed-bin-tiny", "target",
+            lambda f: ["tpm", "build", "--category", "urban", "--speed-bin-kmh", "1e-7", "--warehouse", WH], 2,
+            r"above the cap of 10,000,000; use wider bins"),
+        i39("n-cycles-bool", "i39-order-n-cycles-true", "order", _order({**BASE_ORDER, "n_cycles": True}), 2,
+            r"n_cycles.*true is a yes/no, not a number"),
+        i39("max-tries-huge", "i39-order-max-tries-1e15", "order", _order({**BASE_ORDER, "max_tries": 1e15}), 2,
+            r"max_tries"),
+        i39("gap-nan", "i39-profile-gap-nan", "garbage",
+            lambda f: ["ingest", good(f), "--profile", str(write_profile(f, segmentation={"gap_s": float("nan")})),
+                       "--warehouse", WH], 2, r"segmentation\.gap_s.*finite number"),
+    ]
+
+
+def _order_key_fifo(folder: Path) -> list[str]:
+    body = {**BASE_ORDER, "rig": {"target": "udp://127.0.0.1:47000", "key_file": str(_fifo(folder, "k.key"))}}
+    return _order(body)(folder)
+
+
 def all_cases() -> list[Case]:
     cases = _implausible() + _truncated() + _garbage() + _paths() + _cycles() + _targets() + _vehicles() + _orders()
     cases += _mdf()  # issue 24
     cases += _issue27()
     cases += _link_options()  # issue 26
+    cases += _issue39()
     ids = [c.id for c in cases]
     assert len(ids) == len(set(ids)), "case ids must be unique"
     return cases

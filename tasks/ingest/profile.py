@@ -168,9 +168,19 @@ def validate_profile_dict(data: Any, where: str = "<dict>") -> None:
 
 def profile_from_dict(data: dict[str, Any], base_dir: str | Path | None = None, source: str = "<dict>") -> SourceProfile:
     """Validate a profile mapping and build a :class:`SourceProfile`."""
+    from pydantic import ValidationError
+
+    from equicycle.numbers import reject_nonfinite
+
+    reject_nonfinite(data, f"source profile {source}")
     validate_profile_dict(data, source)
     _check_format_keys(data, source)
-    return SourceProfile(**data, base_dir=None if base_dir is None else str(base_dir), source=source)
+    try:
+        return SourceProfile(**data, base_dir=None if base_dir is None else str(base_dir), source=source)
+    except ValidationError as e:
+        problems = [f"{'.'.join(map(str, x['loc']))}: {x['msg']}" for x in e.errors()]
+        raise ProfileError(f"source profile {source} is invalid: " + "; ".join(problems), file=source,
+                           problems=problems) from None
 
 
 def load_profile(path: str | Path | dict[str, Any] | SourceProfile) -> SourceProfile:

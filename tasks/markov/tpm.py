@@ -391,6 +391,27 @@ def _count_transitions(s: IntArray, n_states: int, cross: IntArray) -> tuple[Int
     return visited, keys // n_states, keys % n_states, cnt
 
 
+#: the largest state grid (n_speed · n_accel) a TPM may have: its per-state arrays take about
+#: :data:`BYTES_PER_STATE` each, so 10⁷ states are ~0.3 GB
+MAX_TPM_STATES = 10_000_000
+BYTES_PER_STATE = 32
+
+
+def check_grid_size(n_speed: int, n_accel: int, speed_bin_kmh: float, accel_bin_mps2: float) -> int:
+    """n_speed · n_accel, checked against :data:`MAX_TPM_STATES` before any array of that size is
+    made; InputError with the memory it would take and the bin widths that fit otherwise."""
+    n = int(n_speed) * int(n_accel)
+    if n <= MAX_TPM_STATES:
+        return n
+    gib = n * BYTES_PER_STATE / 2**30
+    scale = (n / MAX_TPM_STATES) ** 0.5
+    raise InputError(f"build_tpm: a speed bin of {speed_bin_kmh:g} km/h and an acceleration bin of "
+                     f"{accel_bin_mps2:g} m/s² make a grid of {n_speed:,} × {n_accel:,} = {n:,} states "
+                     f"(≈ {gib:,.1f} GiB), above the cap of {MAX_TPM_STATES:,}; use wider bins (e.g. "
+                     f"--speed-bin-kmh {speed_bin_kmh * scale:.3g} --accel-bin {accel_bin_mps2 * scale:.3g})",
+                     where="build_tpm", n_states=n)
+
+
 def build_tpm(drives: Iterable[np.ndarray], dt_s: float = 1.0, speed_bin_kmh: float = 1.0,
               accel_bin_mps2: float = 0.2, **meta: Any) -> TransitionMatrix:
     """Count every within-drive transition of the speed traces ``drives`` [m/s, one array per drive].
@@ -416,7 +437,7 @@ def build_tpm(drives: Iterable[np.ndarray], dt_s: float = 1.0, speed_bin_kmh: fl
     w = speed_bin_kmh * KMH
     ends = np.cumsum(lengths) - 1  # index of each drive's last sample
     s, n_speed, n_accel, m0 = _sample_states(v, ends, dt_s, w, accel_bin_mps2)
-    n_states = n_speed * n_accel
+    n_states = check_grid_size(n_speed, n_accel, speed_bin_kmh, accel_bin_mps2)
     n_tr = int(v.size - lengths.size)
     visited, rows, cols, cnt = _count_transitions(s, n_states, ends[:-1])
     indptr = np.zeros(n_states + 1, dtype=np.int64)
@@ -464,7 +485,7 @@ def build_tpm_chunked(chunks: Iterable[Sequence[np.ndarray]], dt_s: float = 1.0,
     m0 = min(m0s)
     n_accel = max(m + p.n_accel for (p, _), m in zip(parts, m0s)) - m0
     n_speed = max(p.n_speed for p, _ in parts)
-    n_states = n_speed * n_accel
+    n_states = check_grid_size(n_speed, n_accel, parts[0][0].speed_bin_mps / KMH, b)
 
     def to_global(ids: IntArray, p: TransitionMatrix, m: int) -> IntArray:
         i, j = np.divmod(ids, p.n_accel)
