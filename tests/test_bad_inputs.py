@@ -9,16 +9,19 @@ drives, same samples — whatever the case did to the newer ones.
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from bad_inputs import CASES, ISSUE27_ITEMS, WH, trip_kmh, write_csv, write_profile  # noqa: E402
+from bad_inputs import CASES, ISSUE27_ITEMS, ISSUE39_ITEMS, WH, trip_kmh, write_csv, write_profile  # noqa: E402
 
 from equicycle.cli.app import main  # noqa: E402
 from tasks.ingest.warehouse import Warehouse  # noqa: E402
@@ -51,6 +54,45 @@ def test_the_corpus_counts_every_case_of_issue_27():
     mine = [c for c in CASES if "issue27" in c.tags]
     assert {c.tags["issue27"] for c in mine} == ISSUE27_ITEMS
     assert len(mine) == 15
+
+
+def test_the_corpus_counts_every_case_of_issue_39():
+    mine = [c for c in CASES if "issue39" in c.tags]
+    assert {c.tags["issue39"] for c in mine} == ISSUE39_ITEMS
+
+
+#: the cases of issue 39 that used to hang or exhaust memory: run as their own process, bounded
+_BOUNDED = [c for c in CASES if c.tags.get("issue39") in {"key-file-device", "key-file-fifo", "ingest-device",
+                                                          "ingest-fifo", "mdf-dg-loop", "mdf-cycle-count",
+                                                          "speed-bin-tiny", "inf-timeout"}]
+
+
+@pytest.mark.parametrize("case", _BOUNDED, ids=[c.id for c in _BOUNDED])
+def test_a_case_that_used_to_hang_ends_on_its_own_with_a_bounded_footprint(case, base_warehouse, tmp_path):
+    """A separate process (its own peak memory, os.wait4): the message comes, the process ends
+    by itself (a hang meets the 120 s guard, never reached), its peak RSS stays under 1 GiB."""
+    base, _snap = base_warehouse
+    wh = tmp_path / "wh"
+    shutil.copytree(base, wh)
+    folder = tmp_path / "case"
+    folder.mkdir()
+    argv = [str(wh) if a == WH else a for a in case.make(folder)]
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    p = subprocess.Popen([sys.executable, "-m", "equicycle", *argv], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                         env=env, cwd=tmp_path)
+    t0 = time.monotonic()
+    while (res := os.wait4(p.pid, os.WNOHANG))[0] == 0:
+        if time.monotonic() - t0 > 120:
+            p.kill()
+            pytest.fail(f"{case.id}: still running after 120 s")
+        time.sleep(0.05)
+    _pid, status, usage = res
+    text = p.stdout.read().decode(errors="replace")  # type: ignore[union-attr]
+    p.returncode = os.waitstatus_to_exitcode(status)
+    assert "Traceback" not in text, text
+    assert p.returncode == case.exit, text[-2000:]
+    assert re.search(case.match, " ".join(text.split())), text[-2000:]
+    assert usage.ru_maxrss * 1024 < 2 ** 30, f"peak RSS {usage.ru_maxrss / 1024:.0f} MiB"
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
