@@ -866,7 +866,7 @@ def _mdf() -> list[Case]:
 ISSUE39_ITEMS = {"key-file-device", "key-file-fifo", "ingest-device", "ingest-fifo", "ingest-link-out",
                  "mdf-dg-loop", "symlink-loop-out", "symlink-loop-warehouse", "nan-grade", "nan-headwind",
                  "inf-timeout", "speed-bin-tiny", "n-cycles-bool", "max-tries-huge", "gap-nan", "dyno-twice",
-                 "mdf-all-nan", "mdf-inf", "mdf-cycle-count", "mdf-time-back"}
+                 "mdf-all-nan", "mdf-inf", "mdf-cycle-count", "mdf-time-back", "csv-dst-fall-back"}
 
 
 def _mdf_patch_u64(f: Path, where: Callable[[bytes], int], value: Callable[[bytes, int], int]) -> None:
@@ -948,6 +948,20 @@ def _ingest_landing_with_link_out(folder: Path) -> list[str]:
     return ["ingest", str(land), "--profile", str(write_profile(folder)), "--warehouse", WH]
 
 
+def _csv_dst_fall_back(folder: Path) -> list[str]:
+    """A logger's local wall-clock stamps across the fall-back of America/Chicago: 01:00–01:59 twice."""
+    from datetime import UTC, datetime
+    from zoneinfo import ZoneInfo
+
+    epochs = datetime(2007, 11, 4, 5, 30, tzinfo=UTC).timestamp() + np.arange(10800.0)
+    zone = ZoneInfo("America/Chicago")
+    local = [datetime.fromtimestamp(e, zone).strftime("%Y-%m-%d %H:%M:%S") for e in epochs]
+    v = trip_kmh(epochs.size, peak=44.0, period=300)
+    (folder / "fall.csv").write_text("t,v\n" + "".join(f"{a},{b!r}\n" for a, b in zip(local, v.tolist())))
+    prof = write_profile(folder, speed={"time_unit": "datetime", "timezone": "America/Chicago"})
+    return ["ingest", str(folder / "fall.csv"), "--profile", str(prof), "--warehouse", WH]
+
+
 def _issue39() -> list[Case]:
     def i39(item: str, *a: Any, **k: Any) -> Case:
         return Case(*a, **k, tags={"issue39": item})
@@ -1010,6 +1024,8 @@ def _issue39() -> list[Case]:
             r"n_cycles.*true is a yes/no, not a number"),
         i39("max-tries-huge", "i39-order-max-tries-1e15", "order", _order({**BASE_ORDER, "max_tries": 1e15}), 2,
             r"max_tries"),
+        i39("csv-dst-fall-back", "i39-csv-dst-fall-back-hour", "implausible", _csv_dst_fall_back, 0,
+            r"the 3600 after the local clock went back are read as its second pass", drives=1, ingest=True),
         i39("gap-nan", "i39-profile-gap-nan", "garbage",
             lambda f: ["ingest", good(f), "--profile", str(write_profile(f, segmentation={"gap_s": float("nan")})),
                        "--warehouse", WH], 2, r"segmentation\.gap_s.*finite number"),

@@ -200,3 +200,23 @@ def test_block_size_does_not_change_the_table(tmp_path, monkeypatch):
     np.testing.assert_array_equal(a.t_s, b.t_s)
     np.testing.assert_array_equal(a.speed_mps, b.speed_mps)
     assert a.notes == b.notes == ["dropped 2 of 30003 rows with unparsable time or speed"]
+
+
+def test_the_repeated_hour_of_a_dst_fall_back_is_read_as_two_passes_with_a_note(tmp_path):
+    """A logger writing local wall-clock time across the fall-back of America/Chicago (2007-11-04,
+    02:00 CDT → 01:00 CST): 01:00–01:59 comes twice. Read back, the stamps are the true instants,
+    every 60 s, and a note says how the repeated hour was read."""
+    from datetime import UTC, datetime
+    from zoneinfo import ZoneInfo
+
+    utc0 = datetime(2007, 11, 4, 5, 30, tzinfo=UTC)  # 00:30 CDT
+    epochs = utc0.timestamp() + 60.0 * np.arange(180)  # to 03:29 CST
+    local = [datetime.fromtimestamp(e, ZoneInfo("America/Chicago")).strftime("%Y-%m-%d %H:%M:%S") for e in epochs]
+    assert len(set(local)) == len(local) - 60  # the repeated hour
+    f = tmp_path / "fall.csv"
+    f.write_text("timestamp,speed_mph\n" + "".join(f"{s},{i % 40}\n" for i, s in enumerate(local)))
+    tr = _read(f, time_column="timestamp", time_unit="datetime", timezone="America/Chicago",
+               speed_column="speed_mph", speed_unit="mph")
+    np.testing.assert_array_equal(tr.t_s, epochs)
+    assert any("120 stamps fall in the hour the DST fall-back of America/Chicago repeats; the 60 after" in n
+               for n in tr.notes), tr.notes

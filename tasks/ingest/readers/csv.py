@@ -145,11 +145,12 @@ def _parse_datetimes(col: pa.ChunkedArray, fmt: str | None) -> pa.ChunkedArray:
         return pa.chunked_array([pa.array(ser, pa.timestamp("us", tz="UTC"))])
 
 
-def _datetime_epoch(col: pa.ChunkedArray, fmt: str | None, tz: str | None, path: Path
-                    ) -> npt.NDArray[np.float64]:
+def _datetime_epoch(col: pa.ChunkedArray, fmt: str | None, tz: str | None, path: Path,
+                    notes: list[str] | None = None) -> npt.NDArray[np.float64]:
     """Datetime column → epoch seconds (UTC); naive stamps are in ``tz`` (default UTC).
 
-    Ambiguous or non-existent local times (DST changes) take the earlier instant.
+    Non-existent local times (the spring-forward gap) take the earlier instant. Ambiguous ones (the
+    hour a fall-back repeats) are resolved by their order (:func:`_fall_back`), with a note.
     """
     if not pa.types.is_timestamp(col.type):
         col = _parse_datetimes(col, fmt)
@@ -166,9 +167,12 @@ def _datetime_epoch(col: pa.ChunkedArray, fmt: str | None, tz: str | None, path:
         if off is None:  # a DST change inside the span: the per-stamp conversion
             try:
                 loc = pc.assume_timezone(col, timezone=tz, ambiguous="earliest", nonexistent="earliest")
+                late = pc.assume_timezone(col, timezone=tz, ambiguous="latest", nonexistent="earliest")
             except (pa.ArrowInvalid, pa.ArrowNotImplementedError, pa.ArrowKeyError):
                 raise _bad_timezone(path, tz) from None
-            raw = loc.cast(pa.timestamp("us", tz=tz)).cast(pa.int64()).fill_null(0).to_numpy()
+            early_us = loc.cast(pa.timestamp("us", tz=tz)).cast(pa.int64()).fill_null(0).to_numpy()
+            late_us = late.cast(pa.timestamp("us", tz=tz)).cast(pa.int64()).fill_null(0).to_numpy()
+            raw = _fall_back(raw, early_us, late_us, tz, notes)
         elif off:
             raw = raw - off
     out = raw.astype(np.float64) / 1e6
@@ -178,6 +182,30 @@ def _datetime_epoch(col: pa.ChunkedArray, fmt: str | None, tz: str | None, path:
 
 
 _US_PER_UNIT = {"s": 1_000_000, "ms": 1_000, "us": 1}
+
+
+def _fall_back(local_us: npt.NDArray[np.int64], early_us: npt.NDArray[np.int64], late_us: npt.NDArray[np.int64],
+               tz: str, notes: list[str] | None) -> npt.NDArray[np.int64]:
+    """UTC stamps [us] of local ones across a DST fall-back: a stamp of the repeated hour is its first
+    pass (the earlier instant) until the local clock goes back within that hour, and its second
+    pass (the later instant) after; noted, so the repeated hour is never taken in silence."""
+    amb = early_us != late_us
+    if not amb.any():
+        return early_us
+    idx = np.flatnonzero(amb)
+    back = np.flatnonzero(np.diff(local_us[idx]) < 0)
+    out = early_us.copy()
+    if back.size:
+        second = idx[back[0] + 1:]
+        out[second] = late_us[second]
+        what = (f"{idx.size} stamps fall in the hour the DST fall-back of {tz} repeats; the {second.size} after the "
+                f"local clock went back are read as its second pass (one hour later in UTC)")
+    else:
+        what = (f"{idx.size} stamps fall in the hour the DST fall-back of {tz} repeats and the clock never goes "
+                f"back within it: read as its first pass (ambiguous; give UTC stamps to be sure)")
+    if notes is not None:
+        notes.append(what)
+    return out
 
 
 def _bad_timezone(path: Path, tz: str) -> ReaderError:
@@ -414,7 +442,7 @@ def read(path: Path, profile: SourceProfile) -> RawTrace:
     epoch = False
     start_time = None
     if tu in ("datetime", "iso"):
-        t = _datetime_epoch(tcol, spec.time_format, spec.timezone, path)
+        t = _datetime_epoch(tcol, spec.time_format, spec.timezone, path, notes)
         epoch = True
         if not spec.timezone:
             notes.append("naive datetime stamps taken as UTC (set speed.timezone to change)")
