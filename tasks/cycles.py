@@ -301,6 +301,18 @@ def cycle_from_arrays(name: str, t_s: npt.ArrayLike, speed_mps: npt.ArrayLike, s
     return Cycle(name, v, round(dt, 9), float(t[0]), source, meta, grade_frac=grade_frac, grade_by=grade_by)
 
 
+#: a cycle file holds at most this many samples (23 days at 1 Hz, 2.3 days at 10 Hz): measuring,
+#: transforming or driving one takes ~100 bytes of memory per sample, so 2·10⁶ is ~0.2 GB
+MAX_CYCLE_SAMPLES = 2_000_000
+
+
+def _check_cycle_samples(p: Path, n: int) -> None:
+    if n > MAX_CYCLE_SAMPLES:
+        raise CycleError(f"{p}: {n:,} samples, more than the {MAX_CYCLE_SAMPLES:,} a cycle file may hold (about "
+                         f"100 bytes of memory each); a driving cycle is minutes to hours long: cut the file into "
+                         f"cycles, or ingest it as fleet data")
+
+
 def read_cycle(path: str | Path, name: str | None = None, speed_unit: str | None = None,
                speed_column: str | None = None, time_column: str = "t_s", time_unit: str = "s",
                dt_s: float | None = None, resample: bool = False) -> Cycle:
@@ -315,6 +327,7 @@ def read_cycle(path: str | Path, name: str | None = None, speed_unit: str | None
         raise CycleError(f"cycle file {p} does not exist")
     try:
         if p.suffix.lower() == ".parquet":
+            _check_cycle_samples(p, pq.ParquetFile(p).metadata.num_rows)  # before the columns are read
             tab = pq.read_table(p)
         elif p.suffix.lower() in (".csv", ".txt") or "".join(p.suffixes[-2:]).lower() in COMPRESSED_CSV:
             import pyarrow.csv as pacsv
@@ -326,6 +339,7 @@ def read_cycle(path: str | Path, name: str | None = None, speed_unit: str | None
         raise
     except Exception as exc:  # noqa: BLE001 - any reader error becomes one clear message
         raise CycleError(f"{p}: cannot read cycle file: {exc}") from None
+    _check_cycle_samples(p, tab.num_rows)
     cols = tab.column_names
     try:
         scol, sfac = _speed_column(cols, speed_column, speed_unit)

@@ -866,7 +866,7 @@ def _mdf() -> list[Case]:
 ISSUE39_ITEMS = {"key-file-device", "key-file-fifo", "ingest-device", "ingest-fifo", "ingest-link-out",
                  "mdf-dg-loop", "symlink-loop-out", "symlink-loop-warehouse", "nan-grade", "nan-headwind",
                  "inf-timeout", "speed-bin-tiny", "n-cycles-bool", "max-tries-huge", "gap-nan", "dyno-twice",
-                 "mdf-all-nan", "mdf-inf", "mdf-cycle-count", "mdf-time-back", "csv-dst-fall-back"}
+                 "mdf-all-nan", "mdf-inf", "mdf-cycle-count", "mdf-time-back", "csv-dst-fall-back", "measures-1e7"}
 
 
 def _mdf_patch_u64(f: Path, where: Callable[[bytes], int], value: Callable[[bytes, int], int]) -> None:
@@ -962,6 +962,15 @@ def _csv_dst_fall_back(folder: Path) -> list[str]:
     return ["ingest", str(folder / "fall.csv"), "--profile", str(prof), "--warehouse", WH]
 
 
+def _measures_1e7(folder: Path) -> list[str]:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    n = 10 ** 7
+    pq.write_table(pa.table({"t_s": np.arange(n, dtype=float), "speed_mps": np.zeros(n)}), folder / "long.parquet")
+    return ["measures", str(folder / "long.parquet")]
+
+
 def _issue39() -> list[Case]:
     def i39(item: str, *a: Any, **k: Any) -> Case:
         return Case(*a, **k, tags={"issue39": item})
@@ -1026,6 +1035,8 @@ def _issue39() -> list[Case]:
             r"max_tries"),
         i39("csv-dst-fall-back", "i39-csv-dst-fall-back-hour", "implausible", _csv_dst_fall_back, 0,
             r"the 3600 after the local clock went back are read as its second pass", drives=1, ingest=True),
+        i39("measures-1e7", "i39-measures-on-1e7-samples", "cycle", _measures_1e7, 2,
+            r"10,000,000 samples, more than the 2,000,000 a cycle file may hold"),
         i39("gap-nan", "i39-profile-gap-nan", "garbage",
             lambda f: ["ingest", good(f), "--profile", str(write_profile(f, segmentation={"gap_s": float("nan")})),
                        "--warehouse", WH], 2, r"segmentation\.gap_s.*finite number"),
