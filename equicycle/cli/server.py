@@ -16,9 +16,11 @@ watchdog ends its whole group. The server's pid is also reported over the pipe.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
+import tempfile
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -38,27 +40,33 @@ def _drain_prefect_workers(timeout_s: float = 10.0) -> None:
 
 class _InGroup:
     """``subprocess`` as Prefect's server module sees it while :class:`WatchedServer` starts: every
-    Popen joins process group ``pgid``."""
+    Popen joins process group ``pgid``, its output going to ``log`` (the server's own shutdown
+    messages, e.g. task_run_recorder's "Error flushing 1 events" tracebacks when it is stopped
+    mid-flush, are not the command's output)."""
 
-    def __init__(self, pgid: int) -> None:
-        self.pgid = pgid
+    def __init__(self, pgid: int, log: Any = None) -> None:
+        self.pgid, self.log = pgid, log
 
     def __getattr__(self, name: str) -> Any:
         return getattr(subprocess, name)
 
     def Popen(self, *args: Any, **kwargs: Any) -> subprocess.Popen:  # noqa: N802 - the name it replaces
+        if self.log is not None:
+            kwargs.setdefault("stdout", self.log)
+            kwargs.setdefault("stderr", subprocess.STDOUT)
         return subprocess.Popen(*args, process_group=self.pgid, **kwargs)
 
 
-def watched_server_class(pgid: int) -> type:
-    """Prefect's SubprocessASGIServer whose uvicorn process starts in process group ``pgid``."""
+def watched_server_class(pgid: int, log: Any = None) -> type:
+    """Prefect's SubprocessASGIServer whose uvicorn process starts in process group ``pgid``
+    (writing to the file ``log`` when given)."""
     import prefect.server.api.server as api_server
 
     class WatchedServer(api_server.SubprocessASGIServer):
         def _run_uvicorn_command(self) -> subprocess.Popen:
             with _PATCH_LOCK:
                 saved = api_server.subprocess
-                api_server.subprocess = _InGroup(pgid)  # type: ignore[assignment]
+                api_server.subprocess = _InGroup(pgid, log)  # type: ignore[assignment]
                 try:
                     return super()._run_uvicorn_command()
                 finally:
@@ -103,7 +111,8 @@ def prefect_server(timeout_s: float | None = None) -> Iterator[str | None]:
     # the watchdog leads its own group (setpgid before exec: the group exists when Popen returns)
     dog = subprocess.Popen([sys.executable, "-m", "equicycle.watchdog"], stdin=subprocess.PIPE, text=True,
                            process_group=0)
-    srv = watched_server_class(dog.pid)()
+    log = tempfile.NamedTemporaryFile(prefix="equicycle-prefect-server-", suffix=".log", delete=False)  # noqa: SIM115
+    srv = watched_server_class(dog.pid, log)()
     started = threading.Event()
     reporter = threading.Thread(target=_report_pids, args=(srv, dog, started), daemon=True)
     reporter.start()
@@ -111,6 +120,11 @@ def prefect_server(timeout_s: float | None = None) -> Iterator[str | None]:
     try:
         try:
             srv.start(timeout=int(timeout_s) if timeout_s else None)
+        except BaseException:
+            log.close()
+            sys.stderr.write(f"the temporary Prefect server's output is in {log.name}\n")
+            log = None
+            raise
         finally:
             started.set()
             reporter.join(timeout=5)
@@ -124,6 +138,10 @@ def prefect_server(timeout_s: float | None = None) -> Iterator[str | None]:
         else:
             os.environ["PREFECT_API_URL"] = old
         srv.stop()
+        if log is not None:  # a clean run: the server's own output (its shutdown) is not kept
+            log.close()
+            with contextlib.suppress(OSError):
+                os.unlink(log.name)
         try:
             dog.stdin.close()  # the watchdog ends what is left and exits
             dog.wait(timeout=10)
