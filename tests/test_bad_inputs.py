@@ -128,3 +128,22 @@ def test_bad_input(case, base_warehouse, tmp_path, capsys):
         new = [json.loads(r["quality"]) for r in rows if r["drive_id"] not in {d["drive_id"] for d in snap[0]}]
         assert case.check(new), new
     assert _snapshot(wh, 0) == snap  # the earlier version is untouched
+
+
+def test_an_order_that_fails_fast_prints_no_server_traceback_and_its_error_last(tmp_path):
+    """An order on an empty warehouse fails in its flow's first task while the temporary Prefect
+    server has events to record; the server's shutdown output (task_run_recorder's "Error flushing"
+    tracebacks) goes to its log file, not the terminal: the command's own one-line error is last."""
+    order = tmp_path / "order.json"
+    order.write_text(json.dumps({"order_id": "empty", "category": "urban", "vehicle": "paper-d",
+                                 "targets": {"reference": "nedc-1220"}, "n_cycles": 1, "duration_s": 600, "seed": 1}))
+    (tmp_path / "wh").mkdir()
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    env.pop("PREFECT_API_URL", None)
+    p = subprocess.run([sys.executable, "-m", "equicycle", "order", str(order), "--warehouse", str(tmp_path / "wh"),
+                        "--out", str(tmp_path / "out")], capture_output=True, text=True, env=env, timeout=600,
+                       cwd=tmp_path)
+    text = p.stdout + p.stderr
+    assert p.returncode != 0
+    assert "Traceback" not in text and "Error flushing" not in text, text[-3000:]
+    assert p.stderr.strip().splitlines()[-1].startswith("error: the warehouse"), p.stderr[-2000:]
