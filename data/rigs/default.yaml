@@ -48,7 +48,8 @@ road:
   grade_profile: null              # e.g. [0.0, 0.03, 0.0]
   headwind_mps: null               # overrides the vehicle's head wind
 link:
-  reply_timeout_s: 0.05  # retransmit a command whose state has not come back after this
+  reply_timeout_s: 0.05  # a command whose state has not come back within this (from its first send) is lost
+  retransmit_s: null     # an unanswered command is sent again this often (null = reply_timeout_s / 4)
   silent_s: 0.5          # no reply at all for this long: the rig is silent, the run stops
   max_rtt_s: 0.1         # a longer round trip is excessive delay, the run stops
   max_drops: 0           # lost packets tolerated (the run stops at the next)
