@@ -10,11 +10,18 @@ rig then releases the pedals: a safe stop); the log says which.
 
 **Authentication** (optional, protocol version 3): with a pre-shared key, a packet without a
 valid HMAC-SHA256 tag is dropped and counted, per session (:attr:`Session.invalid`, reported in
-the log and in STOPPED) and in all (:attr:`RigServer.invalid`). A HELLO without a tag gets an
-ERROR saying the rig needs a key; a HELLO whose client nonce already opened a session is a
-replay and is dropped. Commands of a session are numbered: an old number with a valid tag is a
-replay too (dropped, counted), the last number is a retransmission (the same state again, no
-second step).
+the log and in STOPPED) and in all (:attr:`RigServer.invalid`). A HELLO without a valid tag gets
+an untagged ERROR saying the rig needs a key (the key signs nothing an unauthenticated request
+asked for). Version 3: a whole HELLO is answered by a challenge (the rig's fresh nonce), and only
+the client's echo of it opens the session, so a recorded HELLO opens nothing, even after a
+restart; every answer to a HELLO starts with its client nonce. Commands of a session are
+numbered: an old number with a valid tag is a replay (dropped, counted), the last number is a
+retransmission (the same state again, no second step).
+
+**Under a flood** (:meth:`RigServer.handle`): a source other than the session's client that
+sent too many packets failing a check is dropped unread (:class:`FailLimiter`); a keyed rig
+checks the fixed-size header before any HMAC; datagrams are read in batches and the session's
+own are handled first.
 
 :class:`Faults` injects drops, delays, reordering and death for tests.
 """

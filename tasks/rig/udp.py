@@ -6,8 +6,9 @@ The protocol is documented in ``docs/rig_protocol.md`` and its wire format lives
 number, send time and echo of the peer's send time, both in ns of the sender's monotonic clock,
 and the session id) and a fixed payload per message type. The client (the flow, with the driver
 model) sends HELLO with the vehicle and rig parameters (the road included: a constant grade or
-the road profile by distance) and a nonce; the rig opens a **session** of its own (its id is in
-every later packet) and answers READY, or BUSY when another session holds it: a rig drives one
+the road profile by distance) after its nonce; the rig answers a challenge (its own nonce), the
+client echoes it, and only then the rig opens a **session** of its own (its id is in every later
+packet) and answers READY, or BUSY when another session holds it: a rig drives one
 test at a time and is never taken over. Then the client sends one COMMAND (pedals) per control
 step; the rig answers each with a STATE (wheel speed and torque, engine speed and torque, fuel,
 the grade it applied). The loop is **lock-step**: the rig advances one step (1/step_hz, 100 Hz by
@@ -19,8 +20,9 @@ an HMAC-SHA256 tag, under a key of the session derived from both sides' nonces; 
 a valid tag is dropped and counted (``link.invalid``), never acted on.
 
 Faults the client detects (each stops the run safely — STOP is sent, pedals released — and the
-run is returned as incomplete with the reason): a reply missing after ``reply_timeout_s``
-(packet loss; retransmitted while at most ``max_drops`` were lost), a gap in the rig's sequence
+run is returned as incomplete with the reason): a command not answered within
+``reply_timeout_s`` of its first send (packet loss; it is retransmitted every ``retransmit_s``,
+default ``reply_timeout_s / 4``, meanwhile; at most ``max_drops`` losses are tolerated), a gap in the rig's sequence
 numbers (loss), replies out of order (``max_reordered``), a round trip over ``max_rtt_s``
 (excessive delay) and no reply at all for ``silent_s`` (silent rig). Round-trip statistics as in
 paper B (min, median, max, 99.9 %, drops, reordering) come back in ``RigRun.link``.
