@@ -137,3 +137,23 @@ def test_a_keyed_run_completes_under_a_flood_of_forged_packets():
     sent, _took = result["flood"]
     assert sent > 0 and srv.invalid > 0 and srv.sessions == 1
     assert srv.rate_limited > 0  # most forgeries were dropped unread, before any HMAC
+
+
+def test_a_rig_that_goes_silent_during_a_flood_still_stops_the_run():
+    """Retransmission within the reply timeout does not let a silent rig pass: the rig stops
+    answering after 200 commands while forgeries keep coming; the run stops, "went silent"."""
+    from tasks.rig.udp import Faults
+
+    stop = threading.Event()
+    with RigServer(key=KEY, faults=Faults(die_after=200)) as srv:
+        t = threading.Thread(target=lambda: flood(srv.port, forgeries(20_000, 1, seed=4), 10_000, max_s=10.0,
+                                                  stop=stop))
+        t.start()
+        try:
+            run = run_on_rig(_ece(195), VEH, rig=UdpRig(srv.host, srv.port, key=KEY),
+                             rig_params=ROBUST.with_(link={"silent_s": 0.5}))
+        finally:
+            stop.set()
+            t.join()
+    assert not run.completed and "went silent" in run.reason
+    assert run.t_s[-1] == pytest.approx(2.0)
