@@ -5,8 +5,8 @@ rules): finite, in range, typed.
   any float field (``allow_inf_nan=False``, lists and nested models included), and a bool is not
   a number (``n_cycles: true`` is refused, not read as 1). Ranges are each field's own
   ``Field(ge=..., le=...)``; keys given once is :mod:`equicycle.strictload`'s part.
-* :func:`finite` and :func:`whole` check one number read outside a model (a CLI option, a value
-  in a hand-parsed file), with the same messages.
+* :func:`reject_nonfinite` walks parsed YAML/JSON that is checked by a JSON Schema rather than a
+  model (category rules, source profiles before their model) and names the first NaN or ±inf.
 """
 
 from __future__ import annotations
@@ -51,37 +51,8 @@ class StrictNumbers(BaseModel):
         return v
 
 
-def finite(value: Any, name: str, lo: float | None = None, hi: float | None = None) -> float:
-    """``value`` as a finite float within [lo, hi]; InputError naming ``name`` otherwise."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise InputError(f"{name}: {value!r} is not a number", where=name)
-    x = float(value)
-    if not math.isfinite(x):
-        raise InputError(f"{name}: {value!r} is not a finite number", where=name)
-    if (lo is not None and x < lo) or (hi is not None and x > hi):
-        raise InputError(f"{name}: {x:g} is outside {lo if lo is not None else '-∞':g}…"
-                         f"{hi if hi is not None else '∞'}", where=name)
-    return x
-
-
-def whole(value: Any, name: str, lo: int | None = None, hi: int | None = None) -> int:
-    """``value`` as an int within [lo, hi] (a bool, a fraction or a float beyond 2⁵³ is refused)."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise InputError(f"{name}: {value!r} is not a whole number", where=name)
-    if isinstance(value, float) and not (math.isfinite(value) and value.is_integer() and abs(value) <= 2 ** 53):
-        raise InputError(f"{name}: {value!r} is not a whole number", where=name)
-    n = int(value)
-    if (lo is not None and n < lo) or (hi is not None and n > hi):
-        raise InputError(f"{name}: {n} is outside {lo if lo is not None else '-∞'}…{hi if hi is not None else '∞'}",
-                         where=name)
-    return n
-
-
-
-
 def reject_nonfinite(data: Any, where: str, path: str = "") -> None:
-    """InputError naming the first NaN or ±inf anywhere in parsed YAML/JSON ``data`` (and the
-    first bool or float given where a schema check would read a number: not done here)."""
+    """InputError naming the first NaN or ±inf anywhere in parsed YAML/JSON ``data``."""
     if isinstance(data, float) and not math.isfinite(data):
         raise InputError(f"{where}: {path or 'the value'} is {data!r}; give a finite number", where=where)
     if isinstance(data, dict):
@@ -92,4 +63,4 @@ def reject_nonfinite(data: Any, where: str, path: str = "") -> None:
             reject_nonfinite(v, where, f"{path}[{i}]")
 
 
-__all__ = ["StrictNumbers", "finite", "reject_nonfinite", "whole"]
+__all__ = ["StrictNumbers", "reject_nonfinite"]
