@@ -945,6 +945,9 @@ def _ingest_landing_with_link_out(folder: Path) -> list[str]:
     write_csv(land / "trip.csv", np.arange(300.0), trip_kmh(peak=41.0))
     (land / "root").symlink_to("/")
     (land / "passwd.csv").symlink_to("/etc/passwd")
+    import os
+
+    os.mkfifo(land / "pipe.csv")  # a FIFO in the landing folder: named, never opened
     return ["ingest", str(land), "--profile", str(write_profile(folder)), "--warehouse", WH]
 
 
@@ -994,7 +997,7 @@ def _issue39() -> list[Case]:
             lambda f: ["ingest", str(_fifo(f, "land.csv")), "--profile", str(write_profile(f)), "--warehouse", WH],
             2, r"nothing was stored", quarantined=r"land\.csv: not a regular file \(a FIFO", drives=0, ingest=True),
         i39("ingest-link-out", "i39-ingest-landing-links-to-root-and-etc", "paths", _ingest_landing_with_link_out, 0,
-            r"quarantined: 2", quarantined=r"a symbolic link to /, outside the folder", drives=1, ingest=True),
+            r"quarantined: 3", quarantined=r"a symbolic link to /, outside the folder", drives=1, ingest=True),
         i39("mdf-dg-loop", "i39-mdf-data-group-links-to-itself", "garbage", mdf_ingest(_mdf_dg_loop), 0,
             r"quarantined", quarantined=r"block graph is broken: a loop: the data group chain", drives=1, ingest=True),
         i39("mdf-cycle-count", "i39-mdf-cycle-count-2-to-the-40", "garbage", mdf_ingest(_mdf_cycle_count), 0,

@@ -176,16 +176,13 @@ def expand_paths(paths: Iterable[str | Path], profile: SourceProfile,
                         out.append(f)
                     continue
             if not f.is_file():
+                if refused is not None and f.exists() and not f.is_dir() and _claimed(f, profile, suffixes):
+                    refused[f] = (f"{f}: not a regular file (a FIFO, socket or device); ingest reads regular files "
+                                  f"only, and did not open it")
+                    out.append(f)
                 continue
-            name = f.name
-            if profile.include:
-                if not any(fnmatch.fnmatch(name, g) for g in profile.include):
-                    continue
-            elif effective_suffix(f) not in suffixes:
-                continue
-            if any(fnmatch.fnmatch(name, g) for g in profile.exclude):
-                continue
-            out.append(f)
+            if _claimed(f, profile, suffixes):
+                out.append(f)
         out.extend(bag_dirs)
     # keep order, drop repeats of the same path
     seen: set[Path] = set()
@@ -196,6 +193,16 @@ def expand_paths(paths: Iterable[str | Path], profile: SourceProfile,
             seen.add(key)
             uniq.append(p)
     return uniq
+
+
+def _claimed(f: Path, profile: SourceProfile, suffixes: set[str]) -> bool:
+    """Whether the folder entry ``f`` is one the profile's include/exclude globs and formats select."""
+    if profile.include:
+        if not any(fnmatch.fnmatch(f.name, g) for g in profile.include):
+            return False
+    elif effective_suffix(f) not in suffixes:
+        return False
+    return not any(fnmatch.fnmatch(f.name, g) for g in profile.exclude)
 
 
 def _link_outside(f: Path, root: Path) -> str | None:
