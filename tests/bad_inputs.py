@@ -866,7 +866,7 @@ def _mdf() -> list[Case]:
 ISSUE39_ITEMS = {"key-file-device", "key-file-fifo", "ingest-device", "ingest-fifo", "ingest-link-out",
                  "mdf-dg-loop", "symlink-loop-out", "symlink-loop-warehouse", "nan-grade", "nan-headwind",
                  "inf-timeout", "speed-bin-tiny", "n-cycles-bool", "max-tries-huge", "gap-nan", "dyno-twice",
-                 "mdf-all-nan", "mdf-inf", "mdf-cycle-count", "mdf-time-back", "csv-dst-fall-back", "measures-1e7"}
+                 "mdf-all-nan", "mdf-inf", "mdf-cycle-count", "mdf-time-back", "csv-dst-fall-back", "measures-1e7", "generate-huge"}
 
 
 def _mdf_patch_u64(f: Path, where: Callable[[bytes], int], value: Callable[[bytes, int], int]) -> None:
@@ -1040,6 +1040,15 @@ def _issue39() -> list[Case]:
             r"the 3600 after the local clock went back are read as its second pass", drives=1, ingest=True),
         i39("measures-1e7", "i39-measures-on-1e7-samples", "cycle", _measures_1e7, 2,
             r"10,000,000 samples, more than the 2,000,000 a cycle file may hold"),
+        i39("generate-huge", "i39-generate-duration-1e9", "target",
+            lambda f: ["generate", "--category", "urban", "--target", "nedc-1220", "--duration", "1e9", "--out",
+                       str(f / "gen"), "--warehouse", WH], 2, r"duration_s=1e\+09 s is more than a day"),
+        i39("generate-huge", "i39-generate-n-1e9", "target",
+            lambda f: ["generate", "--category", "urban", "--target", "nedc-1220", "--n", "1000000000", "--out",
+                       str(f / "gen"), "--warehouse", WH], 2, r"n=1,000,000,000: the number of candidates is above"),
+        i39("generate-huge", "i39-generate-max-tries-1e15", "target",
+            lambda f: ["generate", "--category", "urban", "--target", "nedc-1220", "--max-tries", "1000000000000000",
+                       "--out", str(f / "gen"), "--warehouse", WH], 2, r"max_tries=1,000,000,000,000,000 is above"),
         i39("gap-nan", "i39-profile-gap-nan", "garbage",
             lambda f: ["ingest", good(f), "--profile", str(write_profile(f, segmentation={"gap_s": float("nan")})),
                        "--warehouse", WH], 2, r"segmentation\.gap_s.*finite number"),

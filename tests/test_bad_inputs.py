@@ -64,7 +64,8 @@ def test_the_corpus_counts_every_case_of_issue_39():
 #: the cases of issue 39 that used to hang or exhaust memory: run as their own process, bounded
 _BOUNDED = [c for c in CASES if c.tags.get("issue39") in {"key-file-device", "key-file-fifo", "ingest-device",
                                                           "ingest-fifo", "mdf-dg-loop", "mdf-cycle-count",
-                                                          "speed-bin-tiny", "inf-timeout", "measures-1e7"}]
+                                                          "speed-bin-tiny", "inf-timeout", "measures-1e7",
+                                                          "generate-huge"}]
 
 
 @pytest.mark.parametrize("case", _BOUNDED, ids=[c.id for c in _BOUNDED])

@@ -464,12 +464,22 @@ def _run_rejection(job: _Job, n: int, max_tries: int, workers: int, chunk: int, 
     return _run_parallel(job, n, max_tries, workers, chunk, deadline, progress, k_start)
 
 
+#: the most candidates one request writes (each is a file) and the most it may judge
+MAX_CANDIDATES = 100_000
+MAX_TRIES = 100_000_000
+_COUNT_MAX = {"n": MAX_CANDIDATES, "max_tries": MAX_TRIES}
+
+
 def _check_counts(**counts: Any) -> None:
-    """Each of ``counts`` (n, max_tries, workers) must be a positive integer."""
+    """Each of ``counts`` (n, max_tries, workers) must be a positive integer (n and max_tries bounded)."""
     for name, value in counts.items():
-        if not isinstance(value, (int, np.integer)) or value < 1:
-            what = ": the number of candidates" if name == "n" else ""
+        what = ": the number of candidates" if name == "n" else ""
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise InputError(f"{name}={value!r}{what} must be a positive integer", where="generate")
+        top = _COUNT_MAX.get(name)
+        if top is not None and value > top:
+            raise InputError(f"{name}={value:,}{what} is above the {top:,} one request may ask for; split it into "
+                             f"several requests (other seeds)", where="generate")
 
 
 def _on_the_grid(tpm: TransitionMatrix, criteria: Criteria | None) -> tuple[Criteria | None, Any]:

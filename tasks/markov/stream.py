@@ -274,10 +274,18 @@ def generate_states(chain: Chain, seed: int, ks: Sequence[int] | range, duration
     return out
 
 
+#: the longest cycle generated [s] (as an order's duration_s): its buffers are cap_factor · duration / dt
+#: samples per chain
+MAX_DURATION_S = 86_400.0
+
+
 def trace_lengths(duration_s: float, dt: float, cap_factor: float) -> tuple[int, int]:
     """(N, cap): the fewest samples of a trace and the most before it is discarded (cap_factor · N)."""
     if not (math.isfinite(duration_s) and duration_s > 0):
         raise InputError(f"duration_s={duration_s!r} s must be positive", where="generate")
+    if duration_s > MAX_DURATION_S:  # before any buffer of (cap_factor · duration / dt) samples per chain
+        raise InputError(f"duration_s={duration_s:g} s is more than a day ({MAX_DURATION_S:,.0f} s), the longest "
+                         f"cycle generated (an order's duration_s has the same bound)", where="generate")
     if not (math.isfinite(cap_factor) and cap_factor >= 1.0):
         raise InputError(f"cap_factor={cap_factor!r} must be ≥ 1", where="generate")
     n = max(2, int(round(duration_s / dt)))
