@@ -10,6 +10,7 @@ Errors of the product (:class:`~equicycle.errors.EquicycleError`) end the proces
 from __future__ import annotations
 
 import importlib
+import os
 import pkgutil
 import sys
 
@@ -96,7 +97,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except OSError as exc:  # a file that cannot be read or written: one line, not a traceback
         msg = f"{exc.filename}: {exc.strerror}" if exc.filename and exc.strerror else str(exc)
-        msg += " (check the path and its permissions)"
+        name = exc.filename if isinstance(exc.filename, str) else None
+        if name and os.path.islink(name) and not os.path.exists(name):  # e.g. mkdir on a symlink loop: "File exists"
+            msg = f"{name}: a symbolic link that leads nowhere (a loop of links, or a missing target); give a real folder"
+        else:
+            msg += " (check the path and its permissions)"
         if json_mode:
             emit_json({"ok": False, "error": type(exc).__name__, "message": msg, "file": exc.filename})
         else:
