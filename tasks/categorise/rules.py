@@ -100,8 +100,9 @@ def load_rules(rules: str | Path | Mapping[str, Any] | None) -> dict[str, dict[s
         p = Path(rules)
         where = str(p)
         if not p.is_file():
-            raise InputError(f"rules file {p} does not exist; pass a YAML file following "
-                             "schemas/category_rules.json", where=where)
+            what = "is not a regular file (a FIFO, socket or device)" if p.exists() else "does not exist"
+            raise InputError(f"rules file {p} {what}; pass a YAML file following schemas/category_rules.json",
+                             where=where)
         from equicycle.strictload import ConfigFileError, DuplicateKeyError, load_yaml, read_config_text
 
         try:
