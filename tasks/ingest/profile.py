@@ -22,13 +22,14 @@ from typing import Any, Literal
 
 import jsonschema
 import yaml
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import ConfigDict, Field
 
 from equicycle.errors import ProfileError
+from equicycle.numbers import StrictNumbers
 from schemas import load_json_schema
 
 
-class MdfChannel(BaseModel):
+class MdfChannel(StrictNumbers):
     """MDF decoded-signal channel: a name, or names of which the first found wins; optional group."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -37,7 +38,7 @@ class MdfChannel(BaseModel):
     group: int | str | None = None  # 0-based data group index, or its acquisition / source name
 
 
-class SignalSpec(BaseModel):
+class SignalSpec(StrictNumbers):
     """Where one signal is; only the keys of the profile's format are used (see the JSON Schema)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -75,7 +76,7 @@ class SignalSpec(BaseModel):
     scale: float | None = None
 
 
-class Segmentation(BaseModel):
+class Segmentation(StrictNumbers):
     """How a trace is split into drives and flagged (all SI)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -88,7 +89,7 @@ class Segmentation(BaseModel):
     standstill_mps: float = 0.01              # [m/s] |v| below this is snapped to 0
 
 
-class Limits(BaseModel):
+class Limits(StrictNumbers):
     """What a decoded trace must respect to be stored as is (all SI; ``limits`` in the profile).
 
     File-level: a median sample period outside ``sample_period_s`` (a time column in ms read as
@@ -115,7 +116,7 @@ class Limits(BaseModel):
     on_violation: Literal["quarantine", "flag"] = "quarantine"
 
 
-class SourceProfile(BaseModel):
+class SourceProfile(StrictNumbers):
     """A validated source profile (see ``schemas/source_profile.json``)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -167,9 +168,19 @@ def validate_profile_dict(data: Any, where: str = "<dict>") -> None:
 
 def profile_from_dict(data: dict[str, Any], base_dir: str | Path | None = None, source: str = "<dict>") -> SourceProfile:
     """Validate a profile mapping and build a :class:`SourceProfile`."""
+    from pydantic import ValidationError
+
+    from equicycle.numbers import reject_nonfinite
+
+    reject_nonfinite(data, f"source profile {source}")
     validate_profile_dict(data, source)
     _check_format_keys(data, source)
-    return SourceProfile(**data, base_dir=None if base_dir is None else str(base_dir), source=source)
+    try:
+        return SourceProfile(**data, base_dir=None if base_dir is None else str(base_dir), source=source)
+    except ValidationError as e:
+        problems = [f"{'.'.join(map(str, x['loc']))}: {x['msg']}" for x in e.errors()]
+        raise ProfileError(f"source profile {source} is invalid: " + "; ".join(problems), file=source,
+                           problems=problems) from None
 
 
 def load_profile(path: str | Path | dict[str, Any] | SourceProfile) -> SourceProfile:
@@ -185,15 +196,18 @@ def load_profile(path: str | Path | dict[str, Any] | SourceProfile) -> SourcePro
         raise ProfileError(f"source profile {p} is a folder, not a profile file{hint}; pass --profile with one "
                            f"YAML or JSON file (examples: data/sample/profiles/cmap.yaml)", file=str(p))
     if not p.is_file():
-        raise ProfileError(f"source profile {p} does not exist; pass --profile with a YAML or JSON file "
+        what = "is not a regular file (a FIFO, socket or device)" if p.exists() else "does not exist"
+        raise ProfileError(f"source profile {p} {what}; pass --profile with a YAML or JSON file "
                            f"(examples: data/sample/profiles/)", file=str(p))
-    from equicycle.strictload import DuplicateKeyError, load_yaml, loads_json
+    from equicycle.strictload import ConfigFileError, DuplicateKeyError, load_yaml, loads_json, read_config_text
 
     try:
-        text = p.read_text(encoding="utf-8")
+        text = read_config_text(p)
         data = loads_json(text) if p.suffix.lower() == ".json" else load_yaml(text)
     except DuplicateKeyError as e:
         raise ProfileError(f"source profile {p}: {e}", file=str(p), key=e.key) from None
+    except ConfigFileError as e:
+        raise ProfileError(f"source profile {e}", file=str(p)) from None
     except (OSError, UnicodeDecodeError, yaml.YAMLError, json.JSONDecodeError) as e:
         raise ProfileError(f"source profile {p} cannot be parsed: {e}", file=str(p)) from None
     if not isinstance(data, dict):

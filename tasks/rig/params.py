@@ -22,9 +22,10 @@ import math
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import ConfigDict, Field, ValidationError, model_validator
 
 from equicycle.errors import InputError
+from equicycle.numbers import StrictNumbers
 from equicycle.paths import DATA_DIR
 from tasks.rig.impair import LinkImpairment
 
@@ -32,7 +33,7 @@ RIGS_DIR = DATA_DIR / "rigs"
 DEFAULT_RIG_FILE = RIGS_DIR / "default.yaml"
 
 
-class _Model(BaseModel):
+class _Model(StrictNumbers):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
@@ -133,7 +134,11 @@ class RoadParams(_Model):
 
 
 class LinkParams(_Model):
-    reply_timeout_s: float = Field(0.05, gt=0, description="a reply later than this counts as lost [s]")
+    reply_timeout_s: float = Field(0.05, gt=0, description="a command not answered within this counts as lost [s]")
+    retransmit_s: float | None = Field(None, gt=0, description="a command not yet answered is sent again this "
+                                       "often, so that a datagram lost to a flood is replaced within "
+                                       "reply_timeout_s (null: reply_timeout_s / 4; reply_timeout_s: the first "
+                                       "loss counts) [s]")
     silent_s: float = Field(0.5, gt=0, description="no reply at all for this long: the rig is silent [s]")
     max_rtt_s: float = Field(0.1, gt=0, description="a round trip longer than this is excessive delay [s]")
     max_drops: int = Field(0, ge=0, description="lost replies tolerated (retransmitted) before the run stops")
@@ -248,12 +253,20 @@ def load_rig_params(spec: str | Path | dict | RigParams | None = None) -> RigPar
     if spec is None and not path.is_file():
         return RigParams()
     if not path.is_file():
-        raise InputError(f"rig file {path} does not exist; give a YAML file like data/rigs/default.yaml",
-                         where=str(path))
+        what = "is not a regular file (a FIFO, socket or device)" if path.exists() else "does not exist"
+        raise InputError(f"rig file {path} {what}; give a YAML file like data/rigs/default.yaml", where=str(path))
     import yaml
 
+    from equicycle.strictload import ConfigFileError, DuplicateKeyError, load_yaml, read_config_text
+
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        data = load_yaml(read_config_text(path)) or {}
+    except DuplicateKeyError as exc:
+        raise InputError(f"rig file {path}: {exc}", where=str(path)) from None
+    except (ConfigFileError, UnicodeDecodeError) as exc:
+        raise InputError(f"rig file {path}: {exc}", where=str(path)) from None
+    except OSError as exc:
+        raise InputError(f"rig file {path}: cannot read it: {exc.strerror or exc}", where=str(path)) from None
     except yaml.YAMLError as exc:
         raise InputError(f"rig file {path}: cannot parse YAML: {exc}", where=str(path)) from None
     return rig_params_from_dict(data, where=f"rig file {path}")
