@@ -68,6 +68,7 @@ nav:
   - Reference:
       - CLI: cli.md
       - Bad input: input-checks.md
+      - "Bounds on every input": bad-input.md
       - Benchmarks: benchmarks.md
       - "API: core": api/core.md
       - "API: stages": api/stages.md
