@@ -22,3 +22,12 @@ def test_the_study_runs_every_variant_interleaved():
     assert all(r.drops == 0 for r in out)
     s = stats(np.array([0.1, 0.2, 0.6, 0.3]))
     assert s["spikes"] == 1 and s["max_ms"] == 0.6 and s["packets"] == 4
+
+
+def test_the_packet_is_paper_bs_table_3():
+    """Paper B Table 3: two time_t, two suseconds_t, a long and float data[70] — 320 bytes on 64-bit Linux."""
+    import ctypes
+
+    from tasks.reproduce.echo import PACKET_BYTES
+
+    assert PACKET_BYTES == 320 == 4 * ctypes.sizeof(ctypes.c_long) + ctypes.sizeof(ctypes.c_long) + 70 * 4

@@ -217,14 +217,18 @@ def test_the_order_report_shows_the_runs_on_the_envelope(tmp_path):
     assert "o1-01: 0 samples outside the continuous envelope, 0 beyond the momentary" in html
 
 
-def test_reproduce_rows_and_paper_b_figure(tmp_path):
+def test_reproduce_rows_and_paper_a_figure(tmp_path):
+    """Paper A's envelope (§4.2, Fig. 6) and paper B's vehicle: Table 1's five values apart from §2.1's
+    built-in ρ_air and g, which Table 1 does not print (issue 34)."""
     from tasks.reproduce.rows import Context, paper_a
 
     ctx = Context(tmp_path)
     rows = paper_a(True, ctx)
-    assert [r.verdict for r in rows] == ["pass", "pass", "pass", "holds"] and all(r.quote for r in rows)
+    assert [r.verdict for r in rows] == ["pass", "pass", "pass", "pass", "holds"] and all(r.quote for r in rows)
+    assert [r.paper for r in rows] == ["A", "A", "B", "B", "A"]
     assert rows[0].ours == "1180 / 2200 / 124 / 230 / 1000 / 2100" and rows[1].ours == "248"
-    assert "B-envelope" in ctx.figures and ctx.figures["B-envelope"][0][:4] == b"\x89PNG"
+    assert rows[2].paper_value == "1401, 0.32, 2, 0.01, 0.3" and rows[3].paper_value == "1.202, 9.81"
+    assert "A6" in ctx.figures and ctx.figures["A6"][0][:4] == b"\x89PNG"
 
 
 def test_over_udp_the_server_clips_and_the_client_sees_the_run_leave_the_envelope(p500, p500_runs):

@@ -1,6 +1,8 @@
 """Paper B's link test: a UDP echo at 200 Hz between two processes on loopback.
 
-The client sends a numbered, time-stamped packet every 5 ms (paper B's 200 Hz loop) to an echo
+The client sends a numbered, time-stamped packet of paper B's size (Table 3: two ``time_t``, two
+``suseconds_t``, a ``long`` counter and ``float data[70]``, :data:`PACKET_BYTES` = 320 bytes on 64-bit
+Linux; ours carries the sequence number and send time in its first 16) every 5 ms (paper B's 200 Hz loop) to an echo
 server in its own process and measures each round trip with ``time.perf_counter_ns``. Every
 packet is waited for (up to ``timeout_s``, 100 ms by default); one not back by then is counted a
 drop (it may still arrive later: it is then also counted a reorder, as a reply with another number
@@ -38,6 +40,10 @@ RATE_HZ = 200.0
 #: a round trip above this is a spike (paper B counts them above 0.5 ms) [ms]
 SPIKE_MS = 0.5
 _FMT = struct.Struct("<QQ")  # sequence number, send time [ns]
+#: paper B Table 3's packet: 2 × 8 (time_t) + 2 × 8 (suseconds_t) + 8 (long) + 70 × 4 (float) bytes
+PACKET_BYTES = 4 * 8 + 8 + 70 * 4
+_PAD = bytes(PACKET_BYTES - _FMT.size)
+_RECV = 2048
 _STOP = b"stop"
 
 
@@ -52,14 +58,14 @@ def _server(conn: Any, gc_off: bool, prealloc: bool, slack: bool) -> None:
     s.bind(("127.0.0.1", 0))
     conn.send(s.getsockname()[1])
     conn.close()
-    buf = bytearray(64)
+    buf = bytearray(_RECV)
     view = memoryview(buf)
     while True:
         if prealloc:
             n, addr = s.recvfrom_into(buf)
             data = view[:n]
         else:
-            data, addr = s.recvfrom(64)
+            data, addr = s.recvfrom(_RECV)
             n = len(data)
         if n == 4 and bytes(data[:4]) == _STOP:
             break
@@ -128,7 +134,7 @@ class _Link:
         self.ready()
         s, dest, prealloc = self.sock, self.dest, self.prealloc
         rtt = np.full(n, np.nan)
-        out_buf, in_buf = bytearray(_FMT.size), bytearray(64)
+        out_buf, in_buf = bytearray(PACKET_BYTES), bytearray(_RECV)
         period_ns = int(1e9 / rate_hz)
         was = gc.isenabled()
         if self.gc_off:
@@ -149,14 +155,14 @@ class _Link:
                     _FMT.pack_into(out_buf, 0, seq_out, sent)
                     s.sendto(out_buf, dest)
                 else:
-                    s.sendto(_FMT.pack(seq_out, sent), dest)
+                    s.sendto(_FMT.pack(seq_out, sent) + _PAD, dest)
                 while True:
                     try:
                         if prealloc:
                             s.recv_into(in_buf)
                             seq, t_sent = _FMT.unpack_from(in_buf, 0)
                         else:
-                            seq, t_sent = _FMT.unpack(s.recv(64)[:_FMT.size])
+                            seq, t_sent = _FMT.unpack(s.recv(_RECV)[:_FMT.size])
                     except TimeoutError:
                         self.drops += 1
                         break

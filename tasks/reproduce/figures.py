@@ -1,4 +1,5 @@
-"""The reproduce page's figures (PNG bytes): traces, traction regions shaded, the fuel scatter, histograms."""
+"""The reproduce page's figures (PNG bytes): traces, traction regions shaded, the fuel scatter, round trips, a
+transition probability matrix. Legends sit outside the axes, right of the plot, so that they never cover data."""
 
 from __future__ import annotations
 
@@ -40,9 +41,14 @@ def trace(before: Any, after: Any, title: str, segment: tuple[int, int] | None =
     ax.set_xlabel("time [s]")
     ax.set_ylabel("speed [km/h]")
     ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=8, loc="upper left")
+    _legend_outside(ax)
     ax.grid(alpha=0.3)
     return fig
+
+
+def _legend_outside(ax: Any) -> None:
+    """The legend right of the axes, top-aligned: off the data whatever the trace does."""
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, frameon=False)
 
 
 def traction_regions(cycle: Any, veh: Any, title: str):
@@ -61,7 +67,7 @@ def traction_regions(cycle: Any, veh: Any, title: str):
     ax.set_xlabel("time [s]")
     ax.set_ylabel("speed [km/h]")
     ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=8, loc="upper left")
+    _legend_outside(ax)
     ax.grid(alpha=0.3)
     return fig
 
@@ -112,4 +118,50 @@ def hist(series: list[tuple[np.ndarray, str]]):
     ax.set_ylabel("packets")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
+    return fig
+
+
+def rtt_series(series: list[tuple[np.ndarray, str]]):
+    """The round trip of every packet against its number (paper B Fig. 8), one panel per series."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(series), 1, figsize=(9, 2.2 * len(series)), squeeze=False)
+    for ax, (a, label) in zip(axes[:, 0], series):
+        ax.plot(np.arange(a.size), a, ".", ms=1.5, color="C0")
+        ax.axhline(0.5, color="k", lw=0.7, ls="--")
+        ax.set_yscale("log")
+        ax.set_ylabel("round trip [ms]")
+        ax.set_title(f"{label}: {a.size} packets", fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("packet")
+    fig.tight_layout()
+    return fig
+
+
+def tpm_probabilities(tpm: Any, v_max_kmh: float = 12.0, title: str = ""):
+    """The transition probabilities p_ij of the states up to ``v_max_kmh`` (paper C Fig. 10): row i the state
+    now, column j the next, both ordered by speed and then acceleration; a grid line between speed bins, so
+    each block is the sub-matrix from one speed to another."""
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+
+    n = int(np.searchsorted(np.arange(tpm.n_speed) * tpm.speed_bin_mps * KMH_PER_MPS, v_max_kmh, side="right"))
+    keep = np.arange(n * tpm.n_accel)
+    sub = tpm.to_scipy()[keep][:, keep].toarray().astype(float)
+    rs = np.asarray(tpm.row_sums(), dtype=float)[keep]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p = sub / rs[:, None]
+    used = np.flatnonzero((sub.sum(axis=0) + sub.sum(axis=1)) > 0)
+    p = p[np.ix_(used, used)]
+    p[p == 0] = np.nan
+    fig, ax = plt.subplots(figsize=(6.4, 5.6))
+    mesh = ax.imshow(p, norm=LogNorm(vmin=max(np.nanmin(p), 1e-4), vmax=1.0), cmap="viridis", interpolation="nearest")
+    fig.colorbar(mesh, ax=ax, label="p_ij")
+    bins = tpm.speed_bin_of(keep[used])
+    for k in np.flatnonzero(np.diff(bins)) + 0.5:
+        ax.axhline(k, color="0.8", lw=0.4)
+        ax.axvline(k, color="0.8", lw=0.4)
+    ax.set_xlabel("next state j (speed, then acceleration)")
+    ax.set_ylabel("state i (speed, then acceleration)")
+    ax.set_title(title or f"transition probabilities, states up to {v_max_kmh:g} km/h", fontsize=10)
     return fig

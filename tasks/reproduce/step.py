@@ -37,6 +37,8 @@ class ReproduceResult:
     json: str
     figures: list[str] = field(default_factory=list)
     seconds: float = 0.0
+    #: CPU seconds of the run: this process's and its children's (the link study's lane, the echo servers)
+    cpu_seconds: dict[str, float] = field(default_factory=dict)
     data: dict[str, Any] = field(default_factory=dict)
     tables: dict[str, Any] = field(default_factory=dict)
     notes: dict[str, Any] = field(default_factory=dict)
@@ -49,7 +51,9 @@ class ReproduceResult:
         counts: dict[str, int] = {}
         for r in self.rows:
             counts[r.verdict] = counts.get(r.verdict, 0) + 1
-        return jsonable({"html": self.html, "json": self.json, "seconds": self.seconds, "n_rows": len(self.rows),
+        n_tight = sum(r.kind == "tight" for r in self.rows)
+        return jsonable({"html": self.html, "json": self.json, "seconds": self.seconds, "cpu_seconds": self.cpu_seconds,
+                         "n_rows": len(self.rows), "tight": {"rows": n_tight, "pass": n_tight - len(self.tight_failures)},
                          "verdicts": counts, "tight_failures": [r.to_dict() for r in self.tight_failures],
                          "rows": [r.to_dict() for r in self.rows], "tables": self.tables, "data": self.data,
                          "figures": self.figures, "notes": self.notes})
@@ -61,6 +65,25 @@ def _load() -> str:
         return f"load average {la[0]:.2f} / {la[1]:.2f} / {la[2]:.2f} on {os.cpu_count()} cores"
     except OSError:
         return "load average unknown"
+
+
+#: the CPU budgets of issue 34's acceptance [s]: --quick and the full run
+CPU_BUDGET_S = {"quick": 60.0, "full": 300.0}
+
+
+def _cpu_now() -> tuple[float, float]:
+    """(this process's, its waited-for children's) user + system CPU seconds so far."""
+    import resource
+
+    me, ch = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime, ch.ru_utime + ch.ru_stime
+
+
+def _cpu_since(start: tuple[float, float], quick: bool) -> dict[str, float]:
+    now = _cpu_now()
+    me, ch = now[0] - start[0], now[1] - start[1]
+    return {"this_process": round(me, 2), "children": round(ch, 2), "total": round(me + ch, 2),
+            "budget": CPU_BUDGET_S["quick" if quick else "full"]}
 
 
 def _lane_main(conn: Any, fn: Callable[..., Any], args: tuple[Any, ...]) -> None:
@@ -115,6 +138,7 @@ def reproduce(out_dir: str | Path, quick: bool = False,
     import time
 
     t0 = time.perf_counter()
+    cpu0 = _cpu_now()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if (out / "data").exists():
@@ -165,74 +189,97 @@ def reproduce(out_dir: str | Path, quick: bool = False,
     ctx.notes["load"] = {"start": load_start, "end": _load()}
     ctx.notes["section_seconds"] = section_seconds
     res = ReproduceResult(rows, str(out / "reproduce.html"), str(out / "reproduce.json"), files,
-                          time.perf_counter() - t0, data=ctx.data.files,
+                          time.perf_counter() - t0, cpu_seconds=_cpu_since(cpu0, quick), data=ctx.data.files,
                           tables={k: v[0] for k, v in ctx.tables.items()}, notes=ctx.notes)
     Path(res.json).write_text(json.dumps(res.to_dict(), indent=2) + "\n")
     Path(res.html).write_text(_page(sections, ctx, quick, res))
     return res
 
 
-_CSS = ("body{font-family:sans-serif;max-width:1300px;margin:2em auto;color:#222} td,th{border:1px solid #ccc;"
-        "padding:3px 7px;vertical-align:top;font-size:0.85em} table{border-collapse:collapse;margin:0.6em 0}"
+_CSS = ("body{font-family:sans-serif;max-width:1300px;margin:2em auto;padding:0 2em;color:#222} td,th{border:1px "
+        "solid #ccc;padding:3px 7px;vertical-align:top;font-size:0.85em} table{border-collapse:collapse;margin:0.6em 0}"
         " .pass,.holds{color:#176d2c;font-weight:bold} .fails,.does{color:#b3261e;font-weight:bold}"
         " .differs{color:#8a5a00;font-weight:bold} .measured{color:#2a4d8f}"
-        " td.quote{font-style:italic;max-width:22em} figure{margin:1em 0} figcaption{font-size:0.85em;color:#555}")
+        " td.quote{font-style:italic;max-width:22em} td.ref{font-style:normal;color:#555}"
+        " figure{margin:1em 0} figcaption{font-size:0.85em;color:#555}")
 # a wide table scrolls in its own box, long tokens wrap: the page never grows wider than the screen
 # (tests/test_report_browser.py checks it in Chromium at 1280 px)
 _CSS += " table{display:block;max-width:100%;overflow-x:auto} td{overflow-wrap:break-word} img{max-width:100%;height:auto}"
+KEYS = ("item", "quantity", "paper_value", "quote", "ours", "tolerance", "kind", "verdict", "why", "files")
 
 
 def _cell(v: Any) -> str:
     return f"{v:.6g}" if isinstance(v, float) else ("—" if v is None else str(v))
 
 
-def _page(sections: list[tuple[str, list[Row]]], ctx: Context, quick: bool, res: ReproduceResult) -> str:
+def _summary(quick: bool, res: ReproduceResult) -> str:
     e = html.escape
     n_tight = sum(r.kind == "tight" for r in res.rows)
     counts = res.to_dict()["verdicts"]
+    cpu = res.cpu_seconds
+    return (f"<p>{len(res.rows)} rows{' (--quick: smaller runs)' if quick else ''}, {res.seconds:.0f} s wall, "
+            f"{cpu.get('total', 0):.0f} s CPU (budget {cpu.get('budget', 0):.0f} s; "
+            f"{e(res.notes['load']['start'])} at the start, {e(res.notes['load']['end'])} at the end). "
+            f"Tight rows (the paper's own data, vehicle and definition; within half a unit of the paper's last "
+            f"printed digit): <b>{n_tight - len(res.tight_failures)} of {n_tight} pass</b>"
+            + (", failing: " + e("; ".join(f"{r.item} {r.quantity}" for r in res.tight_failures))
+               if res.tight_failures else "") +
+            ". Verdicts: " + e(", ".join(f"{k} {v}" for k, v in sorted(counts.items()))) +
+            ". Each row names its place in the dissertation and quotes the sentence or table cell it stands beside "
+            "(place: \"words\"); a quotation is printed once, later rows refer back to it (q1, q2, …).</p>")
+
+
+def _row_html(r: Row, quotes: dict[str, int]) -> str:
+    """One row; a quotation already on the page is a link back to it."""
+    e = html.escape
+    d = r.to_dict()
+    cells = []
+    for k in KEYS:
+        v = d[k]
+        if k == "files":
+            cells.append("<td>" + " ".join(f"<a href='{e(f)}'>{e(Path(f).suffix[1:] or f)}</a>" for f in v) + "</td>")
+        elif k == "quote" and v in quotes:
+            cells.append(f"<td class='quote ref'><a href='#q{quotes[v]}'>as q{quotes[v]} above</a></td>")
+        elif k == "quote":
+            quotes[v] = len(quotes) + 1
+            cells.append(f"<td class='quote' id='q{quotes[v]}'>q{quotes[v]}: {e(_cell(v))}</td>")
+        else:
+            cls = f" class='{e(str(v).split()[0])}'" if k == "verdict" else ""
+            cells.append(f"<td{cls}>{e(_cell(v))}</td>")
+    return f"<tr>{''.join(cells)}</tr>"
+
+
+def _section_extras(title: str, ctx: Context) -> list[str]:
+    """The section's tables, own HTML and figures (a paper's section: those whose caption names the paper)."""
+    e = html.escape
+    letter = title.split()[1]
+    parts = []
+    for tab, caption in ctx.tables.values():
+        if letter != "the" and caption.startswith(f"Paper {letter}") and tab:
+            cols = list(tab[0])
+            parts.append(f"<p><b>{e(caption)}</b></p><table><tr>{''.join(f'<th>{e(c)}</th>' for c in cols)}</tr>")
+            parts += ["<tr>" + "".join(f"<td>{e(_cell(r[c]))}</td>" for c in cols) + "</tr>" for r in tab]
+            parts.append("</table>")
+    if title in ctx.section_html:
+        parts.append(ctx.section_html[title])
+    for name, (png, caption) in ctx.figures.items():
+        if letter != "the" and caption.startswith(f"Paper {letter}"):
+            parts.append(f"<figure><img alt='{e(name)}' src='data:image/png;base64,"
+                         f"{base64.b64encode(png).decode()}'/><figcaption>{e(caption)}</figcaption></figure>")
+    return parts
+
+
+def _page(sections: list[tuple[str, list[Row]]], ctx: Context, quick: bool, res: ReproduceResult) -> str:
+    e = html.escape
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>equicycle reproduce</title><style>{_CSS}"
-             "</style></head><body><h1>The dissertation, reproduced</h1>",
-             f"<p>{len(res.rows)} rows{' (--quick: smaller runs)' if quick else ''}, {res.seconds:.0f} s "
-             f"({e(res.notes['load']['start'])} at the start, {e(res.notes['load']['end'])} at the end). "
-             f"Tight rows (the paper's own data, vehicle and definition; within half a unit of the paper's last "
-             f"printed digit): <b>{n_tight - len(res.tight_failures)} of {n_tight} pass</b>"
-             + (", failing: " + e("; ".join(f"{r.item} {r.quantity}" for r in res.tight_failures))
-                if res.tight_failures else "") +
-             ". Verdicts: " + e(", ".join(f"{k} {v}" for k, v in sorted(counts.items()))) +
-             ". Each row names its place in the dissertation and its source: the paper's wording in double quotes, "
-             "or where the number is restated (the dissertation is not on this machine).</p>",
+             "</style></head><body><h1>The dissertation, reproduced</h1>", _summary(quick, res),
              "<p>Data: " + " ".join(f"<a href='{e(f)}'>{e(f)}</a>" for d in res.data.values() for f in d["files"])
              + "</p>"]
-    keys = ("item", "quantity", "paper_value", "quote", "ours", "tolerance", "kind", "verdict", "why", "files")
+    quotes: dict[str, int] = {}
     for title, rows in sections:
-        letter = title.split()[1]
-        parts.append(f"<h2>{e(title)}</h2><table><tr>{''.join(f'<th>{k}</th>' for k in keys)}</tr>")
-        for r in rows:
-            d = r.to_dict()
-            cells = []
-            for k in keys:
-                v = d[k]
-                if k == "files":
-                    cells.append("<td>" + " ".join(f"<a href='{e(f)}'>{e(Path(f).suffix[1:] or f)}</a>"
-                                                   for f in v) + "</td>")
-                    continue
-                cls = f" class='{e(str(v).split()[0])}'" if k == "verdict" else (" class='quote'" if k == "quote"
-                                                                                  else "")
-                cells.append(f"<td{cls}>{e(_cell(v))}</td>")
-            parts.append(f"<tr>{''.join(cells)}</tr>")
+        parts.append(f"<h2>{e(title)}</h2><table><tr>{''.join(f'<th>{k}</th>' for k in KEYS)}</tr>")
+        parts += [_row_html(r, quotes) for r in rows]
         parts.append("</table>")
-        for tab, caption in ctx.tables.values():
-            if letter != "the" and caption.startswith(f"Paper {letter}") and tab:
-                cols = list(tab[0])
-                parts.append(f"<p><b>{e(caption)}</b></p><table><tr>{''.join(f'<th>{e(c)}</th>' for c in cols)}</tr>")
-                for r in tab:
-                    parts.append("<tr>" + "".join(f"<td>{e(_cell(r[c]))}</td>" for c in cols) + "</tr>")
-                parts.append("</table>")
-        if title in ctx.section_html:
-            parts.append(ctx.section_html[title])
-        for name, (png, caption) in ctx.figures.items():
-            if letter != "the" and caption.startswith(f"Paper {letter}"):
-                parts.append(f"<figure><img alt='{e(name)}' src='data:image/png;base64,"
-                             f"{base64.b64encode(png).decode()}'/><figcaption>{e(caption)}</figcaption></figure>")
+        parts += _section_extras(title, ctx)
     parts.append("</body></html>\n")
     return "".join(parts)

@@ -1,84 +1,96 @@
-"""``equicycle reproduce``'s rows and figure for the laboratory's hub-dyno envelope (papers A and B).
+"""``equicycle reproduce``'s rows and figure for the laboratory's hub-dyno envelope (paper A §4.2, Fig. 6).
 
 :func:`paper_dyno_rows` is called by :func:`tasks.reproduce.rows.paper_a` (a small hook): the
-envelope in the default rig file against paper B's quoted values, paper B's vehicle (the
-``passat-2009`` preset) against METHOD §1's table, and paper B's figure — the envelope with the
-road load of a typical car and operating points (here: the road-load demand of NEDC, FTP-75 and
-WLTC 3b for ``passat-2009``; in the full run also NEDC driven on the simulated rig).
+envelope in the default rig file against paper A's printed values (§4.2 and the caption of its Fig. 6),
+paper B's vehicle (the ``passat-2009`` preset) against paper B's Table 1 and its built-in ρ_air and g
+(§2.1), and paper A's Fig. 6 — the envelope with the road load of a typical car and operating points
+(here: the road-load demand of NEDC, FTP-75 and WLTC 3b for ``passat-2009``; in the full run also NEDC
+driven on the simulated rig).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-#: paper B's envelope per axle, as quoted (0–1000 rpm torque, 1000–2100 rpm power; 4WD 248 kW)
-PAPER_B = {"continuous_torque_nm": 1180.0, "momentary_torque_nm": 2200.0, "continuous_power_kw": 124.0,
+#: paper A's envelope per axle (§4.2, Fig. 6: 0–1000 rpm torque, 1000–2100 rpm power; 4WD 248 kW)
+PAPER_A = {"continuous_torque_nm": 1180.0, "momentary_torque_nm": 2200.0, "continuous_power_kw": 124.0,
            "momentary_power_kw": 230.0, "base_rpm": 1000.0, "max_rpm": 2100.0}
-#: paper B's vehicle (VW Passat Ecofuel DSG), METHOD §1's table
-PAPER_B_VEHICLE = {"mass_kg": 1401.0, "cd": 0.32, "frontal_area_m2": 2.0, "cr": 0.01, "rho_air_kgpm3": 1.202,
-                   "g_mps2": 9.81, "wheel_radius_m": 0.30}
-
-
-#: paper B, verbatim (as quoted in issue 29)
-QUOTE = ("In the speed range 0-1000 rpm the dynamometer can deliver 1180 Nm of continuous torque and up to 2200 Nm "
-         "momentarily per axle. In the speed range 1000 - 2100 rpm the power is the limiting factor. The continuous "
-         "power is 124 kW and up to 230 kW momentarily can be exerted per axle.")
+PAPER_B = PAPER_A  # the name before issue 34 (the envelope is paper A's)
+#: paper B's vehicle (VW Passat Ecofuel DSG): its Table 1 (m_v, c_d, A_f, c_r, r_w)
+PAPER_B_TABLE1 = {"mass_kg": 1401.0, "cd": 0.32, "frontal_area_m2": 2.0, "cr": 0.01, "wheel_radius_m": 0.30}
+#: paper B §2.1's built-in parameters of the dyno's road-force model (ρ_air, g)
+PAPER_B_BUILT_IN = {"rho_air_kgpm3": 1.202, "g_mps2": 9.81}
+PAPER_B_VEHICLE = {**PAPER_B_TABLE1, **PAPER_B_BUILT_IN}
 
 
 def paper_dyno_rows(quick: bool, ctx: Any) -> list[Any]:
-    """The rows; the figure goes into ``ctx.figures["B-envelope"]``."""
-    from tasks.cycles import library_cycle
-    from tasks.reproduce.rows import RESTATED_METHOD, Row
-    from tasks.rig.envelope import Envelope, check_cycle
-    from tasks.rig.envelope_plot import envelope_png
+    """The rows; the figure goes into ``ctx.figures["A6"]``."""
     from tasks.rig.params import load_rig_params
     from tasks.vehicle import load_vehicle
 
     params = load_rig_params()  # data/rigs/default.yaml
-    d = params.dyno
-    ours = {k: getattr(d, k) for k in PAPER_B}
-    rows = [Row("B", "§ the laboratory's dynamometers", "per axle: T cont / mom [N m] to base rpm; P cont / mom [kW] "
-                "to max rpm; base / max rpm", " / ".join(f"{PAPER_B[k]:g}" for k in PAPER_B), QUOTE,
-                " / ".join(f"{ours[k]:g}" for k in PAPER_B), "= (exact)", "tight",
-                "the default rig file's dyno section; the simulated rig clips the axle torque at it; momentary may "
-                f"last {d.momentary_max_s:g} s in a row (an assumption: paper B gives no duration)",
-                "pass" if ours == PAPER_B else "fails"),
-            Row("B", "§ the laboratory's dynamometers", "4WD continuous power [kW]", "248", RESTATED_METHOD.format("§9")
-                + " and issue 29 (248 kW continuous for four-wheel drive)",
-                f"{Envelope(params.with_(dyno={'driven_axles': 2}).dyno).describe()['continuous_total_kw']:g}",
-                "= (exact)", "tight", "dyno.driven_axles: 2 (both axles on hub dynos)",
-                "pass" if Envelope(params.with_(dyno={"driven_axles": 2}).dyno).describe()["continuous_total_kw"] == 248
-                else "fails")]
     veh = load_vehicle("passat-2009")
-    got = {k: getattr(veh, k) for k in PAPER_B_VEHICLE}
-    rows.append(Row("B", "Table 1 (passat-2009)", "m, c_d, A_f, c_r, ρ_a, g, r_w",
-                    ", ".join(f"{v:g}" for v in PAPER_B_VEHICLE.values()), RESTATED_METHOD.format("§1"),
-                    ", ".join(f"{v:g}" for v in got.values()), "= (exact)", "tight",
-                    "the passat-2009 preset (VW Passat Ecofuel DSG, 110 kW)", "pass" if got == PAPER_B_VEHICLE else "fails"))
+    return _envelope_rows(params) + _vehicle_rows(veh) + [_figure(quick, ctx, veh, params)]
+
+
+def _envelope_rows(params: Any) -> list[Any]:
+    from tasks.reproduce import quotes as Q
+    from tasks.reproduce.rows import Row
+    from tasks.rig.envelope import Envelope
+
+    d = params.dyno
+    ours = {k: getattr(d, k) for k in PAPER_A}
+    total = Envelope(params.with_(dyno={"driven_axles": 2}).dyno).describe()["continuous_total_kw"]
+    return [Row("A", "§4.2, Fig. 6 the laboratory's dynamometers", "per axle: T cont / mom [N m] to base rpm; P cont "
+                "/ mom [kW] to max rpm; base / max rpm", " / ".join(f"{PAPER_A[k]:g}" for k in PAPER_A),
+                str(Q.A_ENVELOPE), " / ".join(f"{ours[k]:g}" for k in PAPER_A), "= (exact)", "tight",
+                "the default rig file's dyno section; the simulated rig clips the axle torque at it; momentary may "
+                f"last {d.momentary_max_s:g} s in a row (an assumption: paper A gives no duration)",
+                "pass" if ours == PAPER_A else "fails"),
+            Row("A", "§4.2 the laboratory's dynamometers", "4WD continuous power [kW]", "248", str(Q.A_4WD),
+                f"{total:g}", "= (exact)", "tight", "dyno.driven_axles: 2 (both axles on hub dynos)",
+                "pass" if total == 248 else "fails")]
+
+
+def _vehicle_rows(veh: Any) -> list[Any]:
+    from tasks.reproduce import quotes as Q
+    from tasks.reproduce.rows import exact_row
+
+    why = "the passat-2009 preset (VW Passat Ecofuel DSG, 110 kW)"
+    return [exact_row("B", "Table 1 (passat-2009)", "m_v, c_d, A_f, c_r, r_w", PAPER_B_TABLE1,
+                      {k: getattr(veh, k) for k in PAPER_B_TABLE1}, Q.B_TABLE1, why),
+            exact_row("B", "§2.1 built-in parameters (passat-2009)", "ρ_air, g", PAPER_B_BUILT_IN,
+                      {k: getattr(veh, k) for k in PAPER_B_BUILT_IN}, Q.B_BUILT_IN,
+                      why + "; not in Table 1: the dyno's own constants")]
+
+
+def _figure(quick: bool, ctx: Any, veh: Any, params: Any) -> Any:
+    """Paper A's Fig. 6 with three cycles' road-load demand (the full run: also NEDC on the simulated rig)."""
+    from tasks.cycles import library_cycle
+    from tasks.reproduce import quotes as Q
+    from tasks.reproduce.rows import Row
+    from tasks.rig.envelope import check_cycle
+    from tasks.rig.envelope_plot import envelope_png
+
     cycles = [library_cycle(c) for c in ("nedc", "ftp75", "wltc-3b")]
     checks = [check_cycle(c, veh, params) for c in cycles]
     fits = all(c.fits_continuous for c in checks)
-    rows.append(Row("B", "the envelope figure", "NEDC / FTP-75 / WLTC 3b with passat-2009: peak axle torque [N m] / "
-                    "power [kW] (road load)", "inside the continuous envelope",
-                    "the figure draws the envelope with the road-load power of a typical car and the operating points "
-                    "of three drivers (issue 29's summary of paper B's figure)",
-                    "; ".join(f"{c.cycle} {c.peaks['peak_axle_torque_nm']:.0f} / {c.peaks['peak_axle_power_kw']:.1f}"
-                              for c in checks), "inside the continuous envelope", "qualitative",
-                    "paper B draws three drivers' operating points; here the three cycles' road-load demand"
-                    + ("" if quick else " and NEDC driven on the simulated rig"),
-                    "holds" if fits else "does not hold"))
     runs = []
     if not quick:
         from tasks.rig.runner import run_on_rig
 
         runs.append(run_on_rig(cycles[0], veh, rig_params=params))
     png = envelope_png(veh, params, runs=runs, cycles=cycles,
-                       title="hub-dyno envelope per axle with passat-2009 (paper B's figure)")
-    ctx.figures["B-envelope"] = (png, "Paper B's envelope figure: the hub dyno's continuous and momentary envelope "
-                                      "per axle, the steady road load of passat-2009, the road-load demand of NEDC, "
-                                      "FTP-75 and WLTC 3b" + ("" if quick else " and NEDC's operating points on the "
-                                                                              "simulated rig") + ".")
-    return rows
+                       title="hub-dyno envelope per axle with passat-2009 (paper A Fig. 6)")
+    ctx.figures["A6"] = (png, "Paper A Fig. 6: the hub dyno's continuous and momentary envelope per axle, the steady "
+                              "road load of passat-2009, the road-load demand of NEDC, FTP-75 and WLTC 3b"
+                              + ("" if quick else " and NEDC's operating points on the simulated rig") + ".")
+    return Row("A", "§4.2, Fig. 6", "NEDC / FTP-75 / WLTC 3b with passat-2009: peak axle torque [N m] / power [kW] "
+               "(road load)", "inside the continuous envelope", str(Q.A_FIG6),
+               "; ".join(f"{c.cycle} {c.peaks['peak_axle_torque_nm']:.0f} / {c.peaks['peak_axle_power_kw']:.1f}"
+                         for c in checks), "inside the continuous envelope", "qualitative",
+               "paper A draws three drivers' operating points on a simulated highway; here the three cycles' road-load "
+               "demand" + ("" if quick else " and NEDC driven on the simulated rig"), "holds" if fits else "does not hold")
 
 
-__all__ = ["PAPER_B", "PAPER_B_VEHICLE", "QUOTE", "paper_dyno_rows"]
+__all__ = ["PAPER_A", "PAPER_B", "PAPER_B_BUILT_IN", "PAPER_B_TABLE1", "PAPER_B_VEHICLE", "paper_dyno_rows"]

@@ -263,10 +263,24 @@ class FuelStudyResult:
     dropped: list[dict[str, Any]] = field(default_factory=list)
 
 
+def _regressor_trace(cycle: Cycle, run: Any, regressors: str) -> tuple[FloatArray, float]:
+    """The speed trace whose MTF is regressed: the reference cycle, or (``driven``, as paper C §4.1: "the
+    resulting speed profiles") the rig's driven trace taken at 1 Hz."""
+    if regressors == "reference":
+        return cycle.speed_mps, cycle.dt_s
+    if regressors != "driven":
+        raise InputError(f"fuel study: regressors must be 'reference' or 'driven', not {regressors!r}")
+    k = max(1, int(round(1.0 / run.dt_s)))
+    return np.asarray(run.speed_mps, dtype=float)[::k], run.dt_s * k
+
+
 def fuel_study(cycles: Sequence[Cycle], vehicle: Vehicle | str | None = None,
                rig_params: RigParams | dict | str | None = None, seed: int = 0, out_dir: str | Path | None = None,
-               on_progress: Callable[[int, int], None] | None = None) -> FuelStudyResult:
+               on_progress: Callable[[int, int], None] | None = None, regressors: str = "reference") -> FuelStudyResult:
     """Run every cycle on the simulated rig and regress fuel on the MTF components and total.
+
+    ``regressors``: ``reference`` (the MTF of each reference cycle) or ``driven`` (of the driven trace at
+    1 Hz, as paper C §4.1 does); each row keeps the reference cycle's total MTF as ``mtf_total_ref_n``.
 
     Returns r² and MAPE (validation half) for both regressor sets, n_fit, n_validate, the
     per-cycle rows and the dropped runs; with ``out_dir`` also the scatter plot
@@ -283,8 +297,9 @@ def fuel_study(cycles: Sequence[Cycle], vehicle: Vehicle | str | None = None,
             dropped.append({"cycle": c.name, "reason": why})
         else:
             fuel_moving, dist = fuel_per_distance_moving(run)
-            m = mtf(veh, c.speed_mps, c.dt_s)
+            m = mtf(veh, *_regressor_trace(c, run, regressors))
             rows.append({"cycle": c.name, "distance_m": dist, "fuel_g": met["fuel_g"], "fuel_moving_g": fuel_moving,
+                         "mtf_total_ref_n": float(mtf(veh, c.speed_mps, c.dt_s)["mtf_total_n"]),
                          "fuel_g_per_km": fuel_moving / dist * 1e3, "fuel_l_per_100km": met["fuel_l_per_100km"],
                          **{k: float(m[k]) for k in (*COMPONENTS, "mtf_total_n")},
                          "rmsse_kmh": met["j2951"]["rmsse_kmh"]})
@@ -301,6 +316,7 @@ def fuel_study(cycles: Sequence[Cycle], vehicle: Vehicle | str | None = None,
                                    "n_validate", "r2_fit_components", "r2_fit_total", "coef_components",
                                    "coef_total")}
     summary.update({"n_cycles": len(cycles), "n_used": len(rows), "n_dropped": len(dropped), "seed": seed,
+                    "regressors": regressors,
                     "vehicle": veh.name, "plot": None, "rows_csv": None})
     if out_dir is not None:
         out = Path(out_dir)
