@@ -51,8 +51,8 @@ def test_every_row_has_a_place_a_source_and_an_honest_verdict(run):
     # a tight failure is on the page and in the exit code
     assert (code == 3) == bool(doc["tight_failures"])
     rows = _rows(doc)
-    assert rows[("§6 NEDC-1220", "α [m²/s²]")]["verdict"] == "pass"
-    assert rows[("P1 (Fig. 2)", "free variables")]["ours"] == 870
+    assert rows[("§6.1 NEDC-1220", "α [m²/s²]")]["verdict"] == "pass"
+    assert rows[("§6.1 P1 (Fig. 2)", "free variables")]["ours"] == 870
     p = rows[("§6.3 NEDC-1220 power", "P_max [kW]")]
     assert p["paper_value"] == "41.8" and "41.8 kW" in p["quote"] and p["verdict"] == "pass"
     e = rows[("§6.3 NEDC-1220 power", "E_recup [MJ]")]
@@ -84,6 +84,65 @@ def test_table4_is_seven_by_seven_with_the_papers_values(run):
     assert "(paper 11.01)" in t[0]["NEDC"] and "(paper 3.77)" in t[0]["CDC short"]
     short_km = float(t[0]["CDC short"].split()[0])
     assert 0 < short_km <= 14.0
+    # every one of the 49 cells has the paper's beside ours, in the paper's column order (issue 34)
+    assert list(t[0])[1:] == ["NEDC", "EqDC mixed", "CDC mixed", "EqDC urban", "CDC urban", "EqDC short", "CDC short"]
+    assert all("(paper " in r[c] for r in t for c in list(r)[1:])
+    assert "(paper 10.52)" in t[0]["EqDC mixed"] and "(paper 183,173,210)" in t[6]["CDC mixed"]
+    assert "(paper 27)" in t[5]["NEDC"]
+
+
+@pytest.mark.slow
+def test_the_issue_34_corrections_are_on_the_page(run):
+    """Idle at the paper's "27"; the envelope is paper A's; paper B's Table 1 without ρ_a and g; the paper's
+    residual triples; Figs. 1 and 2 in the paper's order; stalled three-step traces not called EqDC."""
+    out, _, doc, _ = run
+    rows = _rows(doc)
+    idle = rows[("Table 4 NEDC", "Idle [%]")]
+    assert idle["paper_value"] == "27" and idle["tolerance"] == "±0.5" and idle["verdict"] == "pass"
+    assert rows[("§4.2 the laboratory's dynamometers", "4WD continuous power [kW]")]["paper"] == "A"
+    assert rows[("Table 1 (passat-2009)", "m_v, c_d, A_f, c_r, r_w")]["paper_value"] == "1401, 0.32, 2, 0.01, 0.3"
+    triples = {"§6.2 P2 (Fig. 3) ftp75 → nedc-1220": "3.5e-05, 2.8e-05, 0.0054",
+               "§6.2 P2 (Fig. 4) nedc-1220 → ftp75": "0.00016, 0.00013, 0.00028",
+               "§6.2 Fig. 5 → NEDC": "0.00022, 0.01, 0.009"}
+    for item, pv in triples.items():
+        assert rows[(item, "|residual| α, β, γ [%]")]["paper_value"] == pv
+    far = [r for r in doc["rows"] if r["item"].startswith("§5.4 three-step on FTP-75")][0]
+    assert "replaced" not in far["paper_value"] and "Problems P1 and P2 are the same" in far["quote"]
+    page = (out / "reproduce.html").read_text()
+    assert "a urban" not in page and "an urban candidate" in page
+    assert page.index("Paper C Fig. 1: a real-world drive") < page.index("Paper C Fig. 2: NEDC")
+    assert [page.index(f"alt='D{i}'") for i in (2, 3, 4, 5, 6)] == sorted(page.index(f"alt='D{i}'") for i in (2, 3, 4, 5,
+                                                                                                            6))
+    cols = list(doc["tables"]["Table 4b"][0])[1:]
+    for cat in ("mixed", "urban", "short"):
+        col = [c for c in cols if c.endswith(f"({cat})")][0]
+        missed = rows[(f"§5.4 three-step (paper's) on CDC {cat}", "|residual| α, β, γ [%]")]["verdict"] == "fails"
+        if missed:  # a stalled trace is named by its F̄_m, never "EqDC"
+            assert col.startswith("three-step (stalled), F̄_m = ") and "EqDC" not in col
+
+
+@pytest.mark.slow
+def test_the_tight_count_follows_from_the_rows_and_cpu_is_reported(run):
+    out, _, doc, _ = run
+    tight_rows = [r for r in doc["rows"] if r["kind"] == "tight"]
+    n_pass = sum(r["verdict"] == "pass" for r in tight_rows)
+    assert doc["tight"] == {"rows": len(tight_rows), "pass": n_pass}
+    assert f"{n_pass} of {len(tight_rows)} pass" in (out / "reproduce.html").read_text()
+    cpu = doc["cpu_seconds"]
+    assert cpu["total"] == pytest.approx(cpu["this_process"] + cpu["children"], abs=0.02) and cpu["budget"] == 60.0
+    assert cpu["this_process"] > 0
+
+
+@pytest.mark.slow
+def test_a_quotation_is_printed_once_and_referred_back_to(run):
+    out, _, doc, _ = run
+    page = (out / "reproduce.html").read_text()
+    ids = re.findall(r"<td class='quote' id='q(\d+)'>", page)
+    assert ids == [str(i) for i in range(1, len(ids) + 1)]
+    distinct = {r["quote"] for r in doc["rows"]}
+    assert len(ids) == len(distinct) < len(doc["rows"])
+    for ref in set(re.findall(r"href='#q(\d+)'", page)):
+        assert ref in ids
 
 
 def _measure(v, dt=1.0):

@@ -68,7 +68,7 @@ def paper_c(quick: bool, ctx: Context) -> list[Row]:
     _figs_11_14(ctx, done)
     rows += _table4(ctx, veh, nedc, done)
     rows += _fuel(quick, ctx, veh)
-    rows += _three_step_far(veh, targets)
+    rows += _three_step_far(veh, targets, ctx.notes.get("p2_ftp75_to_nedc"))
     return rows
 
 
@@ -190,9 +190,6 @@ def _category(quick: bool, ctx: Context, cat: str, veh: Any, nedc: Any, targets:
     three = transform(cand, targets, veh, method="three-step")
     e3 = Cycle(f"{cat} three-step", three.cycle.speed_mps, 1.0)
     f_3 = ctx.data.add(f"eqdc-{cat}-three-step", e3, f"paper C {cat} equivalent (paper C §5.4 three-step)")
-    shape = transform(cand, targets, veh, method="three-step-shape")
-    f_s = ctx.data.add(f"eqdc-{cat}-three-step-shape", Cycle(f"EqDC {cat} (three-step-shape)", shape.cycle.speed_mps,
-                                                               1.0), f"{cat} equivalent (ours: three-step-shape)")
     t_c, t_e, t_3 = (_t4(c, veh) for c in (cand, e, e3))
     stalled = three.solver_status != "converged" or bool(three.extra.get("stalls"))
     label3 = f"three-step (stalled), F̄_m = {t_3['mtf'][2]:.0f} J/m" if stalled else "EqDC (three-step)"
@@ -201,7 +198,12 @@ def _category(quick: bool, ctx: Context, cat: str, veh: Any, nedc: Any, targets:
     rows.append(residual_row("C", f"§6 EqDC {cat} (NLP)", eq, paper_pct, quote, f_e,
                              why="paper D's NLP on the same candidate, against paper C's EqDC residuals"))
     rows += _three_step_rows(cat, veh, cand, three, paper_pct, quote, f_3)
-    rows.append(_shape_row(cat, veh, cand, shape, f_s))
+    if not quick:  # ours, not the paper's: the full run only (it keeps --quick inside its CPU budget)
+        shape = transform(cand, targets, veh, method="three-step-shape")
+        f_s = ctx.data.add(f"eqdc-{cat}-three-step-shape", Cycle(f"EqDC {cat} (three-step-shape)",
+                                                                 shape.cycle.speed_mps, 1.0),
+                           f"{cat} equivalent (ours: three-step-shape)")
+        rows.append(_shape_row(cat, veh, cand, shape, f_s))
     rows += [_longer_row(cat, t_c, t_e, targets, f_e), _idle_row(cat, t_c, t_e, t_3, f_e)]
     info = {"cat": cat, "cand": cand, "e": e, "e3": e3, "label3": label3, "stalled": stalled, "t4": (t_c, t_e, t_3)}
     return rows, info
@@ -445,13 +447,15 @@ def _fuel_figures(ctx: Context, study: Any) -> None:
                              "measured, from the MTF components and from the total MTF (validation half).")
 
 
-def _three_step_far(veh: Any, targets: dict[str, float]) -> list[Row]:
-    """The three-step method on FTP-75 → NEDC, beside paper D's NLP on the same problem P2."""
+def _three_step_far(veh: Any, targets: dict[str, float], nlp: Any = None) -> list[Row]:
+    """The three-step method on FTP-75 → NEDC, beside paper D's NLP on the same problem P2 (``nlp``: paper D's
+    section's result, else solved here)."""
     from tasks.cycles import library_cycle
     from tasks.transform import transform
 
     ftp = library_cycle("ftp75")
-    res, nlp = transform(ftp, targets, veh, method="three-step"), transform(ftp, targets, veh)
+    res = transform(ftp, targets, veh, method="three-step")
+    nlp = nlp if nlp is not None else transform(ftp, targets, veh)
     worst, worst_nlp = (max(abs(float(d)) for d in r.rel_dev.values()) * 100 for r in (res, nlp))
     return [Row("C", "§5.4 three-step on FTP-75 → NEDC (paper D's P2)", "max |residual| [%]: three-step / NLP",
                 "— (no three-step result in the papers)", Q.D_P1_P2_SAME.plus("paper D solves this P2 with its NLP "

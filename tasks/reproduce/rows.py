@@ -126,6 +126,37 @@ def exact_row(paper: str, item: str, quantity: str, printed: dict[str, float], o
                "pass" if same else "fails", files or [])
 
 
+def _fleet(tmp: Path) -> tuple[Any, Any]:
+    """A warehouse with the shipped sample fleet, its statistics and categories, under ``tmp``."""
+    from equicycle.paths import SAMPLE_DIR
+    from tasks.categorise import categorise_and_store, compute_drive_stats
+    from tasks.ingest.step import ingest
+    from tasks.ingest.warehouse import Warehouse
+
+    root = tmp / "warehouse"
+    ingest([SAMPLE_DIR / "cmap"], SAMPLE_DIR / "profiles" / "cmap.yaml", root, progress=False)
+    wh = Warehouse(root)
+    compute_drive_stats(wh, PAPER_D_VEHICLE)
+    return wh, categorise_and_store(wh, None, None, PAPER_D_VEHICLE)
+
+
+def _t4(c: Any, veh: Any) -> dict[str, Any]:
+    from tasks.measures import measure
+
+    m = measure(veh, c.speed_mps, c.dt_s)
+    return {"distance_km": m["distance_m"] / 1e3, "mean_pos_speed_kmh": m["mean_pos_speed_mps"] * KMH_PER_MPS,
+            "std_speed_kmh": m["std_speed_mps"] * KMH_PER_MPS, "mean_pos_accel": m["mean_pos_accel_mps2"],
+            "std_accel": m["std_accel_mps2"], "idle_pct": 100 * m["idle_share"],
+            "mtf": (m["mtf_air_n"], m["mtf_roll_n"], m["mtf_m_n"]), "_m": m}
+
+
+def _fmt_t4(key: str, v: Any) -> str:
+    if key == "mtf":
+        return ", ".join(f"{x:.1f}" for x in v)
+    return f"{v:.2f}" if key in ("distance_km", "mean_pos_speed_kmh", "std_speed_kmh", "mean_pos_accel",
+                                 "std_accel") else f"{v:.1f}"
+
+
 # ------------------------------------------------------------------------------------- paper D
 def paper_d(quick: bool, ctx: Context) -> list[Row]:
     """Paper D §6: Table 1, NEDC's and FTP-75's measures and mean speeds, NEDC's power, P1, P2 (Figs. 3–4),
@@ -251,6 +282,7 @@ def _d_p2(quick: bool, ctx: Context, d: dict[str, Any]) -> list[Row]:
         files = ctx.data.add(key, Cycle(key, res.cycle.speed_mps, 1.0), f"paper D {name} (NLP)")
         rows.append(residual_row("D", f"{name} {s.name} → {dst.name}", res, pct, quote, files))
         if key == "p2-ftp75-to-nedc":
+            ctx.notes["p2_ftp75_to_nedc"] = res  # paper C's three-step row compares with it
             ctx.figures[fig] = (F.png(F.trace, s, res.cycle, f"{s.name} → equivalent to {dst.name}"),
                                 f"Paper D Fig. 3: {s.name} transformed to {dst.name}'s α, β, γ.")
         else:

@@ -175,6 +175,7 @@ def reproduce(out_dir: str | Path, quick: bool = False,
         lane.stop(finished)
         ctx.notes.pop("fleet", None)
         ctx.notes.pop("categories", None)
+        ctx.notes.pop("p2_ftp75_to_nedc", None)
         shutil.rmtree(tmp, ignore_errors=True)
     for title, _ in SECTIONS:
         sections.append((title, got_by[title]))
@@ -200,7 +201,7 @@ _CSS = ("body{font-family:sans-serif;max-width:1300px;margin:2em auto;padding:0 
         "solid #ccc;padding:3px 7px;vertical-align:top;font-size:0.85em} table{border-collapse:collapse;margin:0.6em 0}"
         " .pass,.holds{color:#176d2c;font-weight:bold} .fails,.does{color:#b3261e;font-weight:bold}"
         " .differs{color:#8a5a00;font-weight:bold} .measured{color:#2a4d8f}"
-        " td.quote{font-style:italic;max-width:22em} td.ref{font-style:normal;color:#555}"
+        " td.quote{font-style:italic;min-width:14em;max-width:30em} td.ref{font-style:normal;color:#555}"
         " figure{margin:1em 0} figcaption{font-size:0.85em;color:#555}")
 # a wide table scrolls in its own box, long tokens wrap: the page never grows wider than the screen
 # (tests/test_report_browser.py checks it in Chromium at 1280 px)
