@@ -309,7 +309,7 @@ def _t4(c: Any, veh: Any) -> dict[str, Any]:
     return {"distance_km": m["distance_m"] / 1e3, "mean_pos_speed_kmh": m["mean_pos_speed_mps"] * KMH_PER_MPS,
             "std_speed_kmh": m["std_speed_mps"] * KMH_PER_MPS, "mean_pos_accel": m["mean_pos_accel_mps2"],
             "std_accel": m["std_accel_mps2"], "idle_pct": 100 * m["idle_share"],
-            "mtf": (m["mtf_air_n"], m["mtf_roll_n"], m["mtf_m_n"]), "_m": m}
+            "mtf": (m["mtf_air_n"], m["mtf_roll_n"], m["mtf_m_n"]), "_m": m, "_n": len(c.speed_mps)}
 
 
 def _fmt_t4(key: str, v: Any) -> str:
@@ -365,14 +365,21 @@ def _table4_nedc_rows(m: dict[str, Any]) -> list[Row]:
     why = ("the regulation's NEDC (1220 samples) at 1 Hz, the paper's vehicle; a miss is the NEDC table's or the "
            "statistic's discretisation (std over all 1220 samples, backward-difference a; the regulation's nominal "
            "11.007 km against Σ v Δt = 11.028 km of the table)")
+    mm = m["_m"]
+    moving_s = int(m["_n"] - mm["idle_samples"])
+    f_roll_per_beta = mm["mtf_roll_n"] / mm["beta"]
+    notes = {"mean_pos_speed_kmh": f"; 11.007 km over our {moving_s} moving samples would give "
+                                   f"{11007 / moving_s * 3.6:.2f} km/h",
+             "F̄_roll": f"; F̄_roll = m g c_r β with β = {mm['beta']:.4f}: the paper's 175 (±0.5) needs β ≤ "
+                       f"{175.5 / f_roll_per_beta:.4f}, {mm['beta'] / (175.5 / f_roll_per_beta) - 1:+.2%} from ours"}
     rows = []
     for key, label in TABLE4_ROWS:
         printed = table4_cells(key)["NEDC"]
         if key == "mtf":
-            rows += [tight("C", "Table 4 NEDC", f"{nm} [J/m]", pv, m["mtf"][j], Q.C_TABLE4["mtf"], why)
+            rows += [tight("C", "Table 4 NEDC", f"{nm} [J/m]", pv, m["mtf"][j], Q.C_TABLE4["mtf"], why + notes.get(nm, ""))
                      for j, (nm, pv) in enumerate(zip(("F̄_air", "F̄_roll", "F̄_m"), printed.split(", ")))]
         else:
-            rows.append(tight("C", "Table 4 NEDC", label, printed, m[key], Q.C_TABLE4[key], why))
+            rows.append(tight("C", "Table 4 NEDC", label, printed, m[key], Q.C_TABLE4[key], why + notes.get(key, "")))
     return rows
 
 
