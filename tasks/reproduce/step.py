@@ -202,7 +202,7 @@ _CSS = ("body{font-family:sans-serif;max-width:1300px;margin:2em auto;padding:0 
         " .pass,.holds{color:#176d2c;font-weight:bold} .fails,.does{color:#b3261e;font-weight:bold}"
         " .differs{color:#8a5a00;font-weight:bold} .measured{color:#2a4d8f}"
         " td.quote{font-style:italic;min-width:14em;max-width:30em} td.ref{font-style:normal;color:#555}"
-        " figure{margin:1em 0} figcaption{font-size:0.85em;color:#555}")
+        " summary{cursor:pointer} figure{margin:1em 0} figcaption{font-size:0.85em;color:#555}")
 # a wide table scrolls in its own box, long tokens wrap: the page never grows wider than the screen
 # (tests/test_report_browser.py checks it in Chromium at 1280 px)
 _CSS += " table{display:block;max-width:100%;overflow-x:auto} td{overflow-wrap:break-word} img{max-width:100%;height:auto}"
@@ -230,6 +230,17 @@ def _summary(quick: bool, res: ReproduceResult) -> str:
             "(place: \"words\"); a quotation is printed once, later rows refer back to it (q1, q2, …).</p>")
 
 
+#: a ``why`` longer than this [characters] shows its first clause, the rest folded (``<details>``)
+WHY_SHORT = 240
+
+
+def _split_why(why: str) -> tuple[str, str]:
+    """The first clause of a long ``why`` (up to its first "; " or ". " within :data:`WHY_SHORT`) and the rest."""
+    cut = max(why.rfind("; ", 0, WHY_SHORT), why.rfind(". ", 0, WHY_SHORT))
+    cut = cut if cut > 40 else why.rfind(" ", 0, WHY_SHORT)
+    return why[:cut + 1].rstrip(" ;."), why[cut + 1:].lstrip()
+
+
 def _row_html(r: Row, quotes: dict[str, int]) -> str:
     """One row; a quotation already on the page is a link back to it."""
     e = html.escape
@@ -244,6 +255,9 @@ def _row_html(r: Row, quotes: dict[str, int]) -> str:
         elif k == "quote":
             quotes[v] = len(quotes) + 1
             cells.append(f"<td class='quote' id='q{quotes[v]}'>q{quotes[v]}: {e(_cell(v))}</td>")
+        elif k == "why" and len(str(v)) > WHY_SHORT:  # the rest one click away: the page stays short
+            head, rest = _split_why(str(v))
+            cells.append(f"<td><details><summary>{e(head)} …</summary>{e(rest)}</details></td>")
         else:
             cls = f" class='{e(str(v).split()[0])}'" if k == "verdict" else ""
             cells.append(f"<td{cls}>{e(_cell(v))}</td>")
