@@ -79,3 +79,23 @@ def test_cli_study_json(tmp_path, capsys):
     assert out["n_fit"] + out["n_validate"] + out["n_dropped"] == 6
     code = main(["study", "fuel-mtf", "--json"])
     assert code == 2 and "exactly one" in json.loads(capsys.readouterr().out)["message"]
+
+
+def test_the_regressors_can_be_the_driven_traces(tmp_path):
+    """Paper C §4.1 regresses the MTF of "the resulting speed profiles": with ``regressors="driven"`` each row's
+    MTF is the driven trace's (at 1 Hz), near the reference's but not equal; the reference's total is kept."""
+    from tasks.cycles import library_cycle
+    from tasks.measures import mtf
+    from tasks.vehicle import load_vehicle
+
+    veh = load_vehicle("paper-d")
+    base = library_cycle("nedc").speed_mps[:195]  # the first ECE-15 runs
+    cycles = [type(library_cycle("nedc"))(f"ece-{k}", base * f, 1.0) for k, f in enumerate((0.8, 0.9, 1.0, 1.1))]
+    ref = fuel_study(cycles, veh, FAST, seed=0).rows
+    drv = fuel_study(cycles, veh, FAST, seed=0, regressors="driven").rows
+    for r, d, c in zip(ref, drv, cycles):
+        assert r["mtf_total_n"] == pytest.approx(float(mtf(veh, c.speed_mps)["mtf_total_n"]))
+        assert d["mtf_total_ref_n"] == pytest.approx(r["mtf_total_n"])
+        assert d["mtf_total_n"] != r["mtf_total_n"] and d["mtf_total_n"] == pytest.approx(r["mtf_total_n"], rel=0.15)
+    with pytest.raises(InputError, match="regressors"):
+        fuel_study(cycles[:1], veh, FAST, regressors="both")

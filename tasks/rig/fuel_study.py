@@ -268,8 +268,6 @@ def _regressor_trace(cycle: Cycle, run: Any, regressors: str) -> tuple[FloatArra
     resulting speed profiles") the rig's driven trace taken at 1 Hz."""
     if regressors == "reference":
         return cycle.speed_mps, cycle.dt_s
-    if regressors != "driven":
-        raise InputError(f"fuel study: regressors must be 'reference' or 'driven', not {regressors!r}")
     k = max(1, int(round(1.0 / run.dt_s)))
     return np.asarray(run.speed_mps, dtype=float)[::k], run.dt_s * k
 
@@ -286,6 +284,8 @@ def fuel_study(cycles: Sequence[Cycle], vehicle: Vehicle | str | None = None,
     per-cycle rows and the dropped runs; with ``out_dir`` also the scatter plot
     (``fuel_mtf_scatter.png``) and the rows as ``fuel_mtf_rows.csv``.
     """
+    if regressors not in ("reference", "driven"):
+        raise InputError(f"fuel study: regressors must be 'reference' or 'driven', not {regressors!r}")
     veh = load_vehicle(vehicle)
     params = load_rig_params(rig_params)
     rows, dropped = [], []
