@@ -124,7 +124,8 @@ def _figs_1_2_10(ctx: Context, veh: Any, nedc: Any) -> None:
 
 
 def candidate(wh: Any, cat: str, veh: Any, targets: dict[str, float], seed: int = 1,
-              psi: tuple[float, float, float] = (0.06, 0.012, 0.24), budget_s: float = 30.0) -> Any:
+              psi: tuple[float, ...] = (0.06, 0.012, 0.24), budget_s: float = 30.0,
+              factors: tuple[float, ...] = (1.0, 0.8, 1.25)) -> Any:
     """A candidate of the paper's length (±2 %) inside its category, within ``psi`` of ``targets``."""
     from tasks.categorise.step import stage_tpm
     from tasks.cycles import Cycle
@@ -142,7 +143,7 @@ def candidate(wh: Any, cat: str, veh: Any, targets: dict[str, float], seed: int 
     occ = np.asarray(tpm.occupancy(), dtype=float)
     v_mean = float(occ @ tpm.speed_of(np.arange(tpm.n_states)) / occ.sum())
     last = None
-    for dur in (km * 1000 / v_mean * f for f in (1.0, 0.8, 1.25)):
+    for dur in (km * 1000 / v_mean * f for f in factors):
         try:
             gen = generate_candidates(tpm, targets, veh, psi=psi, duration_s=dur, n=1, seed=seed, criteria=crit,
                                       time_budget_s=budget_s)
@@ -151,6 +152,10 @@ def candidate(wh: Any, cat: str, veh: Any, targets: dict[str, float], seed: int 
         except Exception as exc:  # no candidate at this duration: try a longer chain
             last = exc
     raise RuntimeError(f"no {cat} candidate of {km} km: {last}")
+
+
+#: the wall-clock budget of each of the three tries for a candidate at the paper's offsets (full run) [s]
+OFFSET_BUDGET_S = 30.0
 
 
 def paper_offset_targets(cat: str, targets: dict[str, float]) -> tuple[dict[str, float], tuple[float, ...]]:
@@ -166,10 +171,11 @@ def _candidate_for(quick: bool, wh: Any, cat: str, veh: Any, targets: dict[str, 
     if not quick:
         tg, psi = paper_offset_targets(cat, targets)
         try:
-            cand, gen = candidate(wh, cat, veh, tg, psi=psi, budget_s=20.0)
+            cand, gen = candidate(wh, cat, veh, tg, psi=psi, budget_s=OFFSET_BUDGET_S, factors=(1.0, 1.25, 0.8))
             return cand, gen, "at the paper's offsets (±0.5 %)"
-        except RuntimeError as exc:
-            note = f"none at the paper's offsets within 3 × 20 s ({str(exc)[:120]}…); "
+        except RuntimeError:
+            note = (f"the sample fleet's chain gave none at the paper's offsets (±0.5 %) in 3 × {OFFSET_BUDGET_S:g} s, "
+                    "so: ")
     else:
         note = "--quick: "
     cand, gen = candidate(wh, cat, veh, targets)
