@@ -403,14 +403,18 @@ def _short_cycles(wh: Any, veh: Any, n: int) -> tuple[list[Any], int]:
 def _fuel(quick: bool, ctx: Context, veh: Any) -> list[Row]:
     """Paper C §4's fuel study on the simulated rig, the regressors from the driven traces as the paper's."""
     from tasks.rig.fuel_study import fuel_study
+    from tasks.rig.params import RigParams
 
     n = 16 if quick else 100  # as in the paper: cycles of the Short category's chain
     cycles, left_out = _short_cycles(ctx.notes["fleet"], veh, n)
-    study = fuel_study(cycles, veh, seed=0, out_dir=ctx.out / "data" / "fuel-study", regressors="driven")
+    # --quick: the simulated rig's control loop at 50 Hz instead of 100 (half the CPU; the paper's dyno link ran 10 Hz)
+    params = RigParams().with_(rig={"step_hz": 50.0}) if quick else None
+    study = fuel_study(cycles, veh, params, seed=0, out_dir=ctx.out / "data" / "fuel-study", regressors="driven")
     s = study.summary
     reason = _fuel_reason(study.rows)
     ctx.notes["fuel_reason"] = reason
-    why = (f"{len(cycles)} Short cycles (x_tot ≤ 14 km; {left_out} longer ones left out), {s['n_fit']} fit, "
+    why = (f"{len(cycles)} Short cycles (x_tot ≤ 14 km; {left_out} longer ones left out), "
+           f"{'the rig at 50 Hz (--quick), ' if quick else ''}{s['n_fit']} fit, "
            f"{s['n_validate']} validated, {s['n_dropped']} dropped (the powertrain could not follow); the MTF of each "
            "driven trace (1 Hz); the sample fleet on a simulated engine: the direction is what must hold. " + reason)
     files = [str(Path(p).relative_to(ctx.out)) for p in (s.get("rows_csv"), s.get("plot")) if p]
