@@ -374,18 +374,19 @@ def _table4_nedc_rows(m: dict[str, Any]) -> list[Row]:
     mm = m["_m"]
     moving_s = int(m["_n"] - mm["idle_samples"])
     f_roll_per_beta = mm["mtf_roll_n"] / mm["beta"]
-    notes = {"mean_pos_speed_kmh": f"; 11.007 km over our {moving_s} moving samples would give "
-                                   f"{11007 / moving_s * 3.6:.2f} km/h",
-             "F̄_roll": f"; F̄_roll = m g c_r β with β = {mm['beta']:.4f}: the paper's 175 (±0.5) needs β ≤ "
-                       f"{175.5 / f_roll_per_beta:.4f}, {mm['beta'] / (175.5 / f_roll_per_beta) - 1:+.2%} from ours"}
+    notes = {"distance_km": "the paper's 11.01 is the regulation's nominal 11.007 km; ",
+             "mean_pos_speed_kmh": f"11.007 km over our {moving_s} moving samples would give "
+                                   f"{11007 / moving_s * 3.6:.2f} km/h; ",
+             "F̄_roll": f"F̄_roll = m g c_r β with β = {mm['beta']:.4f}: the paper's 175 (±0.5) needs β ≤ "
+                       f"{175.5 / f_roll_per_beta:.4f}, {mm['beta'] / (175.5 / f_roll_per_beta) - 1:+.2%} from ours; "}
     rows = []
     for key, label in TABLE4_ROWS:
         printed = table4_cells(key)["NEDC"]
         if key == "mtf":
-            rows += [tight("C", "Table 4 NEDC", f"{nm} [J/m]", pv, m["mtf"][j], Q.C_TABLE4["mtf"], why + notes.get(nm, ""))
+            rows += [tight("C", "Table 4 NEDC", f"{nm} [J/m]", pv, m["mtf"][j], Q.C_TABLE4["mtf"], notes.get(nm, "") + why)
                      for j, (nm, pv) in enumerate(zip(("F̄_air", "F̄_roll", "F̄_m"), printed.split(", ")))]
         else:
-            rows.append(tight("C", "Table 4 NEDC", label, printed, m[key], Q.C_TABLE4[key], why + notes.get(key, "")))
+            rows.append(tight("C", "Table 4 NEDC", label, printed, m[key], Q.C_TABLE4[key], notes.get(key, "") + why))
     return rows
 
 
