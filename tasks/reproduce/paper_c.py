@@ -124,7 +124,7 @@ def _figs_1_2_10(ctx: Context, veh: Any, nedc: Any) -> None:
 
 
 def candidate(wh: Any, cat: str, veh: Any, targets: dict[str, float], seed: int = 1,
-              psi: tuple[float, ...] = (0.06, 0.012, 0.24), budget_s: float = 30.0,
+              psi: tuple[float, ...] = (0.06, 0.012, 0.24), budget_s: float | None = 30.0,
               factors: tuple[float, ...] = (1.0, 0.8, 1.25)) -> Any:
     """A candidate of the paper's length (±2 %) inside its category, within ``psi`` of ``targets``."""
     from tasks.categorise.step import stage_tpm
@@ -154,8 +154,9 @@ def candidate(wh: Any, cat: str, veh: Any, targets: dict[str, float], seed: int 
     raise RuntimeError(f"no {cat} candidate of {km} km: {last}")
 
 
-#: the wall-clock budget of each of the three tries for a candidate at the paper's offsets (full run) [s]
-OFFSET_BUDGET_S = 30.0
+#: a backstop on each of the three tries for a candidate at the paper's offsets (full run) [s, wall]: a try ends
+#: first by the sampler's own rule (8 sampler runs in a row without a trace inside), the same on any machine
+OFFSET_BUDGET_S = 120.0
 
 
 def paper_offset_targets(cat: str, targets: dict[str, float]) -> tuple[dict[str, float], tuple[float, ...]]:
@@ -174,8 +175,7 @@ def _candidate_for(quick: bool, wh: Any, cat: str, veh: Any, targets: dict[str, 
             cand, gen = candidate(wh, cat, veh, tg, psi=psi, budget_s=OFFSET_BUDGET_S, factors=(1.0, 1.25, 0.8))
             return cand, gen, "at the paper's offsets (±0.5 %)"
         except RuntimeError:
-            note = (f"the sample fleet's chain gave none at the paper's offsets (±0.5 %) in 3 × {OFFSET_BUDGET_S:g} s, "
-                    "so: ")
+            note = "the sample fleet's chain gave none at the paper's offsets (±0.5 %) at three durations, so: "
     else:
         note = "--quick: "
     cand, gen = candidate(wh, cat, veh, targets)
