@@ -21,7 +21,7 @@ class EnvelopeStudy:
     continuous_total_4wd_kw: float       #: the continuous power of both axles on hub dynos [kW]
     vehicle: dict[str, Any]              #: the ``passat-2009`` preset's parameters
     checks: list[Any]                    #: :class:`tasks.rig.envelope.EnvelopeCheck` of NEDC, FTP-75, WLTC 3b
-    png: bytes                           #: paper B's envelope figure
+    png: bytes                           #: paper A Fig. 6, the envelope figure
     rig_runs: list[Any] = field(default_factory=list)  #: NEDC driven on the simulated rig (full run only)
 
     @property
@@ -51,7 +51,7 @@ def run(quick: bool) -> EnvelopeStudy:
 
         runs.append(run_on_rig(cycles[0], veh, rig_params=params))
     png = envelope_png(veh, params, runs=runs, cycles=cycles,
-                       title="hub-dyno envelope per axle with passat-2009 (paper B's figure)")
+                       title="hub-dyno envelope per axle with passat-2009 (paper A Fig. 6)")
     return EnvelopeStudy(dyno, total_4wd_kw, veh.to_dict(), checks, png, runs)
 
 
