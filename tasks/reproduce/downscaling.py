@@ -6,11 +6,12 @@ page as the section's own HTML, its cycles and JSON beside the page under ``down
 
 from __future__ import annotations
 
-from tasks.reproduce.row import Context, Row
+from tasks.reproduce.row import OURS, Context, Row
 
 TITLE_DOWNSCALING = "Beyond the papers — WLTP downscaling beside P3 (GTR 15 Annex 1 §8)"
-QUESTION = ("\"for a low-power vehicle, the downscaled WLTC next to a P3 transformation of the WLTC meeting the same "
-            "P_max … Which keeps the excitation, and at what cost?\" (issue 37)")
+#: the question (issue 37's, not the dissertation's: the quote cell says the papers have no number here)
+QUESTION = (OURS + " — issue 37 asks: for a low-power vehicle, the downscaled WLTC next to a P3 transformation of "
+            "the WLTC meeting the same P_max; which keeps the excitation, and at what cost?")
 
 
 def downscaling_rows(quick: bool, ctx: Context) -> list[Row]:
