@@ -63,6 +63,7 @@ nav:
       - "Cycle quality: equivalent and good": quality.md
       - Studies: studies.md
       - Reproducing the dissertation: dissertation.md
+      - "The reproduce page, row by row": reproduce.md
       - Method and conventions: method.md
       - Architecture: architecture.md
   - Reference:
