@@ -52,7 +52,11 @@ RIG_RUNS_SCHEMA = pa.schema(
         field("fuel_g", pa.float64(), "g", "fuel used (null unless valid)"),
         field("fuel_l_per_100km", pa.float64(), "l/100km", "fuel per distance (null unless valid)"),
         field("j2951", pa.string(), None, "SAE J2951 metrics ER, DR, EER, ASCR, IWR [%], RMSSE [km/h] (JSON)"),
-        field("tolerance_violations", pa.int32(), None, "excursions outside the ±2 mph / ±1 s band"),
+        field("tolerance_violations", pa.int32(), None, "excursions outside the trace tolerance band named in "
+                                                        "tolerance_band (tasks/rig/trace_band.py)"),
+        field("tolerance_band", pa.string(), None, "the band tolerance_violations counts in: unece (±2 km/h within "
+                                                   "±1 s) or epa (±2 mph within ±1 s); null in runs stored before, "
+                                                   "which counted ±2 mph"),
         field("link", pa.string(), None, "UDP link statistics (JSON, null on the embedded rig)"),
         field("started_at", pa.timestamp("us", tz="UTC"), None, "wall-clock start of the run"),
         field("wall_time_s", pa.float64(), "s", "wall-clock duration of the run"),

@@ -133,9 +133,9 @@ def test_j2951_sees_a_faster_drive():
 def test_tolerance_band_allows_one_second_shift_and_flags_offsets():
     t, v = _ramp_trace()
     late = np.interp(t - 0.8, t, v)  # 0.8 s late: inside ±1 s
-    assert tolerance_violations(t, v, late) == []
+    assert tolerance_violations(t, v, late, band="epa") == []
     off = v + 3 * MPH * ((t > 100) & (t < 105))  # 3 mph too fast for 5 s
-    viol = tolerance_violations(t, v, off)
+    viol = tolerance_violations(t, v, off, band="epa")
     assert len(viol) == 1
     assert viol[0]["side"] == "above" and 99.9 < viol[0]["t_start_s"] < 101 and 104 < viol[0]["t_end_s"] < 105.1
     assert 0 < viol[0]["max_excess_kmh"] <= 1 * MPH * 3.6 + 1e-9  # 3 mph over, 2 mph allowed

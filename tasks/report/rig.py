@@ -28,23 +28,14 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from scipy.ndimage import maximum_filter1d, minimum_filter1d  # noqa: E402
 
-from equicycle.errors import InputError  # noqa: E402
-from equicycle.units import KMH_PER_MPS, MPH  # noqa: E402
-from tasks.rig.j2951 import tolerance_violations  # noqa: E402
+from equicycle.units import KMH_PER_MPS  # noqa: E402
+from tasks.rig.trace_band import BANDS, trace_band  # noqa: E402
+from tasks.rig.trace_band import DEFAULT as DEFAULT_BAND  # noqa: E402
 
-#: trace tolerance bands: the driven speed must stay between the lowest reference speed within
-#: ±time_tol_s minus speed_tol_mps and the highest within ±time_tol_s plus speed_tol_mps.
-TRACE_TOLERANCES: dict[str, dict[str, Any]] = {
-    "unece": {"label": "UNECE: ±2 km/h within ±1 s", "speed_tol_mps": 2.0 / KMH_PER_MPS, "time_tol_s": 1.0,
-              "source": "UN ECE Regulation No. 83 (type I test, NEDC): speed tolerance ±2 km/h, "
-                        "time tolerance ±1 s, combined as the envelope of the reference"},
-    "epa": {"label": "EPA: ±2 mph within ±1 s", "speed_tol_mps": 2.0 * MPH, "time_tol_s": 1.0,
-            "source": "US 40 CFR 86.115-78(b)(1): upper limit 2 mph above the highest point of the trace "
-                      "within 1 s of the given time, lower limit 2 mph below the lowest point within 1 s"},
-}
-DEFAULT_TRACE_TOLERANCE = "unece"
+#: trace tolerance bands (the one definition: :data:`tasks.rig.trace_band.BANDS`), as dicts
+TRACE_TOLERANCES: dict[str, dict[str, Any]] = {k: b.to_dict() for k, b in BANDS.items()}
+DEFAULT_TRACE_TOLERANCE = DEFAULT_BAND
 
 #: SAE J2951 metrics in the report: key → (name, unit)
 J2951_COLUMNS: dict[str, tuple[str, str]] = {
@@ -64,12 +55,8 @@ J2951_LIMITS_SCOPE = ("The WLTP limits apply to type-approval tests on the WLTC;
 
 
 def trace_tolerance(name: str | None) -> dict[str, Any]:
-    """The band called ``name`` (``unece`` / ``epa``; None: the default), with its key."""
-    key = (name or DEFAULT_TRACE_TOLERANCE).lower()
-    if key not in TRACE_TOLERANCES:
-        raise InputError(f"trace tolerance {name!r}: unknown; use one of {', '.join(TRACE_TOLERANCES)}",
-                         where="trace_tolerance")
-    return {"key": key, **TRACE_TOLERANCES[key]}
+    """The band called ``name`` (``unece`` / ``epa``; None: the one setting, :func:`tasks.rig.trace_band.trace_band`)."""
+    return trace_band(name).to_dict()
 
 
 def read_rig_trace(out_dir: str | Path, rig: dict[str, Any]) -> dict[str, np.ndarray] | None:
@@ -87,18 +74,13 @@ def read_rig_trace(out_dir: str | Path, rig: dict[str, Any]) -> dict[str, np.nda
 
 
 def band_of(t_s: np.ndarray, ref_mps: np.ndarray, band: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-    """(lower, upper) limits of the driven speed [m/s] at each sample (see :data:`TRACE_TOLERANCES`)."""
-    dt = float(np.median(np.diff(t_s))) if t_s.size > 1 else 1.0
-    w = int(round(band["time_tol_s"] / dt))
-    upper = maximum_filter1d(ref_mps, size=2 * w + 1, mode="nearest") + band["speed_tol_mps"]
-    lower = minimum_filter1d(ref_mps, size=2 * w + 1, mode="nearest") - band["speed_tol_mps"]
-    return np.maximum(lower, 0.0), upper
+    """(lower, upper) limits of the driven speed [m/s] at each sample (:meth:`TraceBand.limits`)."""
+    return trace_band(band["key"]).limits(t_s, ref_mps)
 
 
 def violations(trace: dict[str, np.ndarray], band: dict[str, Any]) -> list[dict[str, Any]]:
-    """The run's excursions outside ``band`` (:func:`tasks.rig.j2951.tolerance_violations`)."""
-    return tolerance_violations(trace["t_s"], trace["ref_speed_mps"], trace["speed_mps"],
-                                speed_tol_mps=band["speed_tol_mps"], time_tol_s=band["time_tol_s"])
+    """The run's excursions outside ``band`` (:meth:`tasks.rig.trace_band.TraceBand.excursions`, the one counter)."""
+    return trace_band(band["key"]).excursions(trace["t_s"], trace["ref_speed_mps"], trace["speed_mps"])
 
 
 def _png(fig) -> bytes:

@@ -13,8 +13,8 @@ instead of our hand-written engine map. What it is and is not:
 - A trace miss is a result: ``SimParams.trace_miss_opts`` is set to ``Allow`` (FASTSim's default
   ``Error`` stops the run, ``Correct`` rewrites the reference), so the achieved speed is recorded
   as FASTSim reached it and :func:`trace_miss` reports the distance and speed missed, the samples
-  below the reference, FASTSim's own tolerance verdict (``trace_miss_tol``) and the ±2 mph / ±1 s
-  band violations. The J2951 metrics are those of the achieved speed against the reference.
+  below the reference, FASTSim's own tolerance verdict (``trace_miss_tol``) and the trace band's
+  (:mod:`tasks.rig.trace_band`) violations. The J2951 metrics are those of the achieved speed against the reference.
 - A cycle with a grade gives FASTSim its ``grade`` per sample (p = tan θ, FASTSim's definition
   too). With the trace met FASTSim applies the grade of the sample; after a trace miss it looks
   the grade up by the distance it has achieved (its ``grade_interp``), which is the road's grade
@@ -67,8 +67,9 @@ from schemas import field
 from schemas.rig import RIG_TRACE_SCHEMA
 from tasks.cycles import Cycle
 from tasks.rig.base import RigRun, cycle_sha256
-from tasks.rig.j2951 import j2951, tolerance_violations
+from tasks.rig.j2951 import j2951
 from tasks.rig.road import road_statistics
+from tasks.rig.trace_band import trace_band
 from tasks.vehicle import Vehicle
 from tasks.vehicle_fastsim import battery_of, load_fastsim_vehicle, powertrain, vehicle_from_fastsim
 
@@ -415,7 +416,9 @@ def run_fastsim(cycle: Cycle, vehicle: Any, *, soc_initial: float | None = None,
                                "vehicle": veh.name, "rig": RIG_NAME, "backend": "fastsim", "fastsim_vehicle": source,
                                "powertrain": pt, "completed": completed, "reason": reason, "valid": False,
                                "fuel_g": None, "fuel_l_per_100km": None, "distance_m": None, "j2951": None,
-                               "tolerance_violations": None, "violations": None, "energy": None, "trace_miss": None,
+                               "tolerance_violations": None, "violations": None,
+                               "tolerance_band": trace_band().key, "tolerance_band_label": trace_band().label,
+                               "energy": None, "trace_miss": None,
                                "link": None, "soc_balance_note": note, "road": {**road, **road_statistics(trace.get("distance_m", ()),
                                                                                 trace.get("grade_frac", ()))}}
     metrics["elevation_gain_m"] = metrics["road"]["elevation_gain_m"]
@@ -434,7 +437,7 @@ def run_fastsim(cycle: Cycle, vehicle: Any, *, soc_initial: float | None = None,
             e["fuel_corrected_l_per_100km"] = cc["fuel_corrected_j"] / FUEL_J_PER_L / (e["distance_m"] / 1e5)
         if len(t_s) >= 10:
             jj = j2951(veh, t_s, h["ref_speed_mps"], h["speed_mps"])
-            viol = tolerance_violations(t_s, h["ref_speed_mps"], h["speed_mps"])
+            viol = trace_band().excursions(t_s, h["ref_speed_mps"], h["speed_mps"])
             metrics.update({"j2951": {k: jj[k] for k in J2951_KEYS},
                             "j2951_parts": {k: v for k, v in jj.items() if k not in J2951_KEYS},
                             "tolerance_violations": len(viol), "violations": viol})

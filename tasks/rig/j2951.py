@@ -1,4 +1,4 @@
-"""Drive-quality metrics of a rig run: SAE J2951 and the ±2 mph / ±1 s tolerance band.
+"""Drive-quality metrics of a rig run: SAE J2951 and the trace tolerance band's excursions.
 
 SAE J2951 (Drive Quality Evaluation for Chassis Dynamometer Testing), computed at 10 Hz from
 the target (reference) speed v_t and the driven speed v_d, each smoothed by two passes of a
@@ -13,9 +13,8 @@ centred 5-point moving average and set to 0 at or below 0.03 m/s::
     IW    = Σ_{M_e a_i > 0} M_e a_i d_i;   IWR = (IW_d − IW_t)/IW_t · 100 %
     RMSSE = sqrt(mean((v_d − v_t)²))   (reported in km/h; J2951 quotes mph)
 
-Tolerance band (chassis-dyno regulations, e.g. US 40 CFR 86.115): the driven speed must stay
-within the envelope of the reference shifted by ±1 s, widened by ±2 mph. Each contiguous
-excursion is one violation, reported with its start and end time.
+Tolerance band: :mod:`tasks.rig.trace_band` (the one band setting and counter; UNECE ±2 km/h
+within ±1 s by default, EPA ±2 mph within ±1 s); :func:`tolerance_violations` counts with it.
 
 References: SAE J2951 (2011-11, rev. 2014-01); METHOD §9.
 """
@@ -26,10 +25,10 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
 from equicycle.errors import InputError
-from equicycle.units import KMH_PER_MPS, MPH
+from equicycle.units import KMH_PER_MPS, MPH  # noqa: F401  (MPH: re-exported for callers)
+from tasks.rig.trace_band import TraceBand, trace_band
 from tasks.vehicle import Vehicle, resistance_n
 
 FloatArray = npt.NDArray[np.float64]
@@ -101,32 +100,8 @@ def j2951(vehicle: Vehicle, t_s: npt.ArrayLike, target_mps: npt.ArrayLike, drive
 
 
 def tolerance_violations(t_s: npt.ArrayLike, target_mps: npt.ArrayLike, driven_mps: npt.ArrayLike,
-                         speed_tol_mps: float = 2 * MPH, time_tol_s: float = 1.0) -> list[dict[str, Any]]:
-    """Excursions of the driven speed outside the ±``time_tol_s`` / ±``speed_tol_mps`` band.
-
-    The band at t is [min v_t(t−1 s … t+1 s) − 2 mph, max v_t(t−1 s … t+1 s) + 2 mph]; one
-    entry per contiguous excursion: ``t_start_s``, ``t_end_s``, ``side`` (above/below) and the
-    largest excess ``max_excess_kmh``.
-    """
-    t = np.asarray(t_s, dtype=float)
-    vt = np.asarray(target_mps, dtype=float)
-    vd = np.asarray(driven_mps, dtype=float)
-    if t.size < 2:
-        return []
-    dt = float(np.median(np.diff(t)))
-    w = int(round(time_tol_s / dt))
-    upper = maximum_filter1d(vt, size=2 * w + 1, mode="nearest") + speed_tol_mps
-    lower = minimum_filter1d(vt, size=2 * w + 1, mode="nearest") - speed_tol_mps
-    above = vd - upper
-    below = lower - vd
-    out: list[dict[str, Any]] = []
-    for side, exc in (("above", above), ("below", below)):
-        mask = exc > 1e-9
-        if not mask.any():
-            continue
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
-        for s, e in zip(edges[::2], edges[1::2]):
-            out.append({"t_start_s": float(t[s]), "t_end_s": float(t[e - 1]), "side": side,
-                        "max_excess_kmh": float(exc[s:e].max() * KMH_PER_MPS)})
-    out.sort(key=lambda d: d["t_start_s"])
-    return out
+                         band: str | TraceBand | None = None) -> list[dict[str, Any]]:
+    """Excursions of the driven speed outside the trace tolerance band ``band``
+    (:func:`tasks.rig.trace_band.trace_band`: None is the one setting, ``$EQUICYCLE_TRACE_TOLERANCE``
+    or UNECE ±2 km/h within ±1 s); one entry per contiguous excursion (:meth:`TraceBand.excursions`)."""
+    return trace_band(band).excursions(t_s, target_mps, driven_mps)

@@ -17,12 +17,13 @@ loss l (both directions), for
 * two drivers: the PI driver as tuned (``none``) and the delay-compensating one (``smith``:
   :class:`tasks.rig.driver.SmithDriver`, Smith predictor and look-ahead by the measured delay).
 
-Each run reports RMSSE, SAE J2951's ER, DR, EER, ASCR, IWR, the tolerance-band violations, fuel
+Each run reports RMSSE, SAE J2951's ER, DR, EER, ASCR, IWR, the excursions outside the trace band, fuel
 [l/100 km] and the driven cycle energy [MJ] (J2951's CE of the driven trace), whether it completed,
 and the delay and loss the link measured per packet.
 
 **Acceptable** (a point passes when every seed does): the run completed; no excursion outside the
-trace tolerance band (UNECE R83: ±2 km/h within ±1 s, :data:`tasks.report.rig.TRACE_TOLERANCES`);
+trace tolerance band (:mod:`tasks.rig.trace_band`, the one setting: UNECE R83 ±2 km/h within ±1 s by
+default);
 and the WLTP drive-trace indices (UN GTR No. 15 Amendment 4; Regulation (EU) 2017/1151 Annex XXI
 Sub-Annex 6 as amended by (EU) 2018/1832): −2 % ≤ IWR ≤ +4 % and RMSSE < 1.3 km/h
 (:data:`tasks.report.rig.J2951_LIMITS`). SAE J2951 itself sets no limits; ER, DR, EER and ASCR are
@@ -78,10 +79,11 @@ METRICS = ("rmsse_kmh", "er", "dr", "eer", "ascr", "iwr")
 
 def limits() -> dict[str, Any]:
     """The limits a point is judged by, with their sources."""
-    from tasks.report.rig import J2951_LIMITS, TRACE_TOLERANCES
+    from tasks.report.rig import J2951_LIMITS
+    from tasks.rig.trace_band import trace_band
 
-    band = TRACE_TOLERANCES["unece"]
-    return {"trace_band": {"label": band["label"], "source": band["source"]},
+    band = trace_band()  # the one band setting ($EQUICYCLE_TRACE_TOLERANCE; UNECE by default)
+    return {"trace_band": {"key": band.key, "label": band.label, "source": band.source},
             "iwr_pct": {"low": J2951_LIMITS["iwr"][0], "high": J2951_LIMITS["iwr"][1], "source": J2951_LIMITS["iwr"][2]},
             "rmsse_kmh": {"high": J2951_LIMITS["rmsse_kmh"][1], "source": J2951_LIMITS["rmsse_kmh"][2]},
             "note": "SAE J2951 sets no limits itself; ER, DR, EER and ASCR are reported without a verdict. The WLTP "
@@ -219,7 +221,8 @@ def run_point(spec: dict[str, Any], vehicle: str = "paper-d", rig_file: str | No
     m = rig_metrics(run, veh)
     li = (run.link or {}).get("impairment") or {}
     row: dict[str, Any] = {**spec, "completed": bool(run.completed), "reason": run.reason, "valid": m["valid"],
-                           "tolerance_violations": m["tolerance_violations"], "fuel_l_per_100km": m["fuel_l_per_100km"],
+                           "tolerance_violations": m["tolerance_violations"], "tolerance_band": m["tolerance_band"],
+                           "fuel_l_per_100km": m["fuel_l_per_100km"],
                            "fuel_g": m["fuel_g"],
                            "energy_mj": (m["j2951_parts"]["ce_d_j"] / 1e6) if m["valid"] else None,
                            "driven_s": float(run.t_s[-1]) if len(run) else 0.0}
@@ -290,8 +293,19 @@ def _acceptable_delays(points: list[dict[str, Any]], delays: Sequence[float]) ->
                 why = _why(p)
                 break
         out.append({"cycle": cyc, "driver": drv, "loss_pct": lo, "acceptable_delay_ms": best,
-                    "first_failing_delay_ms": first_fail, "fails_on": why})
+                    "first_failing_delay_ms": first_fail, "acceptable_delay": delay_text(best, first_fail),
+                    "fails_on": why if first_fail is not None else "— (no larger delay tried)"})
     return out
+
+
+def delay_text(acceptable_ms: float | None, first_failing_ms: float | None) -> str:
+    """The acceptable delay as read: ``50 ms``; ``≥ 200 ms (largest tried)`` where no larger delay was
+    tried (the limit is above it, not at it); ``none (fails at 0 ms)``."""
+    if acceptable_ms is None:
+        return "none" + (f" (fails at {first_failing_ms:g} ms)" if first_failing_ms is not None else "")
+    if first_failing_ms is None:
+        return f"≥ {acceptable_ms:g} ms (largest tried)"
+    return f"{acceptable_ms:g} ms"
 
 
 def _why(p: dict[str, Any]) -> str:
@@ -300,7 +314,7 @@ def _why(p: dict[str, Any]) -> str:
     if p["completed"] < p["runs"]:
         bits.append(f"incomplete ({p['reason']})")
     if (p.get("tolerance_violations_worst") or 0) > 0:
-        bits.append(f"{p['tolerance_violations_worst']:.0f} band violation(s)")
+        bits.append(f"{p['tolerance_violations_worst']:.0f} excursion(s) outside {lim['trace_band']['label']}")
     iw = p.get("iwr_worst")
     if iw is not None and not lim["iwr_pct"]["low"] <= iw <= lim["iwr_pct"]["high"]:
         bits.append(f"IWR {iw:+.2f} %")
@@ -448,7 +462,8 @@ def fig_link(study: LinkStudy | dict[str, Any]) -> bytes:
 
     points = study.points if isinstance(study, LinkStudy) else study["points"]
     settings = study.settings if isinstance(study, LinkStudy) else study["settings"]
-    lim = limits()
+    lim = study["limits"] if isinstance(study, dict) and "limits" in study else limits()
+    band_label = lim["trace_band"]["label"]
     cycles, losses = settings["cycles"], settings["losses_pct"]
     rows_n = (len(PANELS) + 1) // 2
     fig, axs = plt.subplots(rows_n, 2 * len(cycles), figsize=(4.6 * 2 * len(cycles), 2.9 * rows_n), dpi=90,
@@ -474,7 +489,7 @@ def fig_link(study: LinkStudy | dict[str, Any]) -> bytes:
                         (rr,) = ax.plot(x[bad], np.nan_to_num(y[bad]), "o", ms=8, mfc="none", mec="red")
                         handles.setdefault("not acceptable (any limit, any seed)", rr)
             if "rmsse" in lims:
-                handles.setdefault("limit: WLTP RMSSE < 1.3 km/h; −2 ≤ IWR ≤ +4 %; no band violation (UNECE R83)",
+                handles.setdefault(f"limit: WLTP RMSSE < 1.3 km/h; −2 ≤ IWR ≤ +4 %; no excursion outside {band_label}",
                                    ax.axhline(lim["rmsse_kmh"]["high"], color="red", lw=1, ls=":"))
             if "iwr" in lims:
                 ax.axhline(lim["iwr_pct"]["high"], color="red", lw=1, ls=":")
@@ -484,7 +499,8 @@ def fig_link(study: LinkStudy | dict[str, Any]) -> bytes:
             ax.set_xscale("symlog", linthresh=1.0)
             ax.set_xlim(left=0)
             ax.set_xlabel("one-way delay, both ways [ms]")
-            ax.set_ylabel(label)
+            ax.set_ylabel(label if key != "tolerance_violations" else f"excursions, {band_label}"
+                          .replace(" within", "\nwithin"))
             ax.grid(alpha=0.3)
             ax.set_title(cyc, fontsize=9)
     fig.legend(list(handles.values()), list(handles), loc="outside lower center", ncol=3, fontsize=8)
@@ -514,8 +530,7 @@ def summary_sentences(study: LinkStudy | dict[str, Any]) -> list[str]:
         bits = []
         for lo, v in per_loss.items():
             a, f = v["acceptable_delay_ms"], v["first_failing_delay_ms"]
-            txt = ("none (fails at 0 ms)" if a is None else f"{a:g} ms" + (f" (fails at {f:g} ms)" if f is not None
-                                                                           else " (all swept delays pass)"))
+            txt = delay_text(a, f) + (f" (fails at {f:g} ms)" if a is not None and f is not None else "")
             bits.append(f"loss {lo} %: {txt}")
         out.append(f"{names.get(drv, drv)}: acceptable one-way delay " + "; ".join(bits))
     return out
@@ -545,7 +560,7 @@ def link_section_html(study: LinkStudy | dict[str, Any], heading: str = "Beyond 
     for r in d["paper_b"]:
         parts.append("<tr>" + "".join(f"<td>{e(_fmt(r.get(c)))}</td>" for c in pb_cols) + "</tr>")
     parts.append("</table>")
-    acc_cols = ["cycle", "driver", "loss_pct", "acceptable_delay_ms", "first_failing_delay_ms", "fails_on"]
+    acc_cols = ["cycle", "driver", "loss_pct", "acceptable_delay", "first_failing_delay_ms", "fails_on"]
     parts.append("<p><b>Acceptable one-way delay per loss rate</b></p><table><tr>"
                  + "".join(f"<th>{e(c)}</th>" for c in acc_cols) + "</tr>")
     for r in d["acceptable"]:
@@ -566,7 +581,7 @@ def link_section_html(study: LinkStudy | dict[str, Any], heading: str = "Beyond 
 
 
 __all__ = ["CYCLES", "DELAYS_MS", "DRIVERS", "LOSSES_PCT", "LinkStudy", "PAPER_B_DELAY_MS", "QUICK", "SEEDS",
-           "REPRODUCE", "acceptable", "fig_link", "limits", "link_section_html", "link_study", "plan",
+           "REPRODUCE", "acceptable", "delay_text", "fig_link", "limits", "link_section_html", "link_study", "plan",
            "reproduce_study", "run_point",
            "summary_sentences"]
 
@@ -617,9 +632,9 @@ def reproduce_rows(quick: bool, ctx: Any, title: str, study: LinkStudy | None = 
                f"RMSSE < {lim['rmsse_kmh']['high']:g} km/h (same source)")
     names = {"none": "PI driver as tuned", "smith": "Smith predictor + look-ahead"}
     for drv, per_loss in summ.items():
-        txt = "; ".join(f"{lo} %: " + ("none" if v["acceptable_delay_ms"] is None else f"{v['acceptable_delay_ms']:g}")
-                        + (f" (fails at {v['first_failing_delay_ms']:g})" if v["first_failing_delay_ms"] is not None
-                           else " (every swept delay passes)") for lo, v in per_loss.items())
+        txt = "; ".join(f"{lo} %: " + delay_text(v["acceptable_delay_ms"], v["first_failing_delay_ms"])
+                        + (f" (fails at {v['first_failing_delay_ms']:g} ms)" if v["first_failing_delay_ms"] is not None
+                           and v["acceptable_delay_ms"] is not None else "") for lo, v in per_loss.items())
         rows.append(Row("outlook", "§1.5 the outlook's question", f"largest acceptable one-way delay [ms] by loss rate, "
                         f"{names.get(drv, drv)} (worst of {', '.join(d['settings']['cycles'])})", "— (an open question)",
                         OUTLOOK_QUOTE, txt, lim_txt, "measured", "simulated rig behind a seeded impairment on the "

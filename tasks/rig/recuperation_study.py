@@ -23,8 +23,11 @@ in the driving cycle." Paper D's P3 changes E_recup at equal α, β, γ; FASTSim
    the conventional car's fuel; every run's trace miss, flagged.
 
 Note what P3 does at fixed duration: α, β, γ are per metre, E_recup is a total, so a cycle with
-more E′_recup at the same α, β, γ is also longer (NEDC-1220 at +40 %: 11.0 → ≈ 18 km). The
-per-100-km figures and the totals (MJ) therefore move differently; both are in the table.
+more E′_recup at the same α, β, γ is also longer (the ``distance_km`` column). The per-100-km figures
+and the totals (MJ) therefore move differently; both are in the table, and so are the trends with the
+length divided out: each energy per MJ of traction energy at the wheels, E_trac = F̄ · x_tot of the
+measures vehicle (:func:`per_traction_mj`). Each run's excursions outside the trace band
+(:mod:`tasks.rig.trace_band`, the one setting) are in ``{bev,hev,conventional}_band_excursions``.
 
 :func:`recuperation_section_html` renders the result for a report page (``equicycle reproduce``
 may place it as a "beyond the papers" section).
@@ -48,6 +51,7 @@ from equicycle.errors import InfeasibleTargetError, InputError, SolverError
 from equicycle.jsonable import jsonable
 from tasks.cycles import Cycle, resolve_cycle, write_cycle
 from tasks.rig.tables import write_rows_csv
+from tasks.rig.trace_band import trace_band
 from tasks.vehicle import Vehicle, load_vehicle
 
 DEFAULT_BEV = "2022 Tesla Model 3 RWD"
@@ -83,6 +87,7 @@ class RecuperationStudy:
                                         for r in self.infeasible],
                          "trace_misses": [{"fraction": r["fraction"], "vehicle": k} for r in self.rows
                                           for k in ("bev", "hev", "conventional") if r.get(f"{k}_trace_miss")],
+                         "trace_band": trace_band().to_dict(),
                          "charge_correction": "SAE J1711-style linear correction from single passes at initial SOC "
                                               "30/50/70 % of the window (tasks/rig/fastsim_backend.py)",
                          "rows": self.rows, "plot": self.plot, "table_csv": self.table_csv, "wall_s": self.wall_s,
@@ -109,6 +114,7 @@ def _drive(cycle: Cycle, spec: str, key: str) -> dict[str, Any]:
     out[f"{key}_trace_miss"] = bool(tm["flagged"])
     out[f"{key}_trace_miss_kmh"] = tm["max_speed_miss_kmh"]
     out[f"{key}_braking_mj"] = e["braking_energy_j"] / 1e6
+    out[f"{key}_band_excursions"] = m["tolerance_violations"]  # in m["tolerance_band"] (tasks.rig.trace_band)
     if e.get("fuel_j") is not None:
         out[f"{key}_fuel_mj"] = e["fuel_mj"]
         out[f"{key}_fuel_l_per_100km"] = e["fuel_l_per_100km"]
@@ -118,6 +124,7 @@ def _drive(cycle: Cycle, spec: str, key: str) -> dict[str, Any]:
                     f"{key}_fuel_corrected_l_per_100km": e["fuel_corrected_l_per_100km"],
                     f"{key}_fuel_cs_mj": cc["fuel_cs_j"] / 1e6, f"{key}_correction_spread": cc["spread_frac"]})
     if b:
+        out[f"{key}_battery_net_mj"] = b["net_j"] / 1e6
         out.update({f"{key}_kwh_per_100km": b["kwh_per_100km"], f"{key}_delta_soc_pct": 100 * b["delta_soc"],
                     f"{key}_throughput_mj": b["throughput_j"] / 1e6, f"{key}_soc_swing_pct": 100 * b["soc_swing"]})
     if e.get("regen_j") is not None:
@@ -161,8 +168,11 @@ def recuperation_study(reference: Cycle | str = "nedc-1220", vehicle: Vehicle | 
                         "max_abs_rel_dev": res.check.max_abs_rel_dev if res.check else None,
                         "p_avg_w": float(ach["p_avg_w"]), "p_max_w": float(ach["p_max_w"]),
                         "distance_km": float(np.sum(cyc.speed_mps) * cyc.dt_s / 1e3)})
+            # the traction energy at the wheels of the measures vehicle, E_trac = F̄ · x_tot [J] (F̄ is per metre)
+            row["traction_mj"] = float(ach["mtf_total_n"]) * float(ach["distance_m"]) / 1e6
             for key, spec in (("bev", bev), ("hev", hev), ("conventional", conventional)):
                 row.update(_drive(cyc, spec, key))
+            row.update(per_traction_mj(row))
             if out is not None:
                 files.append(str(write_cycle(cyc, out / "cycles" / f"{cyc.name}.parquet")))
         rows.append(row)
@@ -189,6 +199,20 @@ def recuperation_study(reference: Cycle | str = "nedc-1220", vehicle: Vehicle | 
     return study
 
 
+#: the per-traction-energy trends: key → (numerator key, its unit per MJ of traction energy)
+PER_TRACTION = {"hev_fuel_per_traction": ("hev_fuel_corrected_mj", "MJ fuel / MJ"),
+                "conventional_fuel_per_traction": ("conventional_fuel_mj", "MJ fuel / MJ"),
+                "bev_battery_per_traction": ("bev_battery_net_mj", "MJ battery / MJ")}
+
+
+def per_traction_mj(row: dict[str, Any]) -> dict[str, float | None]:
+    """The energies of a row divided by its traction energy ``traction_mj`` [MJ/MJ]: the trends with the
+    cycle's length divided out (P3 at fixed α, β, γ lengthens the cycle as E′_recup grows; per km, the
+    longer cycle is most of the trend, per MJ of traction energy it is not)."""
+    tr = row.get("traction_mj")
+    return {k: (row[num] / tr if tr and row.get(num) is not None else None) for k, (num, _) in PER_TRACTION.items()}
+
+
 def fig_recuperation(study: RecuperationStudy) -> bytes:
     """Six panels against E′_recup [MJ]: fuel, kWh/100 km, throughput, SOC swing, regen, braking energy;
     a trace-missed run is drawn as a red ring."""
@@ -199,7 +223,7 @@ def fig_recuperation(study: RecuperationStudy) -> bytes:
 
     ok = [r for r in study.rows if r["feasible"]]
     x = np.array([r["e_recup_j"] / 1e6 for r in ok])
-    fig, axs = plt.subplots(2, 3, figsize=(13, 6.5), dpi=100, constrained_layout=True)
+    fig, axs = plt.subplots(3, 3, figsize=(13, 9.5), dpi=100, constrained_layout=True)
     v = study.vehicles
     panels = [
         ("fuel [l/100 km]", [("hev_fuel_corrected_l_per_100km", f"HEV {v['hev']} (charge-corrected)", "hev"),
@@ -210,12 +234,17 @@ def fig_recuperation(study: RecuperationStudy) -> bytes:
         ("regenerated [MJ]", [("bev_regen_mj", "BEV", "bev"), ("hev_regen_mj", "HEV", "hev")]),
         ("braking energy at the wheels [MJ]", [("bev_braking_mj", "BEV", "bev"), ("hev_braking_mj", "HEV", "hev"),
                                                ("conventional_braking_mj", "conventional", "conventional")]),
+        ("distance [km]; traction energy [MJ]", [("distance_km", "distance [km]", ""),
+                                                 ("traction_mj", "traction energy at the wheels [MJ]", "")]),
+        ("fuel per traction energy [MJ/MJ]", [("hev_fuel_per_traction", "HEV (charge-corrected)", "hev"),
+                                              ("conventional_fuel_per_traction", "conventional", "conventional")]),
+        ("battery net per traction energy [MJ/MJ]", [("bev_battery_per_traction", "BEV", "bev")]),
     ]
     for ax, (ylabel, series) in zip(axs.flat, panels):
         for key, label, who in series:
             y = np.array([r.get(key, np.nan) for r in ok], dtype=float)
             ax.plot(x, y, "o-", ms=4, label=label)
-            miss = np.array([bool(r.get(f"{who}_trace_miss")) for r in ok])
+            miss = np.array([bool(who) and bool(r.get(f"{who}_trace_miss")) for r in ok])
             if miss.any():
                 ax.plot(x[miss], y[miss], "o", ms=10, mfc="none", mec="red", label=f"{label}: trace miss")
         ax.set_xlabel(f"E′_recup ({study.measures_vehicle}) [MJ]")
@@ -241,7 +270,12 @@ TABLE_COLUMNS = [("fraction", "E_recup change [%]"), ("e_recup_j", "E′_recup [
                  ("bev_throughput_mj", "BEV throughput [MJ]"), ("hev_throughput_mj", "HEV throughput [MJ]"),
                  ("bev_soc_swing_pct", "BEV SOC swing [%]"), ("hev_soc_swing_pct", "HEV SOC swing [%]"),
                  ("bev_regen_mj", "BEV regen [MJ]"), ("hev_regen_mj", "HEV regen [MJ]"),
-                 ("conventional_fuel_l_per_100km", "conventional [l/100 km]"), ("trace_miss", "trace miss")]
+                 ("conventional_fuel_l_per_100km", "conventional [l/100 km]"),
+                 ("traction_mj", "traction energy [MJ]"),
+                 ("hev_fuel_per_traction", "HEV fuel per traction energy [MJ/MJ]"),
+                 ("conventional_fuel_per_traction", "conventional fuel per traction energy [MJ/MJ]"),
+                 ("bev_battery_per_traction", "BEV battery per traction energy [MJ/MJ]"),
+                 ("band_excursions", "band excursions BEV / HEV / conv."), ("trace_miss", "trace miss")]
 
 
 def table_rows(study: RecuperationStudy) -> list[dict[str, Any]]:
@@ -252,6 +286,8 @@ def table_rows(study: RecuperationStudy) -> list[dict[str, Any]]:
         d = {k: r.get(k) for k, _ in TABLE_COLUMNS}
         d["fraction"] = 100.0 * r["fraction"]
         d["e_recup_j"] = r["e_recup_j"] / 1e6
+        exc = [r.get(f"{k}_band_excursions") for k in ("bev", "hev", "conventional")]
+        d["band_excursions"] = " / ".join("—" if x is None else str(x) for x in exc) if r["feasible"] else ""
         d["trace_miss"] = ", ".join(misses) if misses else ("" if r["feasible"] else (r.get("reason") or "")[:80])
         out.append(d)
     return out
@@ -281,9 +317,13 @@ def recuperation_section_html(study: RecuperationStudy | dict[str, Any], heading
             f"the same α, β, γ, each driven by FASTSim 3 on {html.escape(study.vehicles['bev'])} (BEV), "
             f"{html.escape(study.vehicles['hev'])} (HEV, fuel charge-corrected to ΔSOC = 0, SAE J1711-style) and "
             f"{html.escape(study.vehicles['conventional'])}. Infeasible points are listed with the solver's reason; "
-            f"trace misses are flagged.</p><table><tr>{head}</tr>{''.join(body)}</table>"
+            f"trace misses are flagged; band excursions count in {html.escape(trace_band().label)}. P3 at fixed α, β, γ "
+            f"lengthens the cycle as E′_recup grows (see the distance column): the per-100-km figures are mostly "
+            f"the longer cycle, the columns per MJ of traction energy (E_trac = F̄ · x_tot of the measures "
+            f"vehicle) divide it out.</p><table><tr>{head}</tr>{''.join(body)}</table>"
             f"<img alt='recuperation study' src='data:image/png;base64,{img}'>")
 
 
-__all__ = ["DEFAULT_BEV", "DEFAULT_CONVENTIONAL", "DEFAULT_HEV", "RecuperationStudy", "fig_recuperation",
+__all__ = ["DEFAULT_BEV", "DEFAULT_CONVENTIONAL", "DEFAULT_HEV", "PER_TRACTION", "RecuperationStudy",
+           "fig_recuperation", "per_traction_mj",
            "recuperation_section_html", "recuperation_study", "sweep_fractions", "table_rows"]

@@ -10,10 +10,11 @@ from equicycle.errors import InputError
 from tasks.cycles import Cycle, resolve_cycle
 from tasks.rig.base import Rig, RigRun, drive
 from tasks.rig.envelope import peaks, zone_counts
-from tasks.rig.j2951 import J2951_UNITS, j2951, tolerance_violations
+from tasks.rig.j2951 import J2951_UNITS, j2951
 from tasks.rig.params import RigParams, load_rig_params
 from tasks.rig.road import road_statistics
 from tasks.rig.simulated import SimulatedRig
+from tasks.rig.trace_band import TraceBand, trace_band
 from tasks.vehicle import Vehicle, load_vehicle, vehicle_from_dict
 
 #: J2951 keys reported by :func:`rig_metrics`
@@ -78,7 +79,7 @@ def dyno_metrics(run: RigRun) -> dict[str, Any] | None:
     return out
 
 
-def rig_metrics(run: RigRun, vehicle: Vehicle | None = None) -> dict[str, Any]:
+def rig_metrics(run: RigRun, vehicle: Vehicle | None = None, band: str | TraceBand | None = None) -> dict[str, Any]:
     """Fuel, J2951 and tolerance-band results of a run, JSON-friendly.
 
     For an incomplete run ``valid`` is False and fuel, J2951 and violations are None: a run
@@ -88,11 +89,15 @@ def rig_metrics(run: RigRun, vehicle: Vehicle | None = None) -> dict[str, Any]:
     ``dyno`` the run against the dyno envelope (:func:`dyno_metrics`);
     ``full_load_s`` is the time the accelerator was at full load (≥ 99 %) [s] (the powertrain's limit: on a
     hill it cannot climb, the run stops incomplete when the error stays beyond the abort limit).
+    ``tolerance_violations`` counts the excursions outside the trace band ``band`` (None: the one setting,
+    :func:`tasks.rig.trace_band.trace_band`), named in ``tolerance_band`` (key) and ``tolerance_band_label``.
     """
+    band = trace_band(band)
     out: dict[str, Any] = {"run_id": run.run_id, "cycle": run.cycle_name, "cycle_sha256": run.cycle_sha256,
                            "vehicle": run.vehicle, "rig": run.rig, "completed": run.completed, "reason": run.reason,
                            "valid": False, "fuel_g": None, "fuel_l_per_100km": None, "distance_m": None,
                            "j2951": None, "tolerance_violations": None, "violations": None,
+                           "tolerance_band": band.key, "tolerance_band_label": band.label,
                            "wall_time_s": run.wall_time_s, "link": run.link}
     tr = run.trace
     road = {**run.road, **(road_statistics(tr["distance_m"], tr["grade_frac"]) if "grade_frac" in tr
@@ -108,7 +113,7 @@ def rig_metrics(run: RigRun, vehicle: Vehicle | None = None) -> dict[str, Any]:
     dist = run.distance_total_m
     fuel = run.fuel_total_g
     jj = j2951(veh, run.t_s, run.trace["ref_speed_mps"], run.trace["speed_mps"])
-    viol = tolerance_violations(run.t_s, run.trace["ref_speed_mps"], run.trace["speed_mps"])
+    viol = band.excursions(run.t_s, run.trace["ref_speed_mps"], run.trace["speed_mps"])
     out.update({"valid": True, "fuel_g": fuel, "distance_m": dist,
                 "fuel_l_per_100km": fuel / (density * 1e3) / (dist / 1e5) if dist > 0 else None,
                 "j2951": {k: jj[k] for k in J2951_KEYS}, "j2951_units": {k: J2951_UNITS[k] for k in J2951_KEYS},

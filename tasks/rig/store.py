@@ -16,7 +16,9 @@ the start (``elevation_m``); every run row the road driven (``road``, JSON) and 
 ``elevation_gain_m``. Tables written before these columns existed gain them on the next append
 (Delta schema merge; their older rows read null), so an existing warehouse keeps working.
 The dyno envelope (:mod:`tasks.rig.envelope`) came the same way: trace rows gain ``axle_torque_nm``,
-``axle_speed_rpm`` and ``dyno_zone``, run rows ``dyno`` (JSON); older rows read null.
+``axle_speed_rpm`` and ``dyno_zone``, run rows ``dyno`` (JSON); older rows read null. So did
+``tolerance_band`` (the band ``tolerance_violations`` counts in, :mod:`tasks.rig.trace_band`); older rows
+read null and counted in ±2 mph.
 """
 
 from __future__ import annotations
@@ -78,6 +80,7 @@ def run_row(run: RigRun, metrics: dict[str, Any]) -> pa.Table:
         "fuel_l_per_100km": metrics.get("fuel_l_per_100km") if valid else None,
         "j2951": json.dumps(metrics["j2951"]) if valid else None,
         "tolerance_violations": metrics.get("tolerance_violations") if valid else None,
+        "tolerance_band": metrics.get("tolerance_band"),
         "link": json.dumps(run.link, default=str) if run.link is not None else None,
         "started_at": started, "wall_time_s": run.wall_time_s,
         "road": json.dumps(metrics["road"], sort_keys=True) if metrics.get("road") is not None else None,

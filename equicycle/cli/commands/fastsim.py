@@ -76,7 +76,7 @@ def fastsim_rig_run(cycle: Any, vehicle: str, *, store: bool, warehouse: Optiona
                      {"metric": "trace miss: samples below", "value": tm["missed_samples"]},
                      *({"metric": f"{k.upper()} [%]" if k != "rmsse_kmh" else "RMSSE [km/h]", "value": v}
                        for k, v in (m["j2951"] or {}).items()),
-                     {"metric": "tolerance violations (±2 mph/±1 s)", "value": m["tolerance_violations"]}]
+                     {"metric": f"band excursions ({m['tolerance_band_label']})", "value": m["tolerance_violations"]}]
             console.print(table(rows, title="FASTSim run"))
             if m.get("soc_balance_note"):
                 err_console.print(escape(f"note: {m['soc_balance_note']}"), style="yellow", soft_wrap=True)
@@ -155,12 +155,18 @@ def study_recuperation(cycle: str = typer.Argument("nedc-1220", help="reference:
              "bev_kwh_per_100km": "BEV kWh/100km", "conventional_fuel_l_per_100km": "conv l/100km",
              "trace_miss": "trace miss", "bev_throughput_mj": "BEV thr MJ", "hev_throughput_mj": "HEV thr MJ",
              "bev_soc_swing_pct": "BEV swing %", "hev_soc_swing_pct": "HEV swing %", "bev_regen_mj": "BEV regen MJ",
-             "hev_regen_mj": "HEV regen MJ"}
+             "hev_regen_mj": "HEV regen MJ", "traction_mj": "E_trac MJ", "hev_fuel_per_traction": "HEV MJ/MJ*",
+             "conventional_fuel_per_traction": "conv MJ/MJ", "bev_battery_per_traction": "BEV MJ/MJ",
+             "band_excursions": "excursions B/H/C"}
     for cols, title in ((["fraction", "e_recup_j", "distance_km", "hev_fuel_corrected_l_per_100km",
                           "hev_fuel_corrected_mj", "bev_kwh_per_100km", "conventional_fuel_l_per_100km", "trace_miss"],
                          f"{res.reference}: E_recup sweep at its own α, β, γ ({res.measures_vehicle}); * charge-corrected"),
                         (["fraction", "bev_throughput_mj", "hev_throughput_mj", "bev_soc_swing_pct",
-                          "hev_soc_swing_pct", "bev_regen_mj", "hev_regen_mj"], "energy buffer")):
+                          "hev_soc_swing_pct", "bev_regen_mj", "hev_regen_mj"], "energy buffer"),
+                        (["fraction", "distance_km", "traction_mj", "hev_fuel_per_traction",
+                          "conventional_fuel_per_traction", "bev_battery_per_traction", "band_excursions"],
+                         f"per MJ of traction energy (the cycle's length divided out); band excursions BEV / HEV / "
+                         f"conventional in {d['trace_band']['label']}")):
         console.print(table([{short[k]: r.get(k) for k in cols} for r in rows], [short[k] for k in cols], title=title))
     for r in d["infeasible"]:
         err_console.print(escape(f"infeasible: E_recup {r['fraction'] * 100:+.0f} % ({r['e_recup_j'] / 1e6:.3f} MJ): "

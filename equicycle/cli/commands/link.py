@@ -46,7 +46,7 @@ def study_link(cycles: Optional[str] = typer.Option(None, "--cycles", help="comm
                json_out: bool = JSON) -> None:
     """What delay and loss can a rig link take (dissertation outlook §1.5)? Drives the cycles on the
     simulated rig behind a seeded impairment on the simulated clock, with the PI driver and a
-    delay-compensating one: RMSSE, J2951, band violations, fuel, completion per point; the largest
+    delay-compensating one: RMSSE, J2951, trace-band excursions, fuel, completion per point; the largest
     acceptable delay per loss rate against the trace band and the WLTP drive-trace limits."""
     from equicycle.cli.output import progress_callback
     from equicycle.errors import InputError
@@ -74,9 +74,9 @@ def study_link(cycles: Optional[str] = typer.Option(None, "--cycles", help="comm
                           "equal": r["equal_within_noise"]} for r in d["paper_b"]],
                         title="paper B's regime (0.22 ms, no loss) beside the unimpaired link"))
     console.print(table([{"cycle": r["cycle"], "driver": r["driver"], "loss %": r["loss_pct"],
-                          "acceptable ms": r["acceptable_delay_ms"], "fails at ms": r["first_failing_delay_ms"],
+                          "acceptable": r["acceptable_delay"], "fails at ms": r["first_failing_delay_ms"],
                           "fails on": r["fails_on"]} for r in d["acceptable"]],
-                        title="acceptable one-way delay (trace band, WLTP IWR and RMSSE)"))
+                        title=f"acceptable one-way delay ({d['limits']['trace_band']['label']}, WLTP IWR and RMSSE)"))
     for s in summary_sentences(d):
         console.print(escape(s), soft_wrap=True)
     console.print(escape(f"{len(res.rows)} runs, {res.wall_s:.1f} s wall, {res.cpu_s:.1f} s CPU on {res.workers} "

@@ -158,7 +158,7 @@ def rig_run(cycle: str = typer.Argument(..., help="library name or CSV/Parquet c
                     {"metric": "fuel [g]", "value": m["fuel_g"]},
                     *({"metric": f"{k.upper()} [%]" if k != "rmsse_kmh" else "RMSSE [km/h]", "value": v}
                       for k, v in m["j2951"].items()),
-                    {"metric": "tolerance violations", "value": m["tolerance_violations"]}]
+                    {"metric": f"band excursions ({m['tolerance_band_label']})", "value": m["tolerance_violations"]}]
             console.print(table(rows, title="rig run"))
         if run.link and run.link.get("packets") is not None:
             console.print(table([{k: v for k, v in run.link.items() if k.startswith("rtt") or k in
