@@ -28,9 +28,54 @@ CHANNEL_UNITS: dict[str, dict[str, float]] = {
 }
 
 
+#: lengths and times that a speed unit is written with → factor to m and to s
+_LENGTHS = {"m": 1.0, "meter": 1.0, "metre": 1.0, "meters": 1.0, "metres": 1.0, "km": 1000.0, "kilometer": 1000.0,
+            "kilometre": 1000.0, "kilometers": 1000.0, "kilometres": 1000.0, "mi": 1609.344, "mile": 1609.344,
+            "miles": 1609.344}
+_TIMES = {"s": 1.0, "sec": 1.0, "second": 1.0, "seconds": 1.0, "h": 3600.0, "hr": 3600.0, "hour": 3600.0,
+          "hours": 3600.0, "min": 60.0, "minute": 60.0}
+_PER = str.maketrans({"·": " ", "*": " ", "⋅": " ", "⁻": "-", "¹": "1", "_": " "})
+
+
+def parse_speed_unit(text: str | None) -> float | None:
+    """The factor to m/s of a speed unit as loggers write it, or None when ``text`` is not a speed.
+
+    Accepted: the spellings of :data:`SPEED_UNITS` (``km/h``, ``kmh``, ``kph``, ``mph``, ``m/s``, ``mps``),
+    in any case and inside brackets (``[km/h]``, ``(mph)``); a quotient ``LENGTH/TIME`` (``km/hr``,
+    ``mi/h``, ``m/sec``); a product with a negative power (``km h-1``, ``km.h-1``, ``km·h⁻¹``,
+    ``m s^-1``, ``m*s**-1``); ``kmph``, ``km per hour``, ``miles per hour``. LENGTH is m, km or mi
+    (mile), TIME s, min or h (hr, hour) [their factors to m and s].
+    """
+    if text is None:
+        return None
+    u = str(text).strip().lower().replace("**", "^").translate(_PER)
+    while len(u) > 1 and u[0] + u[-1] in ("[]", "()", "{}"):  # "[km/h]"
+        u = u[1:-1].strip()
+    u = " ".join(u.replace("^", "").split())
+    if u in SPEED_UNITS:
+        return SPEED_UNITS[u]
+    if u == "kmph":
+        return KMH
+    num = den = None
+    if " per " in u or "/" in u:
+        num, _, den = (x.strip() for x in (u.partition(" per ") if " per " in u else u.partition("/")))
+    else:
+        parts = u.replace(".", " ").split()
+        if len(parts) == 2 and parts[1].endswith("-1"):
+            num, den = parts[0], parts[1][:-2]
+        elif len(parts) == 1 and parts[0].endswith("-1") and len(parts[0]) > 2:  # "kmh-1"
+            for ln in sorted(_LENGTHS, key=len, reverse=True):
+                if parts[0].startswith(ln) and parts[0][len(ln):-2] in _TIMES:
+                    num, den = ln, parts[0][len(ln):-2]
+                    break
+    if num in _LENGTHS and den in _TIMES:
+        return _LENGTHS[num] / _TIMES[den]
+    return None
+
+
 def to_kmh(v_mps):
     """m/s → km/h (display only)."""
     return v_mps * KMH_PER_MPS
 
 
-__all__ = ["CHANNEL_UNITS", "KMH", "KMH_PER_MPS", "MPH", "SPEED_UNITS", "TIME_UNITS", "to_kmh"]
+__all__ = ["CHANNEL_UNITS", "KMH", "KMH_PER_MPS", "MPH", "SPEED_UNITS", "TIME_UNITS", "parse_speed_unit", "to_kmh"]

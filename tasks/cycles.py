@@ -35,7 +35,7 @@ import pyarrow.parquet as pq
 
 from equicycle.errors import CycleError, UnitError, UnknownCycleError
 from equicycle.paths import CYCLES_DIR
-from equicycle.units import SPEED_UNITS, TIME_UNITS
+from equicycle.units import SPEED_UNITS, TIME_UNITS, parse_speed_unit
 from schemas.cycle import CYCLE_GRADE_FIELDS, CYCLE_SCHEMA
 
 CATALOG_FILE = "catalog.json"
@@ -49,10 +49,11 @@ SPEED_COLUMNS_TOL_MPS = 0.25  # whole-km/h or whole-mph rounding (≤ 0.14, 0.22
 
 def speed_factor(unit: str) -> float:
     """Factor that converts a speed in ``unit`` to m/s."""
-    try:
-        return SPEED_UNITS[unit.strip().lower()]
-    except KeyError:
-        raise UnitError(f"unknown speed unit {unit!r}; use one of {sorted(SPEED_UNITS)}", unit=unit) from None
+    f = parse_speed_unit(unit)  # km/h, [km/h], km h-1, kph, mph, m s-1, ... (equicycle.units)
+    if f is None:
+        raise UnitError(f"unknown speed unit {unit!r}; use one of {sorted(SPEED_UNITS)} (or a spelling such as "
+                        f"'km h-1', '[km/h]', 'm s-1')", unit=unit)
+    return f
 
 
 def time_factor(unit: str) -> float:
@@ -396,10 +397,17 @@ def write_cycle_files(cycle: Cycle, stem: Path, formats: Sequence[str], metadata
     if "parquet" in formats:
         paths.append(str(write_cycle(cycle, with_ext(stem, ".parquet"), metadata={k: str(v) for k, v in metadata.items()})))
     if "csv" in formats:
-        p = with_ext(stem, ".csv")
-        cols, _ = _columns(cycle)
-        lines = [",".join(cols)] + [",".join(repr(x) for x in row)
-                                    for row in zip(*(np.asarray(c).tolist() for c in cols.values()))]
-        p.write_text("\n".join(lines) + "\n")
-        paths.append(str(p))
+        paths.append(str(write_cycle_csv(cycle, with_ext(stem, ".csv"))))
     return paths
+
+
+def write_cycle_csv(cycle: Cycle, path: str | Path) -> Path:
+    """Write a cycle as CSV to ``path`` exactly as named (``t_s,speed_mps`` [, ``grade_frac`` [, ``distance_m``]],
+    exact ``repr`` floats)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    cols, _ = _columns(cycle)
+    lines = [",".join(cols)] + [",".join(repr(x) for x in row)
+                                for row in zip(*(np.asarray(c).tolist() for c in cols.values()))]
+    p.write_text("\n".join(lines) + "\n")
+    return p

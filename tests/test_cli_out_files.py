@@ -134,3 +134,27 @@ def test_a_narrow_table_wraps_its_headers_and_never_cuts_a_number_or_an_id():
             for k, v in r.items():
                 assert (format(v, ".4g") if isinstance(v, float) else str(v)) in body
                 assert width > 40 or k in body  # the field / value blocks name every field
+
+
+def test_transform_keeps_an_upper_case_csv_name_and_leaves_the_lower_case_file_alone(tmp_path, capsys):
+    other = tmp_path / "eq.csv"
+    other.write_text("not to be touched\n")
+    out = tmp_path / "eq.CSV"
+    assert main(["transform", "nedc-1220", "--alpha", "330", "--out", str(out), "--json"]) == 0
+    doc = _json(capsys)
+    assert doc["paths"] == [str(out)]
+    assert other.read_text() == "not to be touched\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["eq.CSV", "eq.csv"]
+    assert out.read_text().startswith("t_s,speed_mps\n")
+
+
+@pytest.mark.parametrize("name", ["fs.csv", "fs.parquet"])
+def test_rig_run_on_fastsim_writes_the_trace_file_it_is_given(tmp_path, capsys, name):
+    out = tmp_path / "out" / name
+    assert main(["rig", "run", "nedc", "--rig", "fastsim", "--vehicle", "2012 Ford Fusion", "--no-store",
+                 "--out", str(out), "--json"]) == 0
+    doc = _json(capsys)
+    assert doc["trace"] == str(out) and out.is_file()  # a file, not a folder named fs.csv
+    head = out.read_bytes()[:40]
+    assert (b'"t_s"' in head) if name.endswith(".csv") else head[:4] == b"PAR1"
+    assert [p.name for p in out.parent.iterdir()] == [name]

@@ -175,6 +175,32 @@ def test_the_unit_comes_from_the_file_checked_against_the_profile(tmp_path, unit
     assert tr.speed_mps[0] == pytest.approx(50 * factor)
 
 
+@pytest.mark.parametrize("unit,factor", [("km h-1", 1 / 3.6), ("[km/h]", 1 / 3.6), ("kph", 1 / 3.6),
+                                         ("m s-1", 1.0), ("[mph]", 0.44704), ("km/hr", 1 / 3.6)])
+def test_a_speed_channel_in_a_logger_spelling_of_its_unit_is_read(tmp_path, unit, factor):
+    t = np.arange(0, 60, 0.5)
+    f = _write_signals(tmp_path / "u.mf4", [(t, 0 * t + 50, "Speed", unit)])
+    _, tr = read_source(f, _prof({"mdf": {"channel": "Speed"}}))
+    assert tr.speed_mps[0] == pytest.approx(50 * factor)
+    assert not any("speed.unit says" in n for n in tr.notes)
+
+
+@pytest.mark.parametrize("unit", ["mph", "m/s", "counts"])
+def test_the_profile_unit_wins_over_the_file_unit_with_a_note(tmp_path, unit):
+    t = np.arange(0, 60, 0.5)
+    f = _write_signals(tmp_path / "u.mf4", [(t, 0 * t + 50, "Speed", unit)])
+    _, tr = read_source(f, _prof({"mdf": {"channel": "Speed"}, "unit": "kmh"}))
+    assert tr.speed_mps[0] == pytest.approx(50 / 3.6)
+    assert any(f"the file says {unit!r}, speed.unit says 'kmh'; the profile's unit is used" in n for n in tr.notes)
+
+
+def test_a_channel_whose_unit_is_no_speed_is_refused_without_speed_unit(tmp_path):
+    t = np.arange(0, 60, 0.5)
+    f = _write_signals(tmp_path / "u.mf4", [(t, 0 * t + 50, "Speed", "rpm")])
+    with pytest.raises(IngestError, match=r"unit 'rpm', which is not a speed .*or set speed.unit"):
+        read_source(f, _prof({"mdf": {"channel": "Speed"}}))
+
+
 def test_a_channel_without_unit_needs_speed_unit(tmp_path):
     t = np.arange(0, 60, 0.5)
     f = _write_signals(tmp_path / "u.mf4", [(t, 0 * t + 50, "Speed", "")])

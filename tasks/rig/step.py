@@ -71,7 +71,8 @@ def drive_and_record(cycle: Cycle, vehicle: Vehicle | str | None, rig: str | Rig
                      rig_params: RigParams | dict | str | None = None, *, trace: str | Path,
                      metrics_json: str | Path | None = None, store: bool = False, warehouse: str | None = None,
                      on_progress: Callable[[float], Any] | None = None,
-                     relative_to: str | Path | None = None, cycle_grade: bool = True) -> RigResult:
+                     relative_to: str | Path | None = None, cycle_grade: bool = True,
+                     soc_initial: float | None = None) -> RigResult:
     """Drive ``cycle`` on ``rig`` (:func:`~tasks.rig.runner.run_on_rig`) and record the run.
 
     trace : the Parquet file of the run's trace; ``{run_id}`` in it becomes the run id's first 12 characters.
@@ -84,6 +85,7 @@ def drive_and_record(cycle: Cycle, vehicle: Vehicle | str | None, rig: str | Rig
         cycle's is an :class:`~equicycle.errors.InputError` (:func:`tasks.rig.road.resolve_road`).
         The metrics carry ``road`` (mode, source, elevation gain/loss, grade range) and
         ``elevation_gain_m``; the trace ``grade_frac`` and ``elevation_m`` per sample.
+    soc_initial : FASTSim only: one pass from this initial SOC [0..1] instead of FASTSim's own run.
     A link fault does not raise: the result has ``completed`` False and the metrics carry ``reason``.
     """
     if rig == "fastsim":  # FASTSim 3 powertrains: tasks/rig/fastsim_backend.py
@@ -91,7 +93,8 @@ def drive_and_record(cycle: Cycle, vehicle: Vehicle | str | None, rig: str | Rig
 
         c = cycle if cycle_grade or cycle.grade_frac is None else dataclasses.replace(cycle, grade_frac=None)
         return drive_and_record_fastsim(c, vehicle, trace=trace, metrics_json=metrics_json, store=store,
-                                        warehouse=warehouse, relative_to=relative_to, on_progress=on_progress)
+                                        warehouse=warehouse, relative_to=relative_to, on_progress=on_progress,
+                                        soc_initial=soc_initial)
     veh = load_vehicle(vehicle)
     t0 = time.perf_counter()
     run = run_on_rig(cycle, veh, rig=rig, rig_params=rig_params or None, on_progress=on_progress,
@@ -123,4 +126,38 @@ def drive_and_record(cycle: Cycle, vehicle: Vehicle | str | None, rig: str | Rig
     return out
 
 
-__all__ = ["RigResult", "drive_and_record", "rig_failure"]
+def drive_to_out(cycle: Cycle, vehicle: Vehicle | str | None, rig: str = "simulated",
+                 rig_params: RigParams | dict | str | None = None, *, out: str | Path, out_format: str | None,
+                 store: bool = False, warehouse: str | None = None, on_progress: Callable[[float], Any] | None = None,
+                 cycle_grade: bool = True, soc_initial: float | None = None) -> RigResult:
+    """``rig run``'s step, on every rig (simulated, UDP, FASTSim): :func:`drive_and_record` with the trace
+    where ``--out`` names it.
+
+    out_format : None: ``out`` is a folder and the trace is ``out/CYCLE_RUNID.parquet``; ``parquet``: the
+        trace is the file ``out``; ``csv``: the file ``out`` as CSV (the same columns, units in the header
+        names), with the impaired link's packets beside it as ``out`` with the suffix ``.packets.parquet``.
+    """
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="equicycle-rig-") as tmp:
+        trace = (Path(out) / f"{cycle.name}_{{run_id}}.parquet" if out_format is None else
+                 Path(out) if out_format == "parquet" else Path(tmp) / "trace.parquet")
+        done = drive_and_record(cycle, vehicle, rig, rig_params, trace=trace, store=store, warehouse=warehouse,
+                                on_progress=on_progress, cycle_grade=cycle_grade, soc_initial=soc_initial)
+        if out_format == "csv":
+            import shutil
+
+            import pyarrow.csv as pacsv
+            import pyarrow.parquet as pq
+
+            Path(out).parent.mkdir(parents=True, exist_ok=True)
+            pacsv.write_csv(pq.read_table(done.trace), out)
+            done.trace = str(out)
+            if done.metrics.get("packets"):  # the packets were written beside the temporary trace
+                to = Path(out).with_suffix(".packets.parquet")
+                shutil.move(done.metrics["packets"], to)
+                done.metrics["packets"] = str(to)
+    return done
+
+
+__all__ = ["RigResult", "drive_and_record", "drive_to_out", "rig_failure"]

@@ -17,7 +17,7 @@ from typing import Any
 
 from equicycle.errors import EquicycleError
 from equicycle.jsonable import jsonable
-from tasks.cycles import Cycle, write_cycle, write_cycle_files
+from tasks.cycles import Cycle, write_cycle, write_cycle_csv, write_cycle_files
 from tasks.transform.core import TransformResult, transform
 from tasks.transform.problem import TransformOptions
 from tasks.vehicle import Vehicle, load_vehicle
@@ -74,7 +74,8 @@ def transform_and_write(cycle: Cycle, targets: Mapping[str, float], vehicle: Veh
                         keep_going: bool = False) -> TransformedCycle:
     """Transform ``cycle`` to ``targets`` (:func:`tasks.transform.transform`) and write it.
 
-    out : with ``formats`` None, the Parquet file to write; otherwise a stem, written as
+    out : with ``formats`` None, the file to write, exactly as named: CSV when its suffix is ``.csv`` in any
+        case, else Parquet; otherwise a stem, written as
         ``stem.parquet`` and/or ``stem.csv`` per ``formats``.
     name, source : name and provenance of the written cycle (default ``<input>-transformed``,
         ``transformed from <input> (<method>)``).
@@ -97,7 +98,9 @@ def transform_and_write(cycle: Cycle, targets: Mapping[str, float], vehicle: Veh
                       source=source or res.cycle.source, meta=res.cycle.meta, grade_frac=res.cycle.grade_frac,
                       grade_by=res.cycle.grade_by)
     md = {"equicycle.kind": kind, **(metadata or {}), "equicycle.method": method}
-    if formats is None:
+    if formats is None and Path(out).suffix.lower() == ".csv":  # the name as given (eq.CSV stays eq.CSV)
+        paths = [str(write_cycle_csv(out_cycle, Path(out)))]
+    elif formats is None:
         paths = [str(write_cycle(out_cycle, Path(out), metadata={k: str(v) for k, v in md.items()}))]
     else:
         paths = write_cycle_files(out_cycle, Path(out), formats, md)

@@ -1,21 +1,20 @@
 """``equicycle rig run --rig fastsim``, ``equicycle rig vehicles`` and ``equicycle study recuperation``.
 
 The FASTSim back-end's commands live here so that the rig CLI (:mod:`equicycle.cli.commands.rig`)
-only dispatches to :func:`fastsim_rig_run`; ``vehicles`` and ``recuperation`` are added to its
+prints a FASTSim run with :func:`print_fastsim_run`; ``vehicles`` and ``recuperation`` are added to its
 ``rig`` and ``study`` groups.
 """
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 import typer
 from rich.markup import escape
 
 from equicycle.cli.commands.rig import rig_app, study_app
-from equicycle.cli.output import console, emit_json, err_console, progress, table
+from equicycle.cli.output import console, emit_json, err_console, table
 
 JSON = typer.Option(False, "--json", help="machine-readable output on stdout")
 
@@ -24,72 +23,52 @@ def _fmt(x: Any, scale: float = 1.0, nd: int = 3) -> Any:
     return None if x is None else round(float(x) * scale, nd)
 
 
-def fastsim_rig_run(cycle: Any, vehicle: str, *, store: bool, warehouse: Optional[str], out: Path,
-                    cycle_grade: bool, json_out: bool, soc_initial: Optional[float] = None) -> None:
-    """``rig run CYCLE --rig fastsim --vehicle NAME``: the FASTSim run, printed (or as JSON); exit 4 if incomplete."""
-    from equicycle.errors import InputError
-    from tasks.rig.fastsim_backend import drive_and_record_fastsim
-    from tasks.vehicle_fastsim import is_fastsim_spec
-
-    if vehicle in (None, "paper-d", "passat-2009") or not is_fastsim_spec(vehicle):
-        raise InputError(f"--rig fastsim drives FASTSim's vehicles: --vehicle {vehicle!r} is not one; give a name "
-                         f"from `equicycle rig vehicles` (e.g. \"2022 Tesla Model 3 RWD\") or a FASTSim vehicle file")
-    if not cycle_grade and cycle.grade_frac is not None:
-        cycle = dataclasses.replace(cycle, grade_frac=None)
-    with progress(enabled=not json_out) as p:
-        task = p.add_task(f"{cycle.name} on FASTSim ({vehicle})", total=1.0)
-        done = drive_and_record_fastsim(cycle, vehicle, trace=Path(out) / f"{cycle.name}_{{run_id}}.parquet",
-                                        store=store, warehouse=warehouse, soc_initial=soc_initial,
-                                        on_progress=lambda f: p.update(task, completed=f))
+def print_fastsim_run(cycle: Any, done: Any, store: bool) -> None:
+    """``rig run CYCLE --rig fastsim --vehicle NAME``'s text: energy, battery, trace miss, J2951, band."""
     res = done.to_dict()
     m = done.metrics
-    if json_out:
-        emit_json(res)
-    else:
-        run = done.run
-        status = "[green]completed[/]" if run.completed else f"[bold red]INCOMPLETE[/]: {escape(str(run.reason))}"
-        console.print(escape(f"{cycle.name} on FASTSim with {run.vehicle} ({m['powertrain']}): ") + status)
-        if m["valid"]:
-            e, tm = m["energy"], m["trace_miss"]
-            b = e.get("battery") or {}
-            rows = [{"metric": "distance [km]", "value": _fmt(e["distance_m"], 1e-3)}]
-            if e.get("fuel_j") is not None:
-                rows += [{"metric": "fuel [MJ]", "value": _fmt(e["fuel_mj"])},
-                         {"metric": "fuel [l/100 km]", "value": _fmt(e["fuel_l_per_100km"])}]
-            if e.get("fuel_corrected_j") is not None:
-                cc = e["charge_correction"]
-                rows += [{"metric": "fuel, charge-corrected [MJ]", "value": _fmt(e["fuel_corrected_mj"])},
-                         {"metric": "fuel, charge-corrected [l/100 km]", "value": _fmt(e["fuel_corrected_l_per_100km"])},
-                         {"metric": "charge-sustaining fuel E_0 (J1711) [MJ]", "value": _fmt(cc["fuel_cs_j"], 1e-6)},
-                         {"metric": "J1711 slope [J fuel / J battery]", "value": _fmt(cc["slope_j_per_j"])}]
-            if b:
-                rows += [{"metric": "battery [kWh/100 km]", "value": _fmt(b["kwh_per_100km"])},
-                         {"metric": "ΔSOC [%]", "value": _fmt(b["delta_soc"], 100)},
-                         {"metric": "SOC swing (max − min) [%]", "value": _fmt(b["soc_swing"], 100)},
-                         {"metric": "battery out / in [MJ]", "value": f"{b['energy_out_j'] / 1e6:.3f} / "
-                                                                       f"{b['energy_in_j'] / 1e6:.3f}"}]
-            if e.get("regen_j") is not None:
-                rows.append({"metric": "regenerated [MJ]", "value": _fmt(e["regen_j"], 1e-6)})
-            rows += [{"metric": "braking energy at the wheels [MJ]", "value": _fmt(e["braking_energy_j"], 1e-6)},
-                     {"metric": "trace miss: distance [m]", "value": _fmt(tm["distance_m"])},
-                     {"metric": "trace miss: max speed [km/h]", "value": _fmt(tm["max_speed_miss_kmh"])},
-                     {"metric": "trace miss: samples below", "value": tm["missed_samples"]},
-                     *({"metric": f"{k.upper()} [%]" if k != "rmsse_kmh" else "RMSSE [km/h]", "value": v}
-                       for k, v in (m["j2951"] or {}).items()),
-                     {"metric": f"band excursions ({m['tolerance_band_label']})", "value": m["tolerance_violations"]}]
-            console.print(table(rows, title="FASTSim run"))
-            if m.get("soc_balance_note"):
-                err_console.print(escape(f"note: {m['soc_balance_note']}"), style="yellow", soft_wrap=True)
-            if tm["flagged"]:
-                err_console.print(escape(f"TRACE MISS: the vehicle fell short of the reference in {tm['missed_samples']} "
-                                         f"samples (first at t={tm['first_miss_t_s']:.0f} s, up to "
-                                         f"{tm['max_speed_miss_kmh']:.2f} km/h, distance {tm['distance_m']:+.1f} m)"
-                                         + ("; beyond FASTSim's own tolerance" if tm["beyond_fastsim_tolerance"] else "")),
-                                  style="bold yellow", soft_wrap=True)
-        console.print(escape(f"trace: {done.trace}") + (f"; stored as rig_runs version {res['stored']['version']}"
-                                                        if store and res.get("stored") else ""))
-    if not done.run.completed:
-        raise SystemExit(4)
+    run = done.run
+    status = "[green]completed[/]" if run.completed else f"[bold red]INCOMPLETE[/]: {escape(str(run.reason))}"
+    console.print(escape(f"{cycle.name} on FASTSim with {run.vehicle} ({m['powertrain']}): ") + status)
+    if m["valid"]:
+        e, tm = m["energy"], m["trace_miss"]
+        b = e.get("battery") or {}
+        rows = [{"metric": "distance [km]", "value": _fmt(e["distance_m"], 1e-3)}]
+        if e.get("fuel_j") is not None:
+            rows += [{"metric": "fuel [MJ]", "value": _fmt(e["fuel_mj"])},
+                     {"metric": "fuel [l/100 km]", "value": _fmt(e["fuel_l_per_100km"])}]
+        if e.get("fuel_corrected_j") is not None:
+            cc = e["charge_correction"]
+            rows += [{"metric": "fuel, charge-corrected [MJ]", "value": _fmt(e["fuel_corrected_mj"])},
+                     {"metric": "fuel, charge-corrected [l/100 km]", "value": _fmt(e["fuel_corrected_l_per_100km"])},
+                     {"metric": "charge-sustaining fuel E_0 (J1711) [MJ]", "value": _fmt(cc["fuel_cs_j"], 1e-6)},
+                     {"metric": "J1711 slope [J fuel / J battery]", "value": _fmt(cc["slope_j_per_j"])}]
+        if b:
+            rows += [{"metric": "battery [kWh/100 km]", "value": _fmt(b["kwh_per_100km"])},
+                     {"metric": "ΔSOC [%]", "value": _fmt(b["delta_soc"], 100)},
+                     {"metric": "SOC swing (max − min) [%]", "value": _fmt(b["soc_swing"], 100)},
+                     {"metric": "battery out / in [MJ]", "value": f"{b['energy_out_j'] / 1e6:.3f} / "
+                                                                   f"{b['energy_in_j'] / 1e6:.3f}"}]
+        if e.get("regen_j") is not None:
+            rows.append({"metric": "regenerated [MJ]", "value": _fmt(e["regen_j"], 1e-6)})
+        rows += [{"metric": "braking energy at the wheels [MJ]", "value": _fmt(e["braking_energy_j"], 1e-6)},
+                 {"metric": "trace miss: distance [m]", "value": _fmt(tm["distance_m"])},
+                 {"metric": "trace miss: max speed [km/h]", "value": _fmt(tm["max_speed_miss_kmh"])},
+                 {"metric": "trace miss: samples below", "value": tm["missed_samples"]},
+                 *({"metric": f"{k.upper()} [%]" if k != "rmsse_kmh" else "RMSSE [km/h]", "value": v}
+                   for k, v in (m["j2951"] or {}).items()),
+                 {"metric": f"band excursions ({m['tolerance_band_label']})", "value": m["tolerance_violations"]}]
+        console.print(table(rows, title="FASTSim run"))
+        if m.get("soc_balance_note"):
+            err_console.print(escape(f"note: {m['soc_balance_note']}"), style="yellow", soft_wrap=True)
+        if tm["flagged"]:
+            err_console.print(escape(f"TRACE MISS: the vehicle fell short of the reference in {tm['missed_samples']} "
+                                     f"samples (first at t={tm['first_miss_t_s']:.0f} s, up to "
+                                     f"{tm['max_speed_miss_kmh']:.2f} km/h, distance {tm['distance_m']:+.1f} m)"
+                                     + ("; beyond FASTSim's own tolerance" if tm["beyond_fastsim_tolerance"] else "")),
+                              style="bold yellow", soft_wrap=True)
+    console.print(escape(f"trace: {done.trace}") + (f"; stored as rig_runs version {res['stored']['version']}"
+                                                    if store and res.get("stored") else ""))
 
 
 @rig_app.command("vehicles")

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional
 
 import typer
 from rich.markup import escape
@@ -70,39 +70,68 @@ def rig_run(cycle: str = typer.Argument(..., help="library name or CSV/Parquet c
     A cycle with a grade (``grade_frac`` column) is driven on its road profile by distance; the
     result's ``road`` and ``elevation_gain_m`` say what was driven. Exit code 4 when the run did
     not complete (the JSON still carries ``reason``)."""
-    import tempfile
-
     from equicycle.cli.outfile import data_file_or_folder_out
-    from tasks.rig.params import load_rig_params
-    from tasks.rig.step import drive_and_record
-    from tasks.vehicle import load_vehicle
+    from tasks.rig.impair import impairment_from_options
+    from tasks.rig.step import drive_to_out
 
     out, out_format = data_file_or_folder_out(out, what="rig trace")  # before the run: x.txt is refused now
-    from tasks.rig.impair import impairment_from_options
-
     impairment = impairment_from_options(link_delay, link_jitter, link_loss, link_burst, link_reorder, link_duplicate,
                                          link_jitter_dist, link_seed, link_late_command, link_outage)
-    if delay_compensation is not None and delay_compensation not in ("none", "smith"):
-        from equicycle.errors import InputError
+    _check_run_options(rig, vehicle, impairment, delay_compensation, wait_busy)
+    c = read_cycle_arg(cycle, dt, resample, strict)
+    params = None if rig == "fastsim" else _rig_params(rig_file, realtime, impairment, delay_compensation, wait_busy)
+    with progress(enabled=not json_out) as p:
+        task = p.add_task(f"{c.name} on {rig if rig != 'fastsim' else f'FASTSim ({vehicle})'}", total=1.0)
+        done = drive_to_out(c, vehicle, rig, params, out=out, out_format=out_format, store=store, warehouse=warehouse,
+                            on_progress=lambda f: p.update(task, completed=f), cycle_grade=cycle_grade,
+                            soc_initial=soc_initial)
+    if json_out:
+        emit_json(done.to_dict())
+    elif rig == "fastsim":
+        from equicycle.cli.commands.fastsim import print_fastsim_run
 
+        print_fastsim_run(c, done, store)
+    else:
+        _print_rig_run(c, rig, done, store)
+    if not done.run.completed:
+        raise SystemExit(4)  # RigError's exit code; the result (with reason) is already printed
+
+
+def _check_run_options(rig: str, vehicle: str, impairment: Any, delay_compensation: str | None,
+                       wait_busy: float) -> None:
+    """``rig run``'s options that are wrong together: an error before any work."""
+    from equicycle.errors import InputError
+
+    if delay_compensation is not None and delay_compensation not in ("none", "smith"):
         raise InputError(f"--delay-compensation {delay_compensation!r}: 'none' (the PI driver as tuned) or 'smith'",
                          where="--delay-compensation")
-    if rig == "fastsim" and (impairment is not None or delay_compensation is not None):
-        from equicycle.errors import InputError
+    if wait_busy and not 0 < wait_busy <= 86400:
+        raise InputError(f"--wait-busy {wait_busy:g}: give a time in seconds, 0 to 86400", where="--wait-busy")
+    if rig == "fastsim":
+        from tasks.vehicle_fastsim import is_fastsim_spec
 
-        raise InputError("--link-* and --delay-compensation: FASTSim runs have no rig link; use --rig simulated or "
-                         "udp://HOST:PORT", where="--rig")
-    c = read_cycle_arg(cycle, dt, resample, strict)
-    if rig == "fastsim":  # FASTSim 3 powertrains (equicycle/cli/commands/fastsim.py)
-        from equicycle.cli.commands.fastsim import fastsim_rig_run
+        if impairment is not None or delay_compensation is not None:
+            raise InputError("--link-* and --delay-compensation: FASTSim runs have no rig link; use --rig simulated "
+                             "or udp://HOST:PORT", where="--rig")
+        if vehicle in (None, "paper-d", "passat-2009") or not is_fastsim_spec(vehicle):
+            raise InputError(f"--rig fastsim drives FASTSim's vehicles: --vehicle {vehicle!r} is not one; give a name "
+                             f"from `equicycle rig vehicles` (e.g. \"2022 Tesla Model 3 RWD\") or a FASTSim vehicle "
+                             f"file", where="--vehicle")
+        return
+    from tasks.vehicle import load_vehicle
 
-        return fastsim_rig_run(c, vehicle, store=store, warehouse=warehouse, out=out, cycle_grade=cycle_grade,
-                               json_out=json_out, soc_initial=soc_initial)
-    veh = load_vehicle(vehicle)
+    load_vehicle(vehicle)  # a bad --vehicle before any work
     if rig != "simulated":  # a bad --rig (scheme, port, key file, host name) is an error before any work
         from tasks.rig.wire import check_rig_target
 
         check_rig_target(rig, where="--rig")
+
+
+def _rig_params(rig_file: Optional[Path], realtime: bool, impairment: Any, delay_compensation: str | None,
+                wait_busy: float) -> Any:
+    """The rig file's parameters with ``rig run``'s options applied."""
+    from tasks.rig.params import load_rig_params
+
     params = load_rig_params(str(rig_file) if rig_file else None)
     if realtime:
         params = params.with_(link={"realtime": True})
@@ -111,75 +140,59 @@ def rig_run(cycle: str = typer.Argument(..., help="library name or CSV/Parquet c
     if delay_compensation is not None:
         params = params.with_(driver={"delay_compensation": delay_compensation})
     if wait_busy:
-        if not 0 < wait_busy <= 86400:
-            from equicycle.errors import InputError
-
-            raise InputError(f"--wait-busy {wait_busy:g}: give a time in seconds, 0 to 86400")
         params = params.with_(link={"busy_wait_s": wait_busy})
-    tmp = tempfile.TemporaryDirectory(prefix="equicycle-rig-") if out_format == "csv" else None
-    trace_to = (Path(out) / f"{c.name}_{{run_id}}.parquet" if out_format is None else
-                Path(out) if out_format == "parquet" else Path(tmp.name) / "trace.parquet")  # type: ignore[union-attr]
-    with progress(enabled=not json_out) as p:
-        task = p.add_task(f"{c.name} on {rig}", total=1.0)
-        done = drive_and_record(c, veh, rig, params, trace=trace_to, store=store,
-                                warehouse=warehouse, on_progress=lambda f: p.update(task, completed=f),
-                                cycle_grade=cycle_grade)
-    if tmp is not None:  # the trace as CSV (same columns, units in the header names)
-        import pyarrow.csv as pacsv
-        import pyarrow.parquet as pq
+    return params
 
-        Path(out).parent.mkdir(parents=True, exist_ok=True)
-        pacsv.write_csv(pq.read_table(done.trace), out)
-        tmp.cleanup()
-        done.trace = str(out)
-    run, m, trace = done.run, done.metrics, done.trace
-    res = done.to_dict()
-    if json_out:
-        emit_json(res)
-    else:
-        status = "[green]completed[/]" if run.completed else f"[bold red]INCOMPLETE[/]: {escape(str(run.reason))}"
-        console.print(f"{c.name} on {run.rig} with {run.vehicle}: {status}")
-        road = m.get("road") or {}
-        if road.get("mode", "flat") != "flat":
-            src = "the cycle's" if road.get("source") == "cycle" else "the rig file's"
-            what = (f"{src} road profile ({road.get('points')} points)" if road["mode"] == "profile"
-                    else f"{src} constant grade")
-            console.print(escape(f"road: {what}; grade {road['min_grade'] * 100:+.1f} … {road['max_grade'] * 100:+.1f} %, "
-                                 f"elevation gain {road['elevation_gain_m']:.1f} m, loss {road['elevation_loss_m']:.1f} m"
-                                 if road.get("max_grade") is not None else f"road: {what}"))
-        dy = m.get("dyno")
-        if dy:
-            console.print(escape(f"dyno envelope: {dy['outside_continuous_samples']} samples outside the continuous, "
-                                 f"{dy['momentary_samples']} in the momentary band (longest {dy['momentary_longest_s']:.1f} s), "
-                                 f"{dy['beyond_momentary_samples']} beyond the momentary; peak axle torque "
-                                 f"{dy['peak_axle_torque_nm']:.0f} N m, power {dy['peak_axle_power_kw']:.1f} kW"))
-        if m["valid"]:
-            rows = [{"metric": "fuel [l/100 km]", "value": m["fuel_l_per_100km"]},
-                    {"metric": "fuel [g]", "value": m["fuel_g"]},
-                    *({"metric": f"{k.upper()} [%]" if k != "rmsse_kmh" else "RMSSE [km/h]", "value": v}
-                      for k, v in m["j2951"].items()),
-                    {"metric": f"band excursions ({m['tolerance_band_label']})", "value": m["tolerance_violations"]}]
-            console.print(table(rows, title="rig run"))
-        if run.link and run.link.get("packets") is not None:
-            console.print(table([{k: v for k, v in run.link.items() if k.startswith("rtt") or k in
-                                  ("packets", "drops", "reordered", "duplicates", "late")}], title="link"))
-        imp = (run.link or {}).get("impairment")
-        if imp:
-            console.print(escape(f"impairment (simulated clock): {imp['describe']}"))
-            heads = {"packets": "packets", "lost": "lost", "loss_measured": "loss", "delay_mean_ms": "mean ms",
-                     "delay_median_ms": "median ms", "delay_p99_ms": "p99 ms", "arrived_out_of_order": "reordered"}
-            console.print(table([{"dir": d, **{h: imp[d].get(k) for k, h in heads.items()}} for d in ("up", "down")],
-                                ["dir", *heads.values()], title="impaired link, measured per packet"))
-            if res.get("packets"):
-                console.print(escape(f"packets: {res['packets']}"))
-        console.print(escape(f"trace: {trace}") + (f"; stored as rig_runs version {res['stored']['version']}"
-                                                   if store else ""))
-        if not run.completed and run.link is not None and not run.link.get("packets") and \
-                "refused the run" not in str(run.reason):
-            err_console.print(f"no reply from {escape(rig)}: is the rig (or `equicycle rig serve --port PORT`) "
-                              f"running there, and is the port right?")
-    if not run.completed:
-        raise SystemExit(4)  # RigError's exit code; the result (with reason) is already printed
+
+def _print_rig_run(c: Any, rig: str, done: Any, store: bool) -> None:
+    """``rig run``'s text: completion, road, dyno envelope, the metrics table, the link, the files."""
+    run, m, res = done.run, done.metrics, done.to_dict()
+    status = "[green]completed[/]" if run.completed else f"[bold red]INCOMPLETE[/]: {escape(str(run.reason))}"
+    console.print(f"{escape(c.name)} on {escape(run.rig)} with {escape(run.vehicle)}: {status}")
+    road = m.get("road") or {}
+    if road.get("mode", "flat") != "flat":
+        src = "the cycle's" if road.get("source") == "cycle" else "the rig file's"
+        what = (f"{src} road profile ({road.get('points')} points)" if road["mode"] == "profile"
+                else f"{src} constant grade")
+        console.print(escape(f"road: {what}; grade {road['min_grade'] * 100:+.1f} … {road['max_grade'] * 100:+.1f} %, "
+                             f"elevation gain {road['elevation_gain_m']:.1f} m, loss {road['elevation_loss_m']:.1f} m"
+                             if road.get("max_grade") is not None else f"road: {what}"))
+    dy = m.get("dyno")
+    if dy:
+        console.print(escape(f"dyno envelope: {dy['outside_continuous_samples']} samples outside the continuous, "
+                             f"{dy['momentary_samples']} in the momentary band (longest {dy['momentary_longest_s']:.1f} s), "
+                             f"{dy['beyond_momentary_samples']} beyond the momentary; peak axle torque "
+                             f"{dy['peak_axle_torque_nm']:.0f} N m, power {dy['peak_axle_power_kw']:.1f} kW"))
+    if m["valid"]:
+        rows = [{"metric": "fuel [l/100 km]", "value": m["fuel_l_per_100km"]},
+                {"metric": "fuel [g]", "value": m["fuel_g"]},
+                *({"metric": f"{k.upper()} [%]" if k != "rmsse_kmh" else "RMSSE [km/h]", "value": v}
+                  for k, v in m["j2951"].items()),
+                {"metric": f"band excursions ({m['tolerance_band_label']})", "value": m["tolerance_violations"]}]
+        console.print(table(rows, title="rig run"))
+    _print_link(run, res)
+    console.print(escape(f"trace: {done.trace}") + (f"; stored as rig_runs version {res['stored']['version']}"
+                                                    if store and res.get("stored") else ""))
+    if not run.completed and run.link is not None and not run.link.get("packets") and \
+            "refused the run" not in str(run.reason):
+        err_console.print(f"no reply from {escape(rig)}: is the rig (or `equicycle rig serve --port PORT`) "
+                          f"running there, and is the port right?")
+
+
+def _print_link(run: Any, res: dict[str, Any]) -> None:
+    """The link's statistics and the impairment's per-packet measurement, when there are any."""
+    if run.link and run.link.get("packets") is not None:
+        console.print(table([{k: v for k, v in run.link.items() if k.startswith("rtt") or k in
+                              ("packets", "drops", "reordered", "duplicates", "late")}], title="link"))
+    imp = (run.link or {}).get("impairment")
+    if imp:
+        console.print(escape(f"impairment (simulated clock): {imp['describe']}"))
+        heads = {"packets": "packets", "lost": "lost", "loss_measured": "loss", "delay_mean_ms": "mean ms",
+                 "delay_median_ms": "median ms", "delay_p99_ms": "p99 ms", "arrived_out_of_order": "reordered"}
+        console.print(table([{"dir": d, **{h: imp[d].get(k) for k, h in heads.items()}} for d in ("up", "down")],
+                            ["dir", *heads.values()], title="impaired link, measured per packet"))
+        if res.get("packets"):
+            console.print(escape(f"packets: {res['packets']}"))
 
 
 @rig_app.command("check")

@@ -55,12 +55,12 @@ def transform_cmd(
     by distance (the road stays where it is and the trace moves along it). An infeasible target
     exits non-zero without writing the output file.
     """
-    from equicycle.cli.outfile import data_file_out, strip_suffix
+    from equicycle.cli.outfile import data_file_out
     from tasks.transform import TransformOptions, targets_from_cycle  # scipy.optimize, CasADi: only when
     from tasks.transform.plots import plot_transform  # transforming (CLI start-up)
     from tasks.transform.step import transform_and_write
 
-    out, out_format = data_file_out(out, what="transformed cycle file")  # before the solve: x.txt is refused now
+    out, _ = data_file_out(out, what="transformed cycle file")  # before the solve: x.txt is refused now
     veh = load_vehicle(vehicle)
     c = read_cycle_arg(cycle, dt, resample, strict)
     if plot is not None:  # a bad plot name fails now, not after the solve and the output file
@@ -77,11 +77,8 @@ def transform_cmd(
     inserts = [(read_cycle(f).speed_mps, float(t)) for f, t in zip(insert, at)]
     opts = TransformOptions(v_max_mps=v_max_kmh * KMH, decel_max_mps2=decel_max, cost=cost,
                             deviation_weight=deviation_weight)
-    if out_format == "parquet":
-        done = transform_and_write(c, targets, veh, out, inserts=inserts, method=method, options=opts)
-    else:  # CSV: t_s,speed_mps[,grade_frac[,distance_m]] with exact repr floats (tasks.cycles.write_cycle_files)
-        done = transform_and_write(c, targets, veh, strip_suffix(out), formats=(out_format,), inserts=inserts,
-                                   method=method, options=opts)
+    # the file as named, in the format its suffix names in any case (x.CSV: CSV, the name kept)
+    done = transform_and_write(c, targets, veh, out, inserts=inserts, method=method, options=opts)
     res, p = done.result, done.paths[0]
     doc = done.to_dict()
     for w in res.extra.get("warnings", []):

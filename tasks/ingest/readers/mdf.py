@@ -6,9 +6,10 @@ Two kinds of MDF, one reader; which one a file is comes from the file and the pr
   ``speed.mdf.channel`` names the channel, or a list of names of which the first one found in the
   file wins (``speed.mdf.group`` pins a data group: its 0-based index, or its acquisition or
   source name). The unit is the file's (the channel's conversion or unit field, as asammdf reports
-  it), looked up in the speed units table; ``speed.unit``, if given, must agree with it (a
-  disagreement is an error naming both, not a guess); a channel without a unit needs
-  ``speed.unit``. Samples flagged invalid by the file's invalidation bits are dropped with a note.
+  it), read by :func:`equicycle.units.parse_speed_unit` (``km/h``, ``[km/h]``, ``km h-1``, ``kph``,
+  ``m s-1``, ``mph`` ...); ``speed.unit``, if given, wins over it, with a note naming both when they
+  disagree; a channel without a unit needs ``speed.unit``. Samples flagged invalid by the file's
+  invalidation bits are dropped with a note.
 * **Bus logging** (CANedge, Vector GL, IPEtronik… loggers): the raw CAN / CAN FD frames of the
   ``CAN_DataFrame`` channel groups are decoded with the profile's DBC through the same keys as a
   candump / ASC / BLF log (``speed.dbc``, ``message``/``frame_id``, ``signal``, ``unit``,
@@ -62,7 +63,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
-from equicycle.units import CHANNEL_UNITS
+from equicycle.units import CHANNEL_UNITS, parse_speed_unit
 from tasks.ingest.dbc import find_signal, load_dbc, parse_message_ref, speed_unit_factor
 from tasks.ingest.readers.base import EXTRA_KEYS, RawTrace, ReaderError, interp_onto, median_rate_hz
 
@@ -392,26 +393,29 @@ def _get_channel(mdf: MDF, name: str, places: list[tuple[int, int]], p: Path, wh
     return t, v, parts[0][3]
 
 
-def _unit_factor(file_unit: str, profile_unit: str | None, name: str, p: Path) -> float:
-    """Factor to m/s for a speed channel: the file's unit, checked against the profile's."""
-    if file_unit:
-        try:
-            f_file, _ = speed_unit_factor(file_unit, None, name)
-        except ReaderError:
-            raise ReaderError(f"{p}: channel {name} has unit {file_unit!r}, which is not a speed (km/h, mph or m/s): "
-                              f"this is not a speed channel — name the speed channel in speed.mdf.channel",
-                              file=str(p), channel=name, unit=file_unit) from None
-        if profile_unit:
-            f_prof, _ = speed_unit_factor(None, profile_unit, "speed")
-            if not np.isclose(f_prof, f_file, rtol=1e-9):
-                raise ReaderError(f"{p}: channel {name} is in {file_unit!r} according to the file but speed.unit says "
-                                  f"{profile_unit!r}; one of them is wrong — drop speed.unit to use the file's unit",
-                                  file=str(p), channel=name, unit=file_unit)
+def _unit_factor(file_unit: str, profile_unit: str | None, name: str, p: Path, notes: list[str]) -> float:
+    """Factor to m/s for a speed channel.
+
+    The profile's ``speed.unit`` wins over the file's unit, with a note when they disagree (or when the
+    file's unit is not one :func:`equicycle.units.parse_speed_unit` reads); without ``speed.unit`` the
+    file's unit is used (``km/h``, ``[km/h]``, ``km h-1``, ``kph``, ``m s-1``, ``mph`` ...), and a unit that
+    is not a speed means this is not the speed channel.
+    """
+    f_file = parse_speed_unit(file_unit) if file_unit else None
+    if profile_unit:
+        f_prof, _ = speed_unit_factor(None, profile_unit, "speed")
+        if file_unit and (f_file is None or not np.isclose(f_prof, f_file, rtol=1e-9)):
+            notes.append(f"channel {name}: the file says {file_unit!r}, speed.unit says {profile_unit!r}; "
+                         f"the profile's unit is used")
+        return f_prof
+    if f_file is not None:
         return f_file
-    if not profile_unit:
-        raise ReaderError(f"{p}: channel {name} carries no unit in the file; set speed.unit in the profile (mps, kmh or "
-                          f"mph)", file=str(p), channel=name)
-    return speed_unit_factor(None, profile_unit, "speed")[0]
+    if file_unit:
+        raise ReaderError(f"{p}: channel {name} has unit {file_unit!r}, which is not a speed (km/h, mph or m/s): "
+                          f"this is not a speed channel — name the speed channel in speed.mdf.channel, or set "
+                          f"speed.unit in the profile if it is one", file=str(p), channel=name, unit=file_unit)
+    raise ReaderError(f"{p}: channel {name} carries no unit in the file; set speed.unit in the profile (mps, kmh or "
+                      f"mph)", file=str(p), channel=name)
 
 
 def _extra_factor(key: str, file_unit: str, profile_unit: str | None, name: str, p: Path, notes: list[str]) -> float:
@@ -450,7 +454,7 @@ def _read_decoded(p: Path, mdf: MDF, found: tuple[str, list[tuple[int, int]]], s
         raise ReaderError(f"{p}: channel {name} has no samples"
                           + ("; the file is unfinalised and asammdf could not recover them" if unfin else ""),
                           file=str(p), channel=name)
-    factor = _unit_factor(unit, spec.unit, name, p)
+    factor = _unit_factor(unit, spec.unit, name, p, notes)
     speed = v * factor * (1.0 if spec.scale is None else float(spec.scale))
     extras: dict[str, npt.NDArray[np.float64]] = {}
     for key, espec in (profile.extras or {}).items():
