@@ -796,13 +796,13 @@ def _mdf_unfinalised_unrecoverable(f: Path) -> None:
     f.write_bytes(bytes(b))
 
 
-def _mdf_signal(unit: str, name: str = "VehicleSpeed") -> Callable[[Path], None]:
+def _mdf_signal(unit: str, name: str = "VehicleSpeed", scale: float = 40.0) -> Callable[[Path], None]:
     def write(f: Path) -> None:
         from asammdf import MDF, Signal
 
         t = np.arange(0.0, 300.0, 0.1)
         mdf = MDF(version="4.11")
-        mdf.append(Signal(np.interp(t, np.arange(300.0), trip_kmh()) * 40, t, name=name, unit=unit))
+        mdf.append(Signal(np.interp(t, np.arange(300.0), trip_kmh()) * scale, t, name=name, unit=unit))
         mdf.save(f, overwrite=True)
         mdf.close()
     return write
@@ -847,9 +847,12 @@ def _mdf() -> list[Case]:
              r"\['EngineSpeed'\]", drives=1, ingest=True),
         Case("mdf-unit-not-speed", "garbage", mdf_ingest(_mdf_signal("rpm")), 0, r"quarantined",
              quarantined=r"unit 'rpm', which is not a speed", drives=1, ingest=True),
+        # the profile's unit wins over the file's (issue 36), with a note naming both
         Case("mdf-unit-disagrees-with-profile", "garbage",
-             mdf_ingest(_mdf_signal("km/h"), speed={"unit": "mph"}, with_good=False), 2, r"nothing was stored",
-             quarantined=r"'km/h' according to the file but speed.unit says 'mph'", drives=0, ingest=True),
+             mdf_ingest(_mdf_signal("km/h", scale=1.0), speed={"unit": "mph"}, with_good=False), 0,
+             r"the file says 'km/h', speed.unit says 'mph'; the profile's unit is used", drives=1, ingest=True),
+        Case("mdf-unit-as-loggers-write-it", "garbage", mdf_ingest(_mdf_signal("km h-1", scale=1.0), with_good=False), 0,
+             r"ingested 1 files → 1 drives", drives=1, ingest=True),
         Case("mdf-frames-of-other-ids", "garbage", mdf_ingest(_mdf_bus_edit(_mdf_other_ids)), 0, r"quarantined",
              quarantined=r"no frame of message SPEED \(id 0xB4\).*ids present include 0x3B4", drives=1, ingest=True),
         Case("mdf-frames-too-short-for-the-dbc", "garbage", mdf_ingest(_mdf_bus_edit(_mdf_short_payloads)), 0,

@@ -13,7 +13,7 @@ from equicycle.cli import main
 from equicycle.errors import InputError, OrderError
 from schemas.rig import RIG_RUNS_SCHEMA, RIG_TRACE_SCHEMA
 from tasks.cycles import cycle_from_arrays, library_cycle
-from tasks.rig.envelope import DynoGuard, Envelope, check_cycle
+from tasks.rig.envelope import DynoGuard, Envelope, check_cycle, exceeded_limits
 from tasks.rig.params import RigParams, load_rig_params
 from tasks.rig.runner import rig_metrics, run_on_rig
 from tasks.rig.store import read_runs, read_trace, run_row, store_run, table_uri
@@ -110,6 +110,35 @@ def test_the_500_kw_cycle_is_refused_by_rig_check_naming_the_first_sample(tmp_pa
     assert json.loads(capsys.readouterr().out)["first_beyond"]["excess_nm"] < fb["excess_nm"]
     assert main(["rig", "check", "nedc", "--vehicle", "passat-2009", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["verdict"] == "fits the continuous envelope"
+
+
+def test_every_limit_exceeded_is_named_worst_first_with_its_figure_and_limit():
+    """Hand-worked on paper B's envelope: 1000 N m at 1500 rpm is 157.1 kW, 2000 N m there 314.2 kW."""
+    env = Envelope(load_rig_params(None).dyno)
+    ex = exceeded_limits([1000.0, 1000.0, 2000.0], [500.0, 1500.0, 1500.0], env, dt_s=1.0)
+    p_kw = 2000.0 * 1500.0 * math.pi / 30.0 / 1e3
+    assert [e["limit"] for e in ex] == ["momentary power", "continuous power", "continuous torque"]
+    assert [e["refuses"] for e in ex] == [True, False, False]
+    assert ex[0]["figure"] == pytest.approx(p_kw) and ex[0]["limit_value"] == 230.0 and ex[0]["t_s"] == 2.0
+    assert ex[1]["ratio"] == pytest.approx(p_kw / 124.0) and ex[2]["ratio"] == pytest.approx(2000.0 / 1180.0)
+    assert ex[0]["sentence"] == "momentary power: 314 kW vs 230 kW per axle at t=2.0 s"
+    # 11 s above the continuous envelope in a row: the duty rule (10 s), named as the assumption it is
+    duty = exceeded_limits([1500.0] * 11, [500.0] * 11, env, dt_s=1.0)
+    assert [e["limit"] for e in duty][0].startswith("duty rule") and duty[0]["figure"] == 11.0
+    assert "ASSUMPTION" in duty[0]["sentence"] and duty[0]["limit_value"] == env.max_s
+
+
+def test_rig_check_names_the_power_limit_not_only_the_duty_rule(tmp_path, capsys):
+    """A cycle that needs ≈ 330 kW per axle: rig check says 330 kW vs 230 kW, then the duty rule."""
+    t = np.arange(0.0, 60.0)
+    v = np.interp(t, [0, 2, 14, 40, 50, 59], [0, 0, 45, 45, 0, 0])
+    path = write_csv(cycle_from_arrays("hard", t, v), tmp_path / "hard.csv")
+    assert main(["rig", "check", str(path), "--json"]) == 4
+    out = json.loads(capsys.readouterr().out)
+    first = out["exceeded"][0]
+    assert first["limit"] == "momentary power" and first["limit_value"] == 230.0 and first["figure"] > 300.0
+    assert f"momentary power: {first['figure']:.0f} kW vs 230 kW per axle" in out["message"]
+    assert "duty rule" in out["message"] and out["message"].index("momentary power") < out["message"].index("duty")
 
 
 def test_an_order_refuses_the_500_kw_reference_and_insert_at_validation(tmp_path, p500):

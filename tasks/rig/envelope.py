@@ -218,6 +218,56 @@ def peaks(torque_nm: Any, rpm: Any) -> dict[str, float]:
             "peak_axle_power_kw": float(p.max()), "min_axle_power_kw": float(p.min())}
 
 
+def exceeded_limits(torque_nm: Any, rpm: Any, env: Envelope, dt_s: float, t0_s: float = 0.0) -> list[dict[str, Any]]:
+    """Every limit of the dyno envelope that a demand exceeds, worst first, each with its figure and limit.
+
+    The limits, per axle: momentary torque T_m [N m], momentary power P_m [kW], maximum speed [rpm], the
+    duty rule (the longest stretch above the continuous envelope [s] against ``momentary_max_s``, an
+    ASSUMPTION: paper B gives no duration), continuous torque T_c and continuous power P_c. Worst first:
+    the limits that refuse the cycle (the first four) before those that only put it in the momentary band,
+    and within each group the larger figure/limit first. Each entry: ``limit``, ``figure``, ``limit_value``,
+    ``unit``, ``ratio`` (figure/limit), ``refuses``, ``t_s`` (where the figure is reached) and ``sentence``
+    (e.g. ``momentary power: 307 kW vs 230 kW per axle at t=…``).
+    """
+    t = np.abs(np.asarray(torque_nm, dtype=float))
+    r = np.abs(np.asarray(rpm, dtype=float))
+    if t.size == 0:
+        return []
+    p_kw = t * r / RPM_PER_RADPS / 1e3
+    tc, _ = env.limit_arrays(r)
+    above = t > tc * (1 + 1e-12)
+    runs = _stretches(above)
+    longest = float(runs.max() * dt_s) if runs.size else 0.0
+    end_of_longest = None
+    if runs.size:
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], above.astype(np.int8), [0]])))
+        k = int(np.argmax(edges[1::2] - edges[::2]))
+        end_of_longest = int(edges[2 * k])
+    # (name, figure, limit, unit, refuses, index of the figure, note)
+    cands = [("momentary torque", float(t.max()), env.t_m, "N m", True, int(t.argmax()), ""),
+             ("momentary power", float(p_kw.max()), env.p_m / 1e3, "kW", True, int(p_kw.argmax()), ""),
+             ("maximum axle speed", float(r.max()), env.max_rpm, "rpm", True, int(r.argmax()), ""),
+             ("duty rule (above the continuous envelope in a row)", longest, env.max_s, "s", True,
+              end_of_longest, " (ASSUMPTION: paper B gives no duration)"),
+             ("continuous torque", float(t.max()), env.t_c, "N m", False, int(t.argmax()), ""),
+             ("continuous power", float(p_kw.max()), env.p_c / 1e3, "kW", False, int(p_kw.argmax()), "")]
+    out = []
+    for name, fig, lim, unit, refuses, i, note in cands:
+        if not fig > lim * (1 + 1e-9) or i is None:
+            continue
+        ts = t0_s + i * dt_s
+        out.append({"limit": name, "figure": fig, "limit_value": float(lim), "unit": unit, "ratio": fig / lim,
+                    "refuses": refuses, "t_s": ts,
+                    "sentence": f"{name}: {_num(fig)} {unit} vs {_num(lim)} {unit}"
+                                f"{' per axle' if unit in ('N m', 'kW') else ''} at t={ts:.1f} s{note}"})
+    out.sort(key=lambda d: (not d["refuses"], -d["ratio"]))
+    return out
+
+
+def _num(x: float) -> str:
+    return f"{x:.1f}" if abs(x) < 100 else f"{x:.0f}"
+
+
 @dataclass
 class EnvelopeCheck:
     """:func:`check_cycle`'s verdict on a cycle (from the road load alone)."""
@@ -232,6 +282,8 @@ class EnvelopeCheck:
     first_outside_continuous: dict[str, Any] | None
     beyond_samples: list[int] = field(default_factory=list)  #: the first (up to 20) sample indices beyond
     envelope: dict[str, Any] = field(default_factory=dict)
+    #: every limit exceeded, worst first, with figure and limit (:func:`exceeded_limits`)
+    exceeded: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def verdict(self) -> str:
@@ -249,7 +301,11 @@ class EnvelopeCheck:
             fb = self.first_beyond or {}
             s += (f"; {self.counts['beyond_momentary_samples']} samples beyond the momentary envelope, the first is "
                   f"sample {fb.get('index')}: {Event(**{k: fb[k] for k in ('t_s', 'index', 'axle_speed_rpm', 'axle_torque_nm', 'limit_nm', 'why')}).sentence()}")
-        return s + ")"
+        s += ")"
+        refusing = [e for e in self.exceeded if e["refuses"]]
+        if refusing:
+            s += "; limits exceeded, worst first: " + "; ".join(e["sentence"] for e in refusing)
+        return s
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -290,8 +346,9 @@ def check_cycle(cycle: Any, vehicle: Any, params: RigParams | dict | str | None 
                          fits_continuous=counts["outside_continuous_samples"] == 0, counts=counts,
                          peaks=peaks(torque, rpm), first_beyond=shift(s["first_beyond"]),
                          first_outside_continuous=shift(s["first_outside_continuous"]),
-                         beyond_samples=beyond[:20].tolist(), envelope=env.describe())
+                         beyond_samples=beyond[:20].tolist(), envelope=env.describe(),
+                         exceeded=exceeded_limits(torque, rpm, env, cycle.dt_s, t0))
 
 
 __all__ = ["DynoGuard", "Envelope", "EnvelopeCheck", "Event", "ZONE_BEYOND", "ZONE_CONTINUOUS", "ZONE_MOMENTARY",
-           "ZONE_NAMES", "axle_torque_speed", "check_cycle", "demand", "peaks", "zone_counts"]
+           "ZONE_NAMES", "axle_torque_speed", "check_cycle", "demand", "exceeded_limits", "peaks", "zone_counts"]

@@ -207,7 +207,8 @@ def rig_check(cycle: str = typer.Argument(..., help="library name or CSV/Parquet
 
     Per axle: samples outside the continuous envelope, in the momentary band (and its longest
     stretch), beyond the momentary envelope (the first one: time, axle torque and speed, limit,
-    excess); peak axle torque and power. Exit code 4 when the cycle does not fit (beyond the
+    excess); peak axle torque and power; every limit exceeded, worst first, with its figure and
+    limit (e.g. momentary power 307 kW vs 230 kW per axle). Exit code 4 when the cycle does not fit (beyond the
     momentary envelope); the JSON is printed first."""
     from tasks.rig.envelope import check_cycle
     from tasks.rig.params import load_rig_params
@@ -226,6 +227,11 @@ def rig_check(cycle: str = typer.Argument(..., help="library name or CSV/Parquet
                               "momentary band": n["momentary_samples"],
                               "longest momentary [s]": n["momentary_longest_s"],
                               "beyond momentary": n["beyond_momentary_samples"]}], title="dyno envelope (per axle)"))
+        if res.exceeded:
+            console.print(table([{"limit": e["limit"], "figure": round(e["figure"], 1), "limit per axle":
+                                  e["limit_value"], "unit": e["unit"], "refuses": "yes" if e["refuses"] else "no",
+                                  "t [s]": round(e["t_s"], 1)} for e in res.exceeded],
+                                title="limits exceeded, worst first"))
         if res.beyond_samples:
             console.print(f"samples beyond the momentary envelope (first {len(res.beyond_samples)}): "
                           f"{', '.join(map(str, res.beyond_samples))}")
