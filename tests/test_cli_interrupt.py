@@ -74,3 +74,26 @@ def test_ctrl_c_on_reproduce_exits_130_with_no_traceback_and_leaves_no_process(t
     while any(_alive(k) for k in kids) and time.time() < deadline:
         time.sleep(0.2)
     assert not [k for k in kids if _alive(k)]
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc")
+# counted from the process's start (issue 36): while Python and the commands import (0.3 s, 1 s) and while
+# the reproduce lanes' spawned processes import (3 s); each of these printed a traceback before
+@pytest.mark.parametrize("after_s", [0.3, 1.0, 3.0])
+def test_ctrl_c_at_any_moment_of_reproduce_gives_no_traceback(tmp_path, after_s):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "COLUMNS": "200"}
+    env.pop("PREFECT_API_URL", None)
+    p = subprocess.Popen([sys.executable, "-m", "equicycle", "reproduce", "--quick", "--out", str(tmp_path / "r")],
+                         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                         start_new_session=True)
+    time.sleep(after_s)
+    kids = _descendants(p.pid)
+    os.killpg(p.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole process group
+    _, err = p.communicate(timeout=120)
+    assert "Traceback" not in err, err[-3000:]
+    # 130 and "aborted"; a Ctrl-C before Python installs its handler ends the process by the signal (-2)
+    assert p.returncode == 130 and "aborted" in err or p.returncode == -signal.SIGINT, (p.returncode, err[-2000:])
+    deadline = time.time() + 10
+    while any(_alive(k) for k in kids) and time.time() < deadline:
+        time.sleep(0.2)
+    assert not [k for k in kids if _alive(k)]

@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from equicycle.interrupts import sigint_ignored
+
 #: paper B's loop rate [Hz]
 RATE_HZ = 200.0
 #: a round trip above this is a spike (paper B counts them above 0.5 ms) [ms]
@@ -104,7 +106,8 @@ class _Link:
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe()
         self.proc = ctx.Process(target=_server, args=(child, gc_off, prealloc, slack), daemon=True)
-        self.proc.start()
+        with sigint_ignored():  # a Ctrl-C while the server imports is the client's (equicycle.interrupts)
+            self.proc.start()
         self._pipe = parent
         self.dest: tuple[str, int] | None = None
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from equicycle.interrupts import sigint_ignored
 from equicycle.jsonable import jsonable
 from tasks.reproduce.rows import QUIET_SECTIONS, SECTIONS, TITLE_LINK, Context, Row, _fleet
 from tasks.rig.link_study import reproduce_study
@@ -87,7 +88,8 @@ class Lane:
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe(duplex=False)
         self.proc = ctx.Process(target=_lane_main, args=(child, fn, args), daemon=True)
-        self.proc.start()
+        with sigint_ignored():  # a Ctrl-C while the child imports is the parent's, not a child's traceback
+            self.proc.start()
         child.close()
 
     def get(self) -> Any:
