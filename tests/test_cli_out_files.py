@@ -158,3 +158,27 @@ def test_rig_run_on_fastsim_writes_the_trace_file_it_is_given(tmp_path, capsys, 
     head = out.read_bytes()[:40]
     assert (b'"t_s"' in head) if name.endswith(".csv") else head[:4] == b"PAR1"
     assert [p.name for p in out.parent.iterdir()] == [name]
+
+
+def test_at_80_columns_an_id_never_breaks_inside_itself_it_goes_below_the_table():
+    """`cycles list` at 80 columns cut "cadc-motorway-130" into "cadc-motorway-13" / "0" (issue 36)."""
+    from tasks.cycles import catalog
+
+    rows = [{"name": k, "duration_s": 1068, "distance_m": 28736, "max_speed_kmh": 131.8,
+             "licence": "generated (same licence as the repository)"} for k in catalog()]
+    for width in (80, 120):
+        text = _render(table(rows, title="cycle library"), width)
+        lines = text.splitlines()
+        assert all(len(x) <= width for x in lines if x.startswith(("┃", "│", "┏", "└")))
+        for r in rows:  # each name whole on one line: in its cell, or below the table
+            assert any(r["name"] in x for x in lines), (r["name"], text)
+    narrow = _render(table(rows, title="cycle library"), 80)
+    assert "#11 name: cadc-motorway-130" in narrow or "│ cadc-motorway-130" in narrow
+
+
+def test_a_field_value_listing_prints_its_path_whole_below():
+    path = "/a/rather/long/warehouse/folder/tpm/urban/fb8245d1c0e2-0123456789abcdef.parquet"
+    text = _render(table([{"field": "tpm_id", "value": "fb8245d1c0e2"}, {"field": "path", "value": path},
+                          {"field": "n_states", "value": 1200}]), 80)
+    assert f"path: {path}" in text.splitlines()
+    assert "fb8245d1c0e2" in text and "n_states" in text

@@ -445,3 +445,37 @@ def test_four_concurrent_overlapping_ingests_into_a_local_warehouse_record_each_
     ingested = [r["sha256"] for res in results for r in res.ingested]
     assert len(ingested) == len(set(ingested)) and set(ingested) == set(files)
     assert sum(len(res.duplicates) for res in results) == len(ingested)  # each file also came in a second batch
+
+
+def test_drives_list_prints_a_page_one_line_per_drive_with_the_count(tmp_path, capsys):
+    """544 drives printed 7,072 lines (a 13-line block per drive at 80 columns, issue 36): now a page of
+    one-line rows that fits 80 columns, the count, and how to get the next page."""
+    w = str(tmp_path / "wh")
+    assert main(["ingest", str(CMAP / "4107032_1"), "--profile", str(PROFILES / "cmap.yaml"), "-w", w, "--json"]) == 0
+    n = sum(len(f["drive_ids"]) for f in json.loads(capsys.readouterr().out)["ingested"])
+    assert n >= 4
+    assert main(["drives", "list", "-w", w, "--json"]) == 0
+    ids = [r["drive_id"] for r in json.loads(capsys.readouterr().out)]
+    assert len(ids) == n  # --json: every drive, unless --limit is given
+    assert main(["drives", "list", "-w", w, "--limit", "2", "--offset", "1"]) == 0
+    text = capsys.readouterr().out
+    body = [x for x in text.splitlines() if x.startswith("│")]
+    assert len(body) == 2 and all(len(x) <= 80 for x in text.splitlines())
+    assert ids[1] in body[0] and ids[2] in body[1]  # one line per drive, its id whole
+    assert f"drives 2–3 of {n}" in text and ("next page: --offset 3" in text) == (n > 3)
+    assert main(["drives", "list", "-w", w, "--limit", "2", "--offset", "1", "--json"]) == 0
+    assert [r["drive_id"] for r in json.loads(capsys.readouterr().out)] == ids[1:3]
+
+
+def test_ingesting_stored_files_again_says_they_are_stored_where_and_as_which_drives(tmp_path, capsys):
+    """After `make demo`, walk-through step 1 was a bare "48 duplicates" (issue 36)."""
+    w = tmp_path / "wh"
+    args = ["ingest", str(CMAP / "4107032_1"), "--profile", str(PROFILES / "cmap.yaml"), "-w", str(w)]
+    assert main([*args, "--json"]) == 0
+    first = json.loads(capsys.readouterr().out)
+    n_files = len(first["ingested"])
+    one = first["ingested"][0]
+    assert main(args) == 0
+    text = " ".join(capsys.readouterr().out.split())  # the lines as read, whatever the width
+    assert f"nothing new: all {n_files} files are already stored in the warehouse {w}" in text
+    assert f"4107032_1/{Path(one['file']).name}" in text and one["drive_ids"][0] in text

@@ -5,9 +5,10 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional
 
 import typer
+from rich.markup import escape
 
 from equicycle.cli.output import console, emit_json, err_console, progress_callback, table
 
@@ -57,7 +58,11 @@ def ingest_cmd(paths: list[Path] = typer.Argument(..., help="log files or folder
         console.print(f"ingested {len(res.ingested)} files → {len(res.drive_ids)} drives, {res.n_samples} samples; "
                       f"{len(res.duplicates)} duplicates{dup_drives}, {len(res.quarantined)} quarantined; "
                       f"dataset version {res.table_version}")
-        print_duplicates(res.duplicates, res.duplicate_drives)
+        print_duplicates(res.duplicates, res.duplicate_drives, stored=_stored_drives(wh, res.duplicates))
+        if res.duplicates and not res.drive_ids and not res.quarantined and not res.ingested:
+            console.print(escape(f"nothing new: all {len(res.duplicates)} files are already stored in the warehouse "
+                                 f"{wh.root} (dataset version {res.table_version}); `equicycle drives list` lists "
+                                 f"their drives"), soft_wrap=True)
         if res.drive_ids:
             console.print(grade_line(res.grade_sources))
         print_ingest_warnings(res.ingested, res.quarantined)
@@ -82,14 +87,43 @@ def repair_lines(repairs: dict[str, int] | None, recovered: list[dict] | None = 
     return lines
 
 
-def print_duplicates(duplicates: list[dict], duplicate_drives: list[dict], first: int = 5) -> None:
-    """Which files and drives were left out as duplicates by content, and of what."""
-    rows = [{"file": Path(d["file"]).name, "drive": "", "same content as": d.get("duplicate_of") or "a stored file"}
-            for d in duplicates] + \
-           [{"file": Path(d["file"]).name, "drive": d["drive_id"],
+def _stored_drives(wh: Any, duplicates: list[dict]) -> dict[str, list[dict]]:
+    """sha256 of each file left out as already stored → its stored drives (``drive_id``, ``source_file``)."""
+    shas = {d["sha256"] for d in duplicates if not d.get("duplicate_of") and d.get("sha256")}
+    if not shas:
+        return {}
+    out: dict[str, list[dict]] = {}
+    for r in wh.drives(columns=["drive_id", "source_sha256", "source_file"]).to_pylist():
+        if r["source_sha256"] in shas:
+            out.setdefault(r["source_sha256"], []).append(r)
+    return out
+
+
+def print_duplicates(duplicates: list[dict], duplicate_drives: list[dict], first: int = 5,
+                     stored: dict[str, list[dict]] | None = None) -> None:
+    """Which files and drives were left out as duplicates by content, and of what: a file already stored
+    names its stored drives (``stored``: sha256 → drives, :func:`_stored_drives`)."""
+    stored = stored or {}
+
+    def of(d: dict) -> str:
+        if d.get("duplicate_of"):
+            return f"{Path(d['duplicate_of']).name} (this run)"
+        got = stored.get(d.get("sha256") or "")
+        if not got:
+            return "a stored file"
+        return f"stored: {len(got)} drive{'s' if len(got) != 1 else ''}, {got[0]['drive_id']}" + (" …" if len(got) > 1
+                                                                                                  else "")
+
+    def short(f: str) -> str:  # folder/name: the same day's name recurs under each vehicle's folder
+        p = Path(f)
+        return f"{p.parent.name}/{p.name}" if p.parent.name else p.name
+
+    rows = [{"log": short(d["file"]), "drive": "", "same content as": of(d)} for d in duplicates] + \
+           [{"log": short(d["file"]), "drive": d["drive_id"],
              "same content as": f"{d['duplicate_of']} ({Path(d['duplicate_of_file']).name})"} for d in duplicate_drives]
     if rows:
-        console.print(table(rows[:first], ["file", "drive", "same content as"],
+        cols = ["log", "drive", "same content as"] if duplicate_drives else ["log", "same content as"]
+        console.print(table(rows[:first], cols,
                             title=f"duplicates by content: {len(rows)}" + (f" (first {first})" if len(rows) > first
                                                                            else "")))
 
@@ -120,14 +154,26 @@ def print_ingest_warnings(ingested: list[dict], quarantined: list[dict], first: 
                               highlight=False)
 
 
+#: drives printed per page by ``drives list`` without ``--limit`` (text; ``--json`` prints every drive)
+DRIVES_PAGE = 20
+
+
 @drives_app.command("list")
 def drives_list(warehouse: Optional[str] = WAREHOUSE, version: Optional[int] = VERSION,
                 vehicle: Optional[str] = typer.Option(None, "--vehicle", help="only this vehicle_id"),
+                limit: Optional[int] = typer.Option(None, "--limit", help=f"drives per page (default {DRIVES_PAGE}; "
+                                                    "0: all; --json: all unless given)"),
+                offset: int = typer.Option(0, "--offset", help="skip this many drives first (the next page: "
+                                           "--offset LIMIT)"),
                 json_out: bool = JSON) -> None:
-    """One row per drive: id, vehicle, source file and sha256, format, duration, distance, speeds, tags."""
+    """One line per drive (fits 80 columns): id, vehicle, start, duration [min], distance [km] (``--json``:
+    every field: source file, format and sha256, speeds, tags, quality), a page at a time, with the count."""
+    from equicycle.errors import InputError
     from tasks.ingest.warehouse import Warehouse, check_version
 
     check_version(version)  # a bad argument is said before the warehouse is looked at
+    if (limit is not None and limit < 0) or offset < 0:
+        raise InputError(f"--limit {limit} --offset {offset}: give counts of 0 or more", where="--limit")
     wh = Warehouse(warehouse).require_existing()
     rows = []
     for r in wh.drives(version).to_pylist():
@@ -138,14 +184,23 @@ def drives_list(warehouse: Optional[str] = WAREHOUSE, version: Optional[int] = V
         row["tags"] = json.loads(r["tags"]) if r["tags"] else {}
         row["quality"] = json.loads(r["quality"]) if r["quality"] else {}
         rows.append(row)
+    n = len(rows)
+    size = (n if json_out else DRIVES_PAGE) if limit is None else (limit or n)
+    page = rows[offset:offset + size]
     if json_out:
-        emit_json(rows)
+        emit_json(page)
         return
-    console.print(table(rows, ["drive_id", "vehicle_id", "source_format", "start_time", "duration_s", "distance_m",
-                               "max_speed_mps", "mean_pos_speed_mps"],
-                        title=f"drives @ version {version if version is not None else wh.version()}",
-                        fmt={"duration_s": ".0f", "distance_m": ".0f", "max_speed_mps": ".2f",
-                             "mean_pos_speed_mps": ".2f"}))
+    shown = [{"drive_id": r["drive_id"], "vehicle": r["vehicle_id"],
+              "start": (r["start_time"] or "")[:16].replace("T", " "), "min": r["duration_s"] / 60.0,
+              "km": r["distance_m"] / 1e3} for r in page]
+    console.print(table(shown, title=f"drives @ version {version if version is not None else wh.version()}",
+                        fmt={"min": ".1f", "km": ".2f"}))
+    more = offset + len(page) < n
+    console.print(escape(f"drives {offset + 1 if page else offset}–{offset + len(page)} of {n}"
+                         + (f" (vehicle {vehicle})" if vehicle else "")
+                         + (f"; next page: --offset {offset + len(page)}" if more else "")
+                         + ("; all: --limit 0" if more or offset else "")
+                         + "; every field: --json"))
 
 
 @drives_app.command("export")
