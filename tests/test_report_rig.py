@@ -55,8 +55,9 @@ def test_the_rig_section_reads_each_trace_draws_it_and_judges_j2951_only_where_a
     assert run["band_violations"] > 0  # 3 s late on the 0.5 m/s² ramps: 1.5 m/s off, the band allows 0.5 m/s + 2 km/h
     assert run["j2951_within_limits"] == {"iwr": False, "rmsse_kmh": True}  # IWR 5 % > +4 %; RMSSE < 1.3 km/h
     assert run["distance_km"] == 1.0 and run["fuel_l_per_100km"] == 7.0
-    ((name, fig, png),) = sec["figures"]
-    assert name == "c-01" and png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert [(name, fig) for name, fig, _ in sec["figures"]] == [("c-01", "speed and tolerance band"),
+                                                                 ("c-01", "the worst 60 s, zoomed")]
+    assert all(png[:8] == b"\x89PNG\r\n\x1a\n" for _, _, png in sec["figures"])
 
 
 def test_no_figure_without_a_trace():
@@ -70,5 +71,40 @@ def test_every_run_of_a_cycle_driven_by_several_vehicles_gets_its_row_and_figure
     runs = [{"vehicle": v, "trace": f"rig/c-01-{v}.parquet", "completed": True, "rig": "fastsim"} for v in ("bev", "hev")]
     sec = rig_section(tmp_path, [{"name": "c-01", "rig": runs[0], "rigs": runs}], trace_tolerance("epa"))
     assert [r["cycle"] for r in sec["runs"]] == ["c-01 · bev", "c-01 · hev"]
-    assert [f[0] for f in sec["figures"]] == ["c-01 · bev", "c-01 · hev"]
+    assert [f[0] for f in sec["figures"]] == ["c-01 · bev"] * 2 + ["c-01 · hev"] * 2  # the run and its worst 60 s
     assert all(r["band_violations"] == 0 and r["band"] == "epa" for r in sec["runs"])
+
+
+def test_the_worst_60_s_are_where_the_run_leaves_the_band_and_are_drawn_zoomed():
+    from tasks.report.rig import fig_rig_worst_window, worst_window
+
+    tr = _trace()
+    t = tr["t_s"]
+    off = dict(tr)
+    off["speed_mps"] = tr["speed_mps"] + 2.0 * ((t >= 100.0) & (t < 105.0))  # 7.2 km/h fast for 5 s, at rest
+    a, b = worst_window(t, off["ref_speed_mps"], off["speed_mps"], trace_tolerance("unece"))
+    assert b - a == pytest.approx(60.0, abs=0.2) and a <= 100.0 and b >= 104.9
+    png = fig_rig_worst_window(off, {"name": "c"}, trace_tolerance("unece"))
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert fig_rig_worst_window(None, {}, trace_tolerance(None)) is None
+
+
+def test_the_dyno_note_says_how_many_momentary_samples_are_braking():
+    from tasks.report.rig import dyno_note
+
+    d = {"outside_continuous_samples": 39, "momentary_samples": 39, "momentary_braking_samples": 26,
+         "momentary_min_torque_nm": -1326.4, "beyond_momentary_samples": 0}
+    assert dyno_note("run 02", d) == ("run 02: 39 samples outside the continuous envelope, 39 in the momentary band "
+                                      "(26 of them braking, down to -1326 N m; 13 driving), 0 beyond the momentary")
+
+
+def test_table_4_prints_one_precision_per_quantity():
+    from tasks.report.tables import decimals_for, one_precision_per_column
+
+    rows = [{"label": "ref", "mean_pos_speed_kmh": 31.0, "beta": 0.8376, "duration_s": 1220.0},
+            {"label": "eq", "mean_pos_speed_kmh": 29.77, "beta": 0.84, "duration_s": 1220.0}]
+    out = one_precision_per_column(rows, ["mean_pos_speed_kmh", "beta", "duration_s"])
+    assert [r["mean_pos_speed_kmh"] for r in out] == ["31.00", "29.77"]
+    assert [r["beta"] for r in out] == ["0.8376", "0.8400"] and out[0]["duration_s"] == "1220"
+    assert rows[0]["mean_pos_speed_kmh"] == 31.0  # the JSON keeps the numbers
+    assert decimals_for([0.0]) == 3 and decimals_for([123.4]) == 1

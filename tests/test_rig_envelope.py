@@ -243,7 +243,7 @@ def test_the_order_report_shows_the_runs_on_the_envelope(tmp_path):
                                                                           "equivalent": c, "rig": rig}])
     html = (tmp_path / "report.html").read_text()
     assert "Hub-dyno envelope" in html and 'alt="dyno envelope"' in html
-    assert "o1-01: 0 samples outside the continuous envelope, 0 beyond the momentary" in html
+    assert "o1-01: 0 samples outside the continuous envelope, 0 in the momentary band, 0 beyond the momentary" in html
 
 
 def test_reproduce_rows_and_paper_b_figure(tmp_path):

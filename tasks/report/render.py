@@ -407,7 +407,10 @@ def _render_html(doc: dict[str, Any], figs: dict[str, Any], files: Sequence[str]
     parts.append("<p>Measured on the delivered traces; acceleration is the backward difference "
                  "a<sub>k</sub> = (v<sub>k</sub> − v<sub>k−1</sub>)/Δt of the measures (the same differences as sections 2–3). "
                  "Mean positive acceleration: over the samples with a<sub>k</sub> &gt; 0.</p>")
-    parts.append(_wrap(_html_table(doc["table4"], ["label", *TABLE4_KEYS, *(GRADE_TABLE_KEYS if graded else ())],
+    from tasks.report.tables import one_precision_per_column
+
+    t4_cols = ["label", *TABLE4_KEYS, *(GRADE_TABLE_KEYS if graded else ())]
+    parts.append(_wrap(_html_table(one_precision_per_column(doc["table4"], t4_cols[1:]), t4_cols,
                                    [TABLE4_HEADERS.get(k, k) for k in ("label", *TABLE4_KEYS,
                                                                        *(GRADE_TABLE_KEYS if graded else ()))],
                                    cls_key="kind")))
@@ -452,8 +455,9 @@ def _render_html(doc: dict[str, Any], figs: dict[str, Any], files: Sequence[str]
     parts.append(_rig_html(doc.get("rig") or {}, figs.get("rig") or []))
     if figs.get("dyno_envelope"):  # the runs' operating points on the hub-dyno envelope (issue 29)
         dyno = [(c["name"], (c.get("rig") or {}).get("dyno") or {}) for c in doc["cycles"]]
-        notes = "; ".join(f"{html.escape(n)}: {d.get('outside_continuous_samples', 0)} samples outside the continuous "
-                          f"envelope, {d.get('beyond_momentary_samples', 0)} beyond the momentary" for n, d in dyno if d)
+        from tasks.report.rig import dyno_note
+
+        notes = "; ".join(html.escape(dyno_note(n, d)) for n, d in dyno if d)
         parts += ["<h3>Hub-dyno envelope (axle torque against axle speed)</h3>", f"<p>{notes}.</p>",
                   _img(figs["dyno_envelope"], "dyno envelope")]
     if figs.get("energy_html"):  # its own wide tables scroll in their box like the others

@@ -130,8 +130,78 @@ def fig_rig_speed(trace: dict[str, np.ndarray], rig: dict[str, Any], band: dict[
 
 
 #: per-backend rig figures: name → function (trace, rig metrics, band) → PNG or None (see the docstring)
+#: the zoomed panel's window [s]
+WORST_WINDOW_S = 60.0
+
+
+def worst_window(t_s: np.ndarray, ref_mps: np.ndarray, driven_mps: np.ndarray, band: dict[str, Any],
+                 window_s: float = WORST_WINDOW_S) -> tuple[float, float]:
+    """(start, end) [s] of the ``window_s`` of the run where it is worst: the most excess outside the band
+    (Σ of the distance outside it, m/s per sample), and where it never leaves the band the largest squared
+    speed error Σ (v_d − v_t)²; of equal windows the middle one. The whole run when it is shorter than the
+    window."""
+    t = np.asarray(t_s, float)
+    if t.size < 2 or t[-1] - t[0] <= window_s:
+        return float(t[0]) if t.size else 0.0, float(t[-1]) if t.size else 0.0
+    lo, hi = band_of(t, np.asarray(ref_mps, float), band)
+    drv = np.asarray(driven_mps, float)
+    excess = np.maximum(drv - hi, 0.0) + np.maximum(lo - drv, 0.0)
+    score = excess if excess.any() else (drv - np.asarray(ref_mps, float)) ** 2
+    dt = float(np.median(np.diff(t)))
+    n = max(1, int(round(window_s / dt)))
+    csum = np.concatenate([[0.0], np.cumsum(score)])
+    win = csum[n:] - csum[:-n]
+    best = np.flatnonzero(win >= win.max() * (1 - 1e-9))  # of the windows that hold it all, the middle one:
+    i = int(best[len(best) // 2])                          # the worst stretch in the middle of the panel
+    return float(t[i]), float(t[min(i + n, t.size - 1)])
+
+
+def fig_rig_worst_window(trace: dict[str, np.ndarray], rig: dict[str, Any], band: dict[str, Any]) -> bytes | None:
+    """The worst 60 s of the run (:func:`worst_window`) at a scale where the band and both traces read
+    apart: reference, driven, the band, the samples outside it."""
+    if trace is None or not {"t_s", "ref_speed_mps", "speed_mps"} <= set(trace) or len(trace["t_s"]) < 2:
+        return None
+    t, ref, drv = (np.asarray(trace[k], float) for k in ("t_s", "ref_speed_mps", "speed_mps"))
+    a, b = worst_window(t, ref, drv, band)
+    lo, hi = band_of(t, ref, band)
+    m = (t >= a) & (t <= b)
+    out = m & ((drv > hi + 1e-9) | (drv < lo - 1e-9))
+    fig, ax = plt.subplots(figsize=(11, 3.6), dpi=100)
+    ax.fill_between(t[m], lo[m] * KMH_PER_MPS, hi[m] * KMH_PER_MPS, color="0.82", lw=0,
+                    label=f"tolerance band ({band['label']})")
+    ax.plot(t[m], ref[m] * KMH_PER_MPS, color="0.3", lw=1.4, label="reference")
+    ax.plot(t[m], drv[m] * KMH_PER_MPS, color="tab:red", lw=1.2, ls="--", label="driven")
+    if out.any():
+        ax.plot(t[out], drv[out] * KMH_PER_MPS, "o", color="crimson", ms=4, lw=0,
+                label=f"outside the band ({int(out.sum())} samples here)")
+    ax.set_xlim(a, b)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("speed [km/h]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    ax.set_title(f"{rig.get('name') or rig.get('cycle')}: the worst {b - a:.0f} s (t = {a:.0f} … {b:.0f} s: "
+                 f"{'most excess outside the band' if out.any() else 'largest squared speed error; inside the band'})",
+                 fontsize=10, loc="left")
+    fig.tight_layout()
+    return _png(fig)
+
+
+def dyno_note(name: str, d: dict[str, Any]) -> str:
+    """One run on the hub-dyno envelope in words: outside the continuous envelope, in the momentary band and
+    how many of those samples are braking (the dyno motoring against the brakes, negative axle torque),
+    beyond the momentary."""
+    s = (f"{name}: {d.get('outside_continuous_samples', 0)} samples outside the continuous envelope, "
+         f"{d.get('momentary_samples', 0)} in the momentary band")
+    nb = d.get("momentary_braking_samples")
+    if nb is not None and d.get("momentary_samples"):
+        s += (f" ({nb} of them braking" + (f", down to {d['momentary_min_torque_nm']:.0f} N m" if nb else "")
+              + f"; {d['momentary_samples'] - nb} driving)")
+    return s + f", {d.get('beyond_momentary_samples', 0)} beyond the momentary"
+
+
 RIG_FIGURES: dict[str, Callable[[dict[str, np.ndarray], dict[str, Any], dict[str, Any]], bytes | None]] = {
     "speed and tolerance band": fig_rig_speed,
+    "the worst 60 s, zoomed": fig_rig_worst_window,
 }
 
 
@@ -176,4 +246,5 @@ def rig_section(out_dir: str | Path, cycles: list[dict[str, Any]], band: dict[st
 
 
 __all__ = ["DEFAULT_TRACE_TOLERANCE", "J2951_COLUMNS", "J2951_LIMITS", "RIG_FIGURES", "TRACE_TOLERANCES",
-           "band_of", "fig_rig_speed", "read_rig_trace", "rig_section", "trace_tolerance", "violations"]
+           "WORST_WINDOW_S", "band_of", "dyno_note", "fig_rig_speed", "fig_rig_worst_window", "read_rig_trace",
+           "rig_section", "trace_tolerance", "violations", "worst_window"]

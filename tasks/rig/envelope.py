@@ -207,6 +207,15 @@ def zone_counts(zone: Any, dt_s: float) -> dict[str, Any]:
             "beyond_momentary_samples": int(np.count_nonzero(z == ZONE_BEYOND))}
 
 
+def momentary_braking(zone: Any, torque_nm: Any) -> dict[str, Any]:
+    """Of the samples in the momentary band, how many are braking (negative axle torque: the dyno motoring
+    against the car's brakes), and the lowest axle torque among them [N m] (None without one)."""
+    z, t = np.asarray(zone), np.asarray(torque_nm, dtype=float)
+    m = (z == ZONE_MOMENTARY) & (t < 0)
+    return {"momentary_braking_samples": int(np.count_nonzero(m)),
+            "momentary_min_torque_nm": float(t[m].min()) if m.any() else None}
+
+
 def peaks(torque_nm: Any, rpm: Any) -> dict[str, float]:
     """Peak axle torque (absorbing, i.e. drive, and motoring, i.e. braking) [N m] and power [kW]."""
     t = np.asarray(torque_nm, dtype=float)
@@ -341,7 +350,7 @@ def check_cycle(cycle: Any, vehicle: Any, params: RigParams | dict | str | None 
 
     s = guard.summary()
     beyond = np.flatnonzero(zone == ZONE_BEYOND)
-    counts = zone_counts(zone, cycle.dt_s)
+    counts = {**zone_counts(zone, cycle.dt_s), **momentary_braking(zone, torque)}
     return EnvelopeCheck(cycle=cycle.name, vehicle=vehicle.name, fits=beyond.size == 0,
                          fits_continuous=counts["outside_continuous_samples"] == 0, counts=counts,
                          peaks=peaks(torque, rpm), first_beyond=shift(s["first_beyond"]),
@@ -351,4 +360,5 @@ def check_cycle(cycle: Any, vehicle: Any, params: RigParams | dict | str | None 
 
 
 __all__ = ["DynoGuard", "Envelope", "EnvelopeCheck", "Event", "ZONE_BEYOND", "ZONE_CONTINUOUS", "ZONE_MOMENTARY",
-           "ZONE_NAMES", "axle_torque_speed", "check_cycle", "demand", "exceeded_limits", "peaks", "zone_counts"]
+           "ZONE_NAMES", "axle_torque_speed", "check_cycle", "demand", "exceeded_limits", "momentary_braking", "peaks",
+           "zone_counts"]

@@ -9,7 +9,7 @@ import numpy as np
 from equicycle.errors import InputError
 from tasks.cycles import Cycle, resolve_cycle
 from tasks.rig.base import Rig, RigRun, drive
-from tasks.rig.envelope import peaks, zone_counts
+from tasks.rig.envelope import momentary_braking, peaks, zone_counts
 from tasks.rig.j2951 import J2951_UNITS, j2951
 from tasks.rig.params import RigParams, load_rig_params
 from tasks.rig.road import road_statistics
@@ -64,11 +64,14 @@ def dyno_metrics(run: RigRun) -> dict[str, Any] | None:
     Stored samples outside the continuous envelope, in the momentary band, beyond the momentary
     envelope (each sample carries the worst zone of the control steps since the previous one); the
     longest stretch in the momentary band [s] and the first step beyond (time, axle torque and
-    speed, limit, excess), both at the control rate; peak axle torque [N m] and power [kW]."""
+    speed, limit, excess), both at the control rate; peak axle torque [N m] and power [kW]; how many
+    of the momentary-band samples are braking and the lowest axle torque among them
+    (:func:`tasks.rig.envelope.momentary_braking`)."""
     tr = run.trace
     if "dyno_zone" not in tr:
         return None
-    out: dict[str, Any] = {**zone_counts(tr["dyno_zone"], run.dt_s), **peaks(tr["axle_torque_nm"], tr["axle_speed_rpm"])}
+    out: dict[str, Any] = {**zone_counts(tr["dyno_zone"], run.dt_s), **peaks(tr["axle_torque_nm"], tr["axle_speed_rpm"]),
+                           **momentary_braking(tr["dyno_zone"], tr["axle_torque_nm"])}
     d = run.dyno or {}
     out.update({"momentary_longest_s": max(out["momentary_longest_s"], d.get("longest_momentary_s") or 0.0),
                 "first_beyond": d.get("first_beyond"), "first_outside_continuous": d.get("first_outside_continuous"),

@@ -160,7 +160,8 @@ def _print_rig_run(c: Any, rig: str, done: Any, store: bool) -> None:
     dy = m.get("dyno")
     if dy:
         console.print(escape(f"dyno envelope: {dy['outside_continuous_samples']} samples outside the continuous, "
-                             f"{dy['momentary_samples']} in the momentary band (longest {dy['momentary_longest_s']:.1f} s), "
+                             f"{dy['momentary_samples']} in the momentary band ({dy.get('momentary_braking_samples', 0)} "
+                             f"of them braking; longest {dy['momentary_longest_s']:.1f} s), "
                              f"{dy['beyond_momentary_samples']} beyond the momentary; peak axle torque "
                              f"{dy['peak_axle_torque_nm']:.0f} N m, power {dy['peak_axle_power_kw']:.1f} kW"))
     if m["valid"]:
