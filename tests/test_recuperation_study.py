@@ -38,9 +38,17 @@ def test_the_study_moves_e_recup_at_equal_alpha_beta_gamma_and_drives_three_powe
             assert m[k] == pytest.approx(ref[k], rel=1e-6)
     # more recuperation energy: more regen on both electrified cars
     assert s.rows[0]["bev_regen_mj"] < s.rows[1]["bev_regen_mj"] < s.rows[2]["bev_regen_mj"]
+    # at fixed α, β, γ a larger E_recup is a longer cycle: the distance and the traction energy E_trac = F̄ x_tot
+    # grow along the sweep, and the per-traction-MJ columns divide them out (issue 36)
+    assert s.rows[0]["distance_km"] < s.rows[1]["distance_km"] < s.rows[2]["distance_km"]
+    for r in s.rows:
+        assert r["traction_mj"] == pytest.approx(ref["mtf_total_n"] * r["distance_km"] * 1e3 / 1e6, rel=1e-6)
+        assert r["hev_fuel_per_traction"] == pytest.approx(r["hev_fuel_corrected_mj"] / r["traction_mj"])
+        assert r["bev_battery_per_traction"] == pytest.approx(r["bev_battery_net_mj"] / r["traction_mj"])
+        assert all(isinstance(r[f"{k}_band_excursions"], int) for k in ("bev", "hev", "conventional"))
     assert (tmp_path / "recuperation.png").stat().st_size > 10_000
     doc = json.loads((tmp_path / "recuperation.json").read_text())
-    assert doc["n_points"] == 3 and "J1711" in doc["charge_correction"]
+    assert doc["n_points"] == 3 and "J1711" in doc["charge_correction"] and doc["trace_band"]["key"] == "unece"
     assert "Beyond the papers" in recuperation_section_html(doc)
     assert "<table>" in (tmp_path / "recuperation.html").read_text()
 
