@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 OUT ?= out
 
-.PHONY: setup test lint demo bench reproduce clean
+.PHONY: setup test test-e2e test-all lint demo bench reproduce clean
 
 setup: $(STAMP)
 
@@ -16,7 +16,14 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[test]'
 	@touch $(STAMP)
 
+# `make test` leaves out the slowest end-to-end files (marker e2e, docs/testing.md); `make test-all` runs everything
 test: $(STAMP)
+	$(PY) -m pytest -q -n 2 --dist loadfile -m "not e2e"
+
+test-e2e: $(STAMP)
+	$(PY) -m pytest -q -n 2 --dist loadfile -m e2e
+
+test-all: $(STAMP)
 	$(PY) -m pytest -q -n 2 --dist loadfile
 
 lint: $(STAMP)

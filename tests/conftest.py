@@ -1,9 +1,10 @@
 """Shared pytest fixtures.
 
 ``prefect_harness`` — one session-wide :func:`prefect.testing.utilities.prefect_test_harness`
-(a temporary Prefect API server on a throw-away SQLite database). It is **opt-in**: only
-tests that run flows or tasks with Prefect request it, so the unit tests stay fast (starting
-the harness takes a few seconds).
+(a temporary Prefect API server on a throw-away SQLite database) per test process (per xdist worker),
+reused by all its tests. It is **opt-in**: only tests that run flows or tasks with Prefect request it,
+so the unit tests stay fast (starting the harness takes a few seconds on a quiet machine; its wait
+follows the load, :mod:`tests.loadwait`, and a start that times out is retried).
 
 Under ``CI`` the hypothesis profile ``ci`` (derandomised) is loaded.
 
@@ -18,10 +19,18 @@ from __future__ import annotations
 
 import os
 import tempfile
+import time
+from contextlib import ExitStack
 from pathlib import Path
 
 import pytest
 from hypothesis import settings
+
+from tests.loadwait import scaled_s
+
+#: the Prefect test server's start on a quiet machine [s], stretched by the load (tests/loadwait.py)
+PREFECT_STARTUP_S = 120.0
+PREFECT_START_ATTEMPTS = 3
 
 # CI runs the property tests with a fixed derandomised search (same examples every run, so a
 # green CI is reproducible); locally they explore new random examples each run.
@@ -41,17 +50,47 @@ if _HOME_KEY not in os.environ:
     os.environ["PREFECT_HOME"] = _home
     os.environ.pop("PREFECT_API_URL", None)
     os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
-    os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "120")
+    # an ephemeral server a CLI test starts in a subprocess gets the load-scaled wait too (tests/loadwait.py)
+    os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", str(int(scaled_s(PREFECT_STARTUP_S))))
     os.environ.setdefault("PREFECT_LOGGING_TO_API_WHEN_MISSING_FLOW", "ignore")
 
 
 @pytest.fixture(scope="session")
 def prefect_harness():
-    """A temporary Prefect API for the whole session (opt-in; request it by name)."""
+    """A temporary Prefect API for the whole session of this test process (opt-in; request it by name): one
+    server per xdist worker, started once and reused by every test of the worker.
+
+    Its start waits :func:`tests.loadwait.scaled_s` ``(120 s)`` (the load average per core stretches it: at
+    load 12 on 2 cores, 720 s), and a start that times out is retried twice, each time 1.5 × longer after a
+    pause of 5 s, then 10 s (the server's own subprocess of the failed start is stopped first)."""
     from prefect.testing.utilities import prefect_test_harness
 
-    with prefect_test_harness(server_startup_timeout=120):
+    with ExitStack() as stack:
+        for attempt in range(PREFECT_START_ATTEMPTS):
+            timeout = scaled_s(PREFECT_STARTUP_S) * 1.5 ** attempt
+            try:
+                stack.enter_context(prefect_test_harness(server_startup_timeout=int(timeout)))
+                break
+            except RuntimeError as exc:
+                if "Timed out" not in str(exc) or attempt == PREFECT_START_ATTEMPTS - 1:
+                    raise
+                _stop_unready_servers()
+                time.sleep(5.0 * 2 ** attempt)
         yield
+
+
+def _stop_unready_servers() -> None:
+    """Stop the server subprocesses of a harness start that timed out (Prefect leaves them running)."""
+    from prefect.server.api.server import SubprocessASGIServer
+
+    for srv in list(SubprocessASGIServer._instances.values()):
+        proc = getattr(srv, "server_process", None)
+        if proc is not None and not srv.running and proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(30)
+            except Exception:  # noqa: BLE001 - it must go: kill it
+                proc.kill()
 
 
 @pytest.fixture(scope="session")

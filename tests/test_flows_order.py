@@ -22,7 +22,7 @@ from tasks.measures import measure
 from tasks.order.manifest import read_manifest, verify_files
 from tasks.vehicle import load_vehicle
 
-pytestmark = [pytest.mark.slow, pytest.mark.skipif(not (SAMPLE_DIR / "cmap").is_dir(),
+pytestmark = [pytest.mark.slow, pytest.mark.e2e, pytest.mark.skipif(not (SAMPLE_DIR / "cmap").is_dir(),
                                                    reason="data/sample/cmap is absent")]
 
 VEH = load_vehicle("paper-d")

@@ -14,15 +14,15 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 import urllib.request
 from pathlib import Path
 
 import pytest
 
 from equicycle.paths import SAMPLE_DIR
+from tests.loadwait import wait_until
 
-pytestmark = [pytest.mark.slow, pytest.mark.skipif(not (SAMPLE_DIR / "cmap").is_dir(),
+pytestmark = [pytest.mark.slow, pytest.mark.e2e, pytest.mark.skipif(not (SAMPLE_DIR / "cmap").is_dir(),
                                                    reason="data/sample/cmap is absent")]
 
 REPO = Path(__file__).resolve().parents[1]
@@ -34,19 +34,9 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _wait(pred, timeout: float, what: str, procs=()):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        for p in procs:
-            if p.poll() is not None:
-                raise AssertionError(f"{what}: process exited early with {p.returncode}")
-        try:
-            if pred():
-                return
-        except Exception:  # noqa: BLE001 - not up yet
-            pass
-        time.sleep(0.5)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+def _wait(pred, base_s: float, what: str, procs=()):
+    """:func:`tests.loadwait.wait_until`: ``base_s`` on a quiet machine, longer under load, with backoff."""
+    return wait_until(pred, base_s, what, procs)
 
 
 def _kill(p: subprocess.Popen | None) -> None:

@@ -14,7 +14,7 @@ from equicycle.errors import OrderError
 from equicycle.paths import SAMPLE_DIR
 
 pytest.importorskip("fastsim")
-pytestmark = [pytest.mark.slow, pytest.mark.skipif(not (SAMPLE_DIR / "cmap").is_dir(),
+pytestmark = [pytest.mark.slow, pytest.mark.e2e, pytest.mark.skipif(not (SAMPLE_DIR / "cmap").is_dir(),
                                                    reason="data/sample/cmap is absent")]
 
 TESLA, PRIUS = "2022 Tesla Model 3 RWD", "2016 Toyota Prius Two"
