@@ -313,3 +313,16 @@ def test_the_rig_steps_result_of_an_impaired_run_is_picklable_with_its_packets_o
     back = pickle.loads(pickle.dumps(res))
     assert back.metrics["link"]["impairment"]["up"]["packets"] == 2900
     assert pq.read_table(res.metrics["packets"]).num_rows >= 2 * 2900 * 0.9
+
+
+def test_a_delay_never_probed_beyond_reads_at_least_not_at():
+    """`study link --quick`: Smith at 5 % loss showed "200 ms" with "fails at" blank (issue 36)."""
+    from tasks.rig.link_study import delay_text, summary_sentences
+
+    assert delay_text(200.0, None) == "≥ 200 ms (largest tried)"
+    assert delay_text(50.0, 100.0) == "50 ms" and delay_text(None, 0.0) == "none (fails at 0 ms)"
+    d = {"summary": {"smith": {"0": {"acceptable_delay_ms": 800.0, "first_failing_delay_ms": 1600.0},
+                               "5": {"acceptable_delay_ms": 200.0, "first_failing_delay_ms": None}}}}
+    (s,) = summary_sentences(d)
+    assert s == ("the Smith-predictor driver: acceptable one-way delay loss 0 %: 800 ms (fails at 1600 ms); "
+                 "loss 5 %: ≥ 200 ms (largest tried)")
