@@ -28,23 +28,14 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from scipy.ndimage import maximum_filter1d, minimum_filter1d  # noqa: E402
 
-from equicycle.errors import InputError  # noqa: E402
-from equicycle.units import KMH_PER_MPS, MPH  # noqa: E402
-from tasks.rig.j2951 import tolerance_violations  # noqa: E402
+from equicycle.units import KMH_PER_MPS  # noqa: E402
+from tasks.rig.trace_band import BANDS, trace_band  # noqa: E402
+from tasks.rig.trace_band import DEFAULT as DEFAULT_BAND  # noqa: E402
 
-#: trace tolerance bands: the driven speed must stay between the lowest reference speed within
-#: ±time_tol_s minus speed_tol_mps and the highest within ±time_tol_s plus speed_tol_mps.
-TRACE_TOLERANCES: dict[str, dict[str, Any]] = {
-    "unece": {"label": "UNECE: ±2 km/h within ±1 s", "speed_tol_mps": 2.0 / KMH_PER_MPS, "time_tol_s": 1.0,
-              "source": "UN ECE Regulation No. 83 (type I test, NEDC): speed tolerance ±2 km/h, "
-                        "time tolerance ±1 s, combined as the envelope of the reference"},
-    "epa": {"label": "EPA: ±2 mph within ±1 s", "speed_tol_mps": 2.0 * MPH, "time_tol_s": 1.0,
-            "source": "US 40 CFR 86.115-78(b)(1): upper limit 2 mph above the highest point of the trace "
-                      "within 1 s of the given time, lower limit 2 mph below the lowest point within 1 s"},
-}
-DEFAULT_TRACE_TOLERANCE = "unece"
+#: trace tolerance bands (the one definition: :data:`tasks.rig.trace_band.BANDS`), as dicts
+TRACE_TOLERANCES: dict[str, dict[str, Any]] = {k: b.to_dict() for k, b in BANDS.items()}
+DEFAULT_TRACE_TOLERANCE = DEFAULT_BAND
 
 #: SAE J2951 metrics in the report: key → (name, unit)
 J2951_COLUMNS: dict[str, tuple[str, str]] = {
@@ -64,12 +55,8 @@ J2951_LIMITS_SCOPE = ("The WLTP limits apply to type-approval tests on the WLTC;
 
 
 def trace_tolerance(name: str | None) -> dict[str, Any]:
-    """The band called ``name`` (``unece`` / ``epa``; None: the default), with its key."""
-    key = (name or DEFAULT_TRACE_TOLERANCE).lower()
-    if key not in TRACE_TOLERANCES:
-        raise InputError(f"trace tolerance {name!r}: unknown; use one of {', '.join(TRACE_TOLERANCES)}",
-                         where="trace_tolerance")
-    return {"key": key, **TRACE_TOLERANCES[key]}
+    """The band called ``name`` (``unece`` / ``epa``; None: the one setting, :func:`tasks.rig.trace_band.trace_band`)."""
+    return trace_band(name).to_dict()
 
 
 def read_rig_trace(out_dir: str | Path, rig: dict[str, Any]) -> dict[str, np.ndarray] | None:
@@ -87,18 +74,13 @@ def read_rig_trace(out_dir: str | Path, rig: dict[str, Any]) -> dict[str, np.nda
 
 
 def band_of(t_s: np.ndarray, ref_mps: np.ndarray, band: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-    """(lower, upper) limits of the driven speed [m/s] at each sample (see :data:`TRACE_TOLERANCES`)."""
-    dt = float(np.median(np.diff(t_s))) if t_s.size > 1 else 1.0
-    w = int(round(band["time_tol_s"] / dt))
-    upper = maximum_filter1d(ref_mps, size=2 * w + 1, mode="nearest") + band["speed_tol_mps"]
-    lower = minimum_filter1d(ref_mps, size=2 * w + 1, mode="nearest") - band["speed_tol_mps"]
-    return np.maximum(lower, 0.0), upper
+    """(lower, upper) limits of the driven speed [m/s] at each sample (:meth:`TraceBand.limits`)."""
+    return trace_band(band["key"]).limits(t_s, ref_mps)
 
 
 def violations(trace: dict[str, np.ndarray], band: dict[str, Any]) -> list[dict[str, Any]]:
-    """The run's excursions outside ``band`` (:func:`tasks.rig.j2951.tolerance_violations`)."""
-    return tolerance_violations(trace["t_s"], trace["ref_speed_mps"], trace["speed_mps"],
-                                speed_tol_mps=band["speed_tol_mps"], time_tol_s=band["time_tol_s"])
+    """The run's excursions outside ``band`` (:meth:`tasks.rig.trace_band.TraceBand.excursions`, the one counter)."""
+    return trace_band(band["key"]).excursions(trace["t_s"], trace["ref_speed_mps"], trace["speed_mps"])
 
 
 def _png(fig) -> bytes:
@@ -148,8 +130,78 @@ def fig_rig_speed(trace: dict[str, np.ndarray], rig: dict[str, Any], band: dict[
 
 
 #: per-backend rig figures: name → function (trace, rig metrics, band) → PNG or None (see the docstring)
+#: the zoomed panel's window [s]
+WORST_WINDOW_S = 60.0
+
+
+def worst_window(t_s: np.ndarray, ref_mps: np.ndarray, driven_mps: np.ndarray, band: dict[str, Any],
+                 window_s: float = WORST_WINDOW_S) -> tuple[float, float]:
+    """(start, end) [s] of the ``window_s`` of the run where it is worst: the most excess outside the band
+    (Σ of the distance outside it, m/s per sample), and where it never leaves the band the largest squared
+    speed error Σ (v_d − v_t)²; of equal windows the middle one. The whole run when it is shorter than the
+    window."""
+    t = np.asarray(t_s, float)
+    if t.size < 2 or t[-1] - t[0] <= window_s:
+        return float(t[0]) if t.size else 0.0, float(t[-1]) if t.size else 0.0
+    lo, hi = band_of(t, np.asarray(ref_mps, float), band)
+    drv = np.asarray(driven_mps, float)
+    excess = np.maximum(drv - hi, 0.0) + np.maximum(lo - drv, 0.0)
+    score = excess if excess.any() else (drv - np.asarray(ref_mps, float)) ** 2
+    dt = float(np.median(np.diff(t)))
+    n = max(1, int(round(window_s / dt)))
+    csum = np.concatenate([[0.0], np.cumsum(score)])
+    win = csum[n:] - csum[:-n]
+    best = np.flatnonzero(win >= win.max() * (1 - 1e-9))  # of the windows that hold it all, the middle one:
+    i = int(best[len(best) // 2])                          # the worst stretch in the middle of the panel
+    return float(t[i]), float(t[min(i + n, t.size - 1)])
+
+
+def fig_rig_worst_window(trace: dict[str, np.ndarray], rig: dict[str, Any], band: dict[str, Any]) -> bytes | None:
+    """The worst 60 s of the run (:func:`worst_window`) at a scale where the band and both traces read
+    apart: reference, driven, the band, the samples outside it."""
+    if trace is None or not {"t_s", "ref_speed_mps", "speed_mps"} <= set(trace) or len(trace["t_s"]) < 2:
+        return None
+    t, ref, drv = (np.asarray(trace[k], float) for k in ("t_s", "ref_speed_mps", "speed_mps"))
+    a, b = worst_window(t, ref, drv, band)
+    lo, hi = band_of(t, ref, band)
+    m = (t >= a) & (t <= b)
+    out = m & ((drv > hi + 1e-9) | (drv < lo - 1e-9))
+    fig, ax = plt.subplots(figsize=(11, 3.6), dpi=100)
+    ax.fill_between(t[m], lo[m] * KMH_PER_MPS, hi[m] * KMH_PER_MPS, color="0.82", lw=0,
+                    label=f"tolerance band ({band['label']})")
+    ax.plot(t[m], ref[m] * KMH_PER_MPS, color="0.3", lw=1.4, label="reference")
+    ax.plot(t[m], drv[m] * KMH_PER_MPS, color="tab:red", lw=1.2, ls="--", label="driven")
+    if out.any():
+        ax.plot(t[out], drv[out] * KMH_PER_MPS, "o", color="crimson", ms=4, lw=0,
+                label=f"outside the band ({int(out.sum())} samples here)")
+    ax.set_xlim(a, b)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("speed [km/h]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    ax.set_title(f"{rig.get('name') or rig.get('cycle')}: the worst {b - a:.0f} s (t = {a:.0f} … {b:.0f} s: "
+                 f"{'most excess outside the band' if out.any() else 'largest squared speed error; inside the band'})",
+                 fontsize=10, loc="left")
+    fig.tight_layout()
+    return _png(fig)
+
+
+def dyno_note(name: str, d: dict[str, Any]) -> str:
+    """One run on the hub-dyno envelope in words: outside the continuous envelope, in the momentary band and
+    how many of those samples are braking (the dyno motoring against the brakes, negative axle torque),
+    beyond the momentary."""
+    s = (f"{name}: {d.get('outside_continuous_samples', 0)} samples outside the continuous envelope, "
+         f"{d.get('momentary_samples', 0)} in the momentary band")
+    nb = d.get("momentary_braking_samples")
+    if nb is not None and d.get("momentary_samples"):
+        s += (f" ({nb} of them braking" + (f", down to {d['momentary_min_torque_nm']:.0f} N m" if nb else "")
+              + f"; {d['momentary_samples'] - nb} driving)")
+    return s + f", {d.get('beyond_momentary_samples', 0)} beyond the momentary"
+
+
 RIG_FIGURES: dict[str, Callable[[dict[str, np.ndarray], dict[str, Any], dict[str, Any]], bytes | None]] = {
     "speed and tolerance band": fig_rig_speed,
+    "the worst 60 s, zoomed": fig_rig_worst_window,
 }
 
 
@@ -194,4 +246,5 @@ def rig_section(out_dir: str | Path, cycles: list[dict[str, Any]], band: dict[st
 
 
 __all__ = ["DEFAULT_TRACE_TOLERANCE", "J2951_COLUMNS", "J2951_LIMITS", "RIG_FIGURES", "TRACE_TOLERANCES",
-           "band_of", "fig_rig_speed", "read_rig_trace", "rig_section", "trace_tolerance", "violations"]
+           "WORST_WINDOW_S", "band_of", "dyno_note", "fig_rig_speed", "fig_rig_worst_window", "read_rig_trace",
+           "rig_section", "trace_tolerance", "violations", "worst_window"]

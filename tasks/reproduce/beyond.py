@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from tasks.reproduce.row import TITLE_RECUPERATION, Context, Row
-from tasks.studies.link import LinkStudy, link_section_html, reproduce_study
+from tasks.studies.link import LinkStudy, delay_text, link_section_html, reproduce_study
 
 #: the outlook's words, as issue 22 quotes them (the dissertation itself is not on this machine)
 OUTLOOK_RECUPERATION = ("\"the sensitivity of the sizing of the energy buffer or the fuel consumption in a hybrid "
@@ -102,9 +102,9 @@ def link(quick: bool, ctx: Context, title: str, study: LinkStudy | None = None) 
                f"RMSSE < {lim['rmsse_kmh']['high']:g} km/h (same source)")
     names = {"none": "PI driver as tuned", "smith": "Smith predictor + look-ahead"}
     for drv, per_loss in summ.items():
-        txt = "; ".join(f"{lo} %: " + ("none" if v["acceptable_delay_ms"] is None else f"{v['acceptable_delay_ms']:g}")
-                        + (f" (fails at {v['first_failing_delay_ms']:g})" if v["first_failing_delay_ms"] is not None
-                           else " (every swept delay passes)") for lo, v in per_loss.items())
+        txt = "; ".join(f"{lo} %: " + delay_text(v["acceptable_delay_ms"], v["first_failing_delay_ms"])
+                        + (f" (fails at {v['first_failing_delay_ms']:g} ms)" if v["first_failing_delay_ms"] is not None
+                           and v["acceptable_delay_ms"] is not None else "") for lo, v in per_loss.items())
         rows.append(Row("outlook", "§1.5 the outlook's question", f"largest acceptable one-way delay [ms] by loss rate, "
                         f"{names.get(drv, drv)} (worst of {', '.join(d['settings']['cycles'])})", "— (an open question)",
                         OUTLOOK_QUOTE, txt, lim_txt, "measured", "simulated rig behind a seeded impairment on the "
