@@ -55,6 +55,7 @@ nav:
       - Orchestration and production: orchestration.md
       - The rig, its link and the dyno: rig.md
       - The rig protocol: rig_protocol.md
+      - "The trace band: one setting, one counter": tolerance-band.md
       - Scale-out: scale-out.md
       - Road grade: road-grade.md
       - Electrified vehicles: electrified.md
@@ -66,6 +67,7 @@ nav:
       - "The reproduce page, row by row": reproduce.md
       - Method and conventions: method.md
       - Architecture: architecture.md
+      - "Testing: what needs ../shared/data": testing.md
   - Reference:
       - CLI: cli.md
       - Bad input: input-checks.md
