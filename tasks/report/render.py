@@ -175,80 +175,9 @@ def build_report(out_dir: str | Path, *, order_id: str, vehicle: Vehicle, target
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     meta = meta or {}
-    rows: list[dict[str, Any]] = []
-    if reference is not None:
-        rows.append(table4_row(reference.name, "reference", reference, vehicle))
-    cycles_out: list[dict[str, Any]] = []
-    for it in items:
-        entry: dict[str, Any] = {"name": it["name"], "error": it.get("error")}
-        cand, eq = it.get("candidate"), it.get("equivalent")
-        if cand is not None:
-            r = table4_row(f"{it['name']} CDC", "candidate", cand, vehicle)
-            rows.append(r)
-            entry["candidate_rel_dev"] = deviations(r["_m"], targets)
-        if eq is not None:
-            r = table4_row(f"{it['name']} EqDC", "equivalent", eq, vehicle)
-            rows.append(r)
-            entry["equivalent_rel_dev"] = deviations(r["_m"], targets)
-            entry["checks"] = check_equivalent(vehicle, cand, eq, targets, it.get("fixed_mask"), tol)
-        else:
-            entry["checks"] = {"passed": False, "reason": it.get("error") or "no equivalent cycle"}
-        entry["transform"] = it.get("transform")
-        entry["quality"], entry["guards"], entry["attempts"] = it.get("quality"), it.get("guards"), it.get("attempts")
-        entry["rig"] = rig = it.get("rig")
-        if it.get("rigs"):  # several rig vehicles (FASTSim orders): every run
-            entry["rigs"] = it["rigs"]
-        if rig is not None and not rig.get("skipped"):  # a driven cycle passes only if its rig run counts
-            from tasks.rig.step import rig_failure
-
-            why = next((w for w in map(rig_failure, it.get("rigs") or [rig]) if w is not None), None)
-            entry["checks"]["rig_completed"] = why is None
-            if why is not None:
-                entry["checks"]["passed"] = False
-                entry["checks"]["reason"] = why
-        cycles_out.append(entry)
-    for r in rows:
-        r.pop("_m", None)
-
-    # speed–acceleration distributions
-    cand_sp = [it["candidate"].speed_mps for it in items if it.get("candidate") is not None]
-    eq_sp = [it["equivalent"].speed_mps for it in items if it.get("equivalent") is not None]
-    panels: list[tuple[str, np.ndarray]] = []
-    distances: dict[str, float] = {}
-    h_cat = None
-    if category_sa is not None and len(category_sa[0]):
-        h_cat = sa_histogram(category_sa[0], category_sa[1], category_sa[2])
-        panels.append((f"category {category}".strip(), h_cat))
-    for title, sp in (("candidates (CDC)", cand_sp), ("equivalents (EqDC)", eq_sp)):
-        if sp:
-            v, a = cycles_sa_points(sp)
-            h = sa_histogram(v, a)
-            panels.append((title, h))
-            if h_cat is not None:
-                distances[title.split()[0]] = hellinger(h_cat, h)
-
-    ref_trace = (reference.name, reference.t_s, reference.speed_mps) if reference is not None else None
-    traces = [{"name": it["name"],
-               "candidate": (it["candidate"].t_s, it["candidate"].speed_mps) if it.get("candidate") is not None else None,
-               "equivalent": (it["equivalent"].t_s, it["equivalent"].speed_mps) if it.get("equivalent") is not None else None}
-              for it in items]
-    sa_cycles = []
-    for it in items:
-        if it.get("candidate") is not None:
-            sa_cycles.append((it["name"], "candidate", it["candidate"].speed_mps, it["candidate"].dt_s))
-        if it.get("equivalent") is not None:
-            sa_cycles.append((it["name"], "equivalent", it["equivalent"].speed_mps, it["equivalent"].dt_s))
-    roads = []
-    for it in items:
-        row: dict[str, Any] = {"name": it["name"]}
-        for kind in ("candidate", "equivalent"):
-            c = it.get(kind)
-            if c is not None and c.grade_frac is not None:
-                x = distance_m(c.speed_mps, c.dt_s)
-                gain = float(grade_statistics(c.speed_mps, c.dt_s, c.grade_frac)["elevation_gain_m_per_100km"])
-                row[kind] = (x, elevation_m(c.speed_mps, c.dt_s, c.grade_frac), gain)
-        if len(row) > 1:
-            roads.append(row)
+    rows, cycles_out = _cycle_entries(items, vehicle, targets, tol, reference)
+    panels, distances = _sa_panels(items, category, category_sa)
+    ref_trace, traces, sa_cycles, roads = _figure_inputs(items, reference)
     figs = {"traces": fig_traces(traces, ref_trace) if traces else None,
             "roads": fig_roads(roads, RDE_ELEVATION_GAIN_M_PER_100KM) if roads else None,
             "speed_accel": fig_speed_accel(sa_cycles) if sa_cycles else None,
@@ -281,6 +210,102 @@ def build_report(out_dir: str | Path, *, order_id: str, vehicle: Vehicle, target
     figs["energy_html"] = energy_section_html(doc, out_dir)  # type: ignore[assignment]
     (out_dir / REPORT_HTML).write_text(_render_html(doc, figs, files))
     return doc
+
+
+def _cycle_entries(items: Sequence[dict[str, Any]], vehicle: Vehicle, targets: dict[str, float], tol: float,
+                   reference: Cycle | None) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Table 4's rows (reference, then each cycle's CDC and EqDC) and each cycle's report entry (deviations,
+    checks, transformation, quality, rig runs)."""
+    rows: list[dict[str, Any]] = []
+    if reference is not None:
+        rows.append(table4_row(reference.name, "reference", reference, vehicle))
+    cycles_out: list[dict[str, Any]] = []
+    for it in items:
+        entry: dict[str, Any] = {"name": it["name"], "error": it.get("error")}
+        cand, eq = it.get("candidate"), it.get("equivalent")
+        if cand is not None:
+            r = table4_row(f"{it['name']} CDC", "candidate", cand, vehicle)
+            rows.append(r)
+            entry["candidate_rel_dev"] = deviations(r["_m"], targets)
+        if eq is not None:
+            r = table4_row(f"{it['name']} EqDC", "equivalent", eq, vehicle)
+            rows.append(r)
+            entry["equivalent_rel_dev"] = deviations(r["_m"], targets)
+            entry["checks"] = check_equivalent(vehicle, cand, eq, targets, it.get("fixed_mask"), tol)
+        else:
+            entry["checks"] = {"passed": False, "reason": it.get("error") or "no equivalent cycle"}
+        entry["transform"] = it.get("transform")
+        entry["quality"], entry["guards"], entry["attempts"] = it.get("quality"), it.get("guards"), it.get("attempts")
+        _rig_entry(entry, it)
+        cycles_out.append(entry)
+    for r in rows:
+        r.pop("_m", None)
+    return rows, cycles_out
+
+
+def _rig_entry(entry: dict[str, Any], it: dict[str, Any]) -> None:
+    """The cycle's rig runs in its entry; a driven cycle passes only if its rig run counts."""
+    entry["rig"] = rig = it.get("rig")
+    if it.get("rigs"):  # several rig vehicles (FASTSim orders): every run
+        entry["rigs"] = it["rigs"]
+    if rig is not None and not rig.get("skipped"):
+        from tasks.rig.step import rig_failure
+
+        why = next((w for w in map(rig_failure, it.get("rigs") or [rig]) if w is not None), None)
+        entry["checks"]["rig_completed"] = why is None
+        if why is not None:
+            entry["checks"]["passed"] = False
+            entry["checks"]["reason"] = why
+
+
+def _sa_panels(items: Sequence[dict[str, Any]], category: str,
+               category_sa: tuple[np.ndarray, np.ndarray, np.ndarray] | None
+               ) -> tuple[list[tuple[str, np.ndarray]], dict[str, float]]:
+    """The speed–acceleration distributions (category, candidates, equivalents) and their Hellinger distances
+    to the category's."""
+    cand_sp = [it["candidate"].speed_mps for it in items if it.get("candidate") is not None]
+    eq_sp = [it["equivalent"].speed_mps for it in items if it.get("equivalent") is not None]
+    panels: list[tuple[str, np.ndarray]] = []
+    distances: dict[str, float] = {}
+    h_cat = None
+    if category_sa is not None and len(category_sa[0]):
+        h_cat = sa_histogram(category_sa[0], category_sa[1], category_sa[2])
+        panels.append((f"category {category}".strip(), h_cat))
+    for title, sp in (("candidates (CDC)", cand_sp), ("equivalents (EqDC)", eq_sp)):
+        if sp:
+            v, a = cycles_sa_points(sp)
+            h = sa_histogram(v, a)
+            panels.append((title, h))
+            if h_cat is not None:
+                distances[title.split()[0]] = hellinger(h_cat, h)
+    return panels, distances
+
+
+def _figure_inputs(items: Sequence[dict[str, Any]], reference: Cycle | None) -> tuple[Any, list[dict[str, Any]],
+                                                                                   list[tuple], list[dict[str, Any]]]:
+    """What the figures draw: the reference trace, each cycle's traces, the (v, a) cycles and the roads."""
+    ref_trace = (reference.name, reference.t_s, reference.speed_mps) if reference is not None else None
+    traces = [{"name": it["name"],
+               "candidate": (it["candidate"].t_s, it["candidate"].speed_mps) if it.get("candidate") is not None else None,
+               "equivalent": (it["equivalent"].t_s, it["equivalent"].speed_mps) if it.get("equivalent") is not None else None}
+              for it in items]
+    sa_cycles = []
+    for it in items:
+        for kind in ("candidate", "equivalent"):
+            if it.get(kind) is not None:
+                sa_cycles.append((it["name"], kind, it[kind].speed_mps, it[kind].dt_s))
+    roads = []
+    for it in items:
+        row: dict[str, Any] = {"name": it["name"]}
+        for kind in ("candidate", "equivalent"):
+            c = it.get(kind)
+            if c is not None and c.grade_frac is not None:
+                x = distance_m(c.speed_mps, c.dt_s)
+                gain = float(grade_statistics(c.speed_mps, c.dt_s, c.grade_frac)["elevation_gain_m_per_100km"])
+                row[kind] = (x, elevation_m(c.speed_mps, c.dt_s, c.grade_frac), gain)
+        if len(row) > 1:
+            roads.append(row)
+    return ref_trace, traces, sa_cycles, roads
 
 
 #: how targets and their deviations are shown: key → (symbol, unit, factor from SI to the unit)
@@ -342,18 +367,7 @@ def _render_html(doc: dict[str, Any], figs: dict[str, Any], files: Sequence[str]
         items = "".join(f"<li>{html.escape(str(k))}: <code>{html.escape(json.dumps(v) if not isinstance(v, str) else v)}</code></li>"
                         for k, v in meta.items())
         parts.append(f"<ul class='meta'>{items}</ul>")
-    durs = [r["duration_s"] for r in doc["table4"] if r.get("kind") == "candidate"]
-    if durs:
-        want = meta.get("duration_s")
-        ref = next((r for r in doc["table4"] if r.get("kind") == "reference"), None)
-        parts.append(
-            "<p><b>Durations.</b> The candidates last " + ", ".join(f"{d:.0f} s" for d in durs)
-            + (f" against the reference's {ref['duration_s']:.0f} s" if ref else "")
-            + ". A candidate is a Markov chain run until its first standstill at or after the order's duration"
-            + (f" ({float(want):.0f} s)" if want is not None else "")
-            + ", so it is as long as that or longer; the duration is not an equivalence target (α, β, γ are per "
-              "metre travelled and per sample of a mode, not per second). The transformation keeps each "
-              "candidate's samples, so an equivalent is exactly as long as its candidate (checked in section 6).</p>")
+    parts.append(_durations_html(doc, meta))
     parts.append(_files_html(files))
     if figs.get("traces"):
         parts += ["<h2>1. Speed traces: reference, candidates and equivalents (paper C Figs 12–14)</h2>",
@@ -390,6 +404,49 @@ def _render_html(doc: dict[str, Any], figs: dict[str, Any], files: Sequence[str]
                                    [TABLE4_HEADERS.get(k, k) for k in ("label", *TABLE4_KEYS,
                                                                        *(GRADE_TABLE_KEYS if graded else ()))],
                                    cls_key="kind")))
+    parts.append(_deviations_html(doc))
+    parts.append(_checks_html(doc))
+    from tasks.report.quality_section import quality_html
+
+    parts.append(quality_html(doc))
+    parts.append(_rig_html(doc.get("rig") or {}, figs.get("rig") or []))
+    from tasks.report.phases import phases_html  # per phase (issue 37)
+
+    parts.append(phases_html(doc))
+    if figs.get("dyno_envelope"):  # the runs' operating points on the hub-dyno envelope (issue 29)
+        dyno = [(c["name"], (c.get("rig") or {}).get("dyno") or {}) for c in doc["cycles"]]
+        from tasks.report.rig import dyno_note
+
+        notes = "; ".join(html.escape(dyno_note(n, d)) for n, d in dyno if d)
+        parts += ["<h3>Hub-dyno envelope (axle torque against axle speed)</h3>", f"<p>{notes}.</p>",
+                  _img(figs["dyno_envelope"], "dyno envelope")]
+    if figs.get("energy_html"):  # its own wide tables scroll in their box like the others
+        parts.append(f"<div class='tw'>{figs['energy_html']}</div>")
+    parts.append("</body></html>\n")
+    return "".join(parts)
+
+
+def _durations_html(doc: dict[str, Any], meta: dict[str, Any]) -> str:
+    """The paragraph on the candidates' durations against the order's and the reference's."""
+    parts: list[str] = []
+    durs = [r["duration_s"] for r in doc["table4"] if r.get("kind") == "candidate"]
+    if durs:
+        want = meta.get("duration_s")
+        ref = next((r for r in doc["table4"] if r.get("kind") == "reference"), None)
+        parts.append(
+            "<p><b>Durations.</b> The candidates last " + ", ".join(f"{d:.0f} s" for d in durs)
+            + (f" against the reference's {ref['duration_s']:.0f} s" if ref else "")
+            + ". A candidate is a Markov chain run until its first standstill at or after the order's duration"
+            + (f" ({float(want):.0f} s)" if want is not None else "")
+            + ", so it is as long as that or longer; the duration is not an equivalence target (α, β, γ are per "
+              "metre travelled and per sample of a mode, not per second). The transformation keeps each "
+              "candidate's samples, so an equivalent is exactly as long as its candidate (checked in section 6).</p>")
+    return "".join(parts)
+
+
+def _deviations_html(doc: dict[str, Any]) -> str:
+    """Section 5: every cycle's MTF deviations θ/θ′ − 1 (bounds as achieved against the bound)."""
+    parts: list[str] = []
     keys = list(doc["targets"])
     dev_rows = []
     for c in doc["cycles"]:
@@ -415,6 +472,12 @@ def _render_html(doc: dict[str, Any], figs: dict[str, Any], files: Sequence[str]
                                 else f"{TARGET_DISPLAY.get(k, (k,))[0]}/{TARGET_DISPLAY.get(k, (k,))[0]}′ − 1 [–]")
                                for k in keys]
     parts.append(_wrap(_html_table(dev_rows, ["cycle", *keys], dev_headers, cls_key="kind")))
+    return "".join(parts)
+
+
+def _checks_html(doc: dict[str, Any]) -> str:
+    """Section 6: the re-measured constraint checks of every cycle."""
+    parts: list[str] = []
     chk_rows = []
     for c in doc["cycles"]:
         ch, tr = c.get("checks") or {}, c.get("transform") or {}
@@ -428,23 +491,6 @@ def _render_html(doc: dict[str, Any], figs: dict[str, Any], files: Sequence[str]
     parts.append("<h2>6. Constraint checks (re-measured)</h2>")
     chk_cols = [c for c in CHECK_HEADERS if c != "error" or any(r.get("error") for r in chk_rows)]  # no empty column
     parts.append(_wrap(_html_table(chk_rows, chk_cols, [CHECK_HEADERS[c] for c in chk_cols], wrap_cols=("error",))))
-    from tasks.report.quality_section import quality_html
-
-    parts.append(quality_html(doc))
-    parts.append(_rig_html(doc.get("rig") or {}, figs.get("rig") or []))
-    from tasks.report.phases import phases_html  # per phase (issue 37)
-
-    parts.append(phases_html(doc))
-    if figs.get("dyno_envelope"):  # the runs' operating points on the hub-dyno envelope (issue 29)
-        dyno = [(c["name"], (c.get("rig") or {}).get("dyno") or {}) for c in doc["cycles"]]
-        from tasks.report.rig import dyno_note
-
-        notes = "; ".join(html.escape(dyno_note(n, d)) for n, d in dyno if d)
-        parts += ["<h3>Hub-dyno envelope (axle torque against axle speed)</h3>", f"<p>{notes}.</p>",
-                  _img(figs["dyno_envelope"], "dyno envelope")]
-    if figs.get("energy_html"):  # its own wide tables scroll in their box like the others
-        parts.append(f"<div class='tw'>{figs['energy_html']}</div>")
-    parts.append("</body></html>\n")
     return "".join(parts)
 
 

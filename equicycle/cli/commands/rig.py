@@ -79,11 +79,7 @@ def rig_run(cycle: str = typer.Argument(..., help="library name or CSV/Parquet c
     out, out_format = data_file_or_folder_out(out, what="rig trace")  # before the run: x.txt is refused now
     impairment = impairment_from_options(link_delay, link_jitter, link_loss, link_burst, link_reorder, link_duplicate,
                                          link_jitter_dist, link_seed, link_late_command, link_outage)
-    _check_run_options(rig, vehicle, impairment, delay_compensation, wait_busy)
-    if ambient_c is not None and rig != "fastsim":
-        from equicycle.errors import InputError
-
-        raise InputError("--ambient-c: only FASTSim's thermal vehicles model the ambient; use --rig fastsim", where="--rig")
+    _check_run_options(rig, vehicle, impairment, delay_compensation, wait_busy, ambient_c)
     c = read_cycle_arg(cycle, dt, resample, strict)
     params = None if rig == "fastsim" else _rig_params(rig_file, realtime, impairment, delay_compensation, wait_busy)
     with progress(enabled=not json_out) as p:
@@ -104,10 +100,12 @@ def rig_run(cycle: str = typer.Argument(..., help="library name or CSV/Parquet c
 
 
 def _check_run_options(rig: str, vehicle: str, impairment: Any, delay_compensation: str | None,
-                       wait_busy: float) -> None:
+                       wait_busy: float, ambient_c: float | None = None) -> None:
     """``rig run``'s options that are wrong together: an error before any work."""
     from equicycle.errors import InputError
 
+    if ambient_c is not None and rig != "fastsim":
+        raise InputError("--ambient-c: only FASTSim's thermal vehicles model the ambient; use --rig fastsim", where="--rig")
     if delay_compensation is not None and delay_compensation not in ("none", "smith"):
         raise InputError(f"--delay-compensation {delay_compensation!r}: 'none' (the PI driver as tuned) or 'smith'",
                          where="--delay-compensation")

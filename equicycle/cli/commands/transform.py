@@ -84,7 +84,7 @@ def transform_cmd(
     exits non-zero without writing the output file.
     """
     from equicycle.cli.outfile import data_file_out
-    from tasks.transform import TransformOptions, targets_from_cycle  # scipy.optimize, CasADi: only when
+    from tasks.transform import targets_from_cycle  # scipy.optimize, CasADi: only when
     from tasks.transform.plots import plot_transform  # transforming (CLI start-up)
     from tasks.transform.step import transform_and_write
 
@@ -98,21 +98,16 @@ def transform_cmd(
     if len(insert) != len(at):
         raise InputError(f"{len(insert)} --insert file(s) but {len(at)} --at time(s); give one --at per --insert")
     targets = targets_from_cycle(read_cycle_arg(target, dt, resample, strict) if target else c, veh)
-    for k, val in (("alpha", alpha), ("beta", beta), ("gamma", gamma), ("p_avg_w", p_avg),
-                   ("e_recup_j", e_recup), ("p_max_w", p_max), ("delta", delta)):
-        if val is not None:
-            targets[k] = float(val)
+    targets.update({k: float(val) for k, val in (("alpha", alpha), ("beta", beta), ("gamma", gamma), ("p_avg_w", p_avg),
+                    ("e_recup_j", e_recup), ("p_max_w", p_max), ("delta", delta)) if val is not None})
     inserts = [(read_cycle(f).speed_mps, float(t)) for f, t in zip(insert, at)]
-    opts = TransformOptions(v_max_mps=v_max_kmh * KMH, decel_max_mps2=decel_max, cost=cost,
-                            deviation_weight=deviation_weight, peak_cap=peak_cap, braking_weight=braking_weight,
-                            braking_tol_mps=None if braking_tol_kmh is None else braking_tol_kmh * KMH)
+    opts = _options(v_max_kmh, decel_max, cost, deviation_weight, peak_cap, braking_weight, braking_tol_kmh)
     # the file as named, in the format its suffix names in any case (x.CSV: CSV, the name kept)
     done = transform_and_write(c, targets, veh, out, inserts=inserts, method=method, options=opts)
     res, p = done.result, done.paths[0]
-    doc = done.to_dict()
-    for w in res.extra.get("warnings", []):
+    doc = {**done.to_dict(), "warnings": res.extra.get("warnings", [])}
+    for w in doc["warnings"]:
         err_console.print(f"warning: {w}", soft_wrap=True)
-    doc["warnings"] = res.extra.get("warnings", [])
     if plot is not None:
         doc["plot"] = str(plot_transform(c, res.cycle, veh, plot, segments=res.extra.get("segments")))
     if json_out:
@@ -122,6 +117,16 @@ def transform_cmd(
                         fmt={"target": ".6g", "achieved": ".6g"}))
     console.print(f"modes kept: {res.modes_kept}; a_max respected: {res.a_max_ok}; wrote {p}")
     _print_quality(done)
+
+
+def _options(v_max_kmh: float, decel_max: Optional[float], cost: str, deviation_weight: Optional[float],
+             peak_cap: bool, braking_weight: float, braking_tol_kmh: Optional[float]) -> object:
+    """The transformation's options from the command line (km/h at the edge, SI inside)."""
+    from tasks.transform import TransformOptions
+
+    return TransformOptions(v_max_mps=v_max_kmh * KMH, decel_max_mps2=decel_max, cost=cost,
+                            deviation_weight=deviation_weight, peak_cap=peak_cap, braking_weight=braking_weight,
+                            braking_tol_mps=None if braking_tol_kmh is None else braking_tol_kmh * KMH)
 
 
 def _print_quality(done: object) -> None:
