@@ -317,7 +317,7 @@ def test_the_rig_steps_result_of_an_impaired_run_is_picklable_with_its_packets_o
 
 def test_a_delay_never_probed_beyond_reads_at_least_not_at():
     """`study link --quick`: Smith at 5 % loss showed "200 ms" with "fails at" blank (issue 36)."""
-    from tasks.rig.link_study import delay_text, summary_sentences
+    from tasks.studies.link import delay_text, summary_sentences
 
     assert delay_text(200.0, None) == "≥ 200 ms (largest tried)"
     assert delay_text(50.0, 100.0) == "50 ms" and delay_text(None, 0.0) == "none (fails at 0 ms)"

@@ -46,8 +46,8 @@ def test_rig_run_text_json_rig_runs_report_link_and_recuperation_give_one_count(
     report's rig section, the link study's row; and one FASTSim run by rig run and the recuperation study."""
     from tasks.cycles import resolve_cycle
     from tasks.report.rig import rig_section, trace_tolerance
-    from tasks.rig.link_study import run_point
-    from tasks.rig.recuperation_study import _drive
+    from tasks.studies.link import run_point
+    from tasks.studies.recuperation import _drive
     from tasks.rig.store import read_runs
 
     monkeypatch.setenv(ENV, band)
@@ -81,7 +81,7 @@ def test_rig_run_text_json_rig_runs_report_link_and_recuperation_give_one_count(
 
 def test_the_issue_point_counts_more_excursions_in_the_narrower_band(monkeypatch):
     """Urban equivalent, Smith driver, 800 ms: the ±2 km/h band the study names counts more than ±2 mph."""
-    from tasks.rig.link_study import run_point
+    from tasks.studies.link import run_point
 
     spec = {"cycle": CYCLE, "driver": DRIVER, "delay_ms": DELAY_MS, "loss_pct": 0.0, "seed": None, "kind": "sweep",
             "jitter_ms": 0.0, "probe": False}
