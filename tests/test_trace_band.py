@@ -46,9 +46,9 @@ def test_rig_run_text_json_rig_runs_report_link_and_recuperation_give_one_count(
     report's rig section, the link study's row; and one FASTSim run by rig run and the recuperation study."""
     from tasks.cycles import resolve_cycle
     from tasks.report.rig import rig_section, trace_tolerance
+    from tasks.rig.store import read_runs
     from tasks.studies.link import run_point
     from tasks.studies.recuperation import _drive
-    from tasks.rig.store import read_runs
 
     monkeypatch.setenv(ENV, band)
     label = BANDS[band].label
