@@ -174,10 +174,17 @@ def safd(v_mps: FloatArray, a_mps2: FloatArray, weights: FloatArray | None = Non
     return {(int(k[0]), int(k[1])): float(t / s) for k, t in zip(keys, tot) if t > 0}
 
 
+def hellinger_histograms(p: npt.ArrayLike, q: npt.ArrayLike) -> float:
+    """Hellinger distance sqrt(½ Σ_b (√p_b − √q_b)²) between two normalised histograms on the same bins
+    (0 equal, 1 disjoint); for normalised p, q it is sqrt(1 − Σ_b sqrt(p_b q_b)). [-]"""
+    p, q = np.asarray(p, dtype=float), np.asarray(q, dtype=float)
+    return float(np.sqrt(0.5 * np.sum((np.sqrt(p) - np.sqrt(q)) ** 2)))
+
+
 def hellinger(p: dict[Any, float], q: dict[Any, float]) -> float:
-    """H(p, q) = sqrt(1 − Σ sqrt(p_b q_b)) of two distributions given as {bin: share}. [-]"""
-    bc = sum(np.sqrt(p[k] * q[k]) for k in p.keys() & q.keys())
-    return float(np.sqrt(max(0.0, 1.0 - bc)))
+    """:func:`hellinger_histograms` of two distributions given as {bin: share}, on the union of their bins. [-]"""
+    keys = list(p.keys() | q.keys())
+    return hellinger_histograms([p.get(k, 0.0) for k in keys], [q.get(k, 0.0) for k in keys])
 
 
 def realism(ref: FleetReference, v: npt.ArrayLike, dt: float = 1.0) -> dict[str, float]:

@@ -11,6 +11,7 @@ and the 99th percentile speed is read off the same counts.
 from __future__ import annotations
 
 from collections.abc import Iterable
+from pathlib import Path
 
 import numpy as np
 
@@ -63,3 +64,8 @@ def two_step_speed_triples(tpm: TransitionMatrix, rows: np.ndarray, cols: np.nda
     base = np.repeat((i_prev * n + tpm.speed_bin_of(mid_in)) * n, reps)
     idx = np.concatenate([np.arange(a, b) for a, b in zip(start, stop)]) if reps.sum() else np.zeros(0, np.int64)
     return np.unique(base + i_next[idx])
+
+
+def load_fleet_reference(tpm_path: str | Path, name: str | None = None) -> FleetReference:
+    """:func:`fleet_reference` of a stored TPM file (local or URI)."""
+    return fleet_reference(TransitionMatrix.load(tpm_path), name)

@@ -165,8 +165,10 @@ def cycles_sa_points(speeds: Sequence[np.ndarray], dt_s: float = 1.0) -> tuple[n
 
 
 def hellinger(p: np.ndarray, q: np.ndarray) -> float:
-    """Hellinger distance between two normalised histograms (0 equal, 1 disjoint)."""
-    return float(np.sqrt(0.5 * np.sum((np.sqrt(p) - np.sqrt(q)) ** 2)))
+    """Hellinger distance between two normalised histograms (0 equal, 1 disjoint): :func:`tasks.quality.hellinger_histograms`."""
+    from tasks.quality import hellinger_histograms
+
+    return hellinger_histograms(p, q)
 
 
 def fig_sa_distributions(panels: Sequence[tuple[str, np.ndarray]]) -> bytes:

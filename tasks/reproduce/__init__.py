@@ -15,7 +15,7 @@ __all__ = ["ReproduceResult", "reproduce"]
 
 def __getattr__(name: str) -> Any:
     if name in __all__:
-        from tasks.reproduce import step
+        import tasks.reproduce.step as step
 
         return getattr(step, name)
     raise AttributeError(f"module 'tasks.reproduce' has no attribute {name!r}")

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from tasks.reproduce import quotes as Q
+import tasks.reproduce.quotes as Q
 from tasks.reproduce.row import Context, Row, exact_row
 from tasks.studies.envelope import run
 

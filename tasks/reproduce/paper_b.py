@@ -7,8 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from tasks.reproduce import figures as F
-from tasks.reproduce import quotes as Q
+import tasks.reproduce.figures as F
+import tasks.reproduce.quotes as Q
 from tasks.reproduce.row import OURS, PAPER_D_VEHICLE, Context, Row, _num
 
 #: paper B Table 4 and §3.1 as printed

@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
+import tasks.reproduce.figures as F
+import tasks.reproduce.quotes as Q
 from equicycle.units import KMH_PER_MPS
-from tasks.reproduce import figures as F
-from tasks.reproduce import quotes as Q
 from tasks.reproduce.row import OURS, PAPER_D_VEHICLE, Context, Row, exact_row, residual_row, tight
 
 CATEGORIES = ("mixed", "urban", "short")

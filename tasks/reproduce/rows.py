@@ -28,9 +28,9 @@ from typing import Any
 
 import numpy as np
 
+import tasks.reproduce.figures as F
+import tasks.reproduce.quotes as Q
 from equicycle.units import KMH, KMH_PER_MPS
-from tasks.reproduce import figures as F
-from tasks.reproduce import quotes as Q
 from tasks.reproduce.row import (  # noqa: F401  (re-exported: `from tasks.reproduce.rows import Row` keeps working)
     OURS,
     PAPER_D_VEHICLE,
@@ -217,7 +217,7 @@ def _d_p2(quick: bool, ctx: Context, d: dict[str, Any]) -> list[Row]:
 def _d_shapes(quick: bool, ctx: Context, d: dict[str, Any]) -> list[Row]:
     """Paper D's words on the shapes, re-measured (tasks.reproduce.shapes), every objective side by side, and the
     delivered cycles' quality (issue 33)."""
-    from tasks.reproduce import shapes as S
+    import tasks.reproduce.shapes as S
     from tasks.transform import targets_from_cycle
 
     veh, nedc, ftp, abg, seg, p1, p2 = d["veh"], d["nedc"], d["ftp"], d["abg"], d["seg"], d["p1"], d["p2"]

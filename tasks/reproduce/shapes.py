@@ -62,11 +62,11 @@ def is_crawl(v_in: np.ndarray, v_out: np.ndarray) -> bool:
 
 
 def describe(veh: Any, v_in: np.ndarray, v_out: np.ndarray) -> str:
-    t = traction_change(veh, v_in, v_out)
-    q = drivability(v_out)
-    return (f"{t['raised']} raised, {t['lowered']} lowered of {t['samples']} traction samples (mean {t['mean_kmh']:+.1f}"
-            f" km/h); {q['distance_km']:.2f} km, mean pos. {q['mean_pos_speed_kmh']:.1f} km/h, peak "
-            f"{q['peak_speed_kmh']:.1f} km/h; ‖Δ²v‖² × {change(veh, v_in, v_out)['jerk_ratio']:.2f} of the input's")
+    c = change(veh, v_in, v_out)
+    t, q = c["per_mode"]["traction"], drivability(v_out)
+    return (f"{t['raised']} raised, {t['lowered']} lowered of {t['samples']} traction samples (mean "
+            f"{t['mean_change_kmh']:+.1f} km/h); {q['distance_km']:.2f} km, mean pos. {q['mean_pos_speed_kmh']:.1f} km/h, "
+            f"peak {q['peak_speed_kmh']:.1f} km/h; ‖Δ²v‖² × {c['jerk_ratio']:.2f} of the input's")
 
 
 def direction_row(item: str, quote: str, veh: Any, v_in: np.ndarray, v_out: np.ndarray, up: bool,

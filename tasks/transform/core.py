@@ -257,10 +257,11 @@ def _solve_guarded(p: Problem, bad_fixed: Any) -> tuple[Any, dict[str, Any], flo
         wall, cpu = wall + sol.solve_s + sol.build_s, cpu + sol.cpu_s
         if info:
             info["attempts"] = k + 1
-        if k == len(stages) - 1 or bad_fixed.size or check_result(p, sol.v).ok:
+        rep = check_result(p, sol.v)
+        if k == len(stages) - 1 or bad_fixed.size or rep.ok:
             break
         try:
-            _raise_for_nlp(p, sol, check_result(p, sol.v), bad_fixed)
+            _raise_for_nlp(p, sol, rep, bad_fixed)
         except (InfeasibleTargetError, SolverError) as exc:
             nxt = stages[k + 1]
             dropped = "braking" if brk and not nxt[0] else "peak"

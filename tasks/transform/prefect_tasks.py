@@ -29,10 +29,9 @@ def transform_cycle_task(cycle: str | Path | Cycle, targets: Mapping[str, float]
     ``tpm_path`` the quality section measures realism against that chain, and ``quality_bounds`` are checked."""
     ref = None
     if tpm_path is not None:
-        from tasks.markov.quality_ref import fleet_reference
-        from tasks.markov.tpm import TransitionMatrix
+        from tasks.markov.quality_ref import load_fleet_reference
 
-        ref = fleet_reference(TransitionMatrix.load(tpm_path))
+        ref = load_fleet_reference(tpm_path)
     return transform_and_write(resolve_cycle(cycle), targets, vehicle, out, formats=formats, name=name, source=source,
                                kind=kind, metadata=metadata, inserts=inserts, method=method, options=options,
                                keep_going=keep_going, fleet_ref=ref, quality_bounds=quality_bounds)

@@ -159,10 +159,9 @@ def _quality(veh, c, against, tpm, dt, resample, strict) -> dict:
 
     ref = None
     if tpm is not None:
-        from tasks.markov.quality_ref import fleet_reference
-        from tasks.markov.tpm import TransitionMatrix
+        from tasks.markov.quality_ref import load_fleet_reference
 
-        ref = fleet_reference(TransitionMatrix.load(tpm))
+        ref = load_fleet_reference(tpm)
     v_in = None
     if against is not None:
         inp = read_cycle_arg(against, dt, resample, strict)
