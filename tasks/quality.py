@@ -35,6 +35,7 @@ to that is what these figures show.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -187,6 +188,22 @@ def hellinger(p: dict[Any, float], q: dict[Any, float]) -> float:
     return hellinger_histograms([p.get(k, 0.0) for k in keys], [q.get(k, 0.0) for k in keys])
 
 
+def safd_hellinger(ref: FleetReference, traces: Sequence[npt.ArrayLike], dt: float = 1.0) -> float:
+    """Hellinger distance of the SAFD of ``traces`` (speed [m/s], pooled sample by sample) to the fleet's:
+    each sample's acceleration is the forward difference to the next, the last sample's 0. The one
+    definition of the figure: a cycle's realism and the order report's pooled distances both use it. [-]"""
+    vs, as_ = [], []
+    for v in traces:
+        v = np.asarray(v, dtype=float)
+        a = np.zeros_like(v)
+        a[:-1] = np.diff(v) / dt
+        vs.append(v)
+        as_.append(a)
+    if not vs or not sum(x.size for x in vs):
+        return float("nan")
+    return hellinger(safd(np.concatenate(vs), np.concatenate(as_)), ref.safd)
+
+
 def realism(ref: FleetReference, v: npt.ArrayLike, dt: float = 1.0) -> dict[str, float]:
     """The realism figures of one trace against a fleet (module docstring, :class:`FleetReference`)."""
     v = np.asarray(v, dtype=float)
@@ -199,11 +216,9 @@ def realism(ref: FleetReference, v: npt.ArrayLike, dt: float = 1.0) -> dict[str,
     tri_ok = pair_ok[:-1] & ok[2:]
     tri = (i[:-2] * n + i[1:-1]) * n + i[2:]
     tseen = tri_ok & np.isin(tri, ref.triples)
-    a = np.zeros_like(v)
-    a[:-1] = np.diff(v) / dt
     return {"unseen_state_share": float(1.0 - seen.mean()) if seen.size else 0.0,
             "unseen_transition_share": float(1.0 - tseen.mean()) if tseen.size else 0.0,
-            "safd_hellinger": hellinger(safd(v, a), ref.safd),
+            "safd_hellinger": safd_hellinger(ref, [v], dt),
             "peak_speed_kmh": float(v.max() * KMH_PER_MPS), "fleet_p99_speed_kmh": float(ref.p99_speed_mps * KMH_PER_MPS),
             "above_fleet_p99": bool(v.max() > ref.p99_speed_mps)}
 

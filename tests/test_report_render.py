@@ -10,9 +10,13 @@ import numpy as np
 import pytest
 
 from tasks.cycles import Cycle, library_cycle
+from tasks.markov.quality_ref import fleet_reference
+from tasks.markov.tpm import build_tpm
 from tasks.measures import measure
+from tasks.quality import hellinger_histograms as hellinger
+from tasks.quality import realism
 from tasks.report import build_report, check_equivalent, report_markdown
-from tasks.report.figures import cycles_sa_points, hellinger, sa_histogram
+from tasks.report.figures import cycles_sa_points, sa_histogram
 from tasks.vehicle import load_vehicle
 
 VEH = load_vehicle("paper-d")
@@ -69,8 +73,9 @@ def test_report_is_self_contained_html_with_plots_and_json(tmp_path):
                       "tolerance_violations": 0}},
              {"name": "o-02", "candidate": cadc, "equivalent": None, "error": "InfeasibleTargetError: beta"}]
     v, a = cycles_sa_points([library_cycle("ftp75").speed_mps])
+    fleet = fleet_reference(build_tpm([library_cycle("ftp75").speed_mps]), name="urban")
     doc = build_report(tmp_path, order_id="o", vehicle=VEH, targets=targets, items=items, reference=ref,
-                       category="urban", category_sa=(v, a, np.ones_like(v)))
+                       category="urban", category_sa=(v, a, np.ones_like(v)), fleet=fleet)
     html = (tmp_path / "report.html").read_text()
     assert "<img" in html and "http://" not in html and "https://" not in html
     pngs = re.findall(r"data:image/png;base64,([A-Za-z0-9+/=]+)", html)
@@ -83,5 +88,11 @@ def test_report_is_self_contained_html_with_plots_and_json(tmp_path):
     assert doc["table4"][0]["mtf_air_n"] == pytest.approx(176, abs=1.5)
     assert doc["cycles"][1]["checks"]["passed"] is False
     assert set(doc["sa_hellinger_to_category"]) == {"candidates", "equivalents"}
+    # one answer: section 3's distance of the one equivalent is section 6a's realism figure of that cycle
+    assert doc["sa_hellinger_to_category"]["equivalents"] == realism(fleet, udds.speed_mps)["safd_hellinger"]
+    # udds and cadc pooled: the Bhattacharyya coefficient is concave, so no farther than the farther alone
+    pooled = doc["sa_hellinger_to_category"]["candidates"]
+    alone = [realism(fleet, c.speed_mps)["safd_hellinger"] for c in (udds, cadc)]
+    assert 0 < pooled <= max(alone)
     md = report_markdown(doc)
     assert "o-01" in md and "7.20" in md

@@ -36,6 +36,7 @@ from equicycle.errors import OrderFailedError, WarehouseError
 from tasks.categorise.step import TPM_FILE
 from tasks.cycles import Cycle, read_cycle, resolve_cycle
 from tasks.ingest.warehouse import open_warehouse
+from tasks.markov.quality_ref import load_fleet_reference
 from tasks.order.manifest import MANIFEST_NAME, build_manifest, file_entries, table_versions, write_manifest
 from tasks.order.plan import Candidate, CycleOutcome, OrderPlan, PinnedDataset
 
@@ -164,7 +165,8 @@ def write_order_report(plan: OrderPlan, outcomes: Sequence[CycleOutcome]) -> Ord
             "quality_bounds": o.quality.bounds(),
             "generation": _generation_summary(o.generation_method, [oc.candidate for oc in outcomes])}
     doc = build_report(plan.stage_dir, order_id=o.order_id, vehicle=plan.vehicle, targets=plan.targets, items=items,
-                       reference=ref, category=o.category_label(), category_sa=sa, meta=meta)
+                       reference=ref, category=o.category_label(), category_sa=sa, meta=meta,
+                       fleet=load_fleet_reference(plan.tpm.path))
     failures = {c["name"]: str(c["checks"].get("reason") or "not equivalent within the tolerance")
                 for c in doc["cycles"] if not c["checks"].get("passed")}
     return OrderReport(str(Path(plan.stage_dir) / "report.html"), str(Path(plan.stage_dir) / "report.json"),

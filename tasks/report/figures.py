@@ -164,13 +164,6 @@ def cycles_sa_points(speeds: Sequence[np.ndarray], dt_s: float = 1.0) -> tuple[n
     return np.concatenate(vs), np.concatenate(as_)
 
 
-def hellinger(p: np.ndarray, q: np.ndarray) -> float:
-    """Hellinger distance between two normalised histograms (0 equal, 1 disjoint): :func:`tasks.quality.hellinger_histograms`."""
-    from tasks.quality import hellinger_histograms
-
-    return hellinger_histograms(p, q)
-
-
 def fig_sa_distributions(panels: Sequence[tuple[str, np.ndarray]]) -> bytes:
     """Side-by-side heatmaps of normalised speed–acceleration distributions ``(title, hist)``."""
     n = max(len(panels), 1)

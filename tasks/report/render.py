@@ -48,7 +48,6 @@ from tasks.report.figures import (
     fig_sa_distributions,
     fig_speed_accel,
     fig_traces,
-    hellinger,
     sa_histogram,
 )
 from tasks.report.html_table import _fmt, _html_table, _wrap
@@ -150,7 +149,7 @@ def build_report(out_dir: str | Path, *, order_id: str, vehicle: Vehicle, target
                  items: Sequence[dict[str, Any]], reference: Cycle | None = None,
                  category: str = "", category_sa: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
                  meta: dict[str, Any] | None = None, tol: float = DEFAULT_TOL,
-                 trace_tolerance: str | None = None) -> dict[str, Any]:
+                 trace_tolerance: str | None = None, fleet: Any = None) -> dict[str, Any]:
     """Write ``report.html`` and ``report.json`` into ``out_dir``; return the JSON document.
 
     Parameters
@@ -161,7 +160,10 @@ def build_report(out_dir: str | Path, *, order_id: str, vehicle: Vehicle, target
         ``fixed_mask`` (bool array of inserted samples, optional), ``error`` (str, optional).
     targets : the numeric targets (α [m²/s²], β, γ [m/s²], P_avg [W], E_recup [J], P_max [W]).
     category_sa : (v [m/s], a [m/s²], weight) points of the category's speed–acceleration
-        distribution, e.g. the TPM's states with their counts.
+        distribution, e.g. the TPM's states with their counts (section 3's picture).
+    fleet : the category chain's :class:`tasks.quality.FleetReference`; section 3's Hellinger distances of the
+        pooled candidates and equivalents are :func:`tasks.quality.safd_hellinger` against it, the figure
+        section 6a gives per cycle (none without it).
     trace_tolerance : the rig section's trace tolerance band, ``unece`` (±2 km/h within ±1 s, the
         default) or ``epa`` (±2 mph within ±1 s); None: ``$EQUICYCLE_TRACE_TOLERANCE`` or the default
         (:data:`tasks.report.rig.TRACE_TOLERANCES`, each with its source).
@@ -176,7 +178,7 @@ def build_report(out_dir: str | Path, *, order_id: str, vehicle: Vehicle, target
     out_dir.mkdir(parents=True, exist_ok=True)
     meta = meta or {}
     rows, cycles_out = _cycle_entries(items, vehicle, targets, tol, reference)
-    panels, distances = _sa_panels(items, category, category_sa)
+    panels, distances = _sa_panels(items, category, category_sa, fleet)
     ref_trace, traces, sa_cycles, roads = _figure_inputs(items, reference)
     figs = {"traces": fig_traces(traces, ref_trace) if traces else None,
             "roads": fig_roads(roads, RDE_ELEVATION_GAIN_M_PER_100KM) if roads else None,
@@ -259,10 +261,12 @@ def _rig_entry(entry: dict[str, Any], it: dict[str, Any]) -> None:
 
 
 def _sa_panels(items: Sequence[dict[str, Any]], category: str,
-               category_sa: tuple[np.ndarray, np.ndarray, np.ndarray] | None
+               category_sa: tuple[np.ndarray, np.ndarray, np.ndarray] | None, fleet: Any = None
                ) -> tuple[list[tuple[str, np.ndarray]], dict[str, float]]:
-    """The speed–acceleration distributions (category, candidates, equivalents) and their Hellinger distances
-    to the category's."""
+    """The speed–acceleration distributions (category, candidates, equivalents) to draw, and the pooled
+    candidates' and equivalents' SAFD Hellinger distances to the category's chain (section 6a's figure)."""
+    from tasks.quality import safd_hellinger
+
     cand_sp = [it["candidate"].speed_mps for it in items if it.get("candidate") is not None]
     eq_sp = [it["equivalent"].speed_mps for it in items if it.get("equivalent") is not None]
     panels: list[tuple[str, np.ndarray]] = []
@@ -276,8 +280,8 @@ def _sa_panels(items: Sequence[dict[str, Any]], category: str,
             v, a = cycles_sa_points(sp)
             h = sa_histogram(v, a)
             panels.append((title, h))
-            if h_cat is not None:
-                distances[title.split()[0]] = hellinger(h_cat, h)
+            if fleet is not None:
+                distances[title.split()[0]] = safd_hellinger(fleet, sp)
     return panels, distances
 
 
@@ -381,9 +385,11 @@ def _render_html(doc: dict[str, Any], figs: dict[str, Any], files: Sequence[str]
                   _img(figs["speed_accel"], "speed-accel")]
     if figs.get("sa_distributions"):
         d = doc.get("sa_hellinger_to_category") or {}
-        dist = ("; Hellinger distance to the category: " + ", ".join(f"{k} {v:.3f}" for k, v in d.items())) if d else ""
+        dist = ("Hellinger distance of the pooled cycles' SAFD to the category's chain (5 km/h × 0.5 m/s² bins, "
+                "the realism figure section 6a gives per cycle): " + ", ".join(f"{k} {v:.3f}" for k, v in d.items())
+                + ". ") if d else ""
         parts += ["<h2>3. Speed–acceleration frequency distributions</h2>",
-                  f"<p>Share of samples per 2 km/h × 1 km/h/s (0.278 m/s²) bin, log colour scale{dist}. "
+                  f"<p>Share of samples per 2 km/h × 1 km/h/s (0.278 m/s²) bin, log colour scale. {dist}"
                   f"Same difference scheme as section 2.</p>",
                   _img(figs["sa_distributions"], "speed-accel distributions")]
     graded = any("mtf_grade_n" in r for r in doc["table4"])
