@@ -43,7 +43,7 @@ import numpy as np
 import numpy.typing as npt
 
 from equicycle.units import KMH_PER_MPS
-from tasks.vehicle import BRAKING, COASTING, MODE_NAMES, TRACTION, Vehicle, a_max_mps2, modes
+from tasks.vehicle import BRAKING, COASTING, IDLE, MODE_NAMES, TRACTION, Vehicle, a_max_mps2, modes
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -110,7 +110,7 @@ def change(veh: Vehicle, v_in: npt.ArrayLike, v_out: npt.ArrayLike, dt: float = 
     d_kmh = (v1 - v0) * KMH_PER_MPS
     md = modes(veh, v0, dt, grade=grade)
     per_mode = {}
-    for code in (TRACTION, COASTING, BRAKING):
+    for code in (TRACTION, COASTING, BRAKING, IDLE):
         sel = md == code
         per_mode[MODE_NAMES[code]] = {"samples": int(sel.sum()), "raised": int((d_kmh[sel] > CHANGE_TOL_KMH).sum()),
                                       "lowered": int((d_kmh[sel] < -CHANGE_TOL_KMH).sum()),

@@ -46,8 +46,9 @@ from scipy.optimize import brentq
 
 from equicycle.errors import InputError
 from tasks.measures import abg
+from tasks.quality import change, drivability
 from tasks.transform.problem import Problem
-from tasks.vehicle import BRAKING, COASTING, IDLE, IDLE_SPEED_MPS, TRACTION, a_max_mps2, modes, v_coast
+from tasks.vehicle import BRAKING, IDLE_SPEED_MPS, TRACTION, a_max_mps2, modes, v_coast
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -282,16 +283,15 @@ def solve_three_step_paper(p: Problem, epsilon: float = EPSILON) -> PaperThreeSt
 
 
 def change_report(veh: Any, before: FloatArray, after: FloatArray, dt: float = 1.0) -> dict[str, Any]:
-    """What a transformation changed, re-measured from the two traces alone: samples moved by the
-    original mode, the largest change, peak acceleration and deceleration before and after."""
-    before, after = np.asarray(before, float), np.asarray(after, float)
-    md = modes(veh, before, dt)
-    moved = np.abs(after - before) > 1e-9
-    names = {TRACTION: "traction", BRAKING: "braking", COASTING: "coasting", IDLE: "idle"}
-    a0, a1 = np.diff(before) / dt, np.diff(after) / dt
-    return {"moved": {names[k]: int((moved & (md == k)).sum()) for k in names},
-            "of": {names[k]: int((md == k).sum()) for k in names},
-            "max_change_kmh": float(np.abs(after - before).max() * 3.6),
-            "peak_accel_mps2": [float(a0.max()), float(a1.max())],
-            "peak_decel_mps2": [float(-a0.min()), float(-a1.min())],
-            "modes_changed": int((modes(veh, after, dt) != md).sum())}
+    """What a transformation changed, re-measured from the two traces alone, in the figures of
+    :mod:`tasks.quality`: the samples moved (raised or lowered by more than its ``CHANGE_TOL_KMH``) per mode
+    of the input and the largest change (:func:`~tasks.quality.change`), the peak acceleration and
+    deceleration before and after (:func:`~tasks.quality.drivability`), and the samples whose mode changed."""
+    c = change(veh, before, after, dt)
+    pm = c["per_mode"]
+    q0, q1 = drivability(before, dt), drivability(after, dt)
+    return {"moved": {m: pm[m]["raised"] + pm[m]["lowered"] for m in pm}, "of": {m: pm[m]["samples"] for m in pm},
+            "max_change_kmh": c["dv_max_kmh"],
+            "peak_accel_mps2": [q0["accel_peak_mps2"], q1["accel_peak_mps2"]],
+            "peak_decel_mps2": [q0["decel_peak_mps2"], q1["decel_peak_mps2"]],
+            "modes_changed": int((modes(veh, np.asarray(after, float), dt) != modes(veh, np.asarray(before, float), dt)).sum())}
