@@ -35,7 +35,7 @@ to that is what these figures show.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -126,6 +126,30 @@ def change(veh: Vehicle, v_in: npt.ArrayLike, v_out: npt.ArrayLike, dt: float = 
             "jerk_ratio": (q1["jerk_sq_per_km"] * q1["distance_km"]) / j0 if j0 > 0 else float("nan")}
 
 
+def weighted_percentile(x: npt.ArrayLike, w: npt.ArrayLike, q: float) -> float:
+    """The smallest x whose cumulative weight reaches q (0 < q < 1) of the total."""
+    x, w = np.asarray(x, dtype=float), np.asarray(w, dtype=float)
+    order = np.argsort(x, kind="stable")
+    c = np.cumsum(w[order])
+    k = int(np.searchsorted(c, q * c[-1], side="left"))
+    return float(x[order][min(k, x.size - 1)])
+
+
+def fleet_drivability(drives: Iterable[npt.ArrayLike], dt: float = 1.0) -> dict[str, float] | None:
+    """The fleet column of the drivability figures: per figure, the distance-weighted median over the
+    drives (each drive weighs its kilometres, so a fleet of many short hops and a few long drives is
+    compared with a cycle by where its kilometres are driven, not by its count of hops); ``drives`` and
+    ``total_distance_km`` give how many drives and kilometres it stands on. None without a moving drive."""
+    figs = [drivability(d, dt) for d in drives if np.asarray(d).size > 2 and np.asarray(d).sum() > 0]
+    if not figs:
+        return None
+    w = np.array([f["distance_km"] for f in figs])
+    med = {k: weighted_percentile([f[k] for f in figs], w, 0.5) for k in figs[0]}
+    med["drives"] = float(len(figs))
+    med["total_distance_km"] = float(w.sum())
+    return med
+
+
 @dataclass(frozen=True)
 class FleetReference:
     """What a category's fleet did, on its chain's speed grid (built from a TPM by
@@ -146,7 +170,7 @@ class FleetReference:
     triples : sorted codes (i · n_speed + i′) · n_speed + i″ of its transitions.
     safd : the fleet's SAFD on the coarse bins, as {(speed bin, accel bin): share}.
     p99_speed_mps : the 99th percentile of the fleet's sample speeds. [m/s]
-    drivability : median drivability figures of the category's drives, when known.
+    drivability : the category's drives' drivability figures (:func:`fleet_drivability`), when known.
     """
 
     name: str

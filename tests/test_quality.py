@@ -10,9 +10,20 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from equicycle.errors import QualityBoundError
-from tasks.markov.quality_ref import fleet_reference, weighted_percentile
+from tasks.markov.quality_ref import fleet_reference
 from tasks.markov.tpm import build_tpm
-from tasks.quality import change, check_bounds, drivability, hellinger, quality, realism, safd, sign_changes
+from tasks.quality import (
+    change,
+    check_bounds,
+    drivability,
+    fleet_drivability,
+    hellinger,
+    quality,
+    realism,
+    safd,
+    sign_changes,
+    weighted_percentile,
+)
 from tasks.vehicle import load_vehicle
 
 VEH = load_vehicle("paper-d")
@@ -156,3 +167,15 @@ def test_a_trace_against_itself_has_no_change(v):
     c = change(VEH, v, v)
     assert c["dv_max_kmh"] == 0.0 and c["dx_tot_km"] == 0.0
     assert all(m["raised"] == 0 and m["lowered"] == 0 for m in c["per_mode"].values())
+
+
+def test_fleet_drivability_is_the_distance_weighted_median():
+    """Nine 0.1 km hops at 10 km/h and one 10 km drive at 60 km/h: the drives' plain median would be a hop's
+    figure; the fleet's kilometres are 92 % the long drive's, so its figures are the long drive's."""
+    hop = np.r_[0.0, np.full(36, 10 / 3.6), 0.0]  # 36 s at 10 km/h = 0.1 km
+    long_ = np.r_[0.0, np.full(600, 60 / 3.6), 0.0]  # 600 s at 60 km/h = 10 km
+    fl = fleet_drivability([hop] * 9 + [long_])
+    assert fl["drives"] == 10 and fl["total_distance_km"] == pytest.approx(10.9, abs=0.01)
+    assert fl["peak_speed_kmh"] == pytest.approx(60.0) and fl["distance_km"] == drivability(long_)["distance_km"]
+    assert fl["mean_pos_speed_kmh"] == pytest.approx(60.0)
+    assert fleet_drivability([np.zeros(10)]) is None

@@ -16,21 +16,13 @@ from pathlib import Path
 import numpy as np
 
 from tasks.markov.tpm import TransitionMatrix
-from tasks.quality import FleetReference, drivability, safd
-
-
-def weighted_percentile(x: np.ndarray, w: np.ndarray, q: float) -> float:
-    """The smallest x whose cumulative weight reaches q (0 < q < 1) of the total."""
-    order = np.argsort(x, kind="stable")
-    c = np.cumsum(w[order])
-    k = int(np.searchsorted(c, q * c[-1], side="left"))
-    return float(x[order][min(k, x.size - 1)])
+from tasks.quality import FleetReference, fleet_drivability, safd, weighted_percentile
 
 
 def fleet_reference(tpm: TransitionMatrix, name: str | None = None,
                     drives: Iterable[np.ndarray] | None = None, dt_s: float = 1.0) -> FleetReference:
     """The :class:`~tasks.quality.FleetReference` of a chain; with ``drives`` (speed traces [m/s]) also
-    the median of their drivability figures."""
+    their drivability figures (:func:`tasks.quality.fleet_drivability`)."""
     rows = np.repeat(np.arange(tpm.n_states, dtype=np.int64), np.diff(tpm.indptr))
     cols = tpm.indices.astype(np.int64)
     n = int(tpm.n_speed)
@@ -40,12 +32,7 @@ def fleet_reference(tpm: TransitionMatrix, name: str | None = None,
     # the fleet's (v, a) samples as the cycles' are measured: speed on the grid, forward difference to the next
     v = tpm.speed_of(rows)
     a, w = (tpm.speed_of(cols) - v) / dt_s, tpm.counts.astype(float)
-    med = None
-    if drives is not None:
-        figs = [drivability(d, dt_s) for d in drives if np.asarray(d).size > 2 and np.asarray(d).sum() > 0]
-        if figs:
-            med = {k: float(np.median([f[k] for f in figs])) for k in figs[0]}
-            med["drives"] = float(len(figs))
+    med = fleet_drivability(drives, dt_s) if drives is not None else None
     return FleetReference(name=name or str(tpm.meta.get("category", "fleet")), speed_bin_mps=tpm.speed_bin_mps,
                           n_speed=n, pairs=pairs, triples=triples, safd=safd(v, a, w),
                           p99_speed_mps=weighted_percentile(v, w, 0.99), drivability=med)

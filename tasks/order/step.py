@@ -81,20 +81,16 @@ def category_sa_points(warehouse: str | None, category: str, filters: dict[str, 
                                                                    dict[str, float] | None]:
     """(v [m/s], forward acceleration [m/s²], weight 1) of every sample of the category's drives
     at the pinned version for the order's vehicle: the category's speed–acceleration distribution, unbinned;
-    and the median drivability figures of those drives (:func:`tasks.quality.drivability`)."""
+    and those drives' drivability figures (:func:`tasks.quality.fleet_drivability`)."""
     from tasks.categorise import categorise
-    from tasks.quality import drivability
+    from tasks.quality import fleet_drivability
     from tasks.report.figures import cycles_sa_points
 
     wh = open_warehouse(warehouse)
     members = categorise(wh, filters, dataset_version, vehicle, categories=[category])[category]
     speeds = [sp for _, sp in wh.iter_drive_speeds(dataset_version, drive_ids=members)]
     v, a = cycles_sa_points(speeds)
-    figs = [drivability(sp) for sp in speeds if sp.size > 2 and sp.sum() > 0]
-    med = {k: float(np.median([f[k] for f in figs])) for k in figs[0]} if figs else None
-    if med is not None:
-        med["drives"] = float(len(figs))
-    return (v, a, np.ones_like(v)), med
+    return (v, a, np.ones_like(v)), fleet_drivability(speeds)
 
 
 def _generation_summary(method: str, candidates: Sequence[Candidate]) -> dict[str, Any]:

@@ -9,8 +9,9 @@ from typing import Any
 
 from tasks.quality import change_summary, quality_rows
 
-INTRO = ("Drivability, change and realism of each equivalent (EqDC), beside its candidate (CDC) and the median of "
-         "the category's drives. ‖Δ²v‖² is paper D's cost (second differences at Δt = 1 s) per km; jerk "
+INTRO = ("Drivability, change and realism of each equivalent (EqDC), beside its candidate (CDC) and the "
+         "category's drives (per figure the median over the drives weighted by their distance, so the column "
+         "stands for where the fleet's kilometres are driven, not for its many short hops). ‖Δ²v‖² is paper D's cost (second differences at Δt = 1 s) per km; jerk "
          "j<sub>k</sub> = (v<sub>k+1</sub> − 2v<sub>k</sub> + v<sub>k−1</sub>)/Δt²; RPA = Σ v a⁺ Δt / x<sub>tot</sub>; "
          "sign changes count flips between a &gt; 0.1 and a &lt; −0.1 m/s². Realism uses the category's chain: "
          "the share of the cycle's (v, a) states and transitions the fleet never visited or made (a candidate is "
