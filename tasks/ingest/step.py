@@ -254,7 +254,7 @@ def drive_id_of(sha256: str, index: int) -> str:
 def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfile,
            warehouse: str | Path | Warehouse | None = None,
            progress: Callable[[int, int], None] | bool | None = None,
-           on_file: Callable[[Path], None] | None = None) -> IngestResult:
+           on_file: Callable[[Path], None] | None = None, dask: Any = None) -> IngestResult:
     """Ingest files or folders into the warehouse as one atomic commit.
 
     Parameters
@@ -264,7 +264,12 @@ def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfi
     warehouse : a :class:`Warehouse` or its path/URI (default: ``$EQUICYCLE_WAREHOUSE``).
     progress : called as ``progress(files_done, files_total)`` before the first file and after
         each one (the CLI draws its progress bar from it); None or False: no calls.
-    on_file : called with each file before it is read (for callers' own progress).
+    on_file : called with each file before it is read (for callers' own progress; with ``dask``,
+        before its result is taken in).
+    dask : None (read in this process), ``"local"``, a scheduler address or a ``distributed.Client``:
+        hash, read and normalise the files on the cluster's workers (:mod:`tasks.ingest.fanout`);
+        the results are taken in file order and committed here, so the warehouse gets the same
+        content (drive ids, samples, duplicates, quarantine) as without.
 
     Returns
     -------
@@ -277,6 +282,10 @@ def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfi
     files = expand_paths(paths, prof, refused)
     ingest_id = uuid.uuid4().hex[:16]
     with wh.running(ingest_id):  # a repair by another process leaves the samples this run stages alone
+        if dask is not None:
+            from tasks.ingest.fanout import ingest_on_dask
+
+            return ingest_on_dask(files, prof, wh, ingest_id, progress, on_file, refused, dask)
         return _ingest(files, prof, wh, ingest_id, progress, on_file, refused)
 
 
@@ -292,25 +301,67 @@ def _ingest(files: list[Path], prof: SourceProfile, wh: Warehouse, ingest_id: st
             report(i_file, len(files))
         if on_file is not None:
             on_file(p)
-        sha: str | None = None
-        fmt: str | None = None
-        try:
-            _check_file(p, (refused or {}).get(p))
-            sha = sha256_of(p)
-            if run.seen_before(p, sha):
-                continue
-            fmt = prof.format if prof.format != "auto" else detect_format(p)
-            fmt, trace = read_source(p, prof.model_copy(update={"format": fmt}))
-            norm = normalise(trace, prof.segmentation, prof.limits)
-        except (KeyboardInterrupt, SystemExit):
-            raise
-        except BaseException as e:  # noqa: BLE001 - any reader failure quarantines the file
-            run.quarantine(p, sha, fmt, type(e).__name__, _reason(e))
-            continue
-        run.add_file(p, sha, fmt, norm, i_file, len(files))
+        hashed = hash_file(p, (refused or {}).get(p))
+        run.take(p, hashed, lambda: read_file(p, prof, hashed.sha, run.context()), i_file, len(files))
     if report is not None:
         report(len(files), len(files))
     return run.commit(len(files))
+
+
+@dataclass
+class FileRead:
+    """What hashing (``sha``) and then reading one file (``fmt``, ``norm``, ``drives``) gave, or the
+    error (class name, reason) that quarantines it; picklable (a Dask worker makes it)."""
+
+    sha: str | None = None
+    fmt: str | None = None
+    error: tuple[str, str] | None = None
+    norm: Any = None
+    #: per drive of ``norm.drives``: (drive id, content sha256, sample columns, drives-table row)
+    drives: list[tuple[str, str, dict[str, Any], dict[str, Any]]] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class ReadContext:
+    """What a drive row needs beyond the file: the run's ingest id and time, the profile (and its JSON)."""
+
+    ingest_id: str
+    now: Any
+    prof: SourceProfile
+    profile_json: str
+    tags_json: str
+
+
+def hash_file(p: Path, refused: str | None = None) -> FileRead:
+    """The file's checks and sha256 (:class:`FileRead` with ``sha``), or the error that quarantines it."""
+    try:
+        _check_file(p, refused)
+        return FileRead(sha=sha256_of(p))
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except BaseException as e:  # noqa: BLE001 - any failure quarantines the file
+        return FileRead(error=(type(e).__name__, _reason(e)))
+
+
+def read_file(p: Path, prof: SourceProfile, sha: str, ctx: ReadContext) -> FileRead:
+    """Read and normalise a hashed file, and prepare each drive's id, content hash, samples and row;
+    any exception is the error that quarantines it."""
+    fmt: str | None = None
+    try:
+        fmt = prof.format if prof.format != "auto" else detect_format(p)
+        fmt, trace = read_source(p, prof.model_copy(update={"format": fmt}))
+        norm = normalise(trace, prof.segmentation, prof.limits)
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except BaseException as e:  # noqa: BLE001 - any reader failure quarantines the file
+        return FileRead(sha=sha, fmt=fmt, error=(type(e).__name__, _reason(e)))
+    vid = _vehicle_id(p, prof)
+    drives = []
+    for d in norm.drives:
+        did = drive_id_of(sha, d.index)
+        drives.append((did, drive_content_sha256(d), _sample_columns(did, ctx.ingest_id, d),
+                       _drive_row(did, vid, p, sha, fmt, ctx.profile_json, ctx.tags_json, d, ctx.ingest_id, ctx.now)))
+    return FileRead(sha=sha, fmt=fmt, norm=norm, drives=drives)
 
 
 class _Run:
@@ -345,6 +396,23 @@ class _Run:
         self.q_rows.append({"file": q["file"], "sha256": sha, "format": fmt, "error": error, "reason": reason,
                             "ingest_id": self.ingest_id, "time": self.now})
 
+    def context(self) -> ReadContext:
+        return ReadContext(self.ingest_id, self.now, self.prof, self.profile_json, self.tags_json)
+
+    def take(self, p: Path, hashed: FileRead, read: Callable[[], FileRead], i_file: int = 0, n_files: int = 1) -> None:
+        """One file in the batch's order: quarantined if hashing failed, left out if seen before, else
+        ``read()`` (called only then) is quarantined or added."""
+        if hashed.error is not None:
+            self.quarantine(p, None, None, *hashed.error)
+            return
+        if self.seen_before(p, hashed.sha):
+            return
+        got = read()
+        if got.error is not None:
+            self.quarantine(p, got.sha, got.fmt, *got.error)
+            return
+        self.add_file(p, got.sha, got.fmt, got.norm, i_file, n_files, got.drives)
+
     def seen_before(self, p: Path, sha: str) -> bool:
         """True for a file already in the warehouse or earlier in this run (recorded as a duplicate, or
         as recovered when an interrupted earlier run had committed its drives)."""
@@ -363,17 +431,22 @@ class _Run:
         self.first_of[sha] = str(p)
         return False
 
-    def add_file(self, p: Path, sha: str, fmt: str, norm: Any, i_file: int = 0, n_files: int = 1) -> None:
-        """A file that was read: its drives' samples and rows, its rejected drives quarantined, its drives
-        that repeat a stored one (or one of this run) left out as duplicates by content."""
+    def add_file(self, p: Path, sha: str, fmt: str, norm: Any, i_file: int = 0, n_files: int = 1,
+                 prepared: list[tuple[str, str, dict[str, Any], dict[str, Any]]] | None = None) -> None:
+        """A file that was read: its drives' samples and rows (``prepared`` by :func:`read_file`, else made
+        here), its rejected drives quarantined, its drives that repeat a stored one (or one of this run)
+        left out as duplicates by content."""
         self.known.add(sha)
         vid = _vehicle_id(p, self.prof)
         ids = []
         n_samp = 0
         by_source: dict[str, int] = {}
-        for d in norm.drives:
-            did = drive_id_of(sha, d.index)
-            csha = drive_content_sha256(d)
+        for i_drive, d in enumerate(norm.drives):
+            if prepared:
+                did, csha, columns, row = prepared[i_drive]
+            else:
+                did = drive_id_of(sha, d.index)
+                csha, columns, row = drive_content_sha256(d), None, None
             if csha in self.contents:  # the same drive (speeds and start) again: from this file or another one
                 of_id, of_file = self.contents[csha]
                 where = "earlier in this file" if of_file == str(p) else f"from {of_file}"
@@ -388,10 +461,11 @@ class _Run:
             n_samp += d.n_samples
             src = d.quality.get("grade", {}).get("source", "none")
             by_source[src] = by_source.get(src, 0) + 1
-            self.sample_parts.append(_sample_columns(did, self.ingest_id, d))
+            self.sample_parts.append(columns if columns is not None else _sample_columns(did, self.ingest_id, d))
             self.staged_rows += d.n_samples
-            self.drive_rows.append(_drive_row(did, vid, p, sha, fmt, self.profile_json, self.tags_json, d,
-                                              self.ingest_id, self.now) | {"content_sha256": csha})
+            if row is None:
+                row = _drive_row(did, vid, p, sha, fmt, self.profile_json, self.tags_json, d, self.ingest_id, self.now)
+            self.drive_rows.append(row | {"content_sha256": csha})
         if self.staged_rows >= SAMPLES_CHUNK_ROWS:  # bounded memory: the samples go ahead, the commit stays one
             try:
                 self.staged_version = self.wh.stage_samples(_samples_table(self.sample_parts),
