@@ -20,7 +20,7 @@ from equicycle.errors import InputError
 #: the local cluster of ``dask="local"`` (orders' fan-out and stages alike): two single-threaded worker processes
 LOCAL_CLUSTER = {"n_workers": 2, "threads_per_worker": 1, "processes": True, "dashboard_address": None}
 
-_OPEN: dict[str, Any] = {}  # spec → the client an enclosing dask_session opened
+_OPEN: dict[str, list[Any]] = {}  # spec → [client, cluster] of an enclosing dask_session ([] until first used)
 
 
 def check_spec(dask: Any) -> None:
@@ -31,13 +31,13 @@ def check_spec(dask: Any) -> None:
                      where="dask")
 
 
-def _open(dask: str) -> tuple[Any, Any]:
-    """(client, cluster or None) for a spec; InputError naming the address when it cannot be reached."""
+def _open(dask: str) -> list[Any]:
+    """[client, cluster or None] for a spec; InputError naming the address when it cannot be reached."""
     from distributed import Client, LocalCluster
 
     if dask == "local":
         cluster = LocalCluster(**LOCAL_CLUSTER)
-        return Client(cluster), cluster
+        return [Client(cluster), cluster]
     try:
         client = Client(dask, timeout=30)
     except (OSError, TimeoutError) as exc:
@@ -45,14 +45,20 @@ def _open(dask: str) -> tuple[Any, Any]:
     if not client.scheduler_info().get("workers"):
         client.close()
         raise InputError(f"dask={dask}: the cluster has no workers", where="dask")
-    return client, None
+    return [client, None]
+
+
+def _close(opened: list[Any]) -> None:
+    for x in opened:
+        if x is not None:
+            x.close()
 
 
 @contextmanager
 def dask_client(dask: Any) -> Iterator[Any]:
     """The ``distributed.Client`` of ``dask`` (see the module docstring) for the ``with`` block: the
-    client given, the one an enclosing :func:`dask_session` of the same spec opened, or a new one
-    (closed at the end, with its local cluster)."""
+    client given, the one of an enclosing :func:`dask_session` of the same spec (opened on its first
+    use), or a new one (closed at the end, with its local cluster)."""
     check_spec(dask)
     if dask is None:
         raise InputError("dask_client: no cluster asked for (dask is None)", where="dask")
@@ -60,34 +66,31 @@ def dask_client(dask: Any) -> Iterator[Any]:
         yield dask
         return
     if dask in _OPEN:
-        yield _OPEN[dask]
+        if not _OPEN[dask]:
+            _OPEN[dask][:] = _open(dask)
+        yield _OPEN[dask][0]
         return
-    client, cluster = _open(dask)
+    opened = _open(dask)
     try:
-        yield client
+        yield opened[0]
     finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        _close(opened)
 
 
 @contextmanager
-def dask_session(dask: Any) -> Iterator[Any]:
-    """Open the cluster of ``dask`` once for a whole flow: every :func:`dask_client` of the same spec
-    inside the block uses it. ``dask=None``: nothing is opened (yields None)."""
+def dask_session(dask: Any) -> Iterator[None]:
+    """One cluster of ``dask`` for a whole flow: every :func:`dask_client` of the same spec inside the
+    block uses it. It is opened on the first use (a flow with nothing to do starts none) and closed at
+    the end. ``dask`` None or a client: nothing to open."""
     check_spec(dask)
-    if not isinstance(dask, str):  # None, or a client already open
-        yield dask
+    if not isinstance(dask, str) or dask in _OPEN:
+        yield
         return
-    if dask in _OPEN:
-        yield _OPEN[dask]
-        return
-    with dask_client(dask) as client:
-        _OPEN[dask] = client
-        try:
-            yield client
-        finally:
-            _OPEN.pop(dask, None)
+    _OPEN[dask] = []
+    try:
+        yield
+    finally:
+        _close(_OPEN.pop(dask))
 
 
 def n_workers(client: Any) -> int:

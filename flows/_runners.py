@@ -15,9 +15,8 @@ from __future__ import annotations
 
 import os
 
+from equicycle.cluster import LOCAL_CLUSTER
 from equicycle.errors import InputError
-
-LOCAL_CLUSTER = {"n_workers": 2, "threads_per_worker": 1, "processes": True, "dashboard_address": None}
 
 
 def _api_url() -> str:

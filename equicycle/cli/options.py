@@ -18,6 +18,9 @@ from equicycle.errors import CycleError
 DT = typer.Option(None, "--dt", help="sample step [s] of a cycle file without a t_s column")
 RESAMPLE = typer.Option(False, "--resample", help="interpolate a cycle file with non-uniform time steps onto "
                         "its median step [s] (without it, non-uniform steps are an error)")
+DASK = typer.Option(None, "--dask", "--dask-address",
+                    help="read and count on a Dask cluster: 'local' (2 local worker processes) or a scheduler "
+                         "address tcp://host:8786 (the commit stays in this process; same result)")
 STRICT = typer.Option(False, "--strict", help="make plausibility warnings (e.g. speeds above 252 km/h) errors")
 
 

@@ -20,6 +20,8 @@ from tasks.categorise.step import StagedTPM, stage_tpm
 @task(name="stage-tpm", task_run_name="tpm {category}", retries=2, retry_delay_seconds=[2, 5],
       retry_condition_fn=retry_if_transient)
 def stage_tpm_task(warehouse: Any, category: str, version: int | None = None, rules: Rules = None,
-                   vehicle: Any = "paper-d", out_dir: str | Path | None = None, roads: bool = False) -> StagedTPM:
-    """The category's TPM (and with ``roads`` its grade chain) for ``vehicle``: :func:`tasks.categorise.step.stage_tpm`."""
-    return stage_tpm(warehouse, category, version, rules, vehicle, out_dir, roads)
+                   vehicle: Any = "paper-d", out_dir: str | Path | None = None, roads: bool = False,
+                   dask: str | None = None) -> StagedTPM:
+    """The category's TPM (and with ``roads`` its grade chain) for ``vehicle``: :func:`tasks.categorise.step.stage_tpm`
+    (counted on the Dask cluster ``dask`` when given)."""
+    return stage_tpm(warehouse, category, version, rules, vehicle, out_dir, roads, dask=dask)

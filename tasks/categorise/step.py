@@ -76,7 +76,7 @@ class StagedTPM:
 
 def stage_tpm(warehouse: str | Warehouse | None, category: str, version: int | None = None, rules: Rules = None,
               vehicle: str | Vehicle = "paper-d", out_dir: str | Path | None = None, roads: bool = False,
-              speed_bin_kmh: float = 1.0, accel_bin_mps2: float = 0.2) -> StagedTPM:
+              speed_bin_kmh: float = 1.0, accel_bin_mps2: float = 0.2, dask: Any = None) -> StagedTPM:
     """The TPM of ``category`` (built-in or of ``rules``) at dataset ``version`` (default: current) for
     ``vehicle``, built once per key and reused after (:func:`tasks.categorise.tpm_store.get_or_build_tpm`).
 
@@ -84,11 +84,11 @@ def stage_tpm(warehouse: str | Warehouse | None, category: str, version: int | N
     with ``roads`` the category's grade chain is built too (and written as ``grade_chain.json`` in
     ``out_dir``). Raises :class:`~equicycle.errors.EmptyCategoryError` when the category has no
     drives, :class:`~equicycle.errors.InputError` for an unknown category or (with roads) one
-    without graded drives.
+    without graded drives. With ``dask`` a TPM that must be built is counted on that cluster.
     """
     wh = open_warehouse(warehouse)
     veh = load_vehicle(vehicle)
-    tpm = get_or_build_tpm(wh, category, version, rules, speed_bin_kmh, accel_bin_mps2, veh)
+    tpm = get_or_build_tpm(wh, category, version, rules, speed_bin_kmh, accel_bin_mps2, veh, dask=dask)
     path = str(tpm.save(Path(out_dir) / TPM_FILE)) if out_dir is not None else tpm_path(wh, tpm.meta["tpm_id"])
     chain = chain_path = None
     if roads:

@@ -93,8 +93,10 @@ def stored_tpm_path(wh: Any, category: str, version: int | None = None, rules: R
 
 def get_or_build_tpm(wh: Any, category: str, version: int | None = None, rules: Rules = None,
                      speed_bin_kmh: float = 1.0, accel_bin_mps2: float = 0.2, vehicle: str | Vehicle = "paper-d",
-                     dt_s: float = 1.0) -> TransitionMatrix:
-    """The TPM of ``category`` at dataset ``version`` (default: current), built once per key.
+                     dt_s: float = 1.0, dask: Any = None) -> TransitionMatrix:
+    """The TPM of ``category`` at dataset ``version`` (default: current), built once per key; with
+    ``dask`` (``"local"``, an address or a client) its drive chunks are read and counted on the
+    cluster's workers and the counts summed here (:func:`_count_on_dask`: the same TPM).
 
     ``meta`` holds tpm_id, category, category_hash, definition, dataset_version, n_drives,
     n_samples, n_transitions, n_states (visited), bins, dead_end_policy and ``reused`` (True when
@@ -117,11 +119,14 @@ def get_or_build_tpm(wh: Any, category: str, version: int | None = None, rules: 
                          "ingest more drives (`equicycle categorise` shows the counts)", where="tpm build",
                          category=category, dataset_version=dv)
     ids_hash = hashlib.sha256("\n".join(members).encode()).hexdigest()[:16]
-    chunks = ([v for _, v in wh.iter_drive_speeds(dv, drive_ids=members[k:k + DRIVES_PER_CHUNK])]
-              for k in range(0, len(members), DRIVES_PER_CHUNK))  # one chunk of samples in memory at a time
-    tpm = build_tpm_chunked(chunks, dt_s=dt_s, speed_bin_kmh=speed_bin_kmh, accel_bin_mps2=accel_bin_mps2,
-                            tpm_id=tid, category=category, category_hash=chash, definition=canon, dataset_version=dv,
-                            drive_ids_sha256=ids_hash, vehicle=veh.name)
+    meta = dict(tpm_id=tid, category=category, category_hash=chash, definition=canon, dataset_version=dv,
+                drive_ids_sha256=ids_hash, vehicle=veh.name)
+    if dask is not None:
+        tpm = _count_on_dask(wh, dv, members, dask, dt_s, speed_bin_kmh, accel_bin_mps2).to_tpm(**meta)
+    else:
+        chunks = ([v for _, v in wh.iter_drive_speeds(dv, drive_ids=members[k:k + DRIVES_PER_CHUNK])]
+                  for k in range(0, len(members), DRIVES_PER_CHUNK))  # one chunk of samples in memory at a time
+        tpm = build_tpm_chunked(chunks, dt_s=dt_s, speed_bin_kmh=speed_bin_kmh, accel_bin_mps2=accel_bin_mps2, **meta)
     tpm.save(path)
     m = tpm.meta
     row = {"tpm_id": tid, "category": category, "category_hash": chash,
@@ -134,6 +139,31 @@ def get_or_build_tpm(wh: Any, category: str, version: int | None = None, rules: 
                      meta={"equicycle.tpm_id": tid})
     tpm.meta["reused"] = False
     return tpm
+
+
+#: drive chunks per Dask worker when a TPM is counted on a cluster (at most DRIVES_PER_CHUNK drives each)
+CHUNKS_PER_WORKER = 2
+
+
+def chunk_speeds(wh: Any, version: int, drive_ids: list[str]) -> list[npt.NDArray[np.float64]]:
+    """The speed traces [m/s] of ``drive_ids`` at dataset ``version`` (on a Dask worker: one chunk's read)."""
+    return [v for _, v in wh.iter_drive_speeds(version, drive_ids=drive_ids)]
+
+
+def _count_on_dask(wh: Any, version: int, members: list[str], dask: Any, dt_s: float, speed_bin_kmh: float,
+                   accel_bin_mps2: float) -> Any:
+    """The summed :class:`~tasks.markov.tpm_counts.TransitionCounts` of ``members``, cut into chunks of
+    drives that the workers of ``dask`` read from the warehouse and count."""
+    from functools import partial
+
+    from equicycle.cluster import dask_client, n_workers
+    from tasks.markov.tpm_counts import count_on_dask
+
+    with dask_client(dask) as client:
+        n_chunks = max(CHUNKS_PER_WORKER * n_workers(client), -(-len(members) // DRIVES_PER_CHUNK))
+        size = max(1, -(-len(members) // n_chunks))
+        loads = [partial(chunk_speeds, wh, version, members[k:k + size]) for k in range(0, len(members), size)]
+        return count_on_dask(loads, client, dt_s=dt_s, speed_bin_kmh=speed_bin_kmh, accel_bin_mps2=accel_bin_mps2)
 
 
 def category_roads(wh: Any, category: str, version: int | None = None, rules: Rules = None,

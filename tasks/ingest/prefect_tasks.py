@@ -18,6 +18,7 @@ from tasks.ingest.step import IngestResult, ingest
 
 @task(name="ingest-files", retries=2, retry_delay_seconds=[2, 10], task_run_name="ingest {profile}",
       retry_condition_fn=retry_if_transient)
-def ingest_task(paths: list[str], profile: str, warehouse: str | None = None) -> IngestResult:
-    """Ingest files/folders with a profile: :func:`tasks.ingest.step.ingest`, without progress calls."""
-    return ingest([Path(p) for p in paths], profile, warehouse, progress=False)
+def ingest_task(paths: list[str], profile: str, warehouse: str | None = None, dask: str | None = None) -> IngestResult:
+    """Ingest files/folders with a profile: :func:`tasks.ingest.step.ingest`, without progress calls
+    (the files read on the Dask cluster ``dask`` when given)."""
+    return ingest([Path(p) for p in paths], profile, warehouse, progress=False, dask=dask)

@@ -302,7 +302,7 @@ def _ingest(files: list[Path], prof: SourceProfile, wh: Warehouse, ingest_id: st
         if on_file is not None:
             on_file(p)
         hashed = hash_file(p, (refused or {}).get(p))
-        run.take(p, hashed, lambda: read_file(p, prof, hashed.sha, run.context()), i_file, len(files))
+        run.take(p, hashed, lambda p=p, h=hashed: read_file(p, prof, h.sha, run.context()), i_file, len(files))
     if report is not None:
         report(len(files), len(files))
     return run.commit(len(files))

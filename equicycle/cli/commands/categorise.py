@@ -7,6 +7,7 @@ from typing import Optional
 
 import typer
 
+from equicycle.cli.options import DASK
 from equicycle.cli.output import console, emit_json, progress_callback, table
 from equicycle.errors import InputError
 from equicycle.paths import default_warehouse
@@ -52,12 +53,14 @@ def tpm_build(category: str = typer.Option(..., "--category", help="built-in (ur
               speed_bin_kmh: float = typer.Option(1.0, "--speed-bin-kmh", help="speed bin width [km/h]"),
               accel_bin: float = typer.Option(0.2, "--accel-bin", help="acceleration bin width [m/s²]"),
               rules: Optional[Path] = RULES, vehicle: str = VEHICLE, warehouse: Optional[str] = WAREHOUSE,
-              json_out: bool = JSON) -> None:
-    """Build (or reuse) the TPM of a category at a dataset version."""
+              dask: Optional[str] = DASK, json_out: bool = JSON) -> None:
+    """Build (or reuse) the TPM of a category at a dataset version (``--dask``: counted on a cluster)."""
+    from equicycle.cluster import check_spec
     from tasks.categorise.step import stage_tpm
 
+    check_spec(dask)
     s = stage_tpm(_wh(warehouse), category, dataset_version, rules, vehicle, speed_bin_kmh=speed_bin_kmh,
-                  accel_bin_mps2=accel_bin).to_dict()
+                  accel_bin_mps2=accel_bin, dask=dask).to_dict()
     if json_out:
         emit_json(s)
     else:

@@ -10,6 +10,7 @@ from typing import Any, Optional
 import typer
 from rich.markup import escape
 
+from equicycle.cli.options import DASK
 from equicycle.cli.output import console, emit_json, err_console, progress_callback, table
 
 JSON = typer.Option(False, "--json", help="machine-readable output on stdout")
@@ -27,10 +28,14 @@ DRIVE_FIELDS = ["drive_id", "vehicle_id", "source_file", "source_sha256", "sourc
 
 def ingest_cmd(paths: list[Path] = typer.Argument(..., help="log files or folders"),
                profile: Path = typer.Option(..., "--profile", "-p", help="source profile (YAML or JSON)"),
-               warehouse: Optional[str] = WAREHOUSE, json_out: bool = JSON) -> None:
-    """Ingest logs (CAN, MCAP, ROS1/ROS2 bags, CSV) into the warehouse as one atomic commit."""
+               warehouse: Optional[str] = WAREHOUSE, dask: Optional[str] = DASK, json_out: bool = JSON) -> None:
+    """Ingest logs (CAN, MCAP, ROS1/ROS2 bags, CSV) into the warehouse as one atomic commit (``--dask``:
+    the files read on a cluster's workers, committed here)."""
+    from equicycle.cluster import check_spec
     from equicycle.errors import InputError
     from tasks.ingest.step import expand_paths, ingest
+
+    check_spec(dask)
 
     missing = [str(p) for p in paths if not p.exists()]
     if missing:  # a mistyped path is the user's error, not a file to quarantine
@@ -46,7 +51,7 @@ def ingest_cmd(paths: list[Path] = typer.Argument(..., help="log files or folder
                          f"{prof.format}; check its format / include / exclude); nothing was ingested",
                          where="ingest", paths=[str(p) for p in paths])
     with progress_callback("ingest", enabled=(not json_out) and sys.stderr.isatty()) as bar:
-        res = ingest(paths, prof, wh, progress=bar)
+        res = ingest(paths, prof, wh, progress=bar, dask=dask)
     out = res.to_dict()
     failed = not res.drive_ids and not res.duplicates and not res.duplicate_drives and not res.recovered
     if json_out:

@@ -15,6 +15,7 @@ from typing import Optional
 
 import typer
 
+from equicycle.cli.options import DASK
 from equicycle.cli.output import console, emit_json, err_console, table
 
 JSON = typer.Option(False, "--json", help="machine-readable output on stdout")
@@ -125,9 +126,13 @@ def refresh_cmd(landing: Optional[Path] = typer.Option(None, "--landing",
                                                help="where refresh reports go (a folder or a URI: s3://bucket/reports)"),
                 vehicle: str = typer.Option("paper-d", "--vehicle", help="reference vehicle of the statistics"),
                 rules: Optional[str] = typer.Option(None, "--rules", help="category rules file (YAML)"),
-                json_out: bool = JSON) -> None:
-    """Ingest what is new in the landing folder, update statistics, categories and TPMs."""
+                dask: Optional[str] = DASK, json_out: bool = JSON) -> None:
+    """Ingest what is new in the landing folder, update statistics, categories and TPMs (``--dask``: the
+    files read and the TPMs counted on a cluster's workers)."""
+    from equicycle.cluster import check_spec
     from equicycle.paths import DATA_DIR
+
+    check_spec(dask)
     from tasks.ingest.warehouse import Warehouse
     from tasks.refresh.step import discover_sources
 
@@ -142,7 +147,7 @@ def refresh_cmd(landing: Optional[Path] = typer.Option(None, "--landing",
 
     with prefect_session(json_out):
         res = refresh_fleet_db(landing=str(land), warehouse=warehouse, vehicle=vehicle, rules=rules,
-                               report_dir=str(report_dir))
+                               report_dir=str(report_dir), dask=dask)
     if json_out:
         emit_json(res)
         return
