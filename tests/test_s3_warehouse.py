@@ -96,6 +96,40 @@ def test_tpms_live_in_the_object_store_and_equal_the_local_ones(both):
 
 
 @pytest.mark.slow
+def test_a_dask_ingest_and_tpm_count_into_s3_equal_the_one_process_local_ones(both, s3):
+    """Two worker processes (they inherit the moto endpoint and credentials) read the files and, for
+    the TPM, the samples from the bucket; the driver commits to the bucket."""
+    import hashlib
+
+    from distributed import LocalCluster
+
+    from tasks.categorise import compute_drive_stats
+    from tasks.categorise.tpm_store import get_or_build_tpm
+    from tasks.ingest.export import export_drive
+    from tasks.ingest.step import ingest
+    from tasks.ingest.warehouse import Warehouse
+
+    root = f"{s3}/dask"
+    local = both["local"]
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        res = ingest(FLEET, PROFILE, root, progress=False, dask=cluster.scheduler_address)
+        wh = Warehouse(root)
+        assert res.drive_ids == local["ingest"].drive_ids and res.table_version == 0
+        drop = ["ingested_at", "ingest_id", "source_file"]
+        assert wh.drives().drop_columns(drop).equals(local["wh"].drives().drop_columns(drop))
+        assert wh.samples().drop_columns(["ingest_id"]).equals(local["wh"].samples().drop_columns(["ingest_id"]))
+        compute_drive_stats(wh, "paper-d")
+        t_dask = get_or_build_tpm(wh, "mixed", dask=cluster.scheduler_address)
+    t_local = get_or_build_tpm(local["wh"], "mixed")
+    t_dask.meta.pop("reused"), t_local.meta.pop("reused")
+    assert t_dask.equals(t_local, meta=True)
+    for d in res.drive_ids[::100]:
+        a, _ = export_drive(d, Path(str(both["local"]["wh"].root) + "-x") / f"{d}.csv", local["wh"])
+        b, _ = export_drive(d, Path(str(both["local"]["wh"].root) + "-y") / f"{d}.csv", wh)
+        assert hashlib.sha256(a.read_bytes()).digest() == hashlib.sha256(b.read_bytes()).digest()
+
+
+@pytest.mark.slow
 def test_the_example_order_on_the_s3_warehouse_delivers_the_same_cycles_as_on_the_local_one(both, prefect_harness,
                                                                                            tmp_path):
     from equicycle.paths import DATA_DIR

@@ -36,6 +36,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from equicycle.cluster import check_spec
 from equicycle.errors import EquicycleError, IngestError, WarehouseError
 from schemas.warehouse import (
     DERIVED_COLUMNS,
@@ -276,6 +277,7 @@ def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfi
     IngestResult with ``ingested`` (file, drive_ids, samples), ``duplicates``, ``quarantined``
     (file, reason) and ``table_version`` (the dataset version after the run).
     """
+    check_spec(dask)
     prof = load_profile(profile)
     wh = warehouse if isinstance(warehouse, Warehouse) else Warehouse(warehouse)
     refused: dict[Path, str] = {}
