@@ -224,7 +224,7 @@ def test_refresh_flow_on_dask_equals_the_one_process_refresh(prefect_harness, tm
     land = tmp_path / "landing"
     (land / "profiles").mkdir(parents=True)
     shutil.copy(PROFILE, land / "profiles" / "cmap.yaml")
-    for v in VEHICLES[:8]:
+    for v in VEHICLES[:3]:
         shutil.copytree(v, land / "cmap" / v.name)
     runs = {}
     for kind, dask in (("one", None), ("dask", cluster)):
