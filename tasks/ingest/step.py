@@ -319,8 +319,9 @@ class FileRead:
     fmt: str | None = None
     error: tuple[str, str] | None = None
     norm: Any = None
-    #: per drive of ``norm.drives``: (drive id, content sha256, sample columns, drives-table row)
-    drives: list[tuple[str, str, dict[str, Any], dict[str, Any]]] = field(default_factory=list)
+    #: per drive of ``norm.drives``: (drive id, content sha256, drives-table row); its samples are
+    #: ``norm``'s arrays, shaped into the table's columns where they are committed
+    drives: list[tuple[str, str, dict[str, Any]]] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -346,8 +347,8 @@ def hash_file(p: Path, refused: str | None = None) -> FileRead:
 
 
 def read_file(p: Path, prof: SourceProfile, sha: str, ctx: ReadContext) -> FileRead:
-    """Read and normalise a hashed file, and prepare each drive's id, content hash, samples and row;
-    any exception is the error that quarantines it."""
+    """Read and normalise a hashed file, and prepare each drive's id, content hash and row; any
+    exception is the error that quarantines it."""
     fmt: str | None = None
     try:
         fmt = prof.format if prof.format != "auto" else detect_format(p)
@@ -361,7 +362,7 @@ def read_file(p: Path, prof: SourceProfile, sha: str, ctx: ReadContext) -> FileR
     drives = []
     for d in norm.drives:
         did = drive_id_of(sha, d.index)
-        drives.append((did, drive_content_sha256(d), _sample_columns(did, ctx.ingest_id, d),
+        drives.append((did, drive_content_sha256(d),
                        _drive_row(did, vid, p, sha, fmt, ctx.profile_json, ctx.tags_json, d, ctx.ingest_id, ctx.now)))
     return FileRead(sha=sha, fmt=fmt, norm=norm, drives=drives)
 
@@ -434,7 +435,7 @@ class _Run:
         return False
 
     def add_file(self, p: Path, sha: str, fmt: str, norm: Any, i_file: int = 0, n_files: int = 1,
-                 prepared: list[tuple[str, str, dict[str, Any], dict[str, Any]]] | None = None) -> None:
+                 prepared: list[tuple[str, str, dict[str, Any]]] | None = None) -> None:
         """A file that was read: its drives' samples and rows (``prepared`` by :func:`read_file`, else made
         here), its rejected drives quarantined, its drives that repeat a stored one (or one of this run)
         left out as duplicates by content."""
@@ -445,10 +446,10 @@ class _Run:
         by_source: dict[str, int] = {}
         for i_drive, d in enumerate(norm.drives):
             if prepared:
-                did, csha, columns, row = prepared[i_drive]
+                did, csha, row = prepared[i_drive]
             else:
                 did = drive_id_of(sha, d.index)
-                csha, columns, row = drive_content_sha256(d), None, None
+                csha, row = drive_content_sha256(d), None
             if csha in self.contents:  # the same drive (speeds and start) again: from this file or another one
                 of_id, of_file = self.contents[csha]
                 where = "earlier in this file" if of_file == str(p) else f"from {of_file}"
@@ -463,7 +464,7 @@ class _Run:
             n_samp += d.n_samples
             src = d.quality.get("grade", {}).get("source", "none")
             by_source[src] = by_source.get(src, 0) + 1
-            self.sample_parts.append(columns if columns is not None else _sample_columns(did, self.ingest_id, d))
+            self.sample_parts.append(_sample_columns(did, self.ingest_id, d))
             self.staged_rows += d.n_samples
             if row is None:
                 row = _drive_row(did, vid, p, sha, fmt, self.profile_json, self.tags_json, d, self.ingest_id, self.now)
