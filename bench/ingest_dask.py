@@ -46,8 +46,8 @@ def _load() -> str:
 def _warm() -> None:
     """On each worker: the imports a first ingest or count task would pay."""
     import tasks.categorise.tpm_store  # noqa: F401
-    import tasks.ingest.fanout  # noqa: F401
     import tasks.ingest.readers.csv  # noqa: F401
+    import tasks.ingest.step  # noqa: F401
     import tasks.markov.tpm_counts  # noqa: F401
 
 

@@ -15,6 +15,11 @@ still one. The commit holds the warehouse's
 commit lock and re-checks the sha256s first, so a file another ingest committed while this one was
 reading is reported as a duplicate (``committed_meanwhile: true``), not committed twice.
 
+With ``dask=`` (``"local"``, a scheduler address or a client) steps 1 and 3 run on a Dask cluster's
+workers, a batch of consecutive files per task (:func:`_ingest_on_dask`); their results are taken
+in file order by the same code (:meth:`_Run.take`), so steps 2 and 4 and the commit, and with them
+the drive ids, samples, duplicates and quarantine, are those of a one-process run.
+
 Example
 -------
 >>> from tasks.ingest.step import ingest
@@ -26,6 +31,7 @@ from __future__ import annotations
 
 import fnmatch
 import hashlib
+import math
 import uuid
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -36,7 +42,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from equicycle.cluster import check_spec
+from equicycle.cluster import check_spec, dask_client, gather_in_order, n_workers
 from equicycle.errors import EquicycleError, IngestError, WarehouseError
 from schemas.warehouse import (
     DERIVED_COLUMNS,
@@ -268,7 +274,7 @@ def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfi
     on_file : called with each file before it is read (for callers' own progress; with ``dask``,
         before its result is taken in).
     dask : None (read in this process), ``"local"``, a scheduler address or a ``distributed.Client``:
-        hash, read and normalise the files on the cluster's workers (:mod:`tasks.ingest.fanout`);
+        hash, read and normalise the files on the cluster's workers (:func:`_ingest_on_dask`);
         the results are taken in file order and committed here, so the warehouse gets the same
         content (drive ids, samples, duplicates, quarantine) as without.
 
@@ -285,9 +291,7 @@ def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfi
     ingest_id = uuid.uuid4().hex[:16]
     with wh.running(ingest_id):  # a repair by another process leaves the samples this run stages alone
         if dask is not None:
-            from tasks.ingest.fanout import ingest_on_dask
-
-            return ingest_on_dask(files, prof, wh, ingest_id, progress, on_file, refused, dask)
+            return _ingest_on_dask(files, prof, wh, ingest_id, progress, on_file, refused, dask)
         return _ingest(files, prof, wh, ingest_id, progress, on_file, refused)
 
 
@@ -365,6 +369,61 @@ def read_file(p: Path, prof: SourceProfile, sha: str, ctx: ReadContext) -> FileR
         drives.append((did, drive_content_sha256(d),
                        _drive_row(did, vid, p, sha, fmt, ctx.profile_json, ctx.tags_json, d, ctx.ingest_id, ctx.now)))
     return FileRead(sha=sha, fmt=fmt, norm=norm, drives=drives)
+
+
+#: most files in one worker task (fewer when that leaves a worker idle)
+BATCH_FILES = 16
+
+
+def read_batch(batch: list[tuple[str, str | None]], prof: SourceProfile, ctx: ReadContext,
+               known: frozenset[str]) -> list[tuple[FileRead, FileRead | None]]:
+    """On a worker: (hashed, read) per file of ``batch`` ((path, refusal reason) pairs); ``read`` is
+    None when hashing failed or the sha256 is in ``known`` (the driver leaves those out unread)."""
+    out: list[tuple[FileRead, FileRead | None]] = []
+    for path, refused in batch:
+        p = Path(path)
+        hashed = hash_file(p, refused)
+        skip = hashed.error is not None or hashed.sha in known
+        out.append((hashed, None if skip else read_file(p, prof, hashed.sha, ctx)))
+    return out
+
+
+def batches(files: list[Path], workers: int) -> list[list[Path]]:
+    """Consecutive runs of ``files``: ≤ :data:`BATCH_FILES` each, and ≥ 4 per worker when there are enough files."""
+    size = max(1, min(BATCH_FILES, math.ceil(len(files) / (4 * workers))))
+    return [files[k:k + size] for k in range(0, len(files), size)]
+
+
+def _ingest_on_dask(files: list[Path], prof: SourceProfile, wh: Warehouse, ingest_id: str,
+                    progress: Callable[[int, int], None] | bool | None, on_file: Callable[[Path], None] | None,
+                    refused: dict[Path, str] | None, dask: Any) -> IngestResult:
+    """:func:`_ingest` with the hashing, reading and normalising on the workers of the cluster ``dask``:
+    batches of consecutive files (:func:`read_batch`, :func:`batches`), taken in file order a few
+    batches ahead at most (:func:`equicycle.cluster.gather_in_order`) by the same :meth:`_Run.take`;
+    duplicates, quarantine, staging and the one commit stay here, so the warehouse gets the same
+    content as in one process. A lost worker or an interrupt fails the run before its commit."""
+    run = _Run(wh, prof, ingest_id)
+    report = progress if callable(progress) else None
+    if report is not None:
+        report(0, len(files))
+    refused = refused or {}
+    with dask_client(dask) as client:
+        known = client.scatter([frozenset(run.known)], broadcast=True)[0]  # one object, not its items
+        groups = batches(files, n_workers(client))
+        items = [[(str(p), refused.get(p)) for p in g] for g in groups]
+        i_file = 0
+        for group, results in zip(groups, gather_in_order(client, read_batch, items, prof, run.context(), known)):
+            for p, (hashed, got) in zip(group, results):
+                if report is not None and i_file:
+                    report(i_file, len(files))
+                if on_file is not None:
+                    on_file(p)
+                run.take(p, hashed, lambda p=p, h=hashed, g=got: g if g is not None else
+                         read_file(p, prof, h.sha, run.context()), i_file, len(files))
+                i_file += 1
+    if report is not None:
+        report(len(files), len(files))
+    return run.commit(len(files))
 
 
 class _Run:
