@@ -190,6 +190,29 @@ def test_a_dask_ingest_interrupted_in_the_driver_leaves_the_last_good_version(tm
     assert again.table_version == 1 and again.drive_ids == ref.drive_ids and not again.quarantined
 
 
+def test_a_session_opens_its_cluster_on_first_use_and_shares_it(cluster):
+    from equicycle import cluster as c
+
+    with c.dask_session("local"):  # nothing inside asks for it: no cluster is started
+        assert c._OPEN == {"local": []}
+    assert c._OPEN == {}
+    with c.dask_session(cluster):
+        with c.dask_client(cluster) as a, c.dask_client(cluster) as b:
+            assert a is b and c.n_workers(a) == 2
+        assert c._OPEN[cluster][0] is a and a.status == "running"
+    assert c._OPEN == {} and a.status == "closed"
+
+
+def test_results_come_back_in_order_with_a_bounded_window(cluster):
+    from distributed import Client
+
+    from equicycle.cluster import gather_in_order
+
+    with Client(cluster) as client:
+        got = list(gather_in_order(client, pow, list(range(20)), 2, window=3))
+    assert got == [k * k for k in range(20)]
+
+
 def test_a_bad_dask_spec_is_one_clear_error():
     from tasks.ingest.step import ingest
 

@@ -141,8 +141,9 @@ def get_or_build_tpm(wh: Any, category: str, version: int | None = None, rules: 
     return tpm
 
 
-#: drive chunks per Dask worker when a TPM is counted on a cluster (at most DRIVES_PER_CHUNK drives each)
-CHUNKS_PER_WORKER = 2
+#: drive chunks per Dask worker when a TPM is counted on a cluster (at most DRIVES_PER_CHUNK drives each;
+#: each chunk is one warehouse read, and fewer, larger reads measured faster: bench/ingest_dask.py)
+CHUNKS_PER_WORKER = 1
 
 
 def chunk_speeds(wh: Any, version: int, drive_ids: list[str]) -> list[npt.NDArray[np.float64]]:
