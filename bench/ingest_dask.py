@@ -159,4 +159,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from _record import recorded  # noqa: E402  (bench/results/<bench>.json)
+
+    with recorded(__file__):
+        raise SystemExit(main())
