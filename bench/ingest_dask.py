@@ -72,7 +72,7 @@ def _same_warehouse(a: Path, b: Path) -> None:
 
 def _tpm_round(wh_path: Path, members: dict[str, list[str]], address: str) -> dict[str, tuple[float, float]]:
     """Per category: (one-process s, Dask s), after checking both TPMs are equal."""
-    from tasks.categorise.tpm_store import DRIVES_PER_CHUNK, _count_on_dask
+    from tasks.categorise.tpm_store import DRIVES_PER_CHUNK, count_drives_on_dask
     from tasks.ingest.warehouse import Warehouse
     from tasks.markov.tpm import build_tpm_chunked
 
@@ -86,7 +86,7 @@ def _tpm_round(wh_path: Path, members: dict[str, list[str]], address: str) -> di
         one = build_tpm_chunked(chunks, category=cat)
         t_one = time.perf_counter() - t
         t = time.perf_counter()
-        on = _count_on_dask(wh, dv, ids, address, 1.0, 1.0, 0.2).to_tpm(category=cat)
+        on = count_drives_on_dask(wh, dv, ids, address).to_tpm(category=cat)
         t_dask = time.perf_counter() - t
         if not one.equals(on, meta=True):
             raise SystemExit(f"the Dask TPM of {cat} differs from the one-process TPM")

@@ -96,7 +96,7 @@ def get_or_build_tpm(wh: Any, category: str, version: int | None = None, rules: 
                      dt_s: float = 1.0, dask: Any = None) -> TransitionMatrix:
     """The TPM of ``category`` at dataset ``version`` (default: current), built once per key; with
     ``dask`` (``"local"``, an address or a client) its drive chunks are read and counted on the
-    cluster's workers and the counts summed here (:func:`_count_on_dask`: the same TPM).
+    cluster's workers and the counts summed here (:func:`count_drives_on_dask`: the same TPM).
 
     ``meta`` holds tpm_id, category, category_hash, definition, dataset_version, n_drives,
     n_samples, n_transitions, n_states (visited), bins, dead_end_policy and ``reused`` (True when
@@ -122,7 +122,7 @@ def get_or_build_tpm(wh: Any, category: str, version: int | None = None, rules: 
     meta = dict(tpm_id=tid, category=category, category_hash=chash, definition=canon, dataset_version=dv,
                 drive_ids_sha256=ids_hash, vehicle=veh.name)
     if dask is not None:
-        tpm = _count_on_dask(wh, dv, members, dask, dt_s, speed_bin_kmh, accel_bin_mps2).to_tpm(**meta)
+        tpm = count_drives_on_dask(wh, dv, members, dask, dt_s, speed_bin_kmh, accel_bin_mps2).to_tpm(**meta)
     else:
         chunks = ([v for _, v in wh.iter_drive_speeds(dv, drive_ids=members[k:k + DRIVES_PER_CHUNK])]
                   for k in range(0, len(members), DRIVES_PER_CHUNK))  # one chunk of samples in memory at a time
@@ -151,10 +151,11 @@ def chunk_speeds(wh: Any, version: int, drive_ids: list[str]) -> list[npt.NDArra
     return [v for _, v in wh.iter_drive_speeds(version, drive_ids=drive_ids)]
 
 
-def _count_on_dask(wh: Any, version: int, members: list[str], dask: Any, dt_s: float, speed_bin_kmh: float,
-                   accel_bin_mps2: float) -> Any:
-    """The summed :class:`~tasks.markov.tpm_counts.TransitionCounts` of ``members``, cut into chunks of
-    drives that the workers of ``dask`` read from the warehouse and count."""
+def count_drives_on_dask(wh: Any, version: int, members: list[str], dask: Any, dt_s: float = 1.0,
+                         speed_bin_kmh: float = 1.0, accel_bin_mps2: float = 0.2) -> Any:
+    """The summed :class:`~tasks.markov.tpm_counts.TransitionCounts` of the drives ``members`` at dataset
+    ``version`` (a category's, or a night's new ones), cut into chunks of drives that the workers of
+    ``dask`` read from the warehouse and count."""
     from functools import partial
 
     from equicycle.cluster import dask_client, n_workers

@@ -330,11 +330,10 @@ class FileRead:
 
 @dataclass(frozen=True)
 class ReadContext:
-    """What a drive row needs beyond the file: the run's ingest id and time, the profile (and its JSON)."""
+    """What a drive row needs beyond the file and the profile: the run's ingest id and time, the profile's JSON."""
 
     ingest_id: str
     now: Any
-    prof: SourceProfile
     profile_json: str
     tags_json: str
 
@@ -459,7 +458,7 @@ class _Run:
                             "ingest_id": self.ingest_id, "time": self.now})
 
     def context(self) -> ReadContext:
-        return ReadContext(self.ingest_id, self.now, self.prof, self.profile_json, self.tags_json)
+        return ReadContext(self.ingest_id, self.now, self.profile_json, self.tags_json)
 
     def take(self, p: Path, hashed: FileRead, read: Callable[[], FileRead], i_file: int = 0, n_files: int = 1) -> None:
         """One file in the batch's order: quarantined if hashing failed, left out if seen before, else
