@@ -15,6 +15,11 @@ still one. The commit holds the warehouse's
 commit lock and re-checks the sha256s first, so a file another ingest committed while this one was
 reading is reported as a duplicate (``committed_meanwhile: true``), not committed twice.
 
+With ``dask=`` (``"local"``, a scheduler address or a client) steps 1 and 3 run on a Dask cluster's
+workers, a batch of consecutive files per task (:func:`_ingest_on_dask`); their results are taken
+in file order by the same code (:meth:`_Run.take`), so steps 2 and 4 and the commit, and with them
+the drive ids, samples, duplicates and quarantine, are those of a one-process run.
+
 Example
 -------
 >>> from tasks.ingest.step import ingest
@@ -26,6 +31,7 @@ from __future__ import annotations
 
 import fnmatch
 import hashlib
+import math
 import uuid
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -36,6 +42,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from equicycle.cluster import check_spec, dask_client, gather_in_order, n_workers
 from equicycle.errors import EquicycleError, IngestError, WarehouseError
 from schemas.warehouse import (
     DERIVED_COLUMNS,
@@ -254,7 +261,7 @@ def drive_id_of(sha256: str, index: int) -> str:
 def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfile,
            warehouse: str | Path | Warehouse | None = None,
            progress: Callable[[int, int], None] | bool | None = None,
-           on_file: Callable[[Path], None] | None = None) -> IngestResult:
+           on_file: Callable[[Path], None] | None = None, dask: Any = None) -> IngestResult:
     """Ingest files or folders into the warehouse as one atomic commit.
 
     Parameters
@@ -264,19 +271,27 @@ def ingest(paths: Sequence[str | Path], profile: str | Path | dict | SourceProfi
     warehouse : a :class:`Warehouse` or its path/URI (default: ``$EQUICYCLE_WAREHOUSE``).
     progress : called as ``progress(files_done, files_total)`` before the first file and after
         each one (the CLI draws its progress bar from it); None or False: no calls.
-    on_file : called with each file before it is read (for callers' own progress).
+    on_file : called with each file before it is read (for callers' own progress; with ``dask``,
+        before its result is taken in).
+    dask : None (read in this process), ``"local"``, a scheduler address or a ``distributed.Client``:
+        hash, read and normalise the files on the cluster's workers (:func:`_ingest_on_dask`);
+        the results are taken in file order and committed here, so the warehouse gets the same
+        content (drive ids, samples, duplicates, quarantine) as without.
 
     Returns
     -------
     IngestResult with ``ingested`` (file, drive_ids, samples), ``duplicates``, ``quarantined``
     (file, reason) and ``table_version`` (the dataset version after the run).
     """
+    check_spec(dask)
     prof = load_profile(profile)
     wh = warehouse if isinstance(warehouse, Warehouse) else Warehouse(warehouse)
     refused: dict[Path, str] = {}
     files = expand_paths(paths, prof, refused)
     ingest_id = uuid.uuid4().hex[:16]
     with wh.running(ingest_id):  # a repair by another process leaves the samples this run stages alone
+        if dask is not None:
+            return _ingest_on_dask(files, prof, wh, ingest_id, progress, on_file, refused, dask)
         return _ingest(files, prof, wh, ingest_id, progress, on_file, refused)
 
 
@@ -292,22 +307,119 @@ def _ingest(files: list[Path], prof: SourceProfile, wh: Warehouse, ingest_id: st
             report(i_file, len(files))
         if on_file is not None:
             on_file(p)
-        sha: str | None = None
-        fmt: str | None = None
-        try:
-            _check_file(p, (refused or {}).get(p))
-            sha = sha256_of(p)
-            if run.seen_before(p, sha):
-                continue
-            fmt = prof.format if prof.format != "auto" else detect_format(p)
-            fmt, trace = read_source(p, prof.model_copy(update={"format": fmt}))
-            norm = normalise(trace, prof.segmentation, prof.limits)
-        except (KeyboardInterrupt, SystemExit):
-            raise
-        except BaseException as e:  # noqa: BLE001 - any reader failure quarantines the file
-            run.quarantine(p, sha, fmt, type(e).__name__, _reason(e))
-            continue
-        run.add_file(p, sha, fmt, norm, i_file, len(files))
+        hashed = hash_file(p, (refused or {}).get(p))
+        run.take(p, hashed, lambda p=p, h=hashed: read_file(p, prof, h.sha, run.context()), i_file, len(files))
+    if report is not None:
+        report(len(files), len(files))
+    return run.commit(len(files))
+
+
+@dataclass
+class FileRead:
+    """What hashing (``sha``) and then reading one file (``fmt``, ``norm``, ``drives``) gave, or the
+    error (class name, reason) that quarantines it; picklable (a Dask worker makes it)."""
+
+    sha: str | None = None
+    fmt: str | None = None
+    error: tuple[str, str] | None = None
+    norm: Any = None
+    #: per drive of ``norm.drives``: (drive id, content sha256, drives-table row); its samples are
+    #: ``norm``'s arrays, shaped into the table's columns where they are committed
+    drives: list[tuple[str, str, dict[str, Any]]] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class ReadContext:
+    """What a drive row needs beyond the file and the profile: the run's ingest id and time, the profile's JSON."""
+
+    ingest_id: str
+    now: Any
+    profile_json: str
+    tags_json: str
+
+
+def hash_file(p: Path, refused: str | None = None) -> FileRead:
+    """The file's checks and sha256 (:class:`FileRead` with ``sha``), or the error that quarantines it."""
+    try:
+        _check_file(p, refused)
+        return FileRead(sha=sha256_of(p))
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except BaseException as e:  # noqa: BLE001 - any failure quarantines the file
+        return FileRead(error=(type(e).__name__, _reason(e)))
+
+
+def read_file(p: Path, prof: SourceProfile, sha: str, ctx: ReadContext) -> FileRead:
+    """Read and normalise a hashed file, and prepare each drive's id, content hash and row; any
+    exception is the error that quarantines it."""
+    fmt: str | None = None
+    try:
+        fmt = prof.format if prof.format != "auto" else detect_format(p)
+        fmt, trace = read_source(p, prof.model_copy(update={"format": fmt}))
+        norm = normalise(trace, prof.segmentation, prof.limits)
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except BaseException as e:  # noqa: BLE001 - any reader failure quarantines the file
+        return FileRead(sha=sha, fmt=fmt, error=(type(e).__name__, _reason(e)))
+    vid = _vehicle_id(p, prof)
+    drives = []
+    for d in norm.drives:
+        did = drive_id_of(sha, d.index)
+        drives.append((did, drive_content_sha256(d),
+                       _drive_row(did, vid, p, sha, fmt, ctx.profile_json, ctx.tags_json, d, ctx.ingest_id, ctx.now)))
+    return FileRead(sha=sha, fmt=fmt, norm=norm, drives=drives)
+
+
+#: most files in one worker task (fewer when that leaves a worker idle)
+BATCH_FILES = 16
+
+
+def read_batch(batch: list[tuple[str, str | None]], prof: SourceProfile, ctx: ReadContext,
+               known: frozenset[str]) -> list[tuple[FileRead, FileRead | None]]:
+    """On a worker: (hashed, read) per file of ``batch`` ((path, refusal reason) pairs); ``read`` is
+    None when hashing failed or the sha256 is in ``known`` (the driver leaves those out unread)."""
+    out: list[tuple[FileRead, FileRead | None]] = []
+    for path, refused in batch:
+        p = Path(path)
+        hashed = hash_file(p, refused)
+        skip = hashed.error is not None or hashed.sha in known
+        out.append((hashed, None if skip else read_file(p, prof, hashed.sha, ctx)))
+    return out
+
+
+def batches(files: list[Path], workers: int) -> list[list[Path]]:
+    """Consecutive runs of ``files``: ≤ :data:`BATCH_FILES` each, and ≥ 4 per worker when there are enough files."""
+    size = max(1, min(BATCH_FILES, math.ceil(len(files) / (4 * workers))))
+    return [files[k:k + size] for k in range(0, len(files), size)]
+
+
+def _ingest_on_dask(files: list[Path], prof: SourceProfile, wh: Warehouse, ingest_id: str,
+                    progress: Callable[[int, int], None] | bool | None, on_file: Callable[[Path], None] | None,
+                    refused: dict[Path, str] | None, dask: Any) -> IngestResult:
+    """:func:`_ingest` with the hashing, reading and normalising on the workers of the cluster ``dask``:
+    batches of consecutive files (:func:`read_batch`, :func:`batches`), taken in file order a few
+    batches ahead at most (:func:`equicycle.cluster.gather_in_order`) by the same :meth:`_Run.take`;
+    duplicates, quarantine, staging and the one commit stay here, so the warehouse gets the same
+    content as in one process. A lost worker or an interrupt fails the run before its commit."""
+    run = _Run(wh, prof, ingest_id)
+    report = progress if callable(progress) else None
+    if report is not None:
+        report(0, len(files))
+    refused = refused or {}
+    with dask_client(dask) as client:
+        known = client.scatter([frozenset(run.known)], broadcast=True)[0]  # one object, not its items
+        groups = batches(files, n_workers(client))
+        items = [[(str(p), refused.get(p)) for p in g] for g in groups]
+        i_file = 0
+        for group, results in zip(groups, gather_in_order(client, read_batch, items, prof, run.context(), known)):
+            for p, (hashed, got) in zip(group, results):
+                if report is not None and i_file:
+                    report(i_file, len(files))
+                if on_file is not None:
+                    on_file(p)
+                run.take(p, hashed, lambda p=p, h=hashed, g=got: g if g is not None else
+                         read_file(p, prof, h.sha, run.context()), i_file, len(files))
+                i_file += 1
     if report is not None:
         report(len(files), len(files))
     return run.commit(len(files))
@@ -345,6 +457,23 @@ class _Run:
         self.q_rows.append({"file": q["file"], "sha256": sha, "format": fmt, "error": error, "reason": reason,
                             "ingest_id": self.ingest_id, "time": self.now})
 
+    def context(self) -> ReadContext:
+        return ReadContext(self.ingest_id, self.now, self.profile_json, self.tags_json)
+
+    def take(self, p: Path, hashed: FileRead, read: Callable[[], FileRead], i_file: int = 0, n_files: int = 1) -> None:
+        """One file in the batch's order: quarantined if hashing failed, left out if seen before, else
+        ``read()`` (called only then) is quarantined or added."""
+        if hashed.error is not None:
+            self.quarantine(p, None, None, *hashed.error)
+            return
+        if self.seen_before(p, hashed.sha):
+            return
+        got = read()
+        if got.error is not None:
+            self.quarantine(p, got.sha, got.fmt, *got.error)
+            return
+        self.add_file(p, got.sha, got.fmt, got.norm, i_file, n_files, got.drives)
+
     def seen_before(self, p: Path, sha: str) -> bool:
         """True for a file already in the warehouse or earlier in this run (recorded as a duplicate, or
         as recovered when an interrupted earlier run had committed its drives)."""
@@ -363,17 +492,22 @@ class _Run:
         self.first_of[sha] = str(p)
         return False
 
-    def add_file(self, p: Path, sha: str, fmt: str, norm: Any, i_file: int = 0, n_files: int = 1) -> None:
-        """A file that was read: its drives' samples and rows, its rejected drives quarantined, its drives
-        that repeat a stored one (or one of this run) left out as duplicates by content."""
+    def add_file(self, p: Path, sha: str, fmt: str, norm: Any, i_file: int = 0, n_files: int = 1,
+                 prepared: list[tuple[str, str, dict[str, Any]]] | None = None) -> None:
+        """A file that was read: its drives' samples and rows (``prepared`` by :func:`read_file`, else made
+        here), its rejected drives quarantined, its drives that repeat a stored one (or one of this run)
+        left out as duplicates by content."""
         self.known.add(sha)
         vid = _vehicle_id(p, self.prof)
         ids = []
         n_samp = 0
         by_source: dict[str, int] = {}
-        for d in norm.drives:
-            did = drive_id_of(sha, d.index)
-            csha = drive_content_sha256(d)
+        for i_drive, d in enumerate(norm.drives):
+            if prepared:
+                did, csha, row = prepared[i_drive]
+            else:
+                did = drive_id_of(sha, d.index)
+                csha, row = drive_content_sha256(d), None
             if csha in self.contents:  # the same drive (speeds and start) again: from this file or another one
                 of_id, of_file = self.contents[csha]
                 where = "earlier in this file" if of_file == str(p) else f"from {of_file}"
@@ -390,8 +524,9 @@ class _Run:
             by_source[src] = by_source.get(src, 0) + 1
             self.sample_parts.append(_sample_columns(did, self.ingest_id, d))
             self.staged_rows += d.n_samples
-            self.drive_rows.append(_drive_row(did, vid, p, sha, fmt, self.profile_json, self.tags_json, d,
-                                              self.ingest_id, self.now) | {"content_sha256": csha})
+            if row is None:
+                row = _drive_row(did, vid, p, sha, fmt, self.profile_json, self.tags_json, d, self.ingest_id, self.now)
+            self.drive_rows.append(row | {"content_sha256": csha})
         if self.staged_rows >= SAMPLES_CHUNK_ROWS:  # bounded memory: the samples go ahead, the commit stays one
             try:
                 self.staged_version = self.wh.stage_samples(_samples_table(self.sample_parts),
