@@ -112,3 +112,20 @@ TPM_INDEX_SCHEMA = pa.schema(
     ],
     metadata={"equicycle.kind": "categorise.tpm_index"},
 )
+
+#: a category TPM's transition counts on the absolute state grid (speed bin i = ⌊v/w + ½⌋, acceleration
+#: bin j = ⌊a/b + ½⌋, not shifted by the TPM's m0), stored beside the TPM as ``tpm/<tpm_id>.counts.parquet``
+#: (:mod:`tasks.categorise.tpm_counts`): the counts of two sets of drives add up row by row, so a category's
+#: next TPM is its last one's counts plus those of its new drives. A row with null ``*_to`` and count 0 is a
+#: state visited only by one-sample drives (no transition in or out; it still sets the grid).
+TPM_COUNTS_SCHEMA = pa.schema(
+    [
+        field("speed_bin_from", pa.int32(), "1", "speed bin i of the source state (value i·w)", nullable=False),
+        field("accel_bin_from", pa.int32(), "1", "acceleration bin j of the source state (value j·b)",
+              nullable=False),
+        field("speed_bin_to", pa.int32(), "1", "speed bin of the next state (null: a visited-only state)"),
+        field("accel_bin_to", pa.int32(), "1", "acceleration bin of the next state (null: visited-only)"),
+        field("count", pa.int64(), "1", "observed transitions (0 for a visited-only state)", nullable=False),
+    ],
+    metadata={"equicycle.kind": "categorise.tpm_counts"},
+)

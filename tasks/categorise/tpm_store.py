@@ -35,7 +35,8 @@ from tasks.categorise.categories import Rules, categorise
 from tasks.categorise.rules import definition_hash, definitions, resolve
 from tasks.categorise.stats import _dataset_version, vehicle_hash
 from tasks.categorise.store import append_table, read_table
-from tasks.markov.tpm import TransitionMatrix, build_tpm_chunked, file_exists, forward_accel
+from tasks.categorise.tpm_counts import TransitionCounts, count_chunks, counts_path, load_counts, save_counts
+from tasks.markov.tpm import TransitionMatrix, file_exists, forward_accel
 from tasks.vehicle import Vehicle, load_vehicle
 
 INDEX = "tpm_index"
@@ -116,12 +117,12 @@ def get_or_build_tpm(wh: Any, category: str, version: int | None = None, rules: 
         raise EmptyCategoryError(f"category {category!r} has no drives at dataset version {dv}; check the rules or "
                          "ingest more drives (`equicycle categorise` shows the counts)", where="tpm build",
                          category=category, dataset_version=dv)
-    ids_hash = hashlib.sha256("\n".join(members).encode()).hexdigest()[:16]
-    chunks = ([v for _, v in wh.iter_drive_speeds(dv, drive_ids=members[k:k + DRIVES_PER_CHUNK])]
-              for k in range(0, len(members), DRIVES_PER_CHUNK))  # one chunk of samples in memory at a time
-    tpm = build_tpm_chunked(chunks, dt_s=dt_s, speed_bin_kmh=speed_bin_kmh, accel_bin_mps2=accel_bin_mps2,
-                            tpm_id=tid, category=category, category_hash=chash, definition=canon, dataset_version=dv,
-                            drive_ids_sha256=ids_hash, vehicle=veh.name)
+    ids_hash = _ids_hash(members)
+    meta = {"tpm_id": tid, "category": category, "category_hash": chash, "definition": canon, "dataset_version": dv,
+            "drive_ids_sha256": ids_hash, "vehicle": veh.name}
+    tpm, counts, base = _counted(wh, members, dv, chash, speed_bin_kmh, accel_bin_mps2, dt_s, meta)
+    save_counts(counts_path(path), counts, {"tpm_id": tid, "dataset_version": dv, "category_hash": chash,
+                                            "drive_ids_sha256": ids_hash, "base_tpm_id": base})
     tpm.save(path)
     m = tpm.meta
     row = {"tpm_id": tid, "category": category, "category_hash": chash,
@@ -134,6 +135,61 @@ def get_or_build_tpm(wh: Any, category: str, version: int | None = None, rules: 
                      meta={"equicycle.tpm_id": tid})
     tpm.meta["reused"] = False
     return tpm
+
+
+def _ids_hash(drive_ids: list[str]) -> str:
+    """sha256[:16] of the sorted drive ids, one a line: which drives a TPM counts."""
+    return hashlib.sha256("\n".join(drive_ids).encode()).hexdigest()[:16]
+
+
+def _counted(wh: Any, members: list[str], dv: int, chash: str, speed_bin_kmh: float, accel_bin_mps2: float,
+             dt_s: float, meta: dict[str, Any]) -> tuple[TransitionMatrix, TransitionCounts, str | None]:
+    """(TPM, counts, the id of the TPM whose counts it extends or None) of ``members`` at dataset version
+    ``dv``: the latest earlier counts of this category definition and bins plus those of the drives added
+    since (:func:`base_counts`), or, without a usable base, all members counted ``DRIVES_PER_CHUNK`` at a time."""
+    base = base_counts(wh, members, dv, chash, speed_bin_kmh, accel_bin_mps2, dt_s)
+
+    def chunks(ids: list[str]):
+        return ([v for _, v in wh.iter_drive_speeds(dv, drive_ids=ids[k:k + DRIVES_PER_CHUNK])]
+                for k in range(0, len(ids), DRIVES_PER_CHUNK))  # one chunk of samples in memory at a time
+
+    if base is None:
+        tpm, counts = count_chunks(chunks(members), dt_s, speed_bin_kmh, accel_bin_mps2, **meta)
+        return tpm, counts, None
+    counts, added, base_id = base
+    if added:
+        counts = counts + count_chunks(chunks(added), dt_s, speed_bin_kmh, accel_bin_mps2)[1]
+    return counts.to_tpm(**meta), counts, base_id
+
+
+def base_counts(wh: Any, members: list[str], dv: int, chash: str, speed_bin_kmh: float, accel_bin_mps2: float,
+                dt_s: float = 1.0) -> tuple[TransitionCounts, list[str], str] | None:
+    """(stored counts, drives added since, their TPM id) of the latest TPM of category hash ``chash``
+    and these bins built at a dataset version before ``dv`` whose counted drives are exactly the
+    members present, with the same ingest, at its version (checked by the sha256 of their ids); None
+    when there is none (the first build, other bins, a drive re-ingested or left the category)."""
+    index = read_table(wh, INDEX, TPM_INDEX_SCHEMA)
+    mask = pc.and_(pc.and_(pc.equal(index["category_hash"], chash), pc.less(index["dataset_version"], dv)),
+                   pc.and_(pc.equal(index["speed_bin_kmh"], float(speed_bin_kmh)),
+                           pc.equal(index["accel_bin_mps2"], float(accel_bin_mps2))))
+    rows = sorted(index.filter(mask).to_pylist(), key=lambda r: r["dataset_version"], reverse=True)
+    for row in rows:
+        path = counts_path(tpm_path(wh, row["tpm_id"]))
+        if not file_exists(path):
+            continue
+        counts, hdr = load_counts(path)
+        if counts.dt_s != float(dt_s):
+            continue
+        now = wh.drives(dv, columns=["drive_id", "ingest_id"])
+        then = wh.drives(int(row["dataset_version"]), columns=["drive_id", "ingest_id"])
+        had = set(zip(then["drive_id"].to_pylist(), then["ingest_id"].to_pylist()))
+        ingest_of = dict(zip(now["drive_id"].to_pylist(), now["ingest_id"].to_pylist()))
+        old = [d for d in members if (d, ingest_of.get(d)) in had]
+        if _ids_hash(old) != hdr.get("drive_ids_sha256") or len(old) != counts.n_drives:
+            return None  # the drives it counts are not all still members: rebuild from every sample
+        added = sorted(set(members) - set(old))
+        return counts, added, str(row["tpm_id"])
+    return None
 
 
 def category_roads(wh: Any, category: str, version: int | None = None, rules: Rules = None,
