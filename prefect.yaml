@@ -31,6 +31,19 @@ deployments:
     work_pool:
       name: equicycle-process
 
+  - name: compact
+    entrypoint: flows/compact.py:compact_warehouse_flow
+    description: "Weekly compaction of the warehouse's small Delta files (OPTIMIZE; never drives, never VACUUM: pinned versions stay readable)."
+    tags: [equicycle, maintenance]
+    parameters:
+      min_files: 8
+    schedules:
+      - cron: "30 3 * * 0"
+        timezone: "Europe/Stockholm"
+        active: true
+    work_pool:
+      name: equicycle-process
+
   - name: order
     entrypoint: flows/order.py:cycle_order
     description: "Run one cycle order (parameter `order`: the order JSON object or a path to it) and deliver to out/<order_id>/."

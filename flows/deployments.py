@@ -22,6 +22,8 @@ from equicycle.errors import InputError
 from equicycle.paths import ROOT
 
 PREFECT_YAML = ROOT / "prefect.yaml"
+#: the deployment whose schedule ``cron``/``timezone`` and EQUICYCLE_REFRESH_CRON/_TZ override
+REFRESH_DEPLOYMENT = "nightly"
 
 
 def _load_flow(entrypoint: str, base: Path):
@@ -78,7 +80,8 @@ def load_deployments(config: str | Path | None = None, cron: str | None = None, 
         schedules = []
         for s in spec.get("schedules") or []:
             if "cron" in s:
-                schedules.append(Cron(cron or s["cron"], timezone=timezone or s.get("timezone"),
+                mine = spec["name"] == REFRESH_DEPLOYMENT  # the overrides are the refresh's schedule
+                schedules.append(Cron((mine and cron) or s["cron"], timezone=(mine and timezone) or s.get("timezone"),
                                       active=s.get("active", True)))
         params = dict(spec.get("parameters") or {})
         params.update((parameters or {}).get(spec["name"], {}))

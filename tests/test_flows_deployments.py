@@ -19,13 +19,16 @@ def test_prefect_yaml_gives_a_nightly_cron_refresh_and_an_on_demand_order_deploy
     from flows.deployments import load_deployments
 
     deps = {d.name: d for d in load_deployments()}
-    assert set(deps) == {"nightly", "order"}
+    assert set(deps) == {"nightly", "compact", "order"}
     (sched,) = deps["nightly"].schedules
     assert sched.schedule.cron == "0 2 * * *" and sched.schedule.timezone == "Europe/Stockholm"
     assert deps["order"].schedules == []
     assert deps["nightly"].entrypoint.endswith("flows/refresh.py:refresh_fleet_db")
     assert deps["order"].entrypoint.endswith("flows/order.py:cycle_order")
     assert deps["order"].enforce_parameter_schema and deps["order"].parameters == {"out": "out"}
+    (weekly,) = deps["compact"].schedules  # the warehouse's small files, compacted on Sunday night
+    assert weekly.schedule.cron == "30 3 * * 0"
+    assert deps["compact"].entrypoint.endswith("flows/compact.py:compact_warehouse_flow")
 
 
 def test_the_refresh_schedule_is_configurable(monkeypatch):
@@ -35,6 +38,8 @@ def test_the_refresh_schedule_is_configurable(monkeypatch):
     deps = {d.name: d for d in load_deployments(cron="30 1 * * 1-5")}
     (sched,) = deps["nightly"].schedules
     assert sched.schedule.cron == "30 1 * * 1-5" and sched.schedule.timezone == "UTC"
+    (weekly,) = deps["compact"].schedules  # the override is the refresh's, not the compaction's
+    assert weekly.schedule.cron == "30 3 * * 0" and weekly.schedule.timezone == "Europe/Stockholm"
 
 
 @pytest.mark.skipif(not (SAMPLE_DIR / "cmap").is_dir(), reason="data/sample/cmap is absent")

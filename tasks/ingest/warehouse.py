@@ -234,8 +234,22 @@ class Warehouse:
         for entry in self._history_raw("drives"):
             if int(entry.get("version", -1)) == version:
                 sv = entry.get(SAMPLES_VERSION_KEY)
-                return None if sv in (None, "", "none") else int(sv)
+                return None if sv in (None, "", "none") else self._after_compactions("samples", int(sv))
         return None
+
+    def _after_compactions(self, name: str, version: int) -> int:
+        """The latest version of table ``name`` reached from ``version`` by compaction commits only
+        (``OPTIMIZE``, data change false: the same rows in fewer files, :mod:`tasks.refresh.compact`)."""
+        dt = self._table(name)
+        if dt is None or int(dt.version()) <= version:
+            return version
+        later = sorted((e for e in dt.history(limit=int(dt.version()) - version) if int(e.get("version", -1)) > version),
+                       key=lambda e: int(e["version"]))
+        for e in later:
+            if e.get("operation") != "OPTIMIZE" or int(e["version"]) != version + 1:
+                break
+            version += 1
+        return version
 
     def samples(self, version: int | None = None, drive_ids: Iterable[str] | None = None,
                 columns: Sequence[str] | None = None) -> pa.Table:

@@ -45,3 +45,11 @@ def refresh_report_task(plan: RefreshPlan, ingests: Sequence[IngestResult], cate
     create_markdown_artifact(key="fleet-db-refresh", markdown=step.refresh_markdown(report.to_dict()),
                              description="latest fleet database refresh")
     return report
+
+
+@task(name="compact-warehouse", retries=1, retry_delay_seconds=30, retry_condition_fn=retry_if_transient)
+def compact_task(warehouse: str | None, min_files: int = 8, z_order_samples: bool = False) -> dict[str, Any]:
+    """Compact the warehouse's small Delta files (:func:`tasks.refresh.compact.compact_warehouse`; never VACUUM)."""
+    from tasks.refresh.compact import compact_warehouse
+
+    return compact_warehouse(warehouse, min_files, z_order_samples)

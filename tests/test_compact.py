@@ -1,0 +1,69 @@
+"""Compaction (tasks.refresh.compact): fewer files, the same rows, the dataset version and every pinned version intact."""
+
+from __future__ import annotations
+
+import hashlib
+
+import pyarrow as pa
+import pytest
+from deltalake import DeltaTable
+
+from equicycle.paths import SAMPLE_DIR
+from tasks.categorise import compute_drive_stats
+from tasks.ingest.step import ingest
+from tasks.ingest.warehouse import Warehouse
+from tasks.refresh.compact import compact_warehouse
+
+PROFILE = SAMPLE_DIR / "profiles" / "cmap.yaml"
+
+
+def _digest(tab: pa.Table) -> str:
+    """sha256 of a table's rows (sorted as the warehouse returns them), column by column."""
+    h = hashlib.sha256()
+    for name in tab.column_names:
+        h.update(name.encode())
+        h.update(repr(tab[name].to_pylist()).encode())
+    return h.hexdigest()
+
+
+@pytest.fixture(scope="module")
+def nights(tmp_path_factory):
+    """Seven nightly ingests of the sample fleet's day files (small files in every table), stats computed each night."""
+    days = sorted((SAMPLE_DIR / "cmap").glob("*/2007-*.csv.zst"))
+    wh = Warehouse(tmp_path_factory.mktemp("wh"))
+    for k in range(7):
+        ingest(days[k::8], PROFILE, wh.root, progress=False)
+        compute_drive_stats(wh)
+    return wh
+
+
+def test_compaction_keeps_every_row_the_dataset_version_and_pinned_versions(nights):
+    wh = nights
+    dv, pinned = wh.version(), wh.version() - 4  # an order's manifest pins dataset version `pinned`
+    before = {v: _digest(wh.samples(v)) for v in (dv, pinned)}
+    drives_before = {v: _digest(wh.drives(v)) for v in (dv, pinned)}
+    n_samples_files = len(DeltaTable(wh.table_path("samples")).file_uris())
+    assert n_samples_files >= 7
+    rep = compact_warehouse(wh.root, min_files=4)
+    tables = {t["table"]: t for t in rep["tables"]}
+    assert tables["drives"]["skipped"] and tables["drives"]["version_after"] == tables["drives"]["version_before"]
+    assert tables["samples"]["files_after"] < n_samples_files and tables["drive_stats"]["files_after"] < 7
+    assert wh.version() == dv == rep["dataset_version"]  # compaction makes no dataset version
+    assert wh.samples_version_of(dv) == tables["samples"]["version_after"]  # the current dataset reads the new files
+    assert wh.samples_version_of(pinned) < tables["samples"]["version_before"]  # the pinned one its own
+    assert {v: _digest(wh.samples(v)) for v in (dv, pinned)} == before
+    assert {v: _digest(wh.drives(v)) for v in (dv, pinned)} == drives_before
+    for path in DeltaTable(wh.table_path("samples"), version=tables["samples"]["version_before"]).file_uris():
+        assert path.startswith("/") and __import__("os").path.isfile(path)  # no VACUUM: the small files remain
+
+
+def test_a_second_compaction_has_nothing_to_do_and_the_next_night_commits_after_it(nights):
+    wh = nights
+    again = compact_warehouse(wh.root, min_files=4)
+    assert all(t.get("skipped") for t in again["tables"] if t["table"] != "drives")
+    compacted = DeltaTable(wh.table_path("samples")).version()
+    n_before = wh.samples().num_rows
+    r = ingest(sorted((SAMPLE_DIR / "cmap").glob("*/2007-*.csv.zst"))[7::8], PROFILE, wh.root, progress=False)
+    assert r.n_samples > 0
+    assert wh.samples_version_of(wh.version()) > compacted
+    assert wh.samples().num_rows == n_before + r.n_samples
