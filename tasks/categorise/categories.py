@@ -43,9 +43,38 @@ def categorise(wh: Any, rules: Rules = None, version: int | None = None, vehicle
         for c in categories:
             resolve(c, defs, where="categorise")
     dv = _dataset_version(wh, version)
-    stats = drive_stats_table(wh, dv, vehicle, progress=progress)
     drives = wh.drives(dv)
-    return memberships(category_frame(drives, stats), defs, categories)
+    veh = load_vehicle(vehicle)
+    key = _memo_key(wh, dv, veh, defs, drives)
+    every = _MEMO.get(key)
+    if every is None:
+        stats = drive_stats_table(wh, dv, veh, progress=progress)
+        every = memberships(category_frame(drives, stats), defs, None)
+        _MEMO[key] = every
+        while len(_MEMO) > MEMO_SIZE:
+            _MEMO.pop(next(iter(_MEMO)))
+    return {c: list(every[c]) for c in (categories if categories is not None else every)}
+
+
+#: memberships of the last few (warehouse, dataset version, vehicle, rules) evaluated in this process
+_MEMO: dict[tuple[str, ...], dict[str, list[str]]] = {}
+MEMO_SIZE = 4
+
+
+def _memo_key(wh: Any, dv: int, veh: Vehicle, defs: Mapping[str, Any], drives: pa.Table) -> tuple[str, ...]:
+    """What a dataset version's memberships depend on: the warehouse, the version, the vehicle's
+    parameters, the rules and the drives (ids and ingests: a warehouse rebuilt at the same path has
+    other drives). A refresh asks for the same version's categories several times (the categories
+    step, the changed-TPM check, each TPM); dataset versions are immutable, so they are evaluated once."""
+    import hashlib
+    import json
+
+    h = hashlib.sha256()
+    for col in ("drive_id", "ingest_id"):
+        if col in drives.column_names:
+            h.update("\x1f".join(map(str, drives[col].to_pylist())).encode())
+    rules = hashlib.sha256(json.dumps(defs, sort_keys=True, default=str).encode()).hexdigest()
+    return str(wh.root), str(dv), vehicle_hash(veh), rules, h.hexdigest()
 
 
 def store_memberships(wh: Any, members: Mapping[str, list[str]], dataset_version: int,

@@ -135,10 +135,7 @@ def compute_drive_stats(wh: Any, vehicle: str | Vehicle = "paper-d", version: in
     out = {"dataset_version": dv, "n_drives": len(pairs), "vehicle": veh.name, "vehicle_hash": vh}
     if not todo:
         return {"version": table_version(wh, TABLE), "n_new": 0, **out}
-    if hasattr(wh, "iter_drive_grades"):
-        traces = wh.iter_drive_grades(dv, drive_ids=sorted(todo))
-    else:  # a warehouse without grades: every drive is flat
-        traces = ((d, v, None) for d, v in wh.iter_drive_speeds(dv, drive_ids=sorted(todo)))
+    traces = _traces(wh, dv, sorted(todo))
     if progress is not None:
         traces = _reporting(traces, len(todo), progress)
     tab = stats_rows(veh, ((d, todo[d], v, g) for d, v, g in traces), dv)
@@ -146,6 +143,21 @@ def compute_drive_stats(wh: Any, vehicle: str | Vehicle = "paper-d", version: in
     ver = append_table(wh, TABLE, tab, DRIVE_STATS_SCHEMA,
                        meta={"equicycle.dataset_version": str(dv), "equicycle.vehicle_hash": vh})
     return {"version": ver, "n_new": tab.num_rows, **out}
+
+
+#: drives whose samples are read at a time when their statistics are computed (bounded memory)
+DRIVES_PER_READ = 5000
+
+
+def _traces(wh: Any, dv: int, ids: list[str]) -> Iterator[tuple[str, Any, Any]]:
+    """(drive_id, speed_mps, grade_frac or None) of ``ids`` at dataset version ``dv``, read
+    :data:`DRIVES_PER_READ` drives at a time (a fleet's first refresh holds one read in memory, not all)."""
+    for k in range(0, len(ids), DRIVES_PER_READ):
+        part = ids[k:k + DRIVES_PER_READ]
+        if hasattr(wh, "iter_drive_grades"):
+            yield from wh.iter_drive_grades(dv, drive_ids=part)
+        else:  # a warehouse without grades: every drive is flat
+            yield from ((d, v, None) for d, v in wh.iter_drive_speeds(dv, drive_ids=part))
 
 
 def _add_missing_columns(wh: Any) -> None:

@@ -271,6 +271,28 @@ def warehouse_cleanup(warehouse: Optional[str] = WAREHOUSE,
                   f"dataset version {res['dataset_version']} unchanged")
 
 
+@warehouse_app.command("compact")
+def warehouse_compact(warehouse: Optional[str] = WAREHOUSE,
+                      min_files: int = typer.Option(8, "--min-files", min=1,
+                                                    help="leave tables with fewer active files alone"),
+                      z_order: bool = typer.Option(False, "--z-order", help="also z-order samples by drive_id"),
+                      json_out: bool = JSON) -> None:
+    """Compact the small files of every Delta table but drives (OPTIMIZE); the scheduled `compact`
+    deployment runs this weekly. Never VACUUM: every dataset version, pinned ones included, stays
+    readable; the dataset version is unchanged."""
+    from tasks.ingest.warehouse import Warehouse
+    from tasks.refresh.compact import compact_warehouse
+
+    res = compact_warehouse(Warehouse(warehouse).require_existing(), min_files, z_order)
+    if json_out:
+        emit_json(res)
+        return
+    console.print(table(res["tables"], ["table", "files_before", "files_after", "version_before", "version_after",
+                                        "seconds", "skipped"], title=f"warehouse {res['warehouse']}"))
+    console.print(f"{res['files_before']} → {res['files_after']} active files in {res['seconds']:.1f} s; dataset "
+                  f"version {res['dataset_version']} unchanged")
+
+
 def register(app: typer.Typer) -> None:
     app.command("ingest")(ingest_cmd)
     app.add_typer(drives_app, name="drives")
