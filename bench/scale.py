@@ -16,7 +16,8 @@ step's own high-water mark, its children included):
 - ``categorise +1 day``: ingest night 1 (1,000 files), then the incremental drive statistics and the
   category memberships (``equicycle categorise``);
 - ``TPM per category``: after night 1, every built-in category's TPM from its stored counts plus the
-  new drives' (``TPM update``), and counted again from all its samples (``TPM rebuild``, not stored);
+  new drives' (``TPM update``), and the urban one counted again from all its samples (``TPM rebuild``,
+  not stored; checked equal);
 - ``one-night refresh``: night 2's 1,000 files in the landing folder, ``equicycle refresh``;
 - ``order``: one urban cycle (conditioned sampler, NLP transformation, simulated rig) on the warehouse;
 - ``warehouse``: bytes on disk and files, then ``compact`` (OPTIMIZE of every table but drives).
@@ -51,6 +52,8 @@ PROFILE = SAMPLE_DIR / "profiles" / "cmap.yaml"
 ORDER = ROOT / "data" / "orders" / "example-urban-nedc.json"
 NIGHT_FILES = 1000
 CATEGORIES = ("urban", "mixed", "highway", "short", "medium", "long")
+#: the category whose TPM is also counted again from every sample (one pass over the samples each)
+REBUILT = "urban"
 SEED = 38
 
 
@@ -186,12 +189,14 @@ def measure(n: int, work: Path, replicas: dict[int, list[Path]], nights: list[li
                 f"out = {{'categorise_s': time.perf_counter() - t1, 'new_stats': st.get('n_new')}}")
     tpm = _step(f"from tasks.categorise import stage_tpm, categorise\n"
                 f"from tasks.categorise.tpm_counts import count_chunks\n"
+                f"from tasks.categorise.tpm_store import drive_chunks\n"
                 f"from tasks.ingest.warehouse import Warehouse\n"
                 f"wh = Warehouse({wh!r}); out = {{'update_s': {{}}, 'rebuild_s': {{}}, 'equal': {{}}}}\n"
                 f"for c in {CATEGORIES!r}:\n"
                 f"    t = time.perf_counter(); s = stage_tpm(wh, c); out['update_s'][c] = time.perf_counter() - t\n"
+                f"    if c != {REBUILT!r}:\n        continue\n"
                 f"    t = time.perf_counter(); ids = categorise(wh, None, None, categories=[c])[c]\n"
-                f"    ch = ([v for _, v in wh.iter_drive_speeds(None, ids[k:k + 2000])] for k in range(0, len(ids), 2000))\n"
+                f"    ch = drive_chunks(wh, wh.version(), ids)\n"
                 f"    full = count_chunks(ch)[0]; out['rebuild_s'][c] = time.perf_counter() - t\n"
                 f"    out['equal'][c] = bool(full.equals(s.tpm))")
     link_into(landing, nights[1])
@@ -224,7 +229,8 @@ METRICS = [
     ("no-op refresh, flow", "noop_flow_s", "s"), ("no-op refresh, shell", "noop_shell_s", "s"),
     ("categorise +1 day (1,000 files)", "categorise_day_s", "s"), ("categorise peak RSS", "categorise_rss_mb", "MB"),
     ("TPM update, 6 categories", lambda r: sum(r["tpm_update_s"].values()), "s"),
-    ("TPM rebuild, 6 categories", lambda r: sum(r["tpm_rebuild_s"].values()), "s"),
+    ("TPM update, urban", lambda r: r["tpm_update_s"][REBUILT], "s"),
+    ("TPM rebuild, urban (all samples)", lambda r: r["tpm_rebuild_s"][REBUILT], "s"),
     ("TPM peak RSS", "tpm_rss_mb", "MB"),
     ("one-night refresh, flow", "night_flow_s", "s"), ("one-night refresh, shell", "night_shell_s", "s"),
     ("one-night refresh peak RSS", "night_rss_mb", "MB"), ("order (1 cycle)", "order_s", "s"),
@@ -274,15 +280,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sizes", "--n", dest="sizes", default="50,100,500", help="replica counts, comma-separated")
     ap.add_argument("--quick", action="store_true", help="N = 1, 2")
     ap.add_argument("--keep", type=Path, default=None, help="keep the landing folders and warehouses here")
+    ap.add_argument("--night-files", type=int, default=NIGHT_FILES, help="files of each held-back night")
     args = ap.parse_args(argv)
     ns = [1, 2] if args.quick else sorted(int(x) for x in args.sizes.split(","))
     work = args.keep or Path(tempfile.mkdtemp(prefix="equicycle-scale-", dir=os.environ.get("TMPDIR", "/tmp")))
     work.mkdir(parents=True, exist_ok=True)
-    per_night = math.ceil(NIGHT_FILES / 48)
+    night_files = args.night_files
+    per_night = math.ceil(night_files / 48)
     t = time.perf_counter()
     replicas = replicate(work / "pool", range(max(ns) + 2 * per_night))
     extra = [f for k in range(max(ns), max(ns) + 2 * per_night) for f in replicas[k]]
-    nights = [extra[:NIGHT_FILES], extra[NIGHT_FILES:2 * NIGHT_FILES]]
+    nights = [extra[:night_files], extra[night_files:2 * night_files]]
     print(f"replicated the sample fleet {max(ns) + 2 * per_night}× with jitter in {time.perf_counter() - t:.0f} s "
           f"(nights: {len(nights[0])} + {len(nights[1])} files)", flush=True)
     rows = []
@@ -295,8 +303,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['ingest_rss_mb']:.0f} MB) | first refresh {r['first_refresh_s']:.1f} s | no-op refresh flow "
                   f"{r['noop_flow_s']:.1f} s, shell {r['noop_shell_s']:.1f} s | categorise +1 day "
                   f"{r['categorise_day_s']:.2f} s | TPM update/rebuild "
-                  + ", ".join(f"{c} {r['tpm_update_s'][c]:.2f}/{r['tpm_rebuild_s'][c]:.2f} s"
-                              f"{'' if r['tpm_equal'][c] else ' (NOT EQUAL)'}" for c in CATEGORIES)
+                  + ", ".join(f"{c} {r['tpm_update_s'][c]:.2f}" + (f"/{r['tpm_rebuild_s'][c]:.2f}"
+                              f"{'' if r['tpm_equal'][c] else ' (NOT EQUAL)'}" if c in r["tpm_rebuild_s"] else "")
+                              + " s" for c in CATEGORIES)
                   + f" | one night ({r['night_new']} files) flow {r['night_flow_s']:.1f} s, shell "
                   f"{r['night_shell_s']:.1f} s, TPMs {sorted(set(r['night_tpms'].values()))} | order "
                   f"{r['order_s']:.1f} s | warehouse {r['wh_bytes'] / 1e6:.0f} MB in {r['wh_files']} files; "

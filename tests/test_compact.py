@@ -67,3 +67,25 @@ def test_a_second_compaction_has_nothing_to_do_and_the_next_night_commits_after_
     assert r.n_samples > 0
     assert wh.samples_version_of(wh.version()) > compacted
     assert wh.samples().num_rows == n_before + r.n_samples
+
+
+def test_streamed_drives_equal_the_filtered_read_and_skip_the_files_of_other_ingests(nights):
+    import numpy as np
+    import pyarrow.compute as pc
+
+    from tasks.ingest.warehouse import _files_of_ingests
+
+    wh = nights
+    drives = wh.drives(columns=["drive_id", "ingest_id"])
+    one = drives["ingest_id"][0].as_py()
+    ids = drives.filter(pc.equal(drives["ingest_id"], one))["drive_id"].to_pylist()
+    st = DeltaTable(wh.table_path("samples"), version=wh.samples_version_of(wh.version()))
+    assert 0 < len(_files_of_ingests(st, {one})) < len(st.file_uris())
+    streamed = {d: c for d, c in wh.stream_drives(None, ids, columns=("speed_mps", "grade_frac"))}
+    read = {d: (v, g) for d, v, g in wh.iter_drive_grades(None, ids)}
+    assert sorted(streamed) == sorted(read) == sorted(ids)
+    for d, (v, g) in read.items():
+        np.testing.assert_array_equal(streamed[d]["speed_mps"], v)
+        assert (g is None) == (not np.isfinite(streamed[d]["grade_frac"]).all())
+    every = dict(wh.stream_drives())
+    assert len(every) == drives.num_rows and sum(c["speed_mps"].size for c in every.values()) == wh.samples().num_rows

@@ -152,6 +152,11 @@ DRIVES_PER_READ = 5000
 def _traces(wh: Any, dv: int, ids: list[str]) -> Iterator[tuple[str, Any, Any]]:
     """(drive_id, speed_mps, grade_frac or None) of ``ids`` at dataset version ``dv``, read
     :data:`DRIVES_PER_READ` drives at a time (a fleet's first refresh holds one read in memory, not all)."""
+    if hasattr(wh, "stream_drives"):  # one pass over the samples, a file at a time
+        for d, c in wh.stream_drives(dv, ids, columns=("speed_mps", "grade_frac")):
+            g = c["grade_frac"]
+            yield d, c["speed_mps"], (g if np.isfinite(g).all() else None)
+        return
     for k in range(0, len(ids), DRIVES_PER_READ):
         part = ids[k:k + DRIVES_PER_READ]
         if hasattr(wh, "iter_drive_grades"):

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Iterator
 from datetime import UTC, datetime
 from typing import Any
 
@@ -137,6 +138,24 @@ def get_or_build_tpm(wh: Any, category: str, version: int | None = None, rules: 
     return tpm
 
 
+def drive_chunks(wh: Any, dv: int, ids: list[str], size: int = DRIVES_PER_CHUNK) -> Iterator[list[Any]]:
+    """The speed traces [m/s] of drives ``ids`` at dataset version ``dv`` in lists of ``size`` drives: one
+    pass over the samples a file at a time (:meth:`~tasks.ingest.warehouse.Warehouse.stream_drives`),
+    else ``size`` drives read at a time. A TPM does not depend on the drives' order or chunks."""
+    if hasattr(wh, "stream_drives"):
+        chunk: list[Any] = []
+        for _, c in wh.stream_drives(dv, ids, columns=("speed_mps",)):
+            chunk.append(c["speed_mps"])
+            if len(chunk) == size:
+                yield chunk
+                chunk = []
+        if chunk:
+            yield chunk
+        return
+    for k in range(0, len(ids), size):  # one chunk of samples in memory at a time
+        yield [v for _, v in wh.iter_drive_speeds(dv, drive_ids=ids[k:k + size])]
+
+
 def _ids_hash(drive_ids: list[str]) -> str:
     """sha256[:16] of the sorted drive ids, one a line: which drives a TPM counts."""
     return hashlib.sha256("\n".join(drive_ids).encode()).hexdigest()[:16]
@@ -150,8 +169,7 @@ def _counted(wh: Any, members: list[str], dv: int, chash: str, speed_bin_kmh: fl
     base = base_counts(wh, members, dv, chash, speed_bin_kmh, accel_bin_mps2, dt_s)
 
     def chunks(ids: list[str]):
-        return ([v for _, v in wh.iter_drive_speeds(dv, drive_ids=ids[k:k + DRIVES_PER_CHUNK])]
-                for k in range(0, len(ids), DRIVES_PER_CHUNK))  # one chunk of samples in memory at a time
+        return drive_chunks(wh, dv, ids)
 
     if base is None:
         tpm, counts = count_chunks(chunks(members), dt_s, speed_bin_kmh, accel_bin_mps2, **meta)

@@ -74,6 +74,7 @@ import numpy as np
 import numpy.typing as npt
 import pyarrow as pa
 import pyarrow.compute as pc
+import pyarrow.parquet as pq
 from deltalake import CommitProperties, DeltaTable, write_deltalake
 from deltalake.exceptions import CommitFailedError, DeltaError, TableNotFoundError
 
@@ -273,7 +274,10 @@ class Warehouse:
             return SAMPLES_SCHEMA.empty_table().select(cols)
         have = {f.name for f in st.schema().fields}  # a version written before a column was added lacks it
         read_cols = [c for c in dict.fromkeys(cols + ["ingest_id"]) if c in have]
-        flt = [("drive_id", "in", drives["drive_id"].to_pylist())] if drive_ids is not None else None
+        # with drive ids, their ingests too: each ingest's samples are in its own files, so the files of
+        # other ingests are skipped by their statistics (a night's new drives read a night's files)
+        flt = [("drive_id", "in", drives["drive_id"].to_pylist()),
+               ("ingest_id", "in", sorted(set(drives["ingest_id"].to_pylist())))] if drive_ids is not None else None
         raw = _read(st, read_cols, flt)
         # keep only committed (drive_id, ingest_id) pairs
         key = pc.binary_join_element_wise(raw["drive_id"], raw["ingest_id"], "\x1f")
@@ -295,6 +299,73 @@ class Warehouse:
         ends = np.r_[starts[1:], len(v)]
         for s, e in zip(starts, ends):
             yield ids[int(s)].as_py(), v[s:e].copy()
+
+    def stream_drives(self, version: int | None = None, drive_ids: Iterable[str] | None = None,
+                      columns: Sequence[str] = ("speed_mps",)) -> Iterator[tuple[str, dict[str, npt.NDArray[Any]]]]:
+        """(drive_id, {column: values in k order}) of every committed drive (or of ``drive_ids``) at dataset
+        ``version``, read **one data file at a time**: a file is read whole (no filter pushed into the scan),
+        its rows of the wanted (drive_id, ingest_id) pairs are kept, and a drive is yielded as soon as all
+        its ``n_samples`` rows are in (a drive split over files waits for the rest). One pass over the
+        samples instead of one filtered scan per batch of drive ids (drive ids are hashes: a batch's
+        rows are in every file). Files whose ``ingest_id`` range holds none of the wanted ingests are
+        skipped unread. Drives come in file order, not sorted; a caller that needs an order sorts.
+        Object-store warehouses are read through :meth:`samples` in batches of 5,000 drives."""
+        drives = self.drives(version, columns=["drive_id", "ingest_id", "n_samples"])
+        if drive_ids is not None:
+            drives = drives.filter(pc.is_in(drives["drive_id"], value_set=pa.array(sorted(set(drive_ids)), pa.string())))
+        if drives.num_rows == 0:
+            return
+        cols = list(columns)
+        if _is_uri(self.root):
+            ids = drives["drive_id"].to_pylist()
+            for k in range(0, len(ids), 5000):
+                tab = self.samples(version, ids[k:k + 5000], columns=cols)
+                if tab.num_rows == 0:
+                    continue
+                dids = tab["drive_id"].combine_chunks()
+                starts = np.flatnonzero(np.r_[True, pc.not_equal(dids[1:], dids[:-1]).to_numpy(zero_copy_only=False)])
+                ends = np.r_[starts[1:], tab.num_rows]
+                arrays = [tab[c].to_numpy(zero_copy_only=False).astype(np.float64) for c in cols]
+                for a, b in zip(starts, ends):
+                    yield dids[int(a)].as_py(), {c: x[a:b] for c, x in zip(cols, arrays)}
+            return
+        st = self._table("samples", self.samples_version_of(version))
+        if st is None:
+            return
+        want = {(d, i): int(n) for d, i, n in zip(drives["drive_id"].to_pylist(), drives["ingest_id"].to_pylist(),
+                                                   drives["n_samples"].to_pylist())}
+        id_set = pa.array(sorted({d for d, _ in want}), pa.string())
+        ingests = {i for _, i in want}
+        have = {f.name for f in st.schema().fields}
+        partial: dict[str, list[tuple[npt.NDArray[Any], ...]]] = {}
+        read = [c for c in dict.fromkeys(["drive_id", "ingest_id", "k", *cols]) if c in have]
+        for uri in _files_of_ingests(st, ingests):
+            tab = _plain_strings(pq.read_table(uri, columns=read))
+            tab = tab.filter(pc.is_in(tab["drive_id"], value_set=id_set))
+            if tab.num_rows == 0:
+                continue
+            did, ing = tab["drive_id"].combine_chunks(), tab["ingest_id"].combine_chunks()
+            change = pc.or_(pc.not_equal(did[1:], did[:-1]), pc.not_equal(ing[1:], ing[:-1]))
+            starts = np.flatnonzero(np.r_[True, change.to_numpy(zero_copy_only=False)])
+            ends = np.r_[starts[1:], tab.num_rows]
+            k = tab["k"].to_numpy()
+            unordered = np.cumsum(np.r_[0, np.diff(k) <= 0])  # a drive's rows are in k order where this is flat
+            arrays = [k] + [tab[c].to_numpy(zero_copy_only=False).astype(np.float64) if c in have
+                            else np.full(tab.num_rows, np.nan) for c in cols]
+            idx = pa.array(starts)
+            for d, i, a, b in zip(did.take(idx).to_pylist(), ing.take(idx).to_pylist(), starts, ends):
+                n = want.get((d, i))
+                if n is None:  # an orphan or another ingest's rows of this drive id
+                    continue
+                piece = tuple(x[a:b] for x in arrays)
+                if d not in partial and b - a == n and unordered[b - 1] == unordered[a]:
+                    yield d, dict(zip(cols, piece[1:]))
+                    continue
+                partial.setdefault(d, []).append(piece)
+                if sum(p[0].size for p in partial[d]) >= n:
+                    yield d, _joined(partial.pop(d), cols)
+        for d, pieces in sorted(partial.items()):  # n_samples disagreed with the rows: yield what there is
+            yield d, _joined(pieces, cols)
 
     def iter_drive_grades(self, version: int | None = None, drive_ids: Iterable[str] | None = None
                           ) -> Iterator[tuple[str, npt.NDArray[np.float64], npt.NDArray[np.float64] | None]]:
@@ -895,10 +966,40 @@ def _read(dt: DeltaTable, columns: Sequence[str] | None = None, filters: Any = N
     delta-io/delta-rs#2184.)
     """
     tab = dt.to_pyarrow_table(columns=list(columns) if columns else None, filters=filters, engine="datafusion")
+    return _plain_strings(tab)
+
+
+def _plain_strings(tab: pa.Table) -> pa.Table:
+    """``tab`` with string_view columns as string."""
     # datafusion hands strings back as string_view; the rest of the code (and pyarrow compute) wants string
     fields = [pa.field(f.name, pa.string() if f.type == pa.string_view() else
                        pa.large_string() if f.type == pa.large_string() else f.type, f.nullable) for f in tab.schema]
     return tab.cast(pa.schema(fields)) if fields != list(tab.schema) else tab
+
+
+def _files_of_ingests(dt: DeltaTable, ingests: set[str]) -> list[str]:
+    """The data files of ``dt`` whose ``ingest_id`` range (the Delta log's file statistics) meets
+    ``ingests``; every file when the statistics are missing."""
+    uris = dt.file_uris()
+    try:
+        acts = pa.table(dt.get_add_actions(flatten=True)).to_pydict()
+        lo, hi, paths = acts["min.ingest_id"], acts["max.ingest_id"], acts["path"]
+    except (KeyError, DeltaError, pa.ArrowException):
+        return uris
+    by_name = {u.rsplit("/", 1)[-1]: u for u in uris}
+    out = []
+    for path, a, b in zip(paths, lo, hi):
+        uri = by_name.get(str(path).rsplit("/", 1)[-1])
+        if uri is not None and (a is None or b is None or any(a <= i <= b for i in ingests)):
+            out.append(uri)
+    return out
+
+
+def _joined(pieces: list[tuple[npt.NDArray[Any], ...]], cols: Sequence[str]) -> dict[str, npt.NDArray[Any]]:
+    """A drive's pieces from several files ((k, column, ...) arrays) as one, in k order."""
+    k = np.concatenate([p[0] for p in pieces])
+    order = np.argsort(k, kind="stable")
+    return {c: np.concatenate([p[i + 1] for p in pieces])[order] for i, c in enumerate(cols)}
 
 
 def _conform(tab: pa.Table, schema: pa.Schema) -> pa.Table:

@@ -163,12 +163,71 @@ def new_files(warehouse: str | None, groups: Iterable[dict[str, Any]]) -> list[d
     """The groups restricted to files whose sha256 the warehouse has not seen."""
     wh = open_warehouse(warehouse)
     known = wh.known_sha256()
+    cache = ShaCache.load(wh.root)
     out = []
     for g in check_claims(list(groups)):
-        fresh = [p for p in g["paths"] if sha256_of(p) not in known]
+        fresh = [p for p in g["paths"] if cache.sha256(p) not in known]
         if fresh:
             out.append({"profile": g["profile"], "paths": fresh})
+    cache.save()
     return out
+
+
+class ShaCache:
+    """The sha256 of landing files by (path, size [B], modification time [ns]), kept in a local
+    warehouse as ``<root>/_landing_sha256.parquet``: a nightly refresh hashes only the files that are
+    new or changed, not the whole landing folder (24,000 files, 1.9 GB at 500× the sample fleet).
+    The warehouse's own sha256 sets stay the truth of what is ingested; this only saves reading a file
+    whose size and time are unchanged. Folders (ROS 2 bags) and object-store warehouses are hashed each time."""
+
+    NAME = "_landing_sha256.parquet"
+
+    def __init__(self, path: Path | None, rows: dict[str, tuple[int, int, str]]) -> None:
+        self.path, self.rows, self.changed = path, rows, False
+
+    @classmethod
+    def load(cls, root: str) -> ShaCache:
+        if "://" in str(root):
+            return cls(None, {})
+        path = Path(root) / cls.NAME
+        rows: dict[str, tuple[int, int, str]] = {}
+        if path.is_file():
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+
+            try:
+                t = pq.read_table(path).to_pydict()
+                rows = {p: (int(n), int(m), h) for p, n, m, h in zip(t["path"], t["size"], t["mtime_ns"], t["sha256"])}
+            except (pa.ArrowException, KeyError, OSError, ValueError):
+                rows = {}  # an unreadable cache is rebuilt
+        return cls(path, rows)
+
+    def sha256(self, path: str) -> str:
+        p = Path(path)
+        if self.path is None or not p.is_file():
+            return sha256_of(p)
+        st = p.stat()
+        hit = self.rows.get(str(p))
+        if hit is not None and hit[:2] == (st.st_size, st.st_mtime_ns):
+            return hit[2]
+        sha = sha256_of(p)
+        self.rows[str(p)] = (st.st_size, st.st_mtime_ns, sha)
+        self.changed = True
+        return sha
+
+    def save(self) -> None:
+        if self.path is None or not self.changed or not self.path.parent.is_dir():
+            return
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        items = sorted(self.rows.items())
+        tab = pa.table({"path": [k for k, _ in items], "size": pa.array([v[0] for _, v in items], pa.int64()),
+                        "mtime_ns": pa.array([v[1] for _, v in items], pa.int64()),
+                        "sha256": [v[2] for _, v in items]})
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        pq.write_table(tab, tmp)
+        tmp.replace(self.path)
 
 
 def repair_warehouse(warehouse: str | None) -> dict[str, int]:
