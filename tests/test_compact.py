@@ -89,3 +89,16 @@ def test_streamed_drives_equal_the_filtered_read_and_skip_the_files_of_other_ing
         assert (g is None) == (not np.isfinite(streamed[d]["grade_frac"]).all())
     every = dict(wh.stream_drives())
     assert len(every) == drives.num_rows and sum(c["speed_mps"].size for c in every.values()) == wh.samples().num_rows
+
+
+def test_warehouse_compact_on_the_command_line_reports_every_table_as_json(nights, capsys, tmp_path):
+    import json
+
+    from equicycle.cli.app import main
+
+    capsys.readouterr()
+    assert main(["warehouse", "compact", "--warehouse", nights.root, "--min-files", "2", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["dataset_version"] == nights.version()
+    assert {t["table"] for t in doc["tables"]} >= {"samples", "drives", "files", "drive_stats"}
+    assert main(["warehouse", "compact", "--warehouse", str(tmp_path / "none"), "--json"]) != 0  # no warehouse: an error
