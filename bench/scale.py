@@ -133,8 +133,13 @@ print(json.dumps({{"seconds": time.perf_counter() - t0, "cpu_s": me.ru_utime + m
 def _step(body: str) -> dict:
     """Run ``body`` (which sets ``out``, a dict) in a fresh Python; its wall, CPU and peak RSS, and ``out``."""
     code = _STEP.format(root=str(ROOT), body=body)
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
-                       env={**os.environ, "PYTHONPATH": str(ROOT)})
+    with tempfile.NamedTemporaryFile("w", suffix=".py", prefix="scale-step-", delete=False) as fh:
+        fh.write(code)  # a file, not ``-c``: a 24,000-file list is longer than an argument may be
+    try:
+        r = subprocess.run([sys.executable, fh.name], capture_output=True, text=True, cwd=ROOT,
+                           env={**os.environ, "PYTHONPATH": str(ROOT)})
+    finally:
+        os.unlink(fh.name)
     if r.returncode != 0:
         raise SystemExit(f"step failed:\n{r.stderr[-3000:]}")
     return json.loads(r.stdout.strip().splitlines()[-1])
