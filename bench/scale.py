@@ -142,7 +142,10 @@ def _step(body: str) -> dict:
         os.unlink(fh.name)
     if r.returncode != 0:
         raise SystemExit(f"step failed:\n{r.stderr[-3000:]}")
-    return json.loads(r.stdout.strip().splitlines()[-1])
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    brief = {k: v for k, v in res.items() if k != "doc"}
+    print(f"  step {body.splitlines()[-1][:60]!r}: {json.dumps(brief)[:300]}", file=sys.stderr, flush=True)
+    return res
 
 
 def _cli(args: list[str]) -> dict:
