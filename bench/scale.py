@@ -325,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     if len(rows) >= 2:
         for line in summary(rows) + targets(rows):
             print(line)
-    print(json.dumps(rows))
+    print(json.dumps(rows), file=sys.stderr)  # every number, for a machine (the page shows the lines above)
     return 0
 
 
