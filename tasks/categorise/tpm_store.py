@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Iterator
 from datetime import UTC, datetime
 from typing import Any
 
@@ -35,7 +36,9 @@ from tasks.categorise.categories import Rules, categorise
 from tasks.categorise.rules import definition_hash, definitions, resolve
 from tasks.categorise.stats import _dataset_version, vehicle_hash
 from tasks.categorise.store import append_table, read_table
-from tasks.markov.tpm import TransitionMatrix, build_tpm_chunked, file_exists, forward_accel
+from tasks.categorise.tpm_counts import counts_path, load_counts, save_counts
+from tasks.markov.tpm import TransitionMatrix, file_exists, forward_accel
+from tasks.markov.tpm_counts import TransitionCounts, count_on_dask, count_transitions, empty_counts
 from tasks.vehicle import Vehicle, load_vehicle
 
 INDEX = "tpm_index"
@@ -118,15 +121,12 @@ def get_or_build_tpm(wh: Any, category: str, version: int | None = None, rules: 
         raise EmptyCategoryError(f"category {category!r} has no drives at dataset version {dv}; check the rules or "
                          "ingest more drives (`equicycle categorise` shows the counts)", where="tpm build",
                          category=category, dataset_version=dv)
-    ids_hash = hashlib.sha256("\n".join(members).encode()).hexdigest()[:16]
-    meta = dict(tpm_id=tid, category=category, category_hash=chash, definition=canon, dataset_version=dv,
-                drive_ids_sha256=ids_hash, vehicle=veh.name)
-    if dask is not None:
-        tpm = count_drives_on_dask(wh, dv, members, dask, dt_s, speed_bin_kmh, accel_bin_mps2).to_tpm(**meta)
-    else:
-        chunks = ([v for _, v in wh.iter_drive_speeds(dv, drive_ids=members[k:k + DRIVES_PER_CHUNK])]
-                  for k in range(0, len(members), DRIVES_PER_CHUNK))  # one chunk of samples in memory at a time
-        tpm = build_tpm_chunked(chunks, dt_s=dt_s, speed_bin_kmh=speed_bin_kmh, accel_bin_mps2=accel_bin_mps2, **meta)
+    ids_hash = _ids_hash(members)
+    meta = {"tpm_id": tid, "category": category, "category_hash": chash, "definition": canon, "dataset_version": dv,
+            "drive_ids_sha256": ids_hash, "vehicle": veh.name}
+    tpm, counts, base = _counted(wh, members, dv, chash, speed_bin_kmh, accel_bin_mps2, dt_s, meta, dask)
+    save_counts(counts_path(path), counts, {"tpm_id": tid, "dataset_version": dv, "category_hash": chash,
+                                            "drive_ids_sha256": ids_hash, "base_tpm_id": base})
     tpm.save(path)
     m = tpm.meta
     row = {"tpm_id": tid, "category": category, "category_hash": chash,
@@ -152,20 +152,98 @@ def chunk_speeds(wh: Any, version: int, drive_ids: list[str]) -> list[npt.NDArra
 
 
 def count_drives_on_dask(wh: Any, version: int, members: list[str], dask: Any, dt_s: float = 1.0,
-                         speed_bin_kmh: float = 1.0, accel_bin_mps2: float = 0.2) -> Any:
+                         speed_bin_kmh: float = 1.0, accel_bin_mps2: float = 0.2) -> TransitionCounts:
     """The summed :class:`~tasks.markov.tpm_counts.TransitionCounts` of the drives ``members`` at dataset
     ``version`` (a category's, or a night's new ones), cut into chunks of drives that the workers of
     ``dask`` read from the warehouse and count."""
     from functools import partial
 
     from equicycle.cluster import dask_client, n_workers
-    from tasks.markov.tpm_counts import count_on_dask
 
     with dask_client(dask) as client:
         n_chunks = max(CHUNKS_PER_WORKER * n_workers(client), -(-len(members) // DRIVES_PER_CHUNK))
         size = max(1, -(-len(members) // n_chunks))
         loads = [partial(chunk_speeds, wh, version, members[k:k + size]) for k in range(0, len(members), size)]
         return count_on_dask(loads, client, dt_s=dt_s, speed_bin_kmh=speed_bin_kmh, accel_bin_mps2=accel_bin_mps2)
+
+
+def drive_chunks(wh: Any, dv: int, ids: list[str], size: int = DRIVES_PER_CHUNK) -> Iterator[list[Any]]:
+    """The speed traces [m/s] of drives ``ids`` at dataset version ``dv`` in lists of ``size`` drives: one
+    pass over the samples a file at a time (:meth:`~tasks.ingest.warehouse.Warehouse.stream_drives`),
+    else ``size`` drives read at a time. A TPM does not depend on the drives' order or chunks."""
+    if hasattr(wh, "stream_drives"):
+        chunk: list[Any] = []
+        for _, c in wh.stream_drives(dv, ids, columns=("speed_mps",)):
+            chunk.append(c["speed_mps"])
+            if len(chunk) == size:
+                yield chunk
+                chunk = []
+        if chunk:
+            yield chunk
+        return
+    for k in range(0, len(ids), size):  # one chunk of samples in memory at a time
+        yield [v for _, v in wh.iter_drive_speeds(dv, drive_ids=ids[k:k + size])]
+
+
+def _ids_hash(drive_ids: list[str]) -> str:
+    """sha256[:16] of the sorted drive ids, one a line: which drives a TPM counts."""
+    return hashlib.sha256("\n".join(drive_ids).encode()).hexdigest()[:16]
+
+
+def _counted(wh: Any, members: list[str], dv: int, chash: str, speed_bin_kmh: float, accel_bin_mps2: float,
+             dt_s: float, meta: dict[str, Any], dask: Any = None
+             ) -> tuple[TransitionMatrix, TransitionCounts, str | None]:
+    """(TPM, counts, the id of the TPM whose counts it extends or None) of ``members`` at dataset version
+    ``dv``: the latest earlier counts of this category definition and bins plus those of the drives added
+    since (:func:`base_counts`), or, without a usable base, all members counted. The drives are counted
+    ``DRIVES_PER_CHUNK`` at a time in this process, or on the workers of ``dask``
+    (:func:`count_drives_on_dask`); counts add up, so either gives the same TPM."""
+    def count(ids: list[str]) -> TransitionCounts:
+        if dask is not None:
+            return count_drives_on_dask(wh, dv, ids, dask, dt_s, speed_bin_kmh, accel_bin_mps2)
+        total = empty_counts(dt_s, speed_bin_kmh, accel_bin_mps2)
+        for chunk in drive_chunks(wh, dv, ids):  # one chunk of samples in memory at a time
+            total = total + count_transitions(chunk, dt_s, speed_bin_kmh, accel_bin_mps2)
+        return total
+
+    base = base_counts(wh, members, dv, chash, speed_bin_kmh, accel_bin_mps2, dt_s)
+    if base is None:
+        counts, base_id = count(members), None
+    else:
+        counts, added, base_id = base
+        if added:
+            counts = counts + count(added)
+    return counts.to_tpm(**meta), counts, base_id
+
+
+def base_counts(wh: Any, members: list[str], dv: int, chash: str, speed_bin_kmh: float, accel_bin_mps2: float,
+                dt_s: float = 1.0) -> tuple[TransitionCounts, list[str], str] | None:
+    """(stored counts, drives added since, their TPM id) of the latest TPM of category hash ``chash``
+    and these bins built at a dataset version before ``dv`` whose counted drives are exactly the
+    members present, with the same ingest, at its version (checked by the sha256 of their ids); None
+    when there is none (the first build, other bins, a drive re-ingested or left the category)."""
+    index = read_table(wh, INDEX, TPM_INDEX_SCHEMA)
+    mask = pc.and_(pc.and_(pc.equal(index["category_hash"], chash), pc.less(index["dataset_version"], dv)),
+                   pc.and_(pc.equal(index["speed_bin_kmh"], float(speed_bin_kmh)),
+                           pc.equal(index["accel_bin_mps2"], float(accel_bin_mps2))))
+    rows = sorted(index.filter(mask).to_pylist(), key=lambda r: r["dataset_version"], reverse=True)
+    for row in rows:
+        path = counts_path(tpm_path(wh, row["tpm_id"]))
+        if not file_exists(path):
+            continue
+        counts, hdr = load_counts(path)
+        if counts.dt_s != float(dt_s):
+            continue
+        now = wh.drives(dv, columns=["drive_id", "ingest_id"])
+        then = wh.drives(int(row["dataset_version"]), columns=["drive_id", "ingest_id"])
+        had = set(zip(then["drive_id"].to_pylist(), then["ingest_id"].to_pylist()))
+        ingest_of = dict(zip(now["drive_id"].to_pylist(), now["ingest_id"].to_pylist()))
+        old = [d for d in members if (d, ingest_of.get(d)) in had]
+        if _ids_hash(old) != hdr.get("drive_ids_sha256") or len(old) != counts.n_drives:
+            return None  # the drives it counts are not all still members: rebuild from every sample
+        added = sorted(set(members) - set(old))
+        return counts, added, str(row["tpm_id"])
+    return None
 
 
 def category_roads(wh: Any, category: str, version: int | None = None, rules: Rules = None,
