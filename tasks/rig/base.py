@@ -193,6 +193,25 @@ def reference_at(cycle: Cycle, t_s: FloatArray) -> FloatArray:
     return np.interp(t_s, cycle.t_s - cycle.t0_s, cycle.speed_mps)
 
 
+def prepare_run(cycle: Cycle, vehicle: Vehicle, params: RigParams | dict | str | None, cycle_grade: bool = True
+                ) -> tuple[RigParams, Any, int, float, int, FloatArray, list[float] | None]:
+    """What a run of ``cycle`` needs before its loop: the rig parameters with the road it drives and the
+    :class:`~tasks.rig.road.Road`, steps per stored sample, the step [s], the number of control steps, the
+    reference at every step (n + 2 values) [m/s] and the driver's grade feed-forward per step [N] (None: flat)."""
+    params = load_rig_params(params)
+    if len(cycle) < 2:
+        raise CycleError(f"{cycle.name}: a rig run needs at least 2 samples, got {len(cycle)}", where=cycle.name)
+    params, road = resolve_road(cycle, params, cycle_grade)
+    step_hz = params.rig.step_hz
+    every = int(round(step_hz / params.rig.store_hz))
+    h = 1.0 / step_hz
+    n_steps = int(round((len(cycle) - 1) * cycle.dt_s * step_hz))
+    ref_a = reference_at(cycle, np.arange(n_steps + 2) * h)
+    # the grade force at the reference's position, for the driver's feed-forward (None: flat road)
+    fg = None if road.mode == "flat" else feed_forward_grade_n(params, vehicle.mass_kg, vehicle.g_mps2, ref_a, h)
+    return params, road, every, h, n_steps, ref_a, fg
+
+
 def drive(rig: Rig, cycle: Cycle, vehicle: Vehicle, params: RigParams | dict | str | None = None,
           on_progress: Any = None, cycle_grade: bool = True) -> RigRun:
     """Follow ``cycle`` on ``rig`` with the driver model; a :class:`RigRun` (complete or not).
@@ -203,19 +222,8 @@ def drive(rig: Rig, cycle: Cycle, vehicle: Vehicle, params: RigParams | dict | s
     a rig file with another road is an :class:`~equicycle.errors.InputError`
     (:func:`tasks.rig.road.resolve_road`).
     """
-    params = load_rig_params(params)
-    if len(cycle) < 2:
-        raise CycleError(f"{cycle.name}: a rig run needs at least 2 samples, got {len(cycle)}", where=cycle.name)
-    params, road = resolve_road(cycle, params, cycle_grade)
-    step_hz = params.rig.step_hz
-    every = int(round(step_hz / params.rig.store_hz))
-    h = 1.0 / step_hz
-    t_end = (len(cycle) - 1) * cycle.dt_s
-    n_steps = int(round(t_end * step_hz))
-    ref_a = reference_at(cycle, np.arange(n_steps + 2) * h)
+    params, road, every, h, n_steps, ref_a, fg = prepare_run(cycle, vehicle, params, cycle_grade)
     ref = ref_a.tolist()
-    # the grade force at the reference's position, for the driver's feed-forward (None: flat road)
-    fg = None if road.mode == "flat" else feed_forward_grade_n(params, vehicle.mass_kg, vehicle.g_mps2, ref_a, h)
     driver = make_driver(vehicle, params)
     imp = params.link.impairment
     link_shim = ImpairedLink(rig, imp, params.link.silent_s) if imp is not None else None
@@ -247,6 +255,21 @@ def drive(rig: Rig, cycle: Cycle, vehicle: Vehicle, params: RigParams | dict | s
             link = rig.close(status["completed"]) if link_shim is None else link_shim.close(status["completed"])
         except RigError as exc:  # closing a dead link must not hide the run
             link = {"close_error": str(exc)}
+    t_s, trace = _trace_arrays(rows)
+    packets = ((lambda: link_shim.packets) if link_shim is not None and getattr(link_shim, "k", None) is not None
+               else None)
+    dyno = None if guard is None else {"enabled": params.dyno.enabled, "driven_axles": params.dyno.driven_axles,
+                                       "observed": own_guard, **guard.summary()}
+    return finish_run(cycle, vehicle, params, road, rig.name, every * h, t_s, trace, status, link, dyno, packets,
+                      time.perf_counter() - t0)
+
+
+def finish_run(cycle: Cycle, vehicle: Vehicle, params: RigParams, road: Any, rig_name: str, dt_s: float,
+               t_s: np.ndarray, trace: dict[str, np.ndarray], status: dict[str, Any], link: dict | None,
+               dyno: dict | None, packets: Any, wall_s: float) -> RigRun:
+    """The :class:`RigRun` of a finished loop (:func:`drive`'s, or a lane of :func:`tasks.rig.batch.drive_many`):
+    ``status`` holds ``completed``, ``reason`` and ``envelope_reason``; a link fault or the envelope make the run
+    incomplete (the first thing that went wrong leads its reason)."""
     completed, reason = status["completed"], status["reason"]
     if link is not None and link.get("fault") and completed:
         completed, reason = False, link["fault"]
@@ -254,16 +277,19 @@ def drive(rig: Rig, cycle: Cycle, vehicle: Vehicle, params: RigParams | dict | s
     if envelope_reason is not None:  # the first thing that went wrong leads; a later stop follows
         reason = envelope_reason if completed else f"{envelope_reason}; then {reason}"
         completed = False
-    dyno = None if guard is None else {"enabled": params.dyno.enabled, "driven_axles": params.dyno.driven_axles,
-                                       "observed": own_guard, **guard.summary()}
-    t_s, trace = _trace_arrays(rows)
-    packets = ((lambda: link_shim.packets) if link_shim is not None and getattr(link_shim, "k", None) is not None
-               else None)
-    return RigRun(cycle_name=cycle.name, cycle_sha256=cycle_sha256(cycle), vehicle=vehicle.name, rig=rig.name,
-                  dt_s=every * h, t_s=t_s, trace=trace, completed=completed, reason=reason, link=link,
-                  params=params.model_dump(mode="json"), vehicle_params=vehicle.to_dict(),
-                  wall_time_s=time.perf_counter() - t0, cycle_duration_s=t_end, road=road.to_dict(), dyno=dyno,
-                  packets=packets, phases=cycle.meta.get("phases") or None)
+    return RigRun(cycle_name=cycle.name, cycle_sha256=cycle_sha256(cycle), vehicle=vehicle.name, rig=rig_name,
+                  dt_s=dt_s, t_s=t_s, trace=trace, completed=completed, reason=reason, link=link,
+                  params=params.model_dump(mode="json"), vehicle_params=vehicle.to_dict(), wall_time_s=wall_s,
+                  cycle_duration_s=(len(cycle) - 1) * cycle.dt_s, road=road.to_dict(), dyno=dyno, packets=packets,
+                  phases=cycle.meta.get("phases") or None)
+
+
+def cannot_follow_reason(err_mps: float, t_s: float, x_m: float, grade: float, params: RigParams, road: Any) -> str:
+    """The reason of a run the driver abandoned: the speed error stayed beyond ``driver.abort_error_kmh`` for
+    ``driver.abort_after_s``."""
+    where = f" at x={x_m:.0f} m on a grade of {grade * 100:+.1f} %" if road.mode != "flat" else ""
+    return (f"the vehicle cannot follow the reference: speed error {err_mps * KMH_PER_MPS:+.1f} km/h for "
+            f"{params.driver.abort_after_s:g} s at t={t_s:.1f} s{where} (engine or brake limit)")
 
 
 def _follow(rig: Rig, link_shim: Any, driver: Any, vehicle: Vehicle, params: RigParams, road: Any, ref: list[float],
@@ -313,11 +339,8 @@ def _follow(rig: Rig, link_shim: Any, driver: Any, vehicle: Vehicle, params: Rig
             bad += 1
             if bad >= abort_steps:
                 status["completed"] = False
-                where = (f" at x={state[7]:.0f} m on a grade of {getattr(src, 'last_grade', 0.0) * 100:+.1f} %"
-                         if road.mode != "flat" else "")
-                status["reason"] = (f"the vehicle cannot follow the reference: speed error {err * KMH_PER_MPS:+.1f} "
-                                    f"km/h for {params.driver.abort_after_s:g} s at t={state[0]:.1f} s{where} "
-                                    "(engine or brake limit)")
+                status["reason"] = cannot_follow_reason(err, state[0], state[7], getattr(src, "last_grade", 0.0),
+                                                        params, road)
                 return
         else:
             bad = 0
@@ -329,16 +352,20 @@ def _follow(rig: Rig, link_shim: Any, driver: Any, vehicle: Vehicle, params: Rig
             on_progress((k + 1) / n_steps)
 
 
+#: the stored row of a run, in order (the loop's tuples): reference, pedals, rig state, grade, dyno
+ROW_FIELDS = ("ref_speed_mps", "accel_pedal", "brake_pedal") + STATE_FIELDS + ("grade_frac",) + DYNO_COLUMNS
+
+
 def _trace_arrays(rows: list[tuple]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """The stored samples as the trace's columns (typed as :data:`TRACE_COLUMNS`), with the elevation."""
-    n = len(rows)
-    names = ("ref_speed_mps", "accel_pedal", "brake_pedal") + STATE_FIELDS + ("grade_frac",) + DYNO_COLUMNS
-    arr = list(zip(*rows)) if rows else [[] for _ in names]
-    t_s = np.asarray(arr[3], dtype=float) if n else np.zeros(0)
-    trace = {}
-    for i, name in enumerate(names):
-        if name == "t_s":
-            continue
-        trace[name] = np.asarray(arr[i], dtype=TRACE_COLUMNS[name]) if n else np.zeros(0, TRACE_COLUMNS[name])
+    arr = list(zip(*rows)) if rows else [[] for _ in ROW_FIELDS]
+    return trace_from_columns(dict(zip(ROW_FIELDS, arr)))
+
+
+def trace_from_columns(cols: dict[str, Any]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """``t_s`` and the trace (typed as :data:`TRACE_COLUMNS`, with the elevation) from the :data:`ROW_FIELDS`
+    columns of the stored samples."""
+    t_s = np.asarray(cols["t_s"], dtype=float)
+    trace = {name: np.asarray(cols[name], dtype=TRACE_COLUMNS[name]) for name in ROW_FIELDS if name != "t_s"}
     trace["elevation_m"] = elevation_from_trace(trace["distance_m"], trace["grade_frac"])
     return t_s, trace

@@ -371,13 +371,10 @@ class ImpairedLink:
 
     def open(self, vehicle: Any, params: Any, n_steps: int) -> tuple:
         state = self.inner.open(vehicle, params)
-        h = int(round(NS / params.rig.step_hz))
-        #: the rig runs this many steps ahead of the driver's tick: a state sent up to D_down before the
-        #: tick can be there (jitter), and every command that can arrive before those steps end is known
-        self.lead = int(int(round(self.imp.down.delay_s * NS)) // h)
-        self._plan(h, n_steps)
-        self.k = 0
-        self.rig_k = 0  # the next rig step
+        self.schedule(params, n_steps)
+        # the loop's lookups as Python lists (a list index is cheaper than a numpy scalar in the scalar loop)
+        self.seg_ptr, self.seg_seq, self.seg_w = self.seg_ptr.tolist(), self.seg_seq.tolist(), self.seg_w.tolist()
+        self.seen_seq, self.age, self.lds = self.seen_seq.tolist(), self.age.tolist(), self.lds.tolist()
         self.cmd_a, self.cmd_b = [0.0], [0.0]  # index 0: no command yet (pedals released); command k at k + 1
         self.states = [state]  # state j (after step j − 1) at index j; 0: READY's
         self.pedals: list[tuple[float, float]] = []  # applied over step j
@@ -389,10 +386,23 @@ class ImpairedLink:
         self._dyno = hasattr(self.inner, "last_dyno")
         self.last_grade = getattr(self.inner, "last_grade", 0.0)
         self.last_dyno = getattr(self.inner, "last_dyno", (0.0, 0.0, 0))
+        return state
+
+    def schedule(self, params: Any, n_steps: int) -> None:
+        """The whole run's link from the seeded draws, as numpy arrays (:meth:`open` without the inner rig; the
+        batched loop, :mod:`tasks.rig.batch`, reads the arrays): ``lead``, the pedal segments of every rig step
+        (``seg_ptr``, ``seg_seq``, ``seg_w``), the state the driver holds at every tick (``seen_seq``, ``age``),
+        the loop delay it reads (``lds``), ``rig_abort_step`` and ``client_abort_tick`` (−1: none)."""
+        h = int(round(NS / params.rig.step_hz))
+        #: the rig runs this many steps ahead of the driver's tick: a state sent up to D_down before the
+        #: tick can be there (jitter), and every command that can arrive before those steps end is known
+        self.lead = int(int(round(self.imp.down.delay_s * NS)) // h)
+        self._plan(h, n_steps)
+        self.k = 0
+        self.rig_k = 0  # the next rig step
         self.state_age = 0
         self.loop_delay_steps = 0
         self.stopped_by: str | None = None
-        return state
 
     def __getattr__(self, name: str) -> Any:
         if name == "dyno_guard":
@@ -447,11 +457,11 @@ class ImpairedLink:
         starts, seqs, dur = starts[keep], seqs[keep], dur[keep]
         steps = starts // h
         counts = np.bincount(steps, minlength=n)[:n]
-        self.seg_ptr = np.concatenate([[0], np.cumsum(counts)]).tolist()
-        self.seg_seq = seqs.tolist()
-        self.seg_w = (dur / h).tolist()
+        self.seg_ptr = np.concatenate([[0], np.cumsum(counts)])
+        self.seg_seq = seqs
+        self.seg_w = dur / h
         # the echo: state j carries the command in force at the end of step j − 1
-        last_seg = np.asarray(self.seg_ptr[1:]) - 1
+        last_seg = self.seg_ptr[1:] - 1
         ack_of_state = np.concatenate([[-1], seqs[last_seg] - 1])  # state j → command seq (−1: none)
         # the rig's silence: no packet at all for silent_s before a step's end
         arr_all = up.arrival
@@ -480,8 +490,8 @@ class ImpairedLink:
         seen = np.where(ti >= 0, inc[np.maximum(ti, 0)], 0)
         seen[0] = 0
         seen = np.minimum(seen, ticks + self.lead)  # (the rig's lead: a state arrives after it is sent)
-        self.seen_seq = seen.tolist()
-        self.age = (ticks - seen).tolist()
+        self.seen_seq = seen
+        self.age = ticks - seen
         lastd = np.where(ti >= 0, np.maximum(dn.arrival[np.maximum(ti, 0)], dd), dd)  # (from its first tick)
         badc = np.flatnonzero((c - lastd >= self.silent_ns) & (ticks > 0))
         self.client_abort_tick = int(badc[0]) if badc.size else -1
@@ -507,7 +517,7 @@ class ImpairedLink:
         steps_of = np.maximum(0, np.round(meds / h).astype(np.int64) - 1)
         which = np.searchsorted(new[at], ticks, side="right") - 1 if at.size else np.full(n + 1, -1)
         lds = np.where(which >= 0, steps_of[np.maximum(which, 0)] if at.size else 0, 0)
-        self.lds = lds.tolist()
+        self.lds = lds
         self.rtt_ticks, self.rtt_ns = new, rtt
 
     # -- the loop --------------------------------------------------------------------------
@@ -523,9 +533,7 @@ class ImpairedLink:
             lead = self.lead
             while r <= stop:
                 if r == self.rig_abort_step:
-                    self._abort(f"rig link silent: the rig received no command for {self.silent_ns / NS:g} s "
-                                f"(simulated time, link.silent_s) at t={(r + 1) * self.h_ns / NS:.2f} s: safe stop, "
-                                f"run aborted")
+                    self._abort(self.rig_silent_reason(r))
                 s0 = ptr[r]
                 s1 = ptr[r + 1]
                 if s1 == s0 + 1:  # one command over the whole step (unimpaired: the command itself, bit for bit)
@@ -566,11 +574,20 @@ class ImpairedLink:
             if self._dyno:
                 self.last_dyno = self.dynos[k]
         if j == self.client_abort_tick:
-            self._abort(f"rig link silent: the client received no state for {self.silent_ns / NS:g} s (simulated "
-                        f"time, link.silent_s) at t={j * self.h_ns / NS:.2f} s: run aborted")
+            self._abort(self.client_silent_reason(j))
         self.state_age = self.age[j]
         self.loop_delay_steps = self.lds[j]
         return self.states[self.seen_seq[j]]
+
+    def rig_silent_reason(self, r: int) -> str:
+        """Why the run stops before rig step ``r`` (:attr:`rig_abort_step`)."""
+        return (f"rig link silent: the rig received no command for {self.silent_ns / NS:g} s (simulated time, "
+                f"link.silent_s) at t={(r + 1) * self.h_ns / NS:.2f} s: safe stop, run aborted")
+
+    def client_silent_reason(self, j: int) -> str:
+        """Why the run stops at tick ``j`` (:attr:`client_abort_tick`)."""
+        return (f"rig link silent: the client received no state for {self.silent_ns / NS:g} s (simulated time, "
+                f"link.silent_s) at t={j * self.h_ns / NS:.2f} s: run aborted")
 
     def _abort(self, reason: str) -> None:
         self.stopped_by = reason
