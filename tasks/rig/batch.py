@@ -22,7 +22,8 @@ silence before its step; the client's after it; the driver's abort when the spee
 limit; the end of the cycle). A lane that stops leaves the batch; its run is built by
 :func:`tasks.rig.base.finish_run`, as the scalar loop's.
 
-What stays scalar: a run on a road profile (its cursor over the profile's points) goes through
+What stays scalar: a batch of fewer than :data:`BATCH_MIN` runs (the numpy calls of a step cost as much as
+that many scalar steps), a run on a road profile (its cursor over the profile's points) goes through
 :func:`tasks.rig.base.drive`, and so does everything that is not a batch of studies' runs: ``equicycle rig
 run``, orders, the UDP rig and ``rig serve`` step one run in Python, at about 0.6 s for NEDC-1220.
 """
@@ -49,6 +50,9 @@ from tasks.vehicle import IDLE_SPEED_MPS, Vehicle
 #: the driver model's speed history (:attr:`tasks.rig.driver.SmithDriver.HISTORY`) and its look-ahead cap
 HIST = SmithDriver.HISTORY
 HALF = HIST // 2
+#: below this many runs a batch costs more than the runs one by one: a step of the batch costs about 0.4 ms of
+#: numpy calls whatever the lanes (+ ~1 µs per lane), a step of the scalar loop about 12 µs (bench/rig.py --batched)
+BATCH_MIN = 32
 #: the stored trace's fields, in :data:`tasks.rig.base.ROW_FIELDS` order
 ROW = ("ref_speed_mps", "accel_pedal", "brake_pedal", "t_s", "speed_mps", "wheel_torque_nm", "engine_speed_rpm",
        "engine_torque_nm", "fuel_rate_gps", "fuel_g", "distance_m", "gear", "grade_frac", "axle_torque_nm",
@@ -108,13 +112,15 @@ class VecPlant:
     def min_torque(self, n: np.ndarray) -> np.ndarray:
         return np.where(n > self.cutoff, -(self.friction(n) + self.pump), 0.0)
 
-    def fuel(self, n: np.ndarray, t: np.ndarray, pedal: np.ndarray) -> np.ndarray:
-        """The Willans-type map [g/s] (:meth:`Engine.fuel_gps`)."""
+    def fuel(self, n: np.ndarray, t: np.ndarray, pedal: np.ndarray, tfull: np.ndarray | None = None,
+             fric: np.ndarray | None = None) -> np.ndarray:
+        """The Willans-type map [g/s] (:meth:`Engine.fuel_gps`); ``tfull``, ``fric``: T_full(n) and the friction
+        torque at n, when the caller has them."""
         f = self.f
-        tfull = self.full_load(n)
+        tfull = self.full_load(n) if tfull is None else tfull
         load = t / np.where(tfull > 0.0, tfull, 1.0)
         load = np.where(load < 0.0, 0.0, np.where(load > 1.0, 1.0, load))
-        t_ind = t + self.friction(n) + self.pump * (1.0 - load)
+        t_ind = t + (self.friction(n) if fric is None else fric) + self.pump * (1.0 - load)
         t_ind = np.where(t_ind < 0.0, 0.0, t_ind)
         dn = (n - f.eta_opt_rpm) * 1e-3
         eta = f.eta_max * (1.0 - f.eta_speed_drop * dn * dn)
@@ -130,9 +136,15 @@ class VecPlant:
         """The speed schedule with hysteresis (:meth:`Gearbox.select`)."""
         g = np.where(gear < 1, 1, gear)
         for _ in range(self.ng - 1):
-            g = g + ((g < self.ng) & (v > self.up[g - 1]))
+            up = (g < self.ng) & (v > self.up[g - 1])
+            if not up.any():
+                break
+            g = g + up
         for _ in range(self.ng - 1):
-            g = g - ((g > 1) & (v < self.down[g - 1]))
+            down = (g > 1) & (v < self.down[g - 1])
+            if not down.any():
+                break
+            g = g - down
         return g
 
     def limits(self, rpm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -262,6 +274,7 @@ class _Batch(_Lanes):
         self.abort_steps = int(round(d.abort_after_s * params.rig.step_hz))
         self.h_ns = int(round(NS / params.rig.step_hz))
         self.on_run = on_run
+        self.next_stop = 0  # (the tick from which the stop rules are checked: _lanes_changed)
         self.t0 = time.perf_counter()
 
     # -- the driver ----------------------------------------------------------------------
@@ -361,20 +374,23 @@ class _Batch(_Lanes):
         zone = np.where(beyond, ZONE_BEYOND, np.where(a <= cont, 0, ZONE_MOMENTARY))
         out = np.where(beyond, np.where(torque > 0, lim, -lim), torque) if P.clip else torque
         kk = r + 1
-        self._event("fb", np.flatnonzero(beyond & (S["fb_k"] < 0)), kk, rpm, torque, lim, np.where(derated, 1, 0))
+        self._event("fb", beyond & (S["fb_k"] < 0), kk, rpm, torque, lim, derated.astype(np.int64))
         fast = np.abs(rpm) > e.max_rpm
-        zone = np.where(fast, ZONE_BEYOND, zone)
-        self._event("fb", np.flatnonzero(fast & (S["fb_k"] < 0)), kk, rpm, torque, np.full(rpm.size, e.max_rpm),
-                    np.full(rpm.size, 2))
-        self._event("foc", np.flatnonzero((zone >= ZONE_MOMENTARY) & (S["foc_k"] < 0)), kk, rpm, torque, cont, None)
+        if fast.any():
+            zone = np.where(fast, ZONE_BEYOND, zone)
+            self._event("fb", fast & (S["fb_k"] < 0), kk, rpm, torque, np.full(rpm.size, e.max_rpm),
+                        np.full(rpm.size, 2))
+        self._event("foc", (zone >= ZONE_MOMENTARY) & (S["foc_k"] < 0), kk, rpm, torque, cont, None)
         band = zone == ZONE_MOMENTARY
         S["band"] = np.where(band, S["band"] + h, 0.0)
         S["longest"] = np.where(band & (S["band"] > S["longest"]), S["band"], S["longest"])
         return out, zone
 
-    def _event(self, key: str, idx: np.ndarray, kk: np.ndarray, rpm: np.ndarray, tq: np.ndarray, lim: np.ndarray,
+    def _event(self, key: str, new: np.ndarray, kk: np.ndarray, rpm: np.ndarray, tq: np.ndarray, lim: np.ndarray,
                why: np.ndarray | None) -> None:
-        if idx.size:
+        """The first event of its kind of the lanes in ``new``."""
+        if new.any():
+            idx = np.flatnonzero(new)
             S = self.S
             S[f"{key}_k"][idx], S[f"{key}_rpm"][idx], S[f"{key}_tq"][idx] = kk[idx], rpm[idx], tq[idx]
             S[f"{key}_lim"][idx] = lim[idx]
@@ -394,7 +410,7 @@ class _Batch(_Lanes):
                 "first_outside_continuous": ev("foc", "continuous")}
 
     # -- the rig step ------------------------------------------------------------------
-    def rig_step(self, pa: np.ndarray, pb: np.ndarray, r: np.ndarray) -> None:
+    def rig_step(self, pa: np.ndarray, pb: np.ndarray, r: np.ndarray, k: int | None = None) -> None:
         """:meth:`tasks.rig.simulated.SimulatedRig.step` on the lanes (rig step r of each), then its state into the
         state ring, the driver's abort rule on it, and the stored sample when one is due."""
         S, P = self.S, self.P
@@ -405,10 +421,11 @@ class _Batch(_Lanes):
         n = v / rw * ratio * RPM_PER_RADPS
         slipping = n < P.idle
         n = np.where(slipping | ~geared, P.idle, n)
-        tmin = P.min_torque(n)
-        t_e = tmin + pa * (P.full_load(n) - tmin)
+        fric, tfull = P.friction(n), P.full_load(n)
+        tmin = np.where(n > P.cutoff, -(fric + P.pump), 0.0)
+        t_e = tmin + pa * (tfull - tmin)
         t_e = np.where(~geared | (slipping & (t_e < 0.0)), 0.0, t_e)
-        fuel = np.where(geared, P.fuel(n, t_e, pa), P.idle_fuel)
+        fuel = np.where(geared, P.fuel(n, t_e, pa, tfull, fric), P.idle_fuel)
         f_drive = np.where(geared, t_e * ratio * P.eff / rw, 0.0)
         f_brake = pb * P.fbm
         f_res = P.res(v) if P.grade == 0.0 else P.res(v) + P.mg * P.sin_grade
@@ -438,7 +455,7 @@ class _Batch(_Lanes):
                  "fuel_g": S["fuel_g"], "distance_m": S["x"], "gear": gear, "axle_torque_nm": t_axle,
                  "axle_speed_rpm": v_new / rw * RPM_PER_RADPS}
         self._follow_rule(r, state)
-        self._store(r, state)
+        self._store(r, state, k)
 
     def _clipped(self, i: np.ndarray, t_axle: np.ndarray, f_drive: np.ndarray, f_brake: np.ndarray,
                  t_e: np.ndarray, fuel: np.ndarray, n: np.ndarray, pa: np.ndarray, gear: np.ndarray,
@@ -459,16 +476,25 @@ class _Batch(_Lanes):
         S = self.S
         err = self.REF[S["ref_off"] + r + 1] - st["speed_mps"]
         S["bad"] = bad = np.where((err > self.abort_err) | (err < -self.abort_err), S["bad"] + 1, 0)
-        new = np.flatnonzero((bad >= self.abort_steps) & (S["fa_tick"] < 0) & (r < S["n_ticks"]))
+        hit = bad >= self.abort_steps
+        new = np.flatnonzero(hit & (S["fa_tick"] < 0) & (r < S["n_ticks"])) if hit.any() else hit[:0]
         if new.size:
+            self.next_stop = min(self.next_stop, int(r[new].min()))
             S["fa_tick"][new], S["fa_err"][new] = r[new], err[new]
             S["fa_t"][new], S["fa_x"][new] = st["t_s"][new], st["distance_m"][new]
             S["fa_grade"][new] = self.P.grade
 
-    def _store(self, r: np.ndarray, st: dict[str, np.ndarray]) -> None:
-        """The stored sample of the lanes whose step r ends a storage interval."""
+    def _store(self, r: np.ndarray, st: dict[str, np.ndarray], k: int | None = None) -> None:
+        """The stored sample of the lanes whose step r ends a storage interval (in the loop at tick k: the lanes
+        of the lead that brings them there)."""
         S = self.S
-        due = np.flatnonzero(((r + 1) % self.every == 0) & (r < S["n_ticks"]))
+        if k is None:
+            due = np.flatnonzero(((r + 1) % self.every == 0) & (r < S["n_ticks"]))
+        else:
+            due = self.by_phase.get((-k) % self.every)
+            if due is None:
+                return
+            due = due[r[due] < S["n_ticks"][due]]
         if not due.size:
             return
         row, col = (r[due] + 1) // self.every, S["col"][due]
@@ -495,19 +521,33 @@ class _Batch(_Lanes):
             self.rig_step(*self.pedals(r), r)
             for key in self._RIG:  # the lanes whose lead is shorter take this step in the loop
                 S[key] = np.where(frozen, saved[key], S[key])
+        self._lanes_changed()
         for k in range(int(S["n_ticks"].max())):
             self.tick_command(k)
             r = k + self.S["lead"]
-            self._stop(np.flatnonzero(self.S["rig_abort"] == r), k, "rig")
-            if not self.S["col"].size:
-                break
-            r = k + self.S["lead"]
-            self.rig_step(*self.pedals(r), r)
-            self._stop(np.flatnonzero(self.S["client_abort"] == k + 1), k, "client")
-            self._stop(np.flatnonzero(self.S["fa_tick"] == k), k, "follow")
-            self._stop(np.flatnonzero(self.S["n_ticks"] == k + 1), k, "done")
-            if not self.S["col"].size:
-                break
+            if k >= self.next_stop:
+                self._stop(np.flatnonzero(self.S["rig_abort"] == r), k, "rig")
+                if not self.S["col"].size:
+                    break
+                r = k + self.S["lead"]
+            self.rig_step(*self.pedals(r), r, k)
+            if k >= self.next_stop:
+                self._stop(np.flatnonzero(self.S["client_abort"] == k + 1), k, "client")
+                self._stop(np.flatnonzero(self.S["fa_tick"] == k), k, "follow")
+                self._stop(np.flatnonzero(self.S["n_ticks"] == k + 1), k, "done")
+                if not self.S["col"].size:
+                    break
+                self._lanes_changed()
+
+    def _lanes_changed(self) -> None:
+        """After lanes left: the tick of the next stop to check for, the lanes by their storage phase."""
+        S = self.S
+        fa = S["fa_tick"][S["fa_tick"] >= 0]
+        stops = [S["n_ticks"] - 1, np.where(S["rig_abort"] >= 0, S["rig_abort"] - S["lead"], S["n_ticks"]),
+                 np.where(S["client_abort"] > 0, S["client_abort"] - 1, S["n_ticks"]), fa]
+        self.next_stop = int(min(int(x.min()) for x in stops if x.size)) if S["col"].size else 0
+        phase = (S["lead"] + 1) % self.every  # a lane stores at tick k when (k + phase) % every == 0
+        self.by_phase = {int(p): np.flatnonzero(phase == p) for p in np.unique(phase)}
 
     def _stop(self, idx: np.ndarray, k: int, why: str) -> None:
         """The lanes ``idx`` stop at tick k (``why``: the rig's link silence before its step, the client's after
@@ -598,11 +638,12 @@ def _shim(job: dict[str, Any], k: int, rig_k: int, ld: int) -> ImpairedLink:
 
 def drive_many(cycles: Sequence[Cycle], vehicle: Vehicle, params: Sequence[RigParams | dict | str | None],
                on_run: Callable[[int, RigRun], None] | None = None, cycle_grade: bool = True,
-               lanes: int = 64) -> list[RigRun]:
+               lanes: int = 320, batch_min: int = BATCH_MIN) -> list[RigRun]:
     """Drive ``cycles[i]`` with ``params[i]`` on the simulated rig, all at once (module docstring): the runs
     :func:`tasks.rig.base.drive` gives one by one. With ``on_run`` each run is handed to it as ``on_run(i, run)``
     when it ends (and not kept: a study keeps its row, not the trace); else the runs come back in order.
-    ``lanes``: the most runs stepped together (memory: a few MB per lane for a 1220-s cycle)."""
+    ``lanes``: the most runs stepped together (memory: about 6 MB per lane of a 1220-s cycle behind an impaired
+    link); a batch of fewer than ``batch_min`` runs is driven run by run (:data:`BATCH_MIN`)."""
     if len(cycles) != len(params):
         raise ValueError("drive_many: one rig parameter set per cycle")
     out: list[RigRun | None] = [None] * len(cycles)
@@ -617,7 +658,7 @@ def drive_many(cycles: Sequence[Cycle], vehicle: Vehicle, params: Sequence[RigPa
             chunk = members[c0:c0 + lanes]
             jobs, index = [], []
             for i in chunk:
-                job = _job(cycles[i], vehicle, loaded[i], cycle_grade, refs)
+                job = _job(cycles[i], vehicle, loaded[i], cycle_grade, refs) if len(chunk) >= batch_min else None
                 if job is None:
                     give(i, drive(SimulatedRig(), cycles[i], vehicle, loaded[i], cycle_grade=cycle_grade))
                 else:

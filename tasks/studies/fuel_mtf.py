@@ -35,8 +35,9 @@ from equicycle.paths import ROOT, SAMPLE_DIR
 from equicycle.units import MPH
 from tasks.cycles import Cycle, cycle_from_arrays
 from tasks.measures import mtf
+from tasks.rig.batch import drive_many
 from tasks.rig.params import RigParams, load_rig_params
-from tasks.rig.runner import rig_metrics, run_on_rig
+from tasks.rig.runner import rig_metrics
 from tasks.vehicle import IDLE_SPEED_MPS, Vehicle, load_vehicle
 
 FloatArray = npt.NDArray[np.float64]
@@ -272,6 +273,20 @@ def _regressor_trace(cycle: Cycle, run: Any, regressors: str) -> tuple[FloatArra
     return np.asarray(run.speed_mps, dtype=float)[::k], run.dt_s * k
 
 
+def _study_row(c: Cycle, run: Any, veh: Vehicle, regressors: str) -> tuple[str, dict[str, Any]]:
+    """A run's row, or why it is dropped (incomplete, or outside the trace band): ``("row", …)`` / ``("dropped", …)``."""
+    met = rig_metrics(run, veh)
+    if not met["valid"] or met["tolerance_violations"]:
+        why = run.reason if not run.completed else f"{met['tolerance_violations']} tolerance-band violation(s)"
+        return "dropped", {"cycle": c.name, "reason": why}
+    fuel_moving, dist = fuel_per_distance_moving(run)
+    m = mtf(veh, *_regressor_trace(c, run, regressors))
+    return "row", {"cycle": c.name, "distance_m": dist, "fuel_g": met["fuel_g"], "fuel_moving_g": fuel_moving,
+                   "mtf_total_ref_n": float(mtf(veh, c.speed_mps, c.dt_s)["mtf_total_n"]),
+                   "fuel_g_per_km": fuel_moving / dist * 1e3, "fuel_l_per_100km": met["fuel_l_per_100km"],
+                   **{k: float(m[k]) for k in (*COMPONENTS, "mtf_total_n")}, "rmsse_kmh": met["j2951"]["rmsse_kmh"]}
+
+
 def fuel_study(cycles: Sequence[Cycle], vehicle: Vehicle | str | None = None,
                rig_params: RigParams | dict | str | None = None, seed: int = 0, out_dir: str | Path | None = None,
                on_progress: Callable[[int, int], None] | None = None, regressors: str = "reference") -> FuelStudyResult:
@@ -288,23 +303,16 @@ def fuel_study(cycles: Sequence[Cycle], vehicle: Vehicle | str | None = None,
         raise InputError(f"fuel study: regressors must be 'reference' or 'driven', not {regressors!r}")
     veh = load_vehicle(vehicle)
     params = load_rig_params(rig_params)
-    rows, dropped = [], []
-    for i, c in enumerate(cycles):
-        run = run_on_rig(c, veh, "simulated", params)
-        met = rig_metrics(run, veh)
-        if not met["valid"] or met["tolerance_violations"]:
-            why = run.reason if not run.completed else f"{met['tolerance_violations']} tolerance-band violation(s)"
-            dropped.append({"cycle": c.name, "reason": why})
-        else:
-            fuel_moving, dist = fuel_per_distance_moving(run)
-            m = mtf(veh, *_regressor_trace(c, run, regressors))
-            rows.append({"cycle": c.name, "distance_m": dist, "fuel_g": met["fuel_g"], "fuel_moving_g": fuel_moving,
-                         "mtf_total_ref_n": float(mtf(veh, c.speed_mps, c.dt_s)["mtf_total_n"]),
-                         "fuel_g_per_km": fuel_moving / dist * 1e3, "fuel_l_per_100km": met["fuel_l_per_100km"],
-                         **{k: float(m[k]) for k in (*COMPONENTS, "mtf_total_n")},
-                         "rmsse_kmh": met["j2951"]["rmsse_kmh"]})
+    made: list[tuple[str, dict[str, Any]] | None] = [None] * len(cycles)
+
+    def keep(i: int, run: Any) -> None:  # the runs, all at once on the simulated rig (tasks/rig/batch.py)
+        made[i] = _study_row(cycles[i], run, veh, regressors)
         if on_progress is not None:
-            on_progress(i + 1, len(cycles))
+            on_progress(sum(m is not None for m in made), len(cycles))
+
+    drive_many(list(cycles), veh, [params] * len(cycles), on_run=keep)
+    rows = [m[1] for m in made if m is not None and m[0] == "row"]
+    dropped = [m[1] for m in made if m is not None and m[0] == "dropped"]
     if len(rows) < 4:
         raise InputError(f"fuel study: only {len(rows)} of {len(cycles)} runs are usable "
                          f"(dropped: {dropped[:3]}...); at least 4 are needed")

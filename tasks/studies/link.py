@@ -181,43 +181,70 @@ def probe_plan(points: list[dict[str, Any]], delays_ms: Sequence[float], losses_
 
 
 def _run_all(specs: list[dict[str, Any]], vehicle: str, rig_file: str | None, workers: int,
-             tick: Callable[[], None]) -> list[dict[str, Any]]:
-    """Every run of ``specs`` (in that order), on ``workers`` processes."""
+             tick: Callable[[int], None]) -> list[dict[str, Any]]:
+    """Every run of ``specs`` (rows in that order): the runs as lanes of one batch of the simulated rig
+    (:func:`tasks.rig.batch.drive_many`), in ``workers`` processes each with its contiguous share of the plan (a
+    cycle's runs together; a run's row does not depend on which runs share its batch)."""
     n = len(specs)
+    order = sorted(range(n), key=lambda i: specs[i]["cycle"])
+    parts = [order[len(order) * w // workers:len(order) * (w + 1) // workers] for w in range(workers)]
+    parts = [p for p in parts if p]
     rows: list[dict[str, Any] | None] = [None] * n
-    if workers == 1 or n == 1:
-        for i, s in enumerate(specs):
-            rows[i] = run_point(s, vehicle, rig_file)
-            tick()
+    if len(parts) == 1:
+        for i, row in zip(parts[0], run_points([specs[i] for i in parts[0]], vehicle, rig_file)):
+            rows[i] = row
+        tick(n)
     else:
-        # the longest runs first keeps both workers busy to the end; the table keeps the plan's order
-        order = sorted(range(n), key=lambda i: (specs[i]["driver"] != "smith", -specs[i]["delay_ms"]))
         from concurrent.futures import as_completed
 
-        with ProcessPoolExecutor(max_workers=min(workers, n)) as ex:
-            futs = {ex.submit(run_point, specs[i], vehicle, rig_file): i for i in order}
+        with ProcessPoolExecutor(max_workers=len(parts)) as ex:
+            futs = {ex.submit(run_points, [specs[i] for i in p], vehicle, rig_file): p for p in parts}
             for f in as_completed(futs):
-                rows[futs[f]] = f.result()
-                tick()
+                for i, row in zip(futs[f], f.result()):
+                    rows[i] = row
+                tick(len(futs[f]))
     return [r for r in rows if r is not None]
 
 
-def run_point(spec: dict[str, Any], vehicle: str = "paper-d", rig_file: str | None = None) -> dict[str, Any]:
-    """One run of the study (a worker process calls it): the row."""
+def run_points(specs: list[dict[str, Any]], vehicle: str = "paper-d", rig_file: str | None = None
+               ) -> list[dict[str, Any]]:
+    """The study's runs (a worker process calls it): their rows, in order. Each row's ``wall_s`` and ``cpu_s``
+    are its share of the batch's."""
     from tasks.cycles import resolve_cycle
+    from tasks.rig.batch import drive_many
     from tasks.rig.impair import symmetric
     from tasks.rig.params import load_rig_params
-    from tasks.rig.runner import rig_metrics, run_on_rig
     from tasks.vehicle import load_vehicle
 
     t0, c0 = time.perf_counter(), time.process_time()
-    cyc = resolve_cycle(spec["cycle"])
     veh = load_vehicle(vehicle)
-    imp = symmetric(spec["delay_ms"] / 1e3, spec["loss_pct"] / 100.0, spec["jitter_ms"] / 1e3,
-                    seed=spec["seed"] if spec["seed"] is not None else 0)
-    params = load_rig_params(rig_file).with_(link={"impairment": imp.model_dump(mode="json")},
-                                             driver={"delay_compensation": spec["driver"]})
-    run = run_on_rig(cyc, veh, rig_params=params)
+    cycles = {name: resolve_cycle(name) for name in dict.fromkeys(s["cycle"] for s in specs)}
+    base = load_rig_params(rig_file)
+    params = []
+    for spec in specs:
+        imp = symmetric(spec["delay_ms"] / 1e3, spec["loss_pct"] / 100.0, spec["jitter_ms"] / 1e3,
+                        seed=spec["seed"] if spec["seed"] is not None else 0)
+        params.append(base.with_(link={"impairment": imp.model_dump(mode="json")},
+                                 driver={"delay_compensation": spec["driver"]}))
+    rows: list[dict[str, Any] | None] = [None] * len(specs)
+
+    def keep(i: int, run: Any) -> None:
+        rows[i] = _row(specs[i], run, veh)
+
+    drive_many([cycles[s["cycle"]] for s in specs], veh, params, on_run=keep)
+    wall, cpu = (time.perf_counter() - t0) / len(specs), (time.process_time() - c0) / len(specs)
+    return [{**r, "wall_s": wall, "cpu_s": cpu} for r in rows if r is not None]
+
+
+def run_point(spec: dict[str, Any], vehicle: str = "paper-d", rig_file: str | None = None) -> dict[str, Any]:
+    """One run of the study: its row."""
+    return run_points([spec], vehicle, rig_file)[0]
+
+
+def _row(spec: dict[str, Any], run: Any, veh: Any) -> dict[str, Any]:
+    """A run's row: the spec, completion, the metrics and what the link measured."""
+    from tasks.rig.runner import rig_metrics
+
     m = rig_metrics(run, veh)
     li = (run.link or {}).get("impairment") or {}
     row: dict[str, Any] = {**spec, "completed": bool(run.completed), "reason": run.reason, "valid": m["valid"],
@@ -237,7 +264,6 @@ def run_point(spec: dict[str, Any], vehicle: str = "paper-d", rig_file: str | No
     row["loop_delay_steps"] = li.get("loop_delay_steps")
     row["rtt_echo_median_ms"] = li.get("rtt_echo_median_ms")
     row["acceptable"] = acceptable(row)
-    row["wall_s"], row["cpu_s"] = time.perf_counter() - t0, time.process_time() - c0
     return row
 
 
@@ -346,15 +372,15 @@ def link_study(cycles: Sequence[str] = CYCLES, delays_ms: Sequence[float] = DELA
     workers = max(1, min(workers or (os.cpu_count() or 1), n_total))
     progress = {"done": 0, "total": n_total}
 
-    def tick() -> None:
-        progress["done"] += 1
+    def tick(runs: int = 1) -> None:
+        progress["done"] += runs
         if on_progress is not None:
             on_progress(progress["done"], progress["total"])
 
-    table = _run_all(specs, vehicle, rig_file, workers, tick)
-    points = _aggregate(table, seeds)
     # beyond the sweep: where a driver passes every swept delay, the delay is doubled (PROBE_FACTORS) at no
     # loss and at the largest loss rate (quick: at no loss only), to find where it fails
+    table = _run_all(specs, vehicle, rig_file, workers, tick)
+    points = _aggregate(table, seeds)
     probes = probe_plan(points, delays_ms, (min(losses_pct),) if quick else losses_pct, seeds, jitter_frac)
     if probes:
         progress["total"] += len(probes)
