@@ -18,8 +18,13 @@ In one process:
    vehicles) against its 60-s budget.
 4. **fuel study** (paper C §4) — N Markov-generated cycles (TPM of the CMAP fleet in
    ``../shared``): r² and MAPE on the validation half for the MTF components and the total MTF.
+5. **the studies' compiled loop** (``--batched N``) — N generated cycles (as the fuel study's) driven one by
+   one on the scalar loop (:func:`tasks.rig.base.drive`, still the path of single runs) and then by
+   :func:`tasks.rig.batch.drive_many` (the studies' path: the loop compiled, ``tasks/rig/kernel.py``), in the
+   same process: wall and CPU time of each, the ratio, and whether every trace is equal bit for bit.
 
-Usage: ``python bench/rig.py [--quick] [--study N] [--duration S] [--seed K] [--no-udp] [--no-fastsim]``
+Usage: ``python bench/rig.py [--quick] [--study N] [--duration S] [--seed K] [--no-udp] [--no-fastsim]
+[--batched N]`` (``--batched 100 --study 0 --no-udp --no-fastsim``: only the comparison)
 """
 
 from __future__ import annotations
@@ -139,6 +144,27 @@ def bench_study(n: int, duration_s: float, seed: int) -> None:
           f"{s['r2_components'] > s['r2_total']}; plot {s['plot']}")
 
 
+def bench_batched(n: int, duration_s: float, seed: int) -> None:
+    from tasks.rig.batch import drive_many
+    from tasks.studies.fuel_mtf import generate_study_cycles
+
+    veh = load_vehicle("paper-d")
+    cycles, src = generate_study_cycles(n, seed=seed, duration_s=duration_s)
+    drive_many(cycles[:1], veh, [None])  # the kernel compiled or loaded from numba's cache: not timed
+    t0, c0 = time.perf_counter(), time.process_time()
+    scalar = [drive(SimulatedRig(), c, veh) for c in cycles]
+    w_s, c_s = time.perf_counter() - t0, time.process_time() - c0
+    t0, c0 = time.perf_counter(), time.process_time()
+    fast = drive_many(cycles, veh, [None] * n)
+    w_f, c_f = time.perf_counter() - t0, time.process_time() - c0
+    same = all(np.array_equal(a.trace[k], b.trace[k]) for a, b in zip(scalar, fast) for k in a.trace)
+    steps = sum(len(c) - 1 for c in cycles) * 100
+    print(f"[batched] {n} cycles ({src['source']}, {steps:,} steps at 100 Hz): scalar loop {w_s:.2f} s wall / "
+          f"{c_s:.2f} s CPU ({w_s / steps * 1e6:.2f} us/step), compiled loop {w_f:.2f} s wall / {c_f:.2f} s CPU "
+          f"({w_f / steps * 1e6:.2f} us/step, whole runs) -> ratio {w_s / w_f:.1f}x wall, {c_s / c_f:.1f}x CPU; "
+          f"traces identical bit for bit: {same}")
+
+
 def bench_fastsim(study_points: int = 7) -> None:
     """FASTSim's validated 2012 Ford Fusion beside the simulated rig's car (paper-d, our hand-written
     engine map) on NEDC, FTP-75 and WLTC, in l/100 km; then the recuperation study's wall time."""
@@ -175,7 +201,10 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-udp", action="store_true")
     ap.add_argument("--no-fastsim", action="store_true", help="skip the FASTSim comparison and study")
+    ap.add_argument("--batched", type=int, default=0, help="N cycles on the scalar and the compiled loop (0: skip)")
     a = ap.parse_args()
+    if a.batched:
+        bench_batched(a.batched, a.duration, a.seed)
     m = bench_sim()
     if not a.no_fastsim:
         bench_fastsim()

@@ -182,12 +182,12 @@ def probe_plan(points: list[dict[str, Any]], delays_ms: Sequence[float], losses_
 
 def _run_all(specs: list[dict[str, Any]], vehicle: str, rig_file: str | None, workers: int,
              tick: Callable[[int], None]) -> list[dict[str, Any]]:
-    """Every run of ``specs`` (rows in that order): the runs as lanes of one batch of the simulated rig
-    (:func:`tasks.rig.batch.drive_many`), in ``workers`` processes each with its contiguous share of the plan (a
-    cycle's runs together; a run's row does not depend on which runs share its batch)."""
+    """Every run of ``specs`` (rows in that order) on the simulated rig's compiled loop
+    (:func:`tasks.rig.batch.drive_many`), in ``workers`` processes: the plan in contiguous shares (four per
+    worker, so that the workers stay busy to the end; a run's row does not depend on which process drives it)."""
     n = len(specs)
-    order = sorted(range(n), key=lambda i: specs[i]["cycle"])
-    parts = [order[len(order) * w // workers:len(order) * (w + 1) // workers] for w in range(workers)]
+    chunks = 1 if workers == 1 else min(n, 4 * workers)
+    parts = [list(range(n * w // chunks, n * (w + 1) // chunks)) for w in range(chunks)]
     parts = [p for p in parts if p]
     rows: list[dict[str, Any] | None] = [None] * n
     if len(parts) == 1:
@@ -197,7 +197,7 @@ def _run_all(specs: list[dict[str, Any]], vehicle: str, rig_file: str | None, wo
     else:
         from concurrent.futures import as_completed
 
-        with ProcessPoolExecutor(max_workers=len(parts)) as ex:
+        with ProcessPoolExecutor(max_workers=min(workers, len(parts))) as ex:
             futs = {ex.submit(run_points, [specs[i] for i in p], vehicle, rig_file): p for p in parts}
             for f in as_completed(futs):
                 for i, row in zip(futs[f], f.result()):
@@ -209,7 +209,7 @@ def _run_all(specs: list[dict[str, Any]], vehicle: str, rig_file: str | None, wo
 def run_points(specs: list[dict[str, Any]], vehicle: str = "paper-d", rig_file: str | None = None
                ) -> list[dict[str, Any]]:
     """The study's runs (a worker process calls it): their rows, in order. Each row's ``wall_s`` and ``cpu_s``
-    are its share of the batch's."""
+    are its share of the call's (the cycles resolved once, the rig's constants built once)."""
     from tasks.cycles import resolve_cycle
     from tasks.rig.batch import drive_many
     from tasks.rig.impair import symmetric
