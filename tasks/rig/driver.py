@@ -37,6 +37,26 @@ from tasks.rig.simulated import scalar_resistance
 from tasks.vehicle import Vehicle
 
 
+def pedals_for_force(f: float, tmin: float, tfull: float, ratio: float, rw: float, f_brake_max: float
+                     ) -> tuple[float, float]:
+    """The pedals for the wheel force ``f`` [N] (module docstring; also compiled, :mod:`tasks.rig.kernel`): at
+    engine torque T_min … T_full [N m] through ``ratio`` (i_g η) at wheel radius ``rw`` [m], with the brakes'
+    full force ``f_brake_max`` [N]; each clipped at 1."""
+    t_req = f * rw / ratio
+    accel = brake = 0.0
+    if t_req >= tmin:
+        span = tfull - tmin
+        accel = (t_req - tmin) / span if span > 0 else 1.0
+        if accel > 1.0:
+            accel = 1.0
+    else:
+        f_min = tmin * ratio / rw
+        brake = (f_min - f) / f_brake_max
+        if brake > 1.0:
+            brake = 1.0
+    return accel, brake
+
+
 class PIDriver:
     """The driver; :meth:`command` returns ``(accelerator, brake)`` for the next step."""
 
@@ -96,18 +116,7 @@ class PIDriver:
             n = eng.idle_rpm
         tmin = eng.min_torque_nm(n) if gear > 0 else 0.0
         tfull = eng.full_load_nm(n)
-        t_req = f * self.rw / ratio
-        accel = brake = 0.0
-        if t_req >= tmin:
-            span = tfull - tmin
-            accel = (t_req - tmin) / span if span > 0 else 1.0
-            if accel > 1.0:
-                accel = 1.0
-        else:
-            f_min = tmin * ratio / self.rw
-            brake = (f_min - f) / self.f_brake_max
-            if brake > 1.0:
-                brake = 1.0
+        accel, brake = pedals_for_force(f, tmin, tfull, ratio, self.rw, self.f_brake_max)
         # anti-wind-up: integrate unless saturated in the direction of the error
         if not ((accel >= 1.0 and e > 0.0) or (brake >= 1.0 and e < 0.0)):
             self.integral += e * self.h

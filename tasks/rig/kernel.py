@@ -25,6 +25,9 @@ import math
 import numpy as np
 from numba import njit
 
+from tasks.rig.driver import pedals_for_force
+from tasks.rig.powertrain import fuel_rate, select_gear
+from tasks.rig.simulated import net_force
 from tasks.vehicle import IDLE_SPEED_MPS
 
 #: the float parameters, in order
@@ -48,6 +51,11 @@ A0, A1, A2, PUMP, LHV, IFUEL, EOPT, EMAX, ESD, ELOAD, EDROP, EFF = (_F[n] for n 
 TC, TM, PC, PM, MAXS, EMAXRPM, KP, KI, HOLD, LAG, ABERR, TRPM = (_F[n] for n in CF[25:])
 NG, CLIP, AXLES, FF, EVERY, ABSTEPS, NTICKS, LEAD, SMITH, RABORT, CABORT, POLY, HASFG, HIST = range(len(CI))
 IDLE_SPEED = IDLE_SPEED_MPS  # (a global: a constant to numba)
+# the scalar loop's own functions, compiled: one source for both loops
+_net_force = njit(cache=True)(net_force)
+_pedals_for_force = njit(cache=True)(pedals_for_force)
+_fuel_rate = njit(cache=True)(fuel_rate)
+_select_gear = njit(cache=True)(select_gear)
 
 
 @njit(cache=True)
@@ -93,38 +101,8 @@ def _min_torque(c, n):
 def _fuel(c, fl, n, t, pedal):  # Engine.fuel_gps
     if pedal <= 0.0:
         return 0.0 if n > c[CUT] else c[IFUEL]
-    tfull = _full_load(c, fl, n)
-    if tfull <= 0.0:
-        return 0.0
-    load = t / tfull
-    if load < 0.0:
-        load = 0.0
-    elif load > 1.0:
-        load = 1.0
-    t_ind = t + _friction(c, n) + c[PUMP] * (1.0 - load)
-    if t_ind < 0.0:
-        t_ind = 0.0
-    dn = (n - c[EOPT]) * 1e-3
-    eta = c[EMAX] * (1.0 - c[ESD] * dn * dn)
-    if load > c[ELOAD]:
-        eta *= 1.0 - c[EDROP] * (load - c[ELOAD]) / (1.0 - c[ELOAD])
-    if eta < 0.05:
-        eta = 0.05
-    rate = t_ind * n / RPM / (eta * c[LHV]) * 1e3
-    if n <= c[CUT] and rate < c[IFUEL]:
-        rate = c[IFUEL]
-    return rate
-
-
-@njit(cache=True)
-def _select(ng, up, down, gear, v):  # Gearbox.select (up, down in m/s)
-    if gear < 1:
-        gear = 1
-    while gear < ng and v > up[gear - 1]:
-        gear += 1
-    while gear > 1 and v < down[gear - 2]:
-        gear -= 1
-    return gear
+    return _fuel_rate(n, t, _full_load(c, fl, n), _friction(c, n), c[PUMP], c[CUT], c[IFUEL], c[LHV], c[EOPT],
+                      c[EMAX], c[ESD], c[ELOAD], c[EDROP])
 
 
 @njit(cache=True)
@@ -180,7 +158,7 @@ def _rig_step(c, ci, fl, ratios, up, down, poly, g, accel, brake, st, r):
     if v < 0.1 and accel <= 0.0:
         gear = 0
     else:
-        gear = _select(ci[NG], up, down, int(g[3]), v)
+        gear = _select_gear(int(g[3]), v, up, down, ci[NG])
     if gear == 0:
         n, t_e, fuel, f_drive = c[IDLE], 0.0, c[IFUEL], 0.0
     else:
@@ -212,15 +190,7 @@ def _rig_step(c, ci, fl, ratios, up, down, poly, g, accel, brake, st, r):
             fuel = _fuel(c, fl, n, t_e, accel)
         else:
             f_brake = f_drive - t_new / rw
-    if not moving:
-        net = f_drive - f_res
-        if net <= f_brake:
-            net = 0.0 if net >= -f_brake else net + f_brake
-        else:
-            net -= f_brake
-    else:
-        net = f_drive - f_brake - f_res
-    v_new = v + net / c[M] * h
+    v_new = v + _net_force(f_drive, f_brake, f_res, moving) / c[M] * h
     if v_new < 0.0:
         v_new = 0.0
     g[0] = v_new
@@ -255,18 +225,7 @@ def _command(c, ci, fl, ratios, poly, d, v_ref, v_ref_next, v, gear, f_grade):
         n = c[IDLE]
     tmin = _min_torque(c, n) if gear > 0 else 0.0
     tfull = _full_load(c, fl, n)
-    t_req = f * c[RW] / ratio
-    accel = brake = 0.0
-    if t_req >= tmin:
-        span = tfull - tmin
-        accel = (t_req - tmin) / span if span > 0 else 1.0
-        if accel > 1.0:
-            accel = 1.0
-    else:
-        f_min = tmin * ratio / c[RW]
-        brake = (f_min - f) / c[FBM]
-        if brake > 1.0:
-            brake = 1.0
+    accel, brake = _pedals_for_force(f, tmin, tfull, ratio, c[RW], c[FBM])
     if not ((accel >= 1.0 and e > 0.0) or (brake >= 1.0 and e < 0.0)):
         d[0] += e * h
     return _actuate(c, d, accel, brake)

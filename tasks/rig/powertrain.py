@@ -32,6 +32,7 @@ engine runs at idle speed and passes its torque through.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -91,31 +92,13 @@ class Engine:
 
     # -- fuel ---------------------------------------------------------------------------
     def fuel_gps(self, n_rpm: float, torque_nm: float, pedal: float) -> float:
-        """Fuel rate at engine speed [rpm] and torque [N m] [g/s] (the Willans-type map)."""
+        """Fuel rate at engine speed [rpm] and torque [N m] [g/s] (the Willans-type map, :func:`fuel_rate`)."""
         if pedal <= 0.0:
             return 0.0 if n_rpm > self.cutoff_rpm else self.idle_fuel_gps
-        tfull = self.full_load_nm(n_rpm)
-        if tfull <= 0.0:
-            return 0.0  # rev limiter: injection cut
-        load = torque_nm / tfull
-        if load < 0.0:
-            load = 0.0
-        elif load > 1.0:
-            load = 1.0
         f = self.f
-        t_ind = torque_nm + self.friction_nm(n_rpm) + self._pump * (1.0 - load)
-        if t_ind < 0.0:
-            t_ind = 0.0
-        dn = (n_rpm - f.eta_opt_rpm) * 1e-3
-        eta = f.eta_max * (1.0 - f.eta_speed_drop * dn * dn)
-        if load > f.enrich_load:
-            eta *= 1.0 - f.enrich_drop * (load - f.enrich_load) / (1.0 - f.enrich_load)
-        if eta < 0.05:
-            eta = 0.05
-        rate = t_ind * n_rpm / RPM_PER_RADPS / (eta * self._lhv) * 1e3
-        if n_rpm <= self.cutoff_rpm and rate < self.idle_fuel_gps:
-            rate = self.idle_fuel_gps
-        return rate
+        return fuel_rate(n_rpm, torque_nm, self.full_load_nm(n_rpm), self.friction_nm(n_rpm), self._pump,
+                         self.cutoff_rpm, self.idle_fuel_gps, self._lhv, f.eta_opt_rpm, f.eta_max, f.eta_speed_drop,
+                         f.enrich_load, f.enrich_drop)
 
     def fuel_map(self, n_rpm: np.ndarray, torque_nm: np.ndarray) -> np.ndarray:
         """The map on a grid (for plots and tests) [g/s]; torque ≤ 0 means zero pedal."""
@@ -123,6 +106,46 @@ class Engine:
         for idx, (n, t) in enumerate(np.broadcast(n_rpm, torque_nm)):
             out.flat[idx] = self.fuel_gps(float(n), float(t), 1.0 if t > 0 else 0.0)
         return out
+
+
+def fuel_rate(n_rpm: float, torque_nm: float, tfull: float, friction: float, pump: float, cutoff: float,
+              idle_fuel: float, lhv: float, eta_opt: float, eta_max: float, eta_sd: float, enrich_load: float,
+              enrich_drop: float) -> float:
+    """The Willans-type map above a pressed pedal [g/s] (module docstring; also compiled, :mod:`tasks.rig.kernel`):
+    T_full(n) ``tfull`` and the friction torque ``friction`` [N m] at n, the pumping torque ``pump`` [N m], the
+    cut-off speed [rpm], the idle fuel [g/s], LHV [J/kg] and the efficiency's parameters."""
+    if tfull <= 0.0:
+        return 0.0  # rev limiter: injection cut
+    load = torque_nm / tfull
+    if load < 0.0:
+        load = 0.0
+    elif load > 1.0:
+        load = 1.0
+    t_ind = torque_nm + friction + pump * (1.0 - load)
+    if t_ind < 0.0:
+        t_ind = 0.0
+    dn = (n_rpm - eta_opt) * 1e-3
+    eta = eta_max * (1.0 - eta_sd * dn * dn)
+    if load > enrich_load:
+        eta *= 1.0 - enrich_drop * (load - enrich_load) / (1.0 - enrich_load)
+    if eta < 0.05:
+        eta = 0.05
+    rate = t_ind * n_rpm / RPM_PER_RADPS / (eta * lhv) * 1e3
+    if n_rpm <= cutoff and rate < idle_fuel:
+        rate = idle_fuel
+    return rate
+
+
+def select_gear(gear: int, v_mps: float, up_mps: Any, down_mps: Any, n_gears: int) -> int:
+    """Next gear (1-based) from the current one and the speed [m/s] by the shift speeds with hysteresis (upshift
+    above ``up_mps[i]`` from gear i+1, downshift below ``down_mps[i]`` from gear i+2; also compiled)."""
+    if gear < 1:
+        gear = 1
+    while gear < n_gears and v_mps > up_mps[gear - 1]:
+        gear += 1
+    while gear > 1 and v_mps < down_mps[gear - 2]:
+        gear -= 1
+    return gear
 
 
 class Gearbox:
@@ -137,12 +160,5 @@ class Gearbox:
         self.efficiency = p.efficiency
 
     def select(self, gear: int, v_mps: float) -> int:
-        """Next gear (1-based) from the current one and the vehicle speed [m/s]."""
-        if gear < 1:
-            gear = 1
-        up, down = self.up_mps, self.down_mps
-        while gear < self.n_gears and v_mps > up[gear - 1]:
-            gear += 1
-        while gear > 1 and v_mps < down[gear - 2]:
-            gear -= 1
-        return gear
+        """Next gear (1-based) from the current one and the vehicle speed [m/s] (:func:`select_gear`)."""
+        return select_gear(gear, v_mps, self.up_mps, self.down_mps, self.n_gears)

@@ -183,16 +183,7 @@ class SimulatedRig:
                 fuel = eng.fuel_gps(n, t_e, accel)
             else:  # braking beyond the envelope: the dyno cannot hold the emulated inertia
                 f_brake = f_drive - t_new / self.rw
-        if not moving:
-            # standing: brakes and static friction hold the car unless the drive force wins
-            net = f_drive - f_res
-            if net <= f_brake:
-                net = 0.0 if net >= -f_brake else net + f_brake
-            else:
-                net -= f_brake
-        else:
-            net = f_drive - f_brake - f_res
-        v_new = v + net / self.m * h
+        v_new = v + net_force(f_drive, f_brake, f_res, moving) / self.m * h
         if v_new < 0.0:
             v_new = 0.0
         self.v = v_new
@@ -235,9 +226,20 @@ class SimulatedRig:
         return None
 
 
+def net_force(f_drive: float, f_brake: float, f_res: float, moving: bool) -> float:
+    """The net force on the car over a step [N] (also compiled, :mod:`tasks.rig.kernel`): moving, drive − brake −
+    road load; standing, the brakes and static friction hold the car unless the drive force wins."""
+    if not moving:
+        net = f_drive - f_res
+        if net <= f_brake:
+            return 0.0 if net >= -f_brake else net + f_brake
+        return net - f_brake
+    return f_drive - f_brake - f_res
+
+
 def engine_power_w(n_rpm: float, torque_nm: float) -> float:
     """Engine power [W] from speed [rpm] and torque [N m]."""
     return torque_nm * n_rpm / RPM_PER_RADPS
 
 
-__all__ = ["SimulatedRig", "scalar_resistance", "grade_lookup", "engine_power_w"]
+__all__ = ["SimulatedRig", "scalar_resistance", "grade_lookup", "engine_power_w", "net_force"]
