@@ -9,7 +9,11 @@ gearbox (:class:`tasks.rig.powertrain.Engine`, :class:`~tasks.rig.powertrain.Gea
 the loop with its stop rules (:func:`tasks.rig.base._follow`). numba compiles without ``fastmath``: every
 operation is the IEEE 754 double operation Python performs, in the same order, so a run gives the scalar
 loop's trace bit for bit (``tests/test_rig_batch.py`` pins it, impairments, the Smith driver and the stops
-included). Compiled once per machine (``cache=True``, in ``__pycache__``; about 10 s), then ~0.1 µs a step.
+included). Where the physics is a plain function of numbers it is the scalar loop's own function, compiled here
+(``net_force``, ``pedals_for_force``, ``fuel_rate``, ``select_gear``): one source for both loops. Compiled once
+per machine (``cache=True``, in ``__pycache__``; 10–20 s), then loaded in about a second per process; a whole
+run then costs about 0.6–1 µs per control step against the scalar loop's 4–12 µs (``bench/link.py``,
+``bench/rig.py --batched``).
 
 The parameters come in two arrays (:data:`CF` names the floats, :data:`CI` the integers) beside the lookups:
 the reference per step (extended for the look-ahead), the driver's grade force, the link's pedal segments
