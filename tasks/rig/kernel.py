@@ -11,7 +11,7 @@ operation is the IEEE 754 double operation Python performs, in the same order, s
 loop's trace bit for bit (``tests/test_rig_batch.py`` pins it, impairments, the Smith driver and the stops
 included). Where the physics is a plain function of numbers it is the scalar loop's own function, compiled here
 (``net_force``, ``pedals_for_force``, ``fuel_rate``, ``select_gear``): one source for both loops. Compiled once
-per machine (``cache=True``, in ``__pycache__``; 10–20 s), then loaded in about a second per process; a whole
+per machine and sources (``cache=True``, in :func:`_cache_dir`; 10–20 s), then loaded in about a second per process; a whole
 run then costs about 0.6–1 µs per control step against the scalar loop's 4–12 µs (``bench/link.py``,
 ``bench/rig.py --batched``).
 
@@ -24,8 +24,12 @@ end in ``out`` (:data:`OUT`).
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
+from pathlib import Path
 
+import numba
 import numpy as np
 from numba import njit
 
@@ -33,6 +37,23 @@ from tasks.rig.driver import pedals_for_force
 from tasks.rig.powertrain import fuel_rate, select_gear
 from tasks.rig.simulated import net_force
 from tasks.vehicle import IDLE_SPEED_MPS
+
+
+def _cache_dir() -> str:
+    """Where numba keeps the compiled kernel: a folder named by the hash of every source it compiles. (numba
+    invalidates a cached function when its own file changes, not when a function it calls from another file
+    does; the shared functions live in simulated.py, driver.py and powertrain.py.) ``$NUMBA_CACHE_DIR`` wins;
+    else ``$XDG_CACHE_HOME/equicycle/numba`` (``~/.cache``)."""
+    here = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for name in ("kernel.py", "simulated.py", "driver.py", "powertrain.py"):
+        h.update((here / name).read_bytes())
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "equicycle" / "numba"
+    return str(base / h.hexdigest()[:16])
+
+
+if not os.environ.get("NUMBA_CACHE_DIR"):
+    numba.config.CACHE_DIR = _cache_dir()
 
 #: the float parameters, in order
 CF = ("h", "m", "rw", "mg", "fbm", "grade", "sin_grade", "k_air", "f_roll", "vw", "idle", "max_rpm", "cutoff",
