@@ -267,7 +267,7 @@ def drive(rig: Rig, cycle: Cycle, vehicle: Vehicle, params: RigParams | dict | s
 def finish_run(cycle: Cycle, vehicle: Vehicle, params: RigParams, road: Any, rig_name: str, dt_s: float,
                t_s: np.ndarray, trace: dict[str, np.ndarray], status: dict[str, Any], link: dict | None,
                dyno: dict | None, packets: Any, wall_s: float) -> RigRun:
-    """The :class:`RigRun` of a finished loop (:func:`drive`'s, or a lane of :func:`tasks.rig.batch.drive_many`):
+    """The :class:`RigRun` of a finished loop (:func:`drive`'s, or the compiled one's, :func:`tasks.rig.batch.drive_one`):
     ``status`` holds ``completed``, ``reason`` and ``envelope_reason``; a link fault or the envelope make the run
     incomplete (the first thing that went wrong leads its reason)."""
     completed, reason = status["completed"], status["reason"]

@@ -191,9 +191,9 @@ def _run_all(specs: list[dict[str, Any]], vehicle: str, rig_file: str | None, wo
     parts = [p for p in parts if p]
     rows: list[dict[str, Any] | None] = [None] * n
     if len(parts) == 1:
-        for i, row in zip(parts[0], run_points([specs[i] for i in parts[0]], vehicle, rig_file)):
+        for i, row in zip(parts[0], run_points([specs[i] for i in parts[0]], vehicle, rig_file,
+                                               on_row=lambda: tick(1))):
             rows[i] = row
-        tick(n)
     else:
         from concurrent.futures import as_completed
 
@@ -206,10 +206,11 @@ def _run_all(specs: list[dict[str, Any]], vehicle: str, rig_file: str | None, wo
     return [r for r in rows if r is not None]
 
 
-def run_points(specs: list[dict[str, Any]], vehicle: str = "paper-d", rig_file: str | None = None
-               ) -> list[dict[str, Any]]:
-    """The study's runs (a worker process calls it): their rows, in order. Each row's ``wall_s`` and ``cpu_s``
-    are its share of the call's (the cycles resolved once, the rig's constants built once)."""
+def run_points(specs: list[dict[str, Any]], vehicle: str = "paper-d", rig_file: str | None = None,
+               on_row: Callable[[], None] | None = None) -> list[dict[str, Any]]:
+    """The study's runs (a worker process calls it): their rows, in order (``on_row`` called after each, in this
+    process). Each row's ``wall_s`` and ``cpu_s`` are its share of the call's (the cycles resolved once, the rig's
+    constants built once)."""
     from tasks.cycles import resolve_cycle
     from tasks.rig.batch import drive_many
     from tasks.rig.impair import symmetric
@@ -230,6 +231,8 @@ def run_points(specs: list[dict[str, Any]], vehicle: str = "paper-d", rig_file: 
 
     def keep(i: int, run: Any) -> None:
         rows[i] = _row(specs[i], run, veh)
+        if on_row is not None:
+            on_row()
 
     drive_many([cycles[s["cycle"]] for s in specs], veh, params, on_run=keep)
     wall, cpu = (time.perf_counter() - t0) / len(specs), (time.process_time() - c0) / len(specs)
@@ -377,10 +380,10 @@ def link_study(cycles: Sequence[str] = CYCLES, delays_ms: Sequence[float] = DELA
         if on_progress is not None:
             on_progress(progress["done"], progress["total"])
 
-    # beyond the sweep: where a driver passes every swept delay, the delay is doubled (PROBE_FACTORS) at no
-    # loss and at the largest loss rate (quick: at no loss only), to find where it fails
     table = _run_all(specs, vehicle, rig_file, workers, tick)
     points = _aggregate(table, seeds)
+    # beyond the sweep: where a driver passes every swept delay, the delay is doubled (PROBE_FACTORS) at no
+    # loss and at the largest loss rate (quick: at no loss only), to find where it fails
     probes = probe_plan(points, delays_ms, (min(losses_pct),) if quick else losses_pct, seeds, jitter_frac)
     if probes:
         progress["total"] += len(probes)
