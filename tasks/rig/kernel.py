@@ -27,6 +27,7 @@ from __future__ import annotations
 import hashlib
 import math
 import os
+import tempfile
 from pathlib import Path
 
 import numba
@@ -43,13 +44,16 @@ def _cache_dir() -> str:
     """Where numba keeps the compiled kernel: a folder named by the hash of every source it compiles. (numba
     invalidates a cached function when its own file changes, not when a function it calls from another file
     does; the shared functions live in simulated.py, driver.py and powertrain.py.) ``$NUMBA_CACHE_DIR`` wins;
-    else ``$XDG_CACHE_HOME/equicycle/numba`` (``~/.cache``)."""
+    else ``$XDG_CACHE_HOME/equicycle/numba`` (``~/.cache``; the temporary folder without a home)."""
     here = Path(__file__).resolve().parent
     h = hashlib.sha256()
     for name in ("kernel.py", "simulated.py", "driver.py", "powertrain.py"):
         h.update((here / name).read_bytes())
-    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "equicycle" / "numba"
-    return str(base / h.hexdigest()[:16])
+    try:
+        home = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    except RuntimeError:  # no home directory (a service account)
+        home = Path(tempfile.gettempdir())
+    return str(home / "equicycle" / "numba" / h.hexdigest()[:16])
 
 
 if not os.environ.get("NUMBA_CACHE_DIR"):
