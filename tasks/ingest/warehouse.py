@@ -303,9 +303,10 @@ class Warehouse:
     def stream_drives(self, version: int | None = None, drive_ids: Iterable[str] | None = None,
                       columns: Sequence[str] = ("speed_mps",)) -> Iterator[tuple[str, dict[str, npt.NDArray[Any]]]]:
         """(drive_id, {column: values in k order}) of every committed drive (or of ``drive_ids``) at dataset
-        ``version``, read **one data file at a time**: a file is read whole (no filter pushed into the scan),
-        its rows of the wanted (drive_id, ingest_id) pairs are kept, and a drive is yielded as soon as all
-        its ``n_samples`` rows are in (a drive split over files waits for the rest). One pass over the
+        ``version``, read **one row group of one data file at a time** (memory bounded by a row group,
+        whatever the file sizes compaction made): its rows of the wanted (drive_id, ingest_id) pairs are
+        kept, and a drive is yielded as soon as all its ``n_samples`` rows are in (a drive split over
+        row groups or files waits for the rest). One pass over the
         samples instead of one filtered scan per batch of drive ids (drive ids are hashes: a batch's
         rows are in every file). Files whose ``ingest_id`` range holds none of the wanted ingests are
         skipped unread. Drives come in file order, not sorted; a caller that needs an order sorts.
@@ -339,8 +340,8 @@ class Warehouse:
         have = {f.name for f in st.schema().fields}
         partial: dict[str, list[tuple[npt.NDArray[Any], ...]]] = {}
         read = [c for c in dict.fromkeys(["drive_id", "ingest_id", "k", *cols]) if c in have]
-        for uri in _files_of_ingests(st, ingests):
-            tab = _plain_strings(pq.read_table(uri, columns=read))
+        for uri, group in _row_groups(_files_of_ingests(st, ingests)):
+            tab = _plain_strings(pq.ParquetFile(uri).read_row_group(group, columns=read))
             tab = tab.filter(pc.is_in(tab["drive_id"], value_set=id_set))
             if tab.num_rows == 0:
                 continue
@@ -361,7 +362,7 @@ class Warehouse:
                 if d not in partial and b - a == n and unordered[b - 1] == unordered[a]:
                     yield d, dict(zip(cols, piece[1:]))
                     continue
-                partial.setdefault(d, []).append(piece)
+                partial.setdefault(d, []).append(tuple(x.copy() for x in piece))  # not a view: the group goes
                 if sum(p[0].size for p in partial[d]) >= n:
                     yield d, _joined(partial.pop(d), cols)
         for d, pieces in sorted(partial.items()):  # n_samples disagreed with the rows: yield what there is
@@ -993,6 +994,13 @@ def _files_of_ingests(dt: DeltaTable, ingests: set[str]) -> list[str]:
         if uri is not None and (a is None or b is None or any(a <= i <= b for i in ingests)):
             out.append(uri)
     return out
+
+
+def _row_groups(uris: Sequence[str]) -> Iterator[tuple[str, int]]:
+    """(file, row group) of every row group of the Parquet files ``uris``, in order."""
+    for uri in uris:
+        for g in range(pq.ParquetFile(uri).metadata.num_row_groups):
+            yield uri, g
 
 
 def _joined(pieces: list[tuple[npt.NDArray[Any], ...]], cols: Sequence[str]) -> dict[str, npt.NDArray[Any]]:
