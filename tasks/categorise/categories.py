@@ -43,11 +43,11 @@ def categorise(wh: Any, rules: Rules = None, version: int | None = None, vehicle
         for c in categories:
             resolve(c, defs, where="categorise")
     dv = _dataset_version(wh, version)
-    drives = wh.drives(dv)
     veh = load_vehicle(vehicle)
-    key = _memo_key(wh, dv, veh, defs, drives)
+    key = _memo_key(wh, dv, veh, defs, wh.drives(dv, columns=["drive_id", "ingest_id"]))
     every = _MEMO.get(key)
     if every is None:
+        drives = wh.drives(dv)
         stats = drive_stats_table(wh, dv, veh, progress=progress)
         every = memberships(category_frame(drives, stats), defs, None)
         _MEMO[key] = every

@@ -223,6 +223,10 @@ class Warehouse:
         dt = self._drives_dt(version)
         if dt is None:
             tab = DRIVES_SCHEMA.empty_table()
+        elif columns:  # only those columns read (a fleet's profile and tags JSON are most of the table)
+            cols = list(dict.fromkeys(["drive_id", *columns]))
+            have = {f.name for f in dt.schema().fields}
+            tab = _conform(_read(dt, [c for c in cols if c in have]), pa.schema([DRIVES_SCHEMA.field(c) for c in cols]))
         else:
             tab = _conform(_read(dt), DRIVES_SCHEMA)
         tab = tab.sort_by([("drive_id", "ascending")])
@@ -739,6 +743,8 @@ class Warehouse:
         drives = _read(d, ["source_sha256", "source_file", "source_format", "n_samples", "ingest_id", "ingested_at"])
         f = self._table("files")
         have = set(_read(f, ["sha256"])["sha256"].to_pylist()) if f is not None else set()
+        if have:  # only the drives of files the files table lacks become Python rows (none, nearly always)
+            drives = drives.filter(pc.invert(pc.is_in(drives["source_sha256"], value_set=pa.array(sorted(have)))))
         rows: dict[str, dict[str, Any]] = {}
         for r in drives.to_pylist():
             if r["source_sha256"] in have:
