@@ -13,7 +13,15 @@ from typing import Any
 import pyarrow as pa
 
 from schemas.stats import CATEGORIES_SCHEMA
-from tasks.categorise.rules import category_frame, definition_hash, definitions, memberships, resolve
+from tasks.categorise.rules import (
+    DRIVE_NUMERIC,
+    TAG_COLUMNS,
+    category_frame,
+    definition_hash,
+    definitions,
+    memberships,
+    resolve,
+)
 from tasks.categorise.stats import _dataset_version, drive_stats_table, vehicle_hash
 from tasks.categorise.store import append_table, read_table, table_version
 from tasks.vehicle import Vehicle, load_vehicle
@@ -46,8 +54,8 @@ def categorise(wh: Any, rules: Rules = None, version: int | None = None, vehicle
     veh = load_vehicle(vehicle)
     key = _memo_key(wh, dv, veh, defs, wh.drives(dv, columns=["drive_id", "ingest_id"]))
     every = _MEMO.get(key)
-    if every is None:
-        drives = wh.drives(dv)
+    if every is None:  # the drive columns the rules can read, not the profile JSON every drive carries
+        drives = wh.drives(dv, columns=["drive_id", "ingest_id", "tags", *TAG_COLUMNS, *DRIVE_NUMERIC])
         stats = drive_stats_table(wh, dv, veh, progress=progress)
         every = memberships(category_frame(drives, stats), defs, None)
         _MEMO[key] = every
