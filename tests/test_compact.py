@@ -39,6 +39,10 @@ def nights(tmp_path_factory):
 
 def test_compaction_keeps_every_row_the_dataset_version_and_pinned_versions(nights):
     wh = nights
+    from schemas.stats import DRIVE_STATS_SCHEMA
+    from tasks.categorise.store import read_table
+
+    stats_before = _digest(read_table(wh, "drive_stats", DRIVE_STATS_SCHEMA).sort_by("drive_id"))
     dv, pinned = wh.version(), wh.version() - 4  # an order's manifest pins dataset version `pinned`
     before = {v: _digest(wh.samples(v)) for v in (dv, pinned)}
     drives_before = {v: _digest(wh.drives(v)) for v in (dv, pinned)}
@@ -53,6 +57,8 @@ def test_compaction_keeps_every_row_the_dataset_version_and_pinned_versions(nigh
     assert wh.samples_version_of(pinned) < tables["samples"]["version_before"]  # the pinned one its own
     assert {v: _digest(wh.samples(v)) for v in (dv, pinned)} == before
     assert {v: _digest(wh.drives(v)) for v in (dv, pinned)} == drives_before
+    after = read_table(wh, "drive_stats", DRIVE_STATS_SCHEMA)  # the rewritten files read as the schema's strings
+    assert after.schema.field("drive_id").type == "string" and _digest(after.sort_by("drive_id")) == stats_before
     for path in DeltaTable(wh.table_path("samples"), version=tables["samples"]["version_before"]).file_uris():
         assert path.startswith("/") and __import__("os").path.isfile(path)  # no VACUUM: the small files remain
 

@@ -50,7 +50,9 @@ def _scan(dt: DeltaTable, root: str, schema: pa.Schema, columns: list[str] | Non
     if not uris:
         tab = schema.empty_table()
         return tab.select(columns) if columns else tab
-    tabs = [pq.read_table(u, columns=columns) for u in uris]
+    from tasks.ingest.warehouse import _plain_strings  # files compaction rewrote hold string_view columns
+
+    tabs = [_plain_strings(pq.read_table(u, columns=columns)) for u in uris]
     return pa.concat_tables(tabs, promote_options="permissive")
 
 
