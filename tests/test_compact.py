@@ -53,6 +53,7 @@ def test_compaction_keeps_every_row_the_dataset_version_and_pinned_versions(nigh
     assert tables["drives"]["skipped"] and tables["drives"]["version_after"] == tables["drives"]["version_before"]
     assert tables["samples"]["files_after"] < n_samples_files and tables["drive_stats"]["files_after"] < 7
     assert wh.version() == dv == rep["dataset_version"]  # compaction makes no dataset version
+    assert not wh._may_have_orphans()  # a compaction commit is no ingest's: no scan of every sample for orphans
     assert wh.samples_version_of(dv) == tables["samples"]["version_after"]  # the current dataset reads the new files
     assert wh.samples_version_of(pinned) < tables["samples"]["version_before"]  # the pinned one its own
     assert {v: _digest(wh.samples(v)) for v in (dv, pinned)} == before

@@ -787,6 +787,8 @@ class Warehouse:
             if op == "DELETE":
                 cleaned.update(x for x in str(e.get(CLEANED_KEY, "")).split(",") if x)
                 continue
+            if op == "OPTIMIZE":  # a compaction (tasks.refresh.compact): the same rows in fewer files
+                continue
             iid = e.get("equicycle.ingest_id")
             if iid is None:
                 return True  # written without its ingest id: scan to be sure
