@@ -89,7 +89,10 @@ def _shared_globals(fn) -> list[str]:
     shared = str(REPO.parent / "shared")
     names = getattr(getattr(fn, "__code__", None), "co_names", ())
     g = getattr(fn, "__globals__", {})
-    return [n for n in names if isinstance(g.get(n), Path) and str(g[n]).startswith(shared)]
+    def is_shared(n: str) -> bool:  # a path under ../shared, or one that falls back elsewhere without it (SHARED_<n>)
+        return any(isinstance(g.get(k), Path) and str(g[k]).startswith(shared) for k in (n, f"SHARED_{n}"))
+
+    return [n for n in names if is_shared(n)]
 
 
 def _why_in_code(item) -> str | None:
