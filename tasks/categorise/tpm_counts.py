@@ -36,12 +36,10 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.fs as pafs
-import pyarrow.parquet as pq
 
 from equicycle.errors import InputError
 from schemas.stats import TPM_COUNTS_SCHEMA
-from tasks.markov.tpm import file_exists, is_uri
+from tasks.markov.tpm import file_exists, read_parquet, write_parquet
 from tasks.markov.tpm_counts import TransitionCounts
 
 META_KEY = b"equicycle.tpm_counts"
@@ -72,17 +70,7 @@ def _table(counts: TransitionCounts, header: dict[str, Any]) -> pa.Table:
 def save_counts(path: str | Path, counts: TransitionCounts, header: dict[str, Any]) -> str:
     """Write ``counts`` (schema :data:`~schemas.stats.TPM_COUNTS_SCHEMA`; ``header`` — the TPM id,
     the members' hash — and the bins, sizes in the schema metadata) to a local path or a URI."""
-    tbl = _table(counts, header)
-    if is_uri(path):
-        fs, where = pafs.FileSystem.from_uri(str(path))
-        pq.write_table(tbl, where, filesystem=fs)
-        return str(path)
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.name + ".tmp")
-    pq.write_table(tbl, tmp)
-    tmp.replace(p)
-    return str(p)
+    return write_parquet(_table(counts, header), path)
 
 
 def load_counts(path: str | Path) -> tuple[TransitionCounts, dict[str, Any]]:
@@ -90,11 +78,7 @@ def load_counts(path: str | Path) -> tuple[TransitionCounts, dict[str, Any]]:
     if not file_exists(path):
         raise InputError(f"no transition counts at {path}", where=str(path))
     try:
-        if is_uri(path):
-            fs, where = pafs.FileSystem.from_uri(str(path))
-            tbl = pq.read_table(where, filesystem=fs)
-        else:
-            tbl = pq.read_table(Path(path))
+        tbl = read_parquet(path)
         hdr = json.loads(tbl.schema.metadata[META_KEY])
         if hdr.get("format_version") != FORMAT_VERSION:
             raise ValueError(f"format version {hdr.get('format_version')}, this equicycle reads {FORMAT_VERSION}")

@@ -250,16 +250,8 @@ class TransitionMatrix:
             metadata={META_KEY: json.dumps(self.header(), sort_keys=True).encode(), b"equicycle.kind": b"tpm"})
         tbl = pa.table({"state_from": src, "state_to": self.indices.astype(np.int64), "count": self.counts},
                        schema=schema)
-        if is_uri(path):  # an object store: one PUT of the whole file is atomic
-            fs, where = pafs.FileSystem.from_uri(str(path))
-            pq.write_table(tbl, where, filesystem=fs)
-            return str(path)
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        pq.write_table(tbl, tmp)
-        tmp.replace(path)
-        return path
+        out = write_parquet(tbl, path)
+        return out if is_uri(path) else Path(out)
 
     @classmethod
     def load(cls, path: str | Path) -> TransitionMatrix:
@@ -267,11 +259,7 @@ class TransitionMatrix:
         if not file_exists(path):
             raise InputError(f"TPM file {path} does not exist; build it with `equicycle tpm build`", where=str(path))
         try:
-            if is_uri(path):
-                fs, where = pafs.FileSystem.from_uri(str(path))
-                tbl = pq.read_table(where, filesystem=fs)
-            else:
-                tbl = pq.read_table(Path(path))
+            tbl = read_parquet(path)
             hdr = json.loads(tbl.schema.metadata[META_KEY])
         except (KeyError, TypeError, ValueError, pa.ArrowException) as exc:
             raise InputError(f"{path} is not an equicycle TPM file ({exc})", where=str(path)) from None
@@ -284,6 +272,29 @@ class TransitionMatrix:
                    n_accel=int(hdr["n_accel"]), indptr=indptr,
                    indices=tbl.column("state_to").to_numpy().astype(np.int64),
                    counts=tbl.column("count").to_numpy().astype(np.int64), meta=dict(hdr["meta"]))
+
+
+def write_parquet(tbl: pa.Table, path: str | Path) -> str:
+    """Write ``tbl`` to a local path (through a temporary file renamed into place) or a URI that pyarrow's
+    filesystems support (``s3://``, ``file://`` …: one PUT of the whole file is atomic); returns where."""
+    if is_uri(path):
+        fs, where = pafs.FileSystem.from_uri(str(path))
+        pq.write_table(tbl, where, filesystem=fs)
+        return str(path)
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(p.name + ".tmp")
+    pq.write_table(tbl, tmp)
+    tmp.replace(p)
+    return str(p)
+
+
+def read_parquet(path: str | Path) -> pa.Table:
+    """The Parquet file at a local path or a URI."""
+    if is_uri(path):
+        fs, where = pafs.FileSystem.from_uri(str(path))
+        return pq.read_table(where, filesystem=fs)
+    return pq.read_table(Path(path))
 
 
 def is_uri(path: str | Path) -> bool:
