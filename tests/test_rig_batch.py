@@ -95,9 +95,15 @@ def test_a_vehicle_with_a_road_load_polynomial_and_a_road_profile():
 
     poly = vehicle_from_dict({"base": "paper-d", "road_load_n": [110.0, 0.8, 0.38]}, name="poly")
     cyc = _nedc(150, 0)
-    _same(drive(SimulatedRig(), cyc, poly, CASES["smith"]), drive_one(cyc, poly, CASES["smith"]))
+    run = drive_one(cyc, poly, CASES["smith"])
+    _same(drive(SimulatedRig(), cyc, poly, CASES["smith"]), run)
+    # the polynomial is the road load the runs drive against: the axle torque is not paper-d's own
+    assert run.completed and not np.array_equal(run.trace["axle_torque_nm"],
+                                                drive_one(cyc, VEH, CASES["smith"]).trace["axle_torque_nm"])
     hill = cycle_from_arrays("hill", cyc.t_s, cyc.speed_mps, grade_frac=0.03 * np.sin(cyc.t_s / 20.0))
-    _same(drive(SimulatedRig(), hill, VEH), drive_one(hill, VEH))  # (a road profile runs the scalar loop)
+    uphill = drive_one(hill, VEH)
+    _same(drive(SimulatedRig(), hill, VEH), uphill)  # (a road profile runs the scalar loop)
+    assert uphill.completed and not np.array_equal(uphill.trace["wheel_torque_nm"], drive_one(cyc, VEH).trace["wheel_torque_nm"])
 
 
 def test_a_run_does_not_depend_on_the_runs_beside_it():

@@ -58,7 +58,9 @@ def test_counts_of_two_sets_of_drives_add_up_to_the_counts_of_all(drives, cut):
     drives = [np.asarray(d) for d in drives]
     cut = min(cut, len(drives) - 1)
     first, second = count_transitions(drives[:cut]), count_transitions(drives[cut:])
-    _same((first + second).to_tpm(), build_tpm(drives))
+    both = first + second
+    assert (both.n_drives, both.n_samples) == (len(drives), sum(d.size for d in drives))
+    _same(both.to_tpm(), build_tpm(drives))
 
 
 @pytest.fixture(scope="module")
